@@ -1,0 +1,23 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Mocap IK core: BVH parsing, skeleton kinematics and the DLS IK solver, in numpy only.
+
+This package never imports ``bpy``, ``mathutils`` or ``bpy_extras``; the Blender layer
+(``addon.blender``) moves data between Blender and the arrays used here.
+
+Conventions (used by every module of the core):
+    * quaternions are ``(w, x, y, z)`` (as Blender and mink);
+    * angles are radians, except raw BVH channel values, which stay in degrees as in the file;
+    * lengths are in the skeleton's own units (file units) unless a function says metres;
+    * transforms are 4x4 matrices acting on column vectors; names read ``<frame>_to_world``;
+    * arrays are float64; the Blender layer casts to float32 only when writing keys;
+    * Euler orders are written in multiplication order (BVH channel order): ``"ZXY"`` is
+      ``Rz @ Rx @ Ry``, which Blender calls ``'YXZ'``.
+"""
+
+from .errors import BvhParseError, ChainError, MocapIKError, SolverError
+from .skeleton import Joint, Motion, Skeleton, guess_unit, joint_positions, world_transforms
+
+__all__ = [
+    "MocapIKError", "BvhParseError", "ChainError", "SolverError",
+    "Joint", "Skeleton", "Motion", "world_transforms", "joint_positions", "guess_unit",
+]

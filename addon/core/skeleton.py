@@ -1,0 +1,271 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Skeleton and motion data types and forward kinematics, vectorised over frames (numpy only).
+
+A :class:`Skeleton` is the HIERARCHY of a BVH file: joints in file order (parents before
+children), each with its rest OFFSET, its channels and an optional End Site. A
+:class:`Motion` is the MOTION block: one row of channel values per frame, rotations in
+degrees as in the file, positions in file units.
+
+Local transform of joint ``j`` at a frame: ``T(t_j) @ R_j`` where ``t_j`` is the OFFSET, with
+each component that has a position channel replaced by that channel's value (BVH position
+channels are absolute, as Blender's importer reads them), and ``R_j`` is the product of the
+rotation channels in the order they are listed. World transforms compose parent to child.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from .transforms import axis_rotation
+
+__all__ = ["CHANNEL_NAMES", "Joint", "Skeleton", "Motion", "local_transforms", "world_transforms",
+           "joint_positions", "end_positions", "tree_diameter", "guess_unit", "UNITS"]
+
+#: Canonical channel names (the parser maps any capitalisation onto these).
+CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
+
+
+class Joint(NamedTuple):
+    """One ROOT or JOINT entry.
+
+    Attributes:
+        name: joint name as in the file (may contain spaces or colons).
+        parent: index of the parent joint, -1 for a root.
+        offset: ``(3,)`` rest OFFSET in file units.
+        channels: canonical channel names in file order, e.g. ``("Zrotation", "Xrotation", "Yrotation")``.
+        end_site: ``(3,)`` End Site OFFSET, or None when the joint has no End Site.
+    """
+
+    name: str
+    parent: int
+    offset: np.ndarray
+    channels: tuple[str, ...]
+    end_site: np.ndarray | None = None
+
+    @property
+    def rotation_order(self) -> str:
+        """Axis letters of the rotation channels in file order, e.g. ``"ZXY"`` (may be shorter than 3)."""
+        return "".join(c[0] for c in self.channels if c.endswith("rotation"))
+
+    @property
+    def has_position(self) -> bool:
+        """True when the joint has at least one position channel."""
+        return any(c.endswith("position") for c in self.channels)
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """A joint hierarchy; joints are stored parents-first.
+
+    Attributes:
+        joints: the joints in file order.
+    """
+
+    joints: tuple[Joint, ...]
+    _index: dict[str, int] = field(init=False, repr=False, compare=False)
+    _channel_start: tuple[int, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_index", {j.name: i for i, j in enumerate(self.joints)})
+        starts, n = [], 0
+        for j in self.joints:
+            starts.append(n)
+            n += len(j.channels)
+        object.__setattr__(self, "_channel_start", tuple(starts))
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Joint names in order."""
+        return tuple(j.name for j in self.joints)
+
+    @property
+    def parents(self) -> np.ndarray:
+        """``(J,)`` parent indices (-1 for roots)."""
+        return np.array([j.parent for j in self.joints], dtype=np.int64)
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """``(J, 3)`` rest offsets in file units."""
+        return np.array([j.offset for j in self.joints], dtype=np.float64).reshape(-1, 3)
+
+    @property
+    def channel_count(self) -> int:
+        """Total number of channels (the length of one MOTION row)."""
+        return sum(len(j.channels) for j in self.joints)
+
+    def __len__(self) -> int:
+        return len(self.joints)
+
+    def index(self, name: str) -> int:
+        """Index of the joint called ``name`` (exact match); raises KeyError."""
+        return self._index[name]
+
+    def children(self, i: int) -> list[int]:
+        """Indices of the direct children of joint ``i``."""
+        return [k for k, j in enumerate(self.joints) if j.parent == i]
+
+    def channel_start(self, i: int) -> int:
+        """Column of joint ``i``'s first channel in a MOTION row."""
+        return self._channel_start[i]
+
+    def channel_column(self, i: int, channel: str) -> int | None:
+        """Column of channel ``channel`` (canonical name) of joint ``i``, or None."""
+        j = self.joints[i]
+        if channel not in j.channels:
+            return None
+        return self._channel_start[i] + j.channels.index(channel)
+
+    def path_to_root(self, i: int) -> list[int]:
+        """Joint indices from ``i`` up to its root, ``i`` first."""
+        out = []
+        while i >= 0:
+            out.append(i)
+            i = self.joints[i].parent
+        return out
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Channel values per frame.
+
+    Attributes:
+        frame_time: seconds per frame (> 0).
+        values: ``(F, C)`` float64, rotations in degrees, positions in file units.
+    """
+
+    frame_time: float
+    values: np.ndarray
+
+    @property
+    def frame_count(self) -> int:
+        """Number of frames F."""
+        return int(self.values.shape[0])
+
+    @property
+    def fps(self) -> float:
+        """Frames per second (1 / frame_time)."""
+        return 1.0 / self.frame_time
+
+
+def local_translations(skeleton: Skeleton, values: np.ndarray) -> np.ndarray:
+    """Per-frame local translations ``(F, J, 3)``: OFFSET with position channels substituted."""
+    values = np.asarray(values, dtype=np.float64)
+    f = values.shape[0]
+    out = np.broadcast_to(skeleton.offsets, (f, len(skeleton), 3)).copy()
+    for i, j in enumerate(skeleton.joints):
+        for axis in range(3):
+            col = skeleton.channel_column(i, CHANNEL_NAMES[axis])
+            if col is not None:
+                out[:, i, axis] = values[:, col]
+    return out
+
+
+def local_rotations(skeleton: Skeleton, values: np.ndarray) -> np.ndarray:
+    """Per-frame local rotation matrices ``(F, J, 3, 3)`` from the rotation channels (degrees)."""
+    values = np.asarray(values, dtype=np.float64)
+    f = values.shape[0]
+    out = np.broadcast_to(np.eye(3), (f, len(skeleton), 3, 3)).copy()
+    for i, j in enumerate(skeleton.joints):
+        start = skeleton.channel_start(i)
+        r = None
+        for n, ch in enumerate(j.channels):
+            if ch.endswith("rotation"):
+                m = axis_rotation(ch[0], np.radians(values[:, start + n]))
+                r = m if r is None else r @ m
+        if r is not None:
+            out[:, i] = r
+    return out
+
+
+def local_transforms(skeleton: Skeleton, values: np.ndarray) -> np.ndarray:
+    """Per-frame local 4x4 transforms ``(F, J, 4, 4)`` (``T(t) @ R``), file units.
+
+    Args:
+        skeleton: the hierarchy.
+        values: ``(F, C)`` MOTION rows.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    f = values.shape[0]
+    out = np.zeros((f, len(skeleton), 4, 4))
+    out[..., :3, :3] = local_rotations(skeleton, values)
+    out[..., :3, 3] = local_translations(skeleton, values)
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def world_transforms(skeleton: Skeleton, values: np.ndarray) -> np.ndarray:
+    """Per-frame joint-to-world 4x4 transforms ``(F, J, 4, 4)`` in file units (BVH space).
+
+    Args:
+        skeleton: the hierarchy (parents before children).
+        values: ``(F, C)`` MOTION rows; pass ``np.zeros((1, C))`` for the all-zero pose.
+    """
+    local = local_transforms(skeleton, values)
+    out = np.empty_like(local)
+    for i, j in enumerate(skeleton.joints):
+        out[:, i] = local[:, i] if j.parent < 0 else out[:, j.parent] @ local[:, i]
+    return out
+
+
+def joint_positions(skeleton: Skeleton, values: np.ndarray) -> np.ndarray:
+    """World positions ``(F, J, 3)`` of every joint (the bone heads), file units."""
+    return world_transforms(skeleton, values)[..., :3, 3]
+
+
+def end_positions(skeleton: Skeleton, world: np.ndarray) -> dict[int, np.ndarray]:
+    """World positions of the End Sites, ``{joint index: (F, 3)}``, from ``world_transforms`` output."""
+    out = {}
+    for i, j in enumerate(skeleton.joints):
+        if j.end_site is not None:
+            out[i] = world[:, i, :3, :3] @ np.asarray(j.end_site, dtype=np.float64) + world[:, i, :3, 3]
+    return out
+
+
+def tree_diameter(skeleton: Skeleton) -> float:
+    """Longest path, along the bones, between two points of the skeleton (file units).
+
+    For a human this is about the stature (head to foot, or hand to hand across the arm
+    span) and it does not depend on the pose, so it is a sound basis for guessing units
+    even when the zero-rotation pose is degenerate. End Sites count as points.
+    """
+    n = len(skeleton)
+    lengths = [float(np.linalg.norm(j.offset)) for j in skeleton.joints]
+    children: list[list[int]] = [[] for _ in range(n)]
+    for i, j in enumerate(skeleton.joints):
+        if j.parent >= 0:
+            children[j.parent].append(i)
+    best = 0.0
+    down = [0.0] * n  # longest downward path from joint i to a leaf or End Site
+    for i in range(n - 1, -1, -1):
+        branches = [down[c] + lengths[c] for c in children[i]]
+        end = skeleton.joints[i].end_site
+        if end is not None:
+            branches.append(float(np.linalg.norm(end)))
+        branches.sort(reverse=True)
+        down[i] = branches[0] if branches else 0.0
+        best = max(best, sum(branches[:2]))
+    return best
+
+
+#: Units a BVH file may use, as (name, metres per file unit).
+UNITS = (("m", 1.0), ("cm", 0.01), ("mm", 0.001), ("in", 0.0254), ("CMU", 0.0254 / 0.45), ("dm", 0.1))
+
+
+def guess_unit(skeleton: Skeleton, stature_m: float = 1.7) -> tuple[str, float]:
+    """Guess the file unit from the skeleton's size.
+
+    Args:
+        skeleton: the hierarchy.
+        stature_m: expected size of the figure in metres.
+
+    Returns:
+        ``(unit name, metres per file unit)``: the unit from :data:`UNITS` that brings the tree
+        diameter closest (in log scale) to ``stature_m``.
+    """
+    d = tree_diameter(skeleton)
+    if not np.isfinite(d) or d <= 0.0:
+        return "m", 1.0
+    return min(UNITS, key=lambda u: abs(np.log(d * u[1] / stature_m)))

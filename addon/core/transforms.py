@@ -1,0 +1,240 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Rotation helpers, vectorised over leading axes (numpy only).
+
+Conventions: angles in radians; quaternions are ``(w, x, y, z)``; rotation matrices act on
+column vectors. An *order* string lists axes in the order in which the matrices are
+multiplied, which is the BVH channel order: ``"ZXY"`` means ``R = Rz @ Rx @ Ry``. Blender's
+``Euler`` order names the same rotation reversed (``'YXZ'``); see :func:`blender_euler_order`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "AXES",
+    "axis_rotation",
+    "euler_to_matrix",
+    "matrix_to_euler",
+    "blender_euler_order",
+    "matrix_to_quaternion",
+    "quaternion_to_matrix",
+    "quaternion_multiply",
+    "quaternion_conjugate",
+    "quaternion_log",
+    "rotation_angle",
+    "make_quaternions_continuous",
+    "make_euler_continuous",
+    "rotation_log",
+]
+
+AXES = {"X": 0, "Y": 1, "Z": 2}
+
+
+def axis_rotation(axis: str, angles: np.ndarray) -> np.ndarray:
+    """Rotation matrices about a principal axis.
+
+    Args:
+        axis: ``"X"``, ``"Y"`` or ``"Z"``.
+        angles: ``(...)`` angles in radians.
+
+    Returns:
+        ``(..., 3, 3)`` rotation matrices.
+    """
+    a = np.asarray(angles, dtype=np.float64)
+    c, s = np.cos(a), np.sin(a)
+    out = np.zeros(a.shape + (3, 3))
+    i = AXES[axis.upper()]
+    j, k = (i + 1) % 3, (i + 2) % 3
+    out[..., i, i] = 1.0
+    out[..., j, j] = c
+    out[..., k, k] = c
+    out[..., j, k] = -s
+    out[..., k, j] = s
+    return out
+
+
+def euler_to_matrix(angles: np.ndarray, order: str) -> np.ndarray:
+    """Rotation matrices from Euler angles given in multiplication (BVH channel) order.
+
+    Args:
+        angles: ``(..., len(order))`` radians, one column per letter of ``order``.
+        order: axis letters, e.g. ``"ZXY"`` for ``Rz @ Rx @ Ry``; any length (0 gives identity).
+
+    Returns:
+        ``(..., 3, 3)`` matrices.
+    """
+    a = np.asarray(angles, dtype=np.float64)
+    out = np.broadcast_to(np.eye(3), a.shape[:-1] + (3, 3)).copy()
+    for n, axis in enumerate(order):
+        out = out @ axis_rotation(axis, a[..., n])
+    return out
+
+
+def _is_even(order: str) -> bool:
+    return order.upper() in ("XYZ", "YZX", "ZXY")
+
+
+def matrix_to_euler(matrix: np.ndarray, order: str) -> np.ndarray:
+    """Inverse of :func:`euler_to_matrix` for a three-letter Tait-Bryan order.
+
+    Args:
+        matrix: ``(..., 3, 3)`` rotation matrices.
+        order: three distinct axis letters in multiplication order.
+
+    Returns:
+        ``(..., 3)`` angles in radians, middle angle in ``[-pi/2, pi/2]``.
+    """
+    m = np.asarray(matrix, dtype=np.float64)
+    i, j, k = (AXES[c] for c in order.upper())
+    s = 1.0 if _is_even(order) else -1.0
+    beta = np.arctan2(s * m[..., i, k], np.hypot(m[..., i, i], m[..., i, j]))
+    alpha = np.arctan2(-s * m[..., j, k], m[..., k, k])
+    gamma = np.arctan2(-s * m[..., i, j], m[..., i, i])
+    return np.stack([alpha, beta, gamma], axis=-1)
+
+
+def blender_euler_order(channel_order: str) -> str:
+    """Blender ``rotation_mode`` for a BVH channel order (``"ZXY"`` -> ``"YXZ"``)."""
+    return channel_order.upper()[::-1]
+
+
+def matrix_to_quaternion(matrix: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(..., 4)`` wxyz (w >= 0) from rotation matrices ``(..., 3, 3)``."""
+    m = np.asarray(matrix, dtype=np.float64)
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    # Pick, per matrix, the largest of 4w^2, 4x^2, 4y^2, 4z^2 for a stable square root.
+    cand = np.stack(
+        [tr, m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2], m[..., 1, 1] - m[..., 0, 0] - m[..., 2, 2],
+         m[..., 2, 2] - m[..., 0, 0] - m[..., 1, 1]], axis=-1)
+    best = np.argmax(cand, axis=-1)
+    q = np.empty(m.shape[:-2] + (4,))
+    r = np.sqrt(np.maximum(1.0 + np.take_along_axis(cand, best[..., None], -1)[..., 0], 1e-300))
+    h = 0.5 / r
+    x = np.select([best == 0, best == 1, best == 2, best == 3],
+                  [(m[..., 2, 1] - m[..., 1, 2]) * h, 0.5 * r, (m[..., 0, 1] + m[..., 1, 0]) * h,
+                   (m[..., 0, 2] + m[..., 2, 0]) * h])
+    y = np.select([best == 0, best == 1, best == 2, best == 3],
+                  [(m[..., 0, 2] - m[..., 2, 0]) * h, (m[..., 0, 1] + m[..., 1, 0]) * h, 0.5 * r,
+                   (m[..., 1, 2] + m[..., 2, 1]) * h])
+    z = np.select([best == 0, best == 1, best == 2, best == 3],
+                  [(m[..., 1, 0] - m[..., 0, 1]) * h, (m[..., 0, 2] + m[..., 2, 0]) * h,
+                   (m[..., 1, 2] + m[..., 2, 1]) * h, 0.5 * r])
+    w = np.select([best == 0, best == 1, best == 2, best == 3],
+                  [0.5 * r, (m[..., 2, 1] - m[..., 1, 2]) * h, (m[..., 0, 2] - m[..., 2, 0]) * h,
+                   (m[..., 1, 0] - m[..., 0, 1]) * h])
+    q[..., 0], q[..., 1], q[..., 2], q[..., 3] = w, x, y, z
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0.0, -q, q)
+
+
+def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` from quaternions ``(..., 4)`` wxyz (normalised here)."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    out[..., 0, 1] = 2 * (x * y - w * z)
+    out[..., 0, 2] = 2 * (x * z + w * y)
+    out[..., 1, 0] = 2 * (x * y + w * z)
+    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    out[..., 1, 2] = 2 * (y * z - w * x)
+    out[..., 2, 0] = 2 * (x * z - w * y)
+    out[..., 2, 1] = 2 * (y * z + w * x)
+    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
+
+
+def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a * b`` of wxyz quaternions, broadcasting over leading axes."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
+    return np.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ], axis=-1)
+
+
+def quaternion_conjugate(q: np.ndarray) -> np.ndarray:
+    """Conjugate (inverse of a unit quaternion), wxyz."""
+    q = np.asarray(q, dtype=np.float64)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quaternion_log(q: np.ndarray) -> np.ndarray:
+    """Rotation vector ``(..., 3)`` (axis * angle, radians) of unit quaternions, shortest arc.
+
+    This is twice the quaternion logarithm's vector part; its norm is the rotation angle in
+    ``[0, pi]``. Uses ``atan2`` so small angles keep full precision.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    q = np.where(q[..., :1] < 0.0, -q, q)
+    v = q[..., 1:]
+    s = np.linalg.norm(v, axis=-1)
+    angle = 2.0 * np.arctan2(s, q[..., 0])
+    # angle / s -> 2 as s -> 0 (first-order expansion), without dividing by zero.
+    scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0)
+    return v * scale[..., None]
+
+
+def rotation_log(matrix: np.ndarray) -> np.ndarray:
+    """Rotation vector ``(..., 3)`` of rotation matrices (axis * angle, radians)."""
+    return quaternion_log(matrix_to_quaternion(matrix))
+
+
+def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle in radians ``(...)`` between rotation matrices ``a`` and ``b`` ``(..., 3, 3)``.
+
+    Computed with atan2 from the relative rotation (exact near zero, unlike arccos(trace)).
+    """
+    rel = np.swapaxes(a, -1, -2) @ b
+    return np.linalg.norm(rotation_log(rel), axis=-1)
+
+
+def make_quaternions_continuous(q: np.ndarray) -> np.ndarray:
+    """Flip signs along axis 0 so that consecutive quaternions ``(F, ..., 4)`` lie in one hemisphere."""
+    q = np.array(q, dtype=np.float64, copy=True)
+    if len(q) < 2:
+        return q
+    dots = np.sum(q[1:] * q[:-1], axis=-1)
+    flips = np.where(dots < 0.0, -1.0, 1.0)
+    sign = np.concatenate([np.ones((1,) + flips.shape[1:]), np.cumprod(flips, axis=0)], axis=0)
+    return q * sign[..., None]
+
+
+def make_euler_continuous(angles: np.ndarray, order: str, previous: np.ndarray | None = None) -> np.ndarray:
+    """Choose, frame by frame, the Euler triple closest to the previous one (like Blender's ``compat``).
+
+    Each frame has two equivalent Tait-Bryan solutions, each defined up to 2*pi per angle;
+    the one nearest to the previous frame is kept, so F-curves have no 360 degree jumps.
+
+    Args:
+        angles: ``(F, 3)`` radians as produced by :func:`matrix_to_euler` with ``order``.
+        order: the multiplication order used to produce them (only its length matters here).
+        previous: optional ``(3,)`` angles the first frame should stay close to.
+
+    Returns:
+        ``(F, 3)`` radians describing the same rotations.
+    """
+    del order  # the alternative solution (a + pi, pi - b, c + pi) is the same for every order
+    a = np.asarray(angles, dtype=np.float64)
+    out = np.empty_like(a)
+    prev = None if previous is None else np.asarray(previous, dtype=np.float64)
+    two_pi = 2.0 * np.pi
+    for f in range(len(a)):
+        cur = a[f]
+        if prev is None:
+            out[f] = cur
+        else:
+            alt = np.array([cur[0] + np.pi, np.pi - cur[1], cur[2] + np.pi])
+            best = None
+            for cand in (cur, alt):
+                cand = cand - two_pi * np.round((cand - prev) / two_pi)
+                if best is None or np.sum((cand - prev) ** 2) < np.sum((best - prev) ** 2):
+                    best = cand
+            out[f] = best
+        prev = out[f]
+    return out
