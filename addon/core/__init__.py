@@ -14,10 +14,12 @@ Conventions (used by every module of the core):
       ``Rz @ Rx @ Ry``, which Blender calls ``'YXZ'``.
 """
 
+from .bvh import BvhData, format_bvh, load_bvh, parse_bvh
 from .errors import BvhParseError, ChainError, MocapIKError, SolverError
 from .skeleton import Joint, Motion, Skeleton, guess_unit, joint_positions, world_transforms
 
 __all__ = [
     "MocapIKError", "BvhParseError", "ChainError", "SolverError",
     "Joint", "Skeleton", "Motion", "world_transforms", "joint_positions", "guess_unit",
+    "BvhData", "parse_bvh", "load_bvh", "format_bvh",
 ]

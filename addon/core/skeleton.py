@@ -22,7 +22,8 @@ import numpy as np
 from .transforms import axis_rotation
 
 __all__ = ["CHANNEL_NAMES", "Joint", "Skeleton", "Motion", "local_transforms", "world_transforms",
-           "joint_positions", "end_positions", "tree_diameter", "guess_unit", "UNITS"]
+           "joint_positions", "end_positions", "tree_diameter", "guess_unit", "UNITS",
+           "DIAMETER_PER_STATURE"]
 
 #: Canonical channel names (the parser maps any capitalisation onto these).
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
@@ -155,7 +156,7 @@ def local_translations(skeleton: Skeleton, values: np.ndarray) -> np.ndarray:
     values = np.asarray(values, dtype=np.float64)
     f = values.shape[0]
     out = np.broadcast_to(skeleton.offsets, (f, len(skeleton), 3)).copy()
-    for i, j in enumerate(skeleton.joints):
+    for i in range(len(skeleton.joints)):
         for axis in range(3):
             col = skeleton.channel_column(i, CHANNEL_NAMES[axis])
             if col is not None:
@@ -250,6 +251,9 @@ def tree_diameter(skeleton: Skeleton) -> float:
     return best
 
 
+#: Typical ratio of a human skeleton's :func:`tree_diameter` to its stature (hand to opposite foot).
+DIAMETER_PER_STATURE = 1.4
+
 #: Units a BVH file may use, as (name, metres per file unit).
 UNITS = (("m", 1.0), ("cm", 0.01), ("mm", 0.001), ("in", 0.0254), ("CMU", 0.0254 / 0.45), ("dm", 0.1))
 
@@ -263,9 +267,15 @@ def guess_unit(skeleton: Skeleton, stature_m: float = 1.7) -> tuple[str, float]:
 
     Returns:
         ``(unit name, metres per file unit)``: the unit from :data:`UNITS` that brings the tree
-        diameter closest (in log scale) to ``stature_m``.
+        diameter closest (in log scale) to ``DIAMETER_PER_STATURE * stature_m``.
+
+    The tree diameter of a full human skeleton is the path from one hand (or the head) down
+    to the opposite foot, about 1.4 statures: the real files in ``shared/bvh`` measure 1.97 m
+    to 2.61 m once converted with their known units. Comparing with the stature itself would
+    put inch files (2.6 m) almost halfway between inches and centimetres (1.03 m).
     """
     d = tree_diameter(skeleton)
     if not np.isfinite(d) or d <= 0.0:
         return "m", 1.0
-    return min(UNITS, key=lambda u: abs(np.log(d * u[1] / stature_m)))
+    expected = DIAMETER_PER_STATURE * stature_m
+    return min(UNITS, key=lambda u: abs(np.log(d * u[1] / expected)))
