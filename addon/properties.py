@@ -1,0 +1,77 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Per-armature settings: ``Object.mocap_ik`` (a pointer to :class:`MOCAP_IK_PG_settings`)."""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+
+CHAIN_ITEMS = (
+    ("LEFT_ARM", "Left Arm (5 DOF)", "Shoulder 3 DOF, elbow 1, wrist 1; joints above the shoulder keep their motion"),
+    ("THORAX", "Thorax (8 DOF)", "Thorax 3 DOF plus the left arm; the clavicle keeps its motion"),
+    ("CUSTOM", "Custom", "Pick the chain's bones yourself"),
+)
+
+MODE_ITEMS = (
+    ("ROBUST", "Robust", "Adaptive damping, step clamp, joint limits and a pull toward the original motion"),
+    ("SEED", "Seed", "The original write-up's loop: constant damping, stop when |e_p|^2 + |e_q|^2 < 0.1"),
+)
+
+
+def _poll_target(_self: bpy.types.PropertyGroup, obj: bpy.types.Object) -> bool:
+    # Any object can be a target except an armature (the hand cannot chase its own rig).
+    return obj.type != 'ARMATURE'
+
+
+class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
+    """Mocap IK settings of one armature."""
+
+    chain: EnumProperty(name="Chain", description="Which joints the solver moves to reach the target",
+                        items=CHAIN_ITEMS, default="LEFT_ARM")
+    target: PointerProperty(name="Target", description="Object the left hand reaches for (usually an Empty)",
+                            type=bpy.types.Object, poll=_poll_target)
+    mode: EnumProperty(name="Mode", description="Solver variant", items=MODE_ITEMS, default="ROBUST")
+    damping: FloatProperty(name="Damping", description="Damping factor lambda of the damped pseudoinverse",
+                           default=0.1, min=1e-6, soft_max=1.0, precision=3)
+    max_iterations: IntProperty(name="Max Iterations", description="Iteration limit per frame",
+                                default=100, min=1, soft_max=500)
+    tolerance: FloatProperty(name="Tolerance", description="Position tolerance of the hand (scene units)",
+                             default=1e-5, min=1e-9, soft_max=0.01, precision=6, subtype='DISTANCE', unit='LENGTH')
+    angle_tolerance: FloatProperty(name="Angle Tolerance", description="Orientation tolerance of the hand",
+                                   default=0.0001745, min=1e-9, soft_max=0.1, subtype='ANGLE', unit='ROTATION')
+    use_orientation: BoolProperty(name="Orientation", description="Also match the target's rotation with the hand",
+                                  default=False)
+    orientation_weight: FloatProperty(name="Orientation Weight",
+                                      description="Weight of the orientation error against the position error "
+                                                  "(0 = position only)",
+                                      default=1.0, min=0.0, soft_max=10.0)
+    use_joint_limits: BoolProperty(name="Joint Limits",
+                                   description="Keep the elbow and wrist hinges from hyperextending",
+                                   default=True)
+    shoulder_bone: StringProperty(name="Shoulder", description="Upper-arm bone (custom chain)")
+    elbow_bone: StringProperty(name="Elbow", description="Forearm bone (custom chain)")
+    wrist_bone: StringProperty(name="Wrist", description="Hand bone (custom chain); its tail is the end effector")
+    thorax_bone: StringProperty(name="Thorax", description="Optional thorax bone above the clavicle (custom chain)")
+    use_live: BoolProperty(name="Live", description="Re-solve the current frame whenever the target moves or the "
+                                                    "frame changes", default=False)
+    frame_start: IntProperty(name="Start", description="First frame to bake", default=1)
+    frame_end: IntProperty(name="End", description="Last frame to bake", default=250)
+    original_action: PointerProperty(name="Original Action", description="Action the armature had before the bake",
+                                     type=bpy.types.Action)
+    report_json: StringProperty(name="Last Bake Report", description="Summary of the last bake (JSON)")
+
+
+classes = (MOCAP_IK_PG_settings,)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
+
+
+def register() -> None:
+    """Register the property group and attach it to every Object as ``mocap_ik``."""
+    _register_classes()
+    bpy.types.Object.mocap_ik = PointerProperty(type=MOCAP_IK_PG_settings)
+
+
+def unregister() -> None:
+    """Remove ``Object.mocap_ik`` first, then the classes."""
+    del bpy.types.Object.mocap_ik
+    _unregister_classes()

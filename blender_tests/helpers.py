@@ -1,0 +1,45 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Helpers shared by the Blender tests (no fixtures here; see conftest.py)."""
+
+from __future__ import annotations
+
+import functools
+import shutil
+import subprocess
+import sys
+
+
+@functools.lru_cache(maxsize=1)
+def python_with_numpy() -> str:
+    """A plain Python interpreter that can import numpy (for subprocess checks of the core).
+
+    Inside a Blender binary ``sys.executable`` may be whatever ``python3.11`` is first on PATH,
+    which need not have numpy; try it, then the system interpreters.
+    """
+    for cand in (sys.executable, "/usr/bin/python3", shutil.which("python3") or ""):
+        if cand and subprocess.run([cand, "-c", "import numpy"], capture_output=True).returncode == 0:
+            return cand
+    raise RuntimeError("no Python interpreter with numpy found")
+
+
+def blender_subprocess_command(script: str) -> list[str]:
+    """Command that runs ``script`` in a fresh Blender of the same version as the running one."""
+    import bpy
+
+    if bpy.app.binary_path:  # a real Blender binary
+        return [bpy.app.binary_path, "--background", "--factory-startup", "--python-exit-code", "1",
+                "--python-expr", script]
+    return [sys.executable, "-c", "import bpy\n" + script]  # the pip bpy module
+
+
+def count_data() -> dict[str, int]:
+    """Number of datablocks per collection of bpy.data that an import or bake could touch."""
+    import bpy
+
+    names = ("objects", "armatures", "actions", "meshes", "collections", "materials", "cameras", "lights")
+    out = {n: len(getattr(bpy.data, n)) for n in names}
+    scene = bpy.context.scene
+    out["fps"] = scene.render.fps
+    out["frame_start"] = scene.frame_start
+    out["frame_end"] = scene.frame_end
+    return out
