@@ -178,8 +178,14 @@ def cmd_test(args: argparse.Namespace) -> int:
         python = ensure_venv(args.bpy)
         cmd = [str(python), "-m", "pytest", "-c", str(ROOT / "pyproject.toml"), "--rootdir", str(ROOT),
                str(ROOT / "blender_tests"), *extra]
+    env = _pytest_summary_env()
+    if args.blender:
+        # A Blender linked to the system Python (Debian's) derives sys.prefix from the first
+        # python3.x on PATH; a pyenv/venv interpreter there would hide the system site-packages.
+        env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep)
+                                      if "/.pyenv/versions/" not in p and p != str(Path(sys.prefix) / "bin"))
     _log(" ".join(cmd))
-    return subprocess.run(cmd, cwd=ROOT, env=_pytest_summary_env()).returncode
+    return subprocess.run(cmd, cwd=ROOT, env=env).returncode
 
 
 def _run_script(script: Path, argv: list[str], extras: bool = True) -> int:
@@ -207,7 +213,6 @@ def main(argv: list[str] | None = None) -> int:
     g = t.add_mutually_exclusive_group()
     g.add_argument("--bpy", default="5.0", help="pip bpy version: 5.0 (default), 4.5 or 4.2")
     g.add_argument("--blender", help="path of a Blender binary to run the suite in")
-    t.add_argument("pytest_args", nargs=argparse.REMAINDER, help="extra pytest arguments")
     d = sub.add_parser("demo", help="run the main job on the bundled sample")
     d.add_argument("rest", nargs=argparse.REMAINDER)
     f = sub.add_parser("fuzz", help="long fuzzing run")
@@ -215,7 +220,13 @@ def main(argv: list[str] | None = None) -> int:
     b = sub.add_parser("bench", help="run a benchmark script")
     b.add_argument("name")
     b.add_argument("rest", nargs=argparse.REMAINDER)
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if args.command == "test":
+        args.pytest_args = unknown  # everything build.py does not know goes to pytest
+    elif unknown and args.command not in ("demo", "bench"):
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+    elif unknown:
+        args.rest = list(getattr(args, "rest", [])) + unknown
     handlers = {None: cmd_build, "build": cmd_build, "test": cmd_test, "demo": cmd_demo, "fuzz": cmd_fuzz,
                 "bench": cmd_bench}
     return handlers[args.command](args)

@@ -16,7 +16,11 @@ if str(ROOT) not in sys.path:
 os.environ.setdefault("PYTHONDONTWRITEBYTECODE", "1")
 sys.dont_write_bytecode = True
 
-import pytest  # noqa: E402
+try:
+    import pytest
+except ImportError:  # Debian's Blender uses the system Python: its packages live in dist-packages
+    sys.path.append("/usr/lib/python3/dist-packages")
+    import pytest
 
 args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
 code = int(pytest.main(["--rootdir", str(ROOT), "-c", str(ROOT / "pyproject.toml"), str(ROOT / "blender_tests"),
