@@ -1,0 +1,207 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Turn parsed BVH data into an animated armature, atomically."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import bpy
+import numpy as np
+
+from ..core.skeleton import Skeleton, local_rotations, local_translations
+from ..core.transforms import blender_euler_order
+from . import animation, armature, convert
+
+__all__ = ["ROTATION_MODES", "import_bvh_data", "native_rotation_mode", "pose_channels"]
+
+#: Rotation modes of :func:`import_bvh_data`.
+ROTATION_MODES = ("NATIVE", "QUATERNION")
+
+#: ``bpy.data`` collections an import may add to; all of them are checked when rolling back.
+_TRACKED = ("objects", "armatures", "actions")
+
+
+def _no_report(_type: set[str], _message: str) -> None:
+    pass
+
+
+def native_rotation_mode(channel_order: str) -> str:
+    """Blender Euler mode for a joint's rotation channels (``"ZXY"`` -> ``'YXZ'``).
+
+    Joints with fewer than three rotation channels get the missing axes appended (any order is exact,
+    as rotations are converted through matrices).
+    """
+    order = channel_order.upper() + "".join(a for a in "XYZ" if a not in channel_order.upper())
+    return blender_euler_order(order)
+
+
+def pose_channels(skeleton: Skeleton, values: np.ndarray, rest: np.ndarray, *, scale: float,
+                  rotation_mode: str) -> tuple[list[int], np.ndarray, list[int], np.ndarray]:
+    """Pose-bone channel values for every frame.
+
+    Args:
+        skeleton: the hierarchy.
+        values: ``(F, C)`` MOTION rows (degrees, file units).
+        rest: ``(J, 3, 3)`` rest rotations of the bones.
+        scale: scene units per file unit.
+        rotation_mode: ``'NATIVE'`` (per-joint Euler, see :func:`native_rotation_mode`) or ``'QUATERNION'``.
+
+    Returns:
+        ``(rot_joints, rotations (F, R, 3|4), loc_joints, locations (F, L, 3))``: the joints that have
+        rotation channels and their ``rotation_euler``/``rotation_quaternion`` values, the joints that
+        have position channels and their ``location`` values.
+    """
+    joints = skeleton.joints
+    rot_idx = [i for i, j in enumerate(joints) if j.rotation_order]
+    loc_idx = [i for i, j in enumerate(joints) if j.has_position]
+    f = values.shape[0]
+    if rot_idx:
+        basis = convert.local_to_basis_rotation(rest[rot_idx], local_rotations(skeleton, values)[:, rot_idx])
+        if rotation_mode == "QUATERNION":
+            rotations = convert.rotations_to_quaternion(basis)
+        else:
+            orders = [native_rotation_mode(joints[i].rotation_order) for i in rot_idx]
+            rotations = convert.rotations_to_euler(basis, orders)
+    else:
+        rotations = np.zeros((f, 0, 4 if rotation_mode == "QUATERNION" else 3))
+    if loc_idx:
+        t = local_translations(skeleton, values)[:, loc_idx] * scale
+        locations = convert.local_to_basis_location(rest[loc_idx], t, skeleton.offsets[loc_idx] * scale)
+    else:
+        locations = np.zeros((f, 0, 3))
+    return rot_idx, rotations, loc_idx, locations
+
+
+def _scene_state(scene: bpy.types.Scene) -> tuple:
+    r = scene.render
+    return r.fps, r.fps_base, scene.frame_start, scene.frame_end, scene.frame_current
+
+
+def _restore_scene(scene: bpy.types.Scene, state: tuple) -> None:
+    fps, fps_base, start, end, current = state
+    scene.render.fps, scene.render.fps_base = fps, fps_base
+    # frame_end before frame_start would be clamped, so set them in a safe order.
+    scene.frame_end = max(end, scene.frame_start)
+    scene.frame_start = start
+    scene.frame_end = end
+    scene.frame_current = current
+
+
+def _id_pointers() -> dict[str, set[int]]:
+    return {attr: {i.as_pointer() for i in getattr(bpy.data, attr)} for attr in _TRACKED}
+
+
+def _remove_new_ids(before: dict[str, set[int]]) -> None:
+    for attr in _TRACKED:
+        coll = getattr(bpy.data, attr)
+        for item in [i for i in coll if i.as_pointer() not in before[attr]]:
+            coll.remove(item)
+
+
+def import_bvh_data(scene: bpy.types.Scene, collection: bpy.types.Collection, data, *, name: str,
+                    scale: float = 1.0, global_matrix=None, rotation_mode: str = "NATIVE",
+                    use_fps_scale: bool = False, update_scene_fps: bool = False, use_frame_range: bool = True,
+                    frame_start: int = 1, view_layer: bpy.types.ViewLayer | None = None,
+                    report: Callable[[set[str], str], None] | None = None) -> bpy.types.Object:
+    """Build an armature for ``data.skeleton`` and key ``data.motion`` on it.
+
+    BVH frame ``i`` is keyed at ``frame_start + i`` (times ``scene fps * frame time`` with
+    ``use_fps_scale``). Every joint with rotation channels gets rotation keys, every joint with
+    position channels gets location keys (absolute positions, replacing the OFFSET), all LINEAR.
+
+    Atomic: on any exception the object, armature and action made here are removed, the scene's
+    fps and frame range are restored, and the exception propagates.
+
+    Args:
+        scene: scene whose fps / frame range may be updated.
+        collection: collection to link the new object into (in ``view_layer``).
+        data: parsed BVH, with ``skeleton`` (:class:`Skeleton`) and ``motion`` (:class:`Motion`).
+        name: name of the object, armature and action.
+        scale: scene units per file unit (> 0).
+        global_matrix: 4x4 object matrix (axis conversion); identity when None.
+        rotation_mode: ``'NATIVE'`` or ``'QUATERNION'``.
+        use_fps_scale: stretch key times from the BVH rate to the scene rate.
+        update_scene_fps: set the scene fps to the file's (then no stretching is needed).
+        use_frame_range: set the scene frame range to the keyed frames.
+        frame_start: frame of the first BVH frame.
+        view_layer: view layer for edit mode; ``scene.view_layers[0]`` when None.
+        report: ``report(type_set, message)`` for warnings (``Operator.report``).
+
+    Returns:
+        The armature object (active in ``view_layer``).
+    """
+    report = report or _no_report
+    if rotation_mode not in ROTATION_MODES:
+        raise ValueError(f"rotation_mode must be one of {ROTATION_MODES}, not {rotation_mode!r}")
+    if not (scale > 0.0 and math.isfinite(scale)):
+        raise ValueError(f"scale must be a finite number > 0, not {scale!r}")
+    skeleton: Skeleton = data.skeleton
+    motion = data.motion
+    view_layer = view_layer or scene.view_layers[0]
+    values = np.asarray(motion.values, dtype=np.float64)
+
+    before = _id_pointers()
+    state = _scene_state(scene)
+    previous_active = view_layer.objects.active
+    try:
+        if update_scene_fps:
+            fps = 1.0 / motion.frame_time
+            scene.render.fps = max(1, int(round(fps)))
+            scene.render.fps_base = scene.render.fps / fps
+            use_fps_scale = False  # one BVH frame per scene frame now
+        step = scene.render.fps / scene.render.fps_base * motion.frame_time if use_fps_scale else 1.0
+        frames = frame_start + step * np.arange(values.shape[0], dtype=np.float64)
+
+        obj = armature.build_armature(collection, skeleton, name, scale=scale, view_layer=view_layer)
+        if global_matrix is not None:
+            obj.matrix_world = global_matrix
+        names = armature.bone_names(skeleton)
+        shortened = [j.name for j, n in zip(skeleton.joints, names, strict=True) if j.name != n]
+        if shortened:
+            report({'WARNING'}, f"{len(shortened)} joint names longer than {armature.MAX_NAME_BYTES} bytes "
+                                f"were shortened, e.g. {shortened[0]!r}")
+        rest = armature.rest_rotations(obj.data, names)
+        rot_idx, rotations, loc_idx, locations = pose_channels(skeleton, values, rest, scale=scale,
+                                                               rotation_mode=rotation_mode)
+        _write_action(obj, name, names, skeleton, rotation_mode, frames, rot_idx, rotations, loc_idx, locations)
+
+        if use_frame_range:
+            end = int(math.ceil(frames[-1] - 1e-6)) if len(frames) else frame_start
+            scene.frame_start = frame_start  # frame_end first could be clamped by the old start
+            scene.frame_end = max(end, frame_start)
+    except BaseException:
+        view_layer.objects.active = previous_active
+        _remove_new_ids(before)
+        _restore_scene(scene, state)
+        raise
+    return obj
+
+
+def _write_action(obj: bpy.types.Object, name: str, names, skeleton: Skeleton, rotation_mode: str,
+                  frames: np.ndarray, rot_idx, rotations: np.ndarray, loc_idx, locations: np.ndarray) -> None:
+    """Set rotation modes, create the action and write every curve in one bulk call."""
+    from bpy.utils import escape_identifier
+
+    pose_bones = obj.pose.bones
+    for i, joint in enumerate(skeleton.joints):
+        pose_bones[names[i]].rotation_mode = (
+            'QUATERNION' if rotation_mode == "QUATERNION" else native_rotation_mode(joint.rotation_order))
+    rot_path = "rotation_quaternion" if rotation_mode == "QUATERNION" else "rotation_euler"
+    curves: list[tuple[str, int, str]] = []
+    columns: list[np.ndarray] = []
+    # Per bone: location first, then rotation, as Blender's importer orders them.
+    loc_of = {j: k for k, j in enumerate(loc_idx)}
+    rot_of = {j: k for k, j in enumerate(rot_idx)}
+    for i in range(len(skeleton)):
+        bone = names[i]
+        prefix = f'pose.bones["{escape_identifier(bone)}"].'
+        if i in loc_of:
+            curves += [(prefix + "location", a, bone) for a in range(3)]
+            columns.append(locations[:, loc_of[i]])
+        if i in rot_of:
+            curves += [(prefix + rot_path, a, bone) for a in range(rotations.shape[-1])]
+            columns.append(rotations[:, rot_of[i]])
+    action = animation.new_action_for(obj, name)
+    if curves:
+        animation.write_curves(obj, action, curves, frames, np.concatenate(columns, axis=1))
