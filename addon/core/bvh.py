@@ -332,7 +332,8 @@ class _Parser:
         except ValueError:
             raise self.error(fl + 1, f"expected a whole number of frames after 'Frames:', found {text!r}") from None
         if frames <= 0:
-            raise self.error(fl + 1, f"expected at least 1 frame after 'Frames:', found {frames} (zero frames)")
+            what = "zero frames" if frames == 0 else f"{frames} frames"
+            raise self.error(fl + 1, f"expected at least 1 frame after 'Frames:', found {what}")
         limit = self.memory_limit if self.memory_limit is not None else _available_memory() // 2
         need = frames * channel_count * 8
         if need > limit:
