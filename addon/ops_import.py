@@ -3,8 +3,144 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper, axis_conversion, orientation_helper
 
-classes: tuple[type, ...] = ()
+MENU_LABEL = "Motion Capture for Mocap IK (.bvh)"
 
-register, unregister = bpy.utils.register_classes_factory(classes)
+ROTATION_ITEMS = (
+    ('NATIVE', "Euler (Native)", "Each joint keeps the Euler rotation order of its BVH channels"),
+    ('QUATERNION', "Quaternion", "Convert every rotation to a quaternion"),
+)
+
+
+def _section(layout: bpy.types.UILayout, idname: str, title: str) -> bpy.types.UILayout:
+    """A collapsible sub-panel of the file browser's sidebar (4.1+), or a titled box on older Blender."""
+    if hasattr(layout, "panel"):
+        header, body = layout.panel(idname, default_closed=False)
+        header.label(text=title)
+        return body
+    box = layout.box()
+    box.label(text=title)
+    return box
+
+
+@orientation_helper(axis_forward='-Z', axis_up='Y')
+class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
+    """Import a BVH motion capture file as an animated armature for Mocap IK"""
+
+    bl_idname = "mocap_ik.import_bvh"
+    bl_label = "Import BVH (Mocap IK)"
+    bl_options = {'REGISTER', 'UNDO', 'PRESET'}
+
+    filename_ext = ".bvh"
+    filter_glob: StringProperty(default="*.bvh", options={'HIDDEN'})
+
+    scale: FloatProperty(
+        name="Scale",
+        description="Scene units per BVH file unit; 0 guesses the file's unit from the skeleton's size "
+                    "and converts it to metres",
+        default=0.0, min=0.0, max=1e6, soft_min=0.0, soft_max=100.0, precision=4,
+    )
+    rotation_mode: EnumProperty(
+        name="Rotation", description="How bone rotations are keyed", items=ROTATION_ITEMS, default='NATIVE',
+    )
+    use_fps_scale: BoolProperty(
+        name="Scale FPS",
+        description="Stretch the keys from the BVH frame rate to the scene's, otherwise each BVH frame "
+                    "maps to one scene frame",
+        default=False,
+    )
+    update_scene_fps: BoolProperty(
+        name="Update Scene FPS",
+        description="Set the scene frame rate to the BVH file's (this makes Scale FPS unnecessary)",
+        default=False,
+    )
+    use_frame_range: BoolProperty(
+        name="Update Frame Range",
+        description="Set the scene's start and end frame to the imported animation",
+        default=True,
+    )
+    frame_start: IntProperty(
+        name="Start Frame", description="Scene frame of the first BVH frame", default=1, min=0,
+    )
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return context.mode == 'OBJECT'
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        body = _section(layout, "MOCAP_IK_import_transform", "Transform")
+        for prop in ("scale", "rotation_mode", "axis_forward", "axis_up"):
+            body.prop(self, prop)
+        body = _section(layout, "MOCAP_IK_import_animation", "Animation")
+        for prop in ("frame_start", "use_frame_range", "update_scene_fps"):
+            body.prop(self, prop)
+        row = body.row()
+        row.enabled = not self.update_scene_fps
+        row.prop(self, "use_fps_scale")
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        from .blender.importer import import_bvh_data
+        from .core.bvh import load_bvh
+        from .core.errors import MocapIKError
+        from .core.skeleton import guess_unit
+
+        path = Path(self.filepath)
+        try:
+            data = load_bvh(path)
+        except MocapIKError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        for warning in data.warnings:
+            self.report({'WARNING'}, f"{path.name}: {warning}")
+
+        scale, unit_note = self.scale, ""
+        if scale <= 0.0:
+            unit, metres = guess_unit(data.skeleton)
+            scale = metres / (context.scene.unit_settings.scale_length or 1.0)
+            unit_note = f", detected unit: {unit} (scale {scale:.6g})"
+        global_matrix = axis_conversion(from_forward=self.axis_forward, from_up=self.axis_up).to_4x4()
+
+        obj = import_bvh_data(
+            context.scene, context.collection, data, name=bpy.path.display_name_from_filepath(str(path)),
+            scale=scale, global_matrix=global_matrix, rotation_mode=self.rotation_mode,
+            use_fps_scale=self.use_fps_scale, update_scene_fps=self.update_scene_fps,
+            use_frame_range=self.use_frame_range, frame_start=self.frame_start,
+            view_layer=context.view_layer, report=self.report,
+        )
+        for other in context.view_layer.objects:
+            other.select_set(False)
+        obj.select_set(True)
+        context.view_layer.objects.active = obj
+
+        motion = data.motion
+        self.report({'INFO'}, f"Imported {path.name}: {len(data.skeleton)} bones, {motion.frame_count} frames "
+                              f"at {motion.fps:.6g} fps{unit_note}")
+        return {'FINISHED'}
+
+
+def menu_func_import(self: bpy.types.Menu, _context: bpy.types.Context) -> None:
+    self.layout.operator(MOCAP_IK_OT_import_bvh.bl_idname, text=MENU_LABEL)
+
+
+classes = (MOCAP_IK_OT_import_bvh,)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
+
+
+def register() -> None:
+    """Register the operator and add it to File > Import."""
+    _register_classes()
+    bpy.types.TOPBAR_MT_file_import.append(menu_func_import)
+
+
+def unregister() -> None:
+    """Remove the menu entry, then the operator."""
+    bpy.types.TOPBAR_MT_file_import.remove(menu_func_import)
+    _unregister_classes()
