@@ -10,8 +10,16 @@ import pytest
 
 from addon.core.bvh import MAX_DEPTH, BvhData, format_bvh, load_bvh, parse_bvh
 from addon.core.errors import BvhParseError
-from addon.core.skeleton import (CHANNEL_NAMES, Joint, Motion, Skeleton, end_positions, guess_unit,
-                                 joint_positions, world_transforms)
+from addon.core.skeleton import (
+    CHANNEL_NAMES,
+    Joint,
+    Motion,
+    Skeleton,
+    end_positions,
+    guess_unit,
+    joint_positions,
+    world_transforms,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 SAMPLES = REPO / "sample_bvh"
@@ -263,8 +271,10 @@ def test_load_bvh_reads_bytes(tmp_path: Path) -> None:
     assert data.skeleton.names == ("Hips", "Chest")
 
 
-@pytest.mark.parametrize("payload", [b"HIERARCHY\nROOT \x00\x00\x01", bytes(range(256)) * 4, b"\x89PNG\r\n\x1a\n\xff\xfe"],
-                         ids=["NUL", "all bytes", "PNG-like"])
+BINARY_PAYLOADS = [b"HIERARCHY\nROOT \x00\x00\x01", bytes(range(256)) * 4, b"\x89PNG\r\n\x1a\n\xff\xfe"]
+
+
+@pytest.mark.parametrize("payload", BINARY_PAYLOADS, ids=["NUL", "all bytes", "PNG-like"])
 def test_load_bvh_binary_is_line_1(tmp_path: Path, payload: bytes) -> None:
     path = tmp_path / "bin.bvh"
     path.write_bytes(payload)
