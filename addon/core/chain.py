@@ -1,0 +1,548 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Generic IK chain model (ball joints and hinges) and its per-frame inputs, numpy only.
+
+A chain has ``n`` joints (2 to 4: [thorax], shoulder, elbow, wrist). Per frame ``f``, joint
+``k``'s local transform is
+
+    local_k = pre_k @ [R_fixed_k @ Rot_k(q_k) | 0]
+
+where ``pre_k`` (4x4) goes from the previous chain joint's frame (from the chain base frame
+for ``k = 0``) to joint ``k``'s frame before its own rotation. It folds in the bone offset
+and every intermediate non-IK joint at its animated pose (for THORAX, the clavicle between
+thorax and upper arm). ``Rot_k`` is a free rotation for a ball joint (``R_fixed = I``) or
+``Rot(a_k, theta_k)`` about a unit axis ``a_k`` of the joint's local frame for a hinge. The
+end effector is the point ``end_offset`` of the last joint's frame, and
+
+    joint_to_world_k = base_to_world @ local_0 @ ... @ local_k,   p_end = joint_to_world_{n-1} @ end_offset.
+
+Hinges keep the animated rotation's other components: the animated local rotation is split
+(swing-twist about ``a``) as ``R_anim = R_fixed @ Rot(a, theta_anim)``, ``R_fixed`` is kept and
+``theta`` is the IK variable.
+
+Hinge axes are found from the motion (:func:`hinge_axis_from_rotations`), else from the
+geometry, or given explicitly; their sign is chosen so that positive is flexion where the
+data tells (see :func:`hinge_limits`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import ChainError
+from .naming import CHAIN_KINDS, ChainJoints, find_chain
+from .skeleton import Skeleton, local_transforms, world_transforms
+from .transforms import matrix_to_quaternion
+
+__all__ = [
+    "BALL", "HINGE", "ArmChain", "ChainFrames", "ChainModel", "ChainJoints", "find_chain",
+    "axis_angle_matrix", "swing_twist", "hinge_axis_from_rotations", "hinge_limits", "make_chain_frames",
+    "chain_frames_from_motion", "end_offset_for", "DEFAULT_HINGE_RANGES",
+]
+
+BALL = "BALL"
+HINGE = "HINGE"
+
+#: Anatomical hinge ranges in degrees from the straight/neutral angle, positive = flexion.
+DEFAULT_HINGE_RANGES = {"elbow": (-5.0, 160.0), "wrist": (-80.0, 80.0)}
+
+
+class ArmChain(NamedTuple):
+    """The constant part of a chain.
+
+    Attributes:
+        names: ``(n,)`` joint names, base first.
+        joint_types: ``(n,)`` ``"BALL"`` (3 DOF) or ``"HINGE"`` (1 DOF) per joint.
+        hinge_axes: ``(n, 3)`` unit hinge axes in each joint's local frame (zero rows for balls).
+        limits: ``(n_dof, 2)`` lower/upper bound per DOF in radians; ``-inf``/``inf`` = none.
+            Only hinge bounds are enforced (ball rows are ignored).
+        end_offset: ``(3,)`` end effector in the last joint's frame (chain units).
+        axis_sources: ``(n,)`` how each hinge axis was obtained (``"motion"``, ``"geometry"``,
+            ``"explicit"``; ``""`` for balls).
+    """
+
+    names: tuple[str, ...]
+    joint_types: tuple[str, ...]
+    hinge_axes: np.ndarray
+    limits: np.ndarray
+    end_offset: np.ndarray
+    axis_sources: tuple[str, ...] = ()
+
+    @property
+    def n_joints(self) -> int:
+        """Number of chain joints n."""
+        return len(self.joint_types)
+
+    @property
+    def dof_counts(self) -> tuple[int, ...]:
+        """DOF per joint (3 for a ball, 1 for a hinge)."""
+        return tuple(3 if t == BALL else 1 for t in self.joint_types)
+
+    @property
+    def n_dof(self) -> int:
+        """Total number of DOF."""
+        return sum(self.dof_counts)
+
+    @property
+    def dof_offsets(self) -> tuple[int, ...]:
+        """Index of each joint's first DOF in ``q``."""
+        out, n = [], 0
+        for d in self.dof_counts:
+            out.append(n)
+            n += d
+        return tuple(out)
+
+
+class ChainFrames(NamedTuple):
+    """The per-frame inputs of a chain (F frames).
+
+    Attributes:
+        base_to_world: ``(F, 4, 4)`` chain base frame (the first joint's parent, animated).
+        pre: ``(F, n, 4, 4)`` transform from the previous chain joint's frame (or the base) to
+            joint k's frame before its rotation (offset + intermediate joints, animated).
+        anim_rot: ``(F, n, 3, 3)`` animated local rotation of each chain joint.
+        fixed_rot: ``(F, n, 3, 3)`` the kept part: identity for balls, the swing for hinges.
+        q_animated: ``(F, n_dof)`` the animated pose in the solver's robust parametrisation
+            (ball: rotation vector of ``anim_rot``; hinge: ``theta_anim`` in radians).
+    """
+
+    base_to_world: np.ndarray
+    pre: np.ndarray
+    anim_rot: np.ndarray
+    fixed_rot: np.ndarray
+    q_animated: np.ndarray
+
+    @property
+    def frame_count(self) -> int:
+        """Number of frames F."""
+        return int(self.base_to_world.shape[0])
+
+
+class ChainModel(NamedTuple):
+    """A chain and its per-frame inputs, plus where they came from.
+
+    Attributes:
+        chain: the :class:`ArmChain`.
+        frames: the :class:`ChainFrames`.
+        joints: ``(n,)`` skeleton indices of the chain joints.
+        chain_joints: the :class:`ChainJoints` the chain was built from.
+        warnings: non-fatal notes (e.g. zero-length end effector).
+    """
+
+    chain: ArmChain
+    frames: ChainFrames
+    joints: tuple[int, ...]
+    chain_joints: ChainJoints
+    warnings: tuple[str, ...] = ()
+
+
+def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rodrigues rotation ``Rot(a, theta) = I + sin(theta) [a]x + (1 - cos(theta)) [a]x^2``.
+
+    Args:
+        axis: ``(..., 3)`` unit axes.
+        angle: ``(...)`` radians.
+
+    Returns:
+        ``(..., 3, 3)`` rotation matrices.
+    """
+    a = np.asarray(axis, dtype=np.float64)
+    t = np.asarray(angle, dtype=np.float64)
+    a, t = np.broadcast_arrays(a, t[..., None])
+    t = t[..., 0]
+    s, c = np.sin(t), 1.0 - np.cos(t)
+    x, y, z = a[..., 0], a[..., 1], a[..., 2]
+    out = np.empty(t.shape + (3, 3))
+    out[..., 0, 0] = 1.0 - c * (y * y + z * z)
+    out[..., 1, 1] = 1.0 - c * (x * x + z * z)
+    out[..., 2, 2] = 1.0 - c * (x * x + y * y)
+    out[..., 0, 1] = c * x * y - s * z
+    out[..., 1, 0] = c * x * y + s * z
+    out[..., 0, 2] = c * x * z + s * y
+    out[..., 2, 0] = c * x * z - s * y
+    out[..., 1, 2] = c * y * z - s * x
+    out[..., 2, 1] = c * y * z + s * x
+    return out
+
+
+def swing_twist(rot: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split rotations as ``R = R_swing @ Rot(a, theta)`` (twist about the local axis ``a``).
+
+    With ``q = (w, v)`` the quaternion of ``R``, ``theta = 2 atan2(v . a, w)`` and
+    ``R_swing = R @ Rot(a, theta)^T``. Angles are unwrapped along axis 0 (frames), so they
+    are continuous over a clip.
+
+    Args:
+        rot: ``(F, 3, 3)`` rotations.
+        axis: ``(3,)`` unit axis.
+
+    Returns:
+        ``(R_swing (F, 3, 3), theta (F,))``.
+    """
+    a = np.asarray(axis, dtype=np.float64)
+    q = matrix_to_quaternion(rot)
+    theta = 2.0 * np.arctan2(q[..., 1:] @ a, q[..., 0])
+    if theta.ndim == 1 and theta.size > 1:
+        theta = np.unwrap(theta)
+    swing = rot @ np.swapaxes(axis_angle_matrix(a, theta), -1, -2)
+    return swing, theta
+
+
+def _rotation_vectors(rot: np.ndarray) -> np.ndarray:
+    q = matrix_to_quaternion(rot)
+    s = np.linalg.norm(q[..., 1:], axis=-1)
+    ang = 2.0 * np.arctan2(s, q[..., 0])
+    scale = np.where(s > 1e-12, ang / np.maximum(s, 1e-300), 2.0)
+    return q[..., 1:] * scale[..., None]
+
+
+def _project_so3(m: np.ndarray) -> np.ndarray:
+    u, _, vt = np.linalg.svd(m)
+    r = u @ vt
+    if np.linalg.det(r) < 0.0:
+        u[:, -1] *= -1.0
+        r = u @ vt
+    return r
+
+
+def hinge_axis_from_rotations(rot: np.ndarray, *, min_range_deg: float = 2.0) -> tuple[np.ndarray, float] | None:
+    """Dominant rotation axis of a joint over a clip (principal axis of its rotation vectors).
+
+    With ``R_ref`` the rotation nearest to the mean of ``rot`` and ``r_f = log(R_ref^T R_f)``
+    (in the joint's local frame), the axis is the principal eigenvector of
+    ``S = sum_f r_f r_f^T``. For a true hinge ``R_f = R_fixed Rot(a, theta_f)`` every ``r_f``
+    is a multiple of ``a``.
+
+    Args:
+        rot: ``(F, 3, 3)`` local rotations of the joint over the clip.
+        min_range_deg: below this RMS rotation about the axis (degrees) the clip is treated
+            as static and None is returned.
+
+    Returns:
+        ``(axis (3,), fraction)`` with ``fraction`` the share of ``S``'s trace along the axis,
+        or None when the clip does not move the joint enough.
+    """
+    rot = np.asarray(rot, dtype=np.float64)
+    if rot.shape[0] < 2:
+        return None
+    ref = _project_so3(rot.mean(axis=0))
+    r = _rotation_vectors(np.swapaxes(ref, -1, -2) @ rot)
+    s = r.T @ r / len(r)
+    w, v = np.linalg.eigh(s)
+    if not np.isfinite(w).all() or w[-1] <= np.radians(min_range_deg) ** 2:
+        return None
+    axis = v[:, -1]
+    axis = axis * (1.0 if axis[np.argmax(np.abs(axis))] > 0 else -1.0)  # deterministic sign
+    return axis / np.linalg.norm(axis), float(w[-1] / max(w.sum(), 1e-300))
+
+
+def _unit(v: np.ndarray, eps: float = 1e-9) -> np.ndarray | None:
+    n = float(np.linalg.norm(v))
+    return None if not np.isfinite(n) or n <= eps else v / n
+
+
+def _geometric_axis(u: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Hinge axis ``u x d`` (normal of the limb plane), or the local axis most perpendicular to ``d``."""
+    uu, dd = _unit(u), _unit(d)
+    if uu is not None and dd is not None:
+        c = _unit(np.cross(uu, dd), 1e-3)
+        if c is not None:
+            return c
+    if dd is None:
+        return np.array([1.0, 0.0, 0.0])
+    e = np.eye(3)[int(np.argmin(np.abs(dd)))]
+    return _unit(e - (e @ dd) * dd)  # type: ignore[return-value]
+
+
+def _straight_angle(u_loc: np.ndarray, d: np.ndarray, axis: np.ndarray) -> np.ndarray | None:
+    """Per frame, the hinge angle that makes ``Rot(a, theta) d`` point along ``u_loc`` (straight limb).
+
+    Maximises ``u . Rot(a, theta) d = cos(theta) u.d_perp + sin(theta) u.(a x d)``.
+
+    Args:
+        u_loc: ``(F, 3)`` incoming limb direction in the hinge's pre-twist frame (``R_fixed^T`` applied).
+        d: ``(3,)`` outgoing limb vector in the hinge's local frame.
+        axis: ``(3,)`` hinge axis.
+    """
+    d_perp = d - (d @ axis) * axis
+    if _unit(d_perp) is None:
+        return None
+    c = u_loc @ d_perp
+    s = u_loc @ np.cross(axis, d_perp)
+    ok = np.hypot(c, s) > 1e-9
+    if not ok.any():
+        return None
+    return np.where(ok, np.arctan2(s, c), np.nan)
+
+
+def _wrap(x: np.ndarray) -> np.ndarray:
+    return (x + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def hinge_limits(theta_anim: np.ndarray, straight: np.ndarray | None, role: str,
+                 ranges: Mapping[str, tuple[float, float]] = DEFAULT_HINGE_RANGES) -> tuple[float, np.ndarray, float]:
+    """Flexion sign and limits of a hinge from the clip.
+
+    The neutral angle ``theta_0`` is the circular median of the per-frame straight angle (or
+    of the animated angles when the geometry gives none). For the elbow, flexion is the side
+    where the clip spends its time (``median(theta_anim - theta_0)`` > 0 after the sign flip);
+    the wrist keeps the sign of its axis. Limits are ``theta_0 + range`` (degrees in
+    ``ranges``), widened to include the clip's own range plus 1 degree, so the recorded motion
+    is always feasible.
+
+    Args:
+        theta_anim: ``(F,)`` animated hinge angles (radians) for the axis as given.
+        straight: ``(F,)`` straight/neutral angles or None.
+        role: ``"elbow"`` or ``"wrist"`` (a key of ``ranges``).
+        ranges: degrees ``(lower, upper)`` from neutral, positive = flexion.
+
+    Returns:
+        ``(sign, limits (2,), theta_0)``: multiply the axis and the angles by ``sign``
+        (+1 or -1); ``limits`` and ``theta_0`` are already for the signed axis.
+    """
+    theta = np.asarray(theta_anim, dtype=np.float64)
+    if straight is not None and np.isfinite(straight).any():
+        st = straight[np.isfinite(straight)]
+        theta0 = float(np.angle(np.median(np.cos(st)) + 1j * np.median(np.sin(st))))
+    else:
+        theta0 = float(np.angle(np.median(np.cos(theta)) + 1j * np.median(np.sin(theta))))
+    rel = _wrap(theta - theta0)
+    sign = 1.0
+    if role == "elbow" and straight is not None and len(rel):
+        med = float(np.median(rel))
+        if abs(med) > np.radians(3.0):
+            sign = 1.0 if med > 0 else -1.0
+        else:
+            big = rel[np.argmax(np.abs(rel))]
+            sign = 1.0 if big >= 0 else -1.0
+    lo, hi = ranges.get(role, (-180.0, 180.0))
+    theta0 *= sign
+    t = sign * theta
+    # theta_anim is unwrapped; express limits on the same branch as the clip's angles
+    centre = theta0 + 2.0 * np.pi * np.round((np.median(t) - theta0) / (2.0 * np.pi)) if len(t) else theta0
+    lim = np.array([centre + np.radians(lo), centre + np.radians(hi)])
+    if len(t):
+        lim = np.array([min(lim[0], t.min() - np.radians(1.0)), max(lim[1], t.max() + np.radians(1.0))])
+    return sign, lim, float(centre)
+
+
+def _rotation_part(m: np.ndarray) -> np.ndarray:
+    return m[..., :3, :3]
+
+
+def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.ndarray,
+                      end_offset: np.ndarray, joint_types: Sequence[str], *, names: Sequence[str] | None = None,
+                      hinge_roles: Sequence[str] | None = None,
+                      hinge_axes: Mapping[int, np.ndarray] | None = None,
+                      limits: np.ndarray | None = None,
+                      hinge_ranges: Mapping[str, tuple[float, float]] = DEFAULT_HINGE_RANGES,
+                      ) -> tuple[ArmChain, ChainFrames]:
+    """Build a chain from per-frame arrays (any armature, BVH or Blender).
+
+    For each hinge the axis comes from ``hinge_axes`` (explicit), else from the motion
+    (:func:`hinge_axis_from_rotations` on ``anim_rot``), else from the geometry: the normal
+    ``u x d`` of the plane of the incoming limb ``u`` (the joint's own offset, seen from its
+    local frame) and the outgoing one ``d`` (the next joint's offset or ``end_offset``); for
+    a straight limb, the local axis most perpendicular to ``d``. The animated rotation is then
+    split with :func:`swing_twist` and :func:`hinge_limits` picks the sign and the limits.
+
+    Args:
+        base_to_world: ``(F, 4, 4)`` chain base frame.
+        pre: ``(F, n, 4, 4)`` see :class:`ChainFrames`.
+        anim_rot: ``(F, n, 3, 3)`` animated local rotations.
+        end_offset: ``(3,)`` end effector in the last joint's frame.
+        joint_types: ``(n,)`` ``"BALL"``/``"HINGE"``.
+        names: ``(n,)`` joint names (for messages); defaults to ``joint0...``.
+        hinge_roles: ``(n,)`` role per joint for the limits (``"elbow"``, ``"wrist"``, ``""``);
+            defaults to elbow then wrist for the last two hinges.
+        hinge_axes: ``{k: (3,) axis}`` explicit axes in joint k's local frame (used as given:
+            no sign flip).
+        limits: ``(n_dof, 2)`` radians, overrides the derived limits (NaN entries keep them).
+        hinge_ranges: degrees from neutral per role, positive = flexion.
+
+    Returns:
+        ``(ArmChain, ChainFrames)``.
+
+    Raises:
+        ChainError: inconsistent shapes, non-finite values, unknown joint types, zero axes.
+    """
+    base = np.asarray(base_to_world, dtype=np.float64)
+    pre = np.asarray(pre, dtype=np.float64)
+    anim = np.asarray(anim_rot, dtype=np.float64)
+    end = np.asarray(end_offset, dtype=np.float64).reshape(3)
+    types = tuple(str(t).upper() for t in joint_types)
+    n = len(types)
+    f = base.shape[0] if base.ndim == 3 else -1
+    if base.shape != (f, 4, 4) or pre.shape != (f, n, 4, 4) or anim.shape != (f, n, 3, 3) or f < 1:
+        raise ChainError(f"chain frames: expected base (F,4,4), pre (F,{n},4,4), anim_rot (F,{n},3,3); got "
+                         f"{base.shape}, {pre.shape}, {anim.shape}")
+    if any(t not in (BALL, HINGE) for t in types):
+        raise ChainError(f"joint types must be BALL or HINGE, got {types}")
+    for label, arr in (("base_to_world", base), ("pre", pre), ("anim_rot", anim), ("end_offset", end)):
+        if not np.isfinite(arr).all():
+            raise ChainError(f"chain frames: {label} contains NaN or inf")
+    names = tuple(names) if names is not None else tuple(f"joint{k}" for k in range(n))
+    if hinge_roles is None:
+        hinge_idx = [k for k, t in enumerate(types) if t == HINGE]
+        default_roles = ["elbow", "wrist"][-len(hinge_idx):] if hinge_idx else []
+        roles = [""] * n
+        for k, r in zip(hinge_idx[-2:], default_roles):
+            roles[k] = r
+    else:
+        roles = list(hinge_roles)
+    axes = np.zeros((n, 3))
+    fixed = np.broadcast_to(np.eye(3), anim.shape).copy()
+    counts = [3 if t == BALL else 1 for t in types]
+    n_dof = sum(counts)
+    q_anim = np.zeros((f, n_dof))
+    lim = np.full((n_dof, 2), [-np.inf, np.inf])
+    sources = [""] * n
+    col = 0
+    for k, t in enumerate(types):
+        if t == BALL:
+            q_anim[:, col:col + 3] = _rotation_vectors(anim[:, k])
+            col += 3
+            continue
+        # incoming limb direction u (from the previous joint to this one) in this joint's pre-rotation frame
+        u_pre = np.einsum("fji,fj->fi", _rotation_part(pre[:, k]), pre[:, k, :3, 3])
+        d = pre[0, k + 1, :3, 3] if k + 1 < n else end
+        explicit = hinge_axes.get(k) if hinge_axes else None
+        if explicit is not None:
+            a = _unit(np.asarray(explicit, dtype=np.float64).reshape(3))
+            if a is None:
+                raise ChainError(f"hinge axis of {names[k]!r} is zero or not finite")
+            sources[k] = "explicit"
+        else:
+            found = hinge_axis_from_rotations(anim[:, k])
+            if found is not None:
+                a, sources[k] = found[0], "motion"
+            else:
+                u_loc = anim[0, k].T @ u_pre[0]
+                a, sources[k] = _geometric_axis(u_loc, d), "geometry"
+        sw, theta = swing_twist(anim[:, k], a)
+        u_twist = np.einsum("fji,fj->fi", sw, u_pre)
+        straight = _straight_angle(u_twist, d, a)
+        sign, hl, _ = hinge_limits(theta, straight, roles[k] or "", hinge_ranges)
+        if explicit is not None:
+            sign = 1.0
+            sign_, hl, _ = hinge_limits(theta, straight, "", {"": hinge_ranges.get(roles[k], (-180.0, 180.0))})
+            del sign_
+        if sign < 0:
+            a = -a
+            sw, theta = swing_twist(anim[:, k], a)
+        axes[k] = a
+        fixed[:, k] = sw
+        q_anim[:, col] = theta
+        lim[col] = hl
+        col += 1
+    if limits is not None:
+        user = np.asarray(limits, dtype=np.float64)
+        if user.shape != (n_dof, 2):
+            raise ChainError(f"limits must have shape ({n_dof}, 2), got {user.shape}")
+        lim = np.where(np.isnan(user), lim, user)
+    chain = ArmChain(names, types, axes, lim, end, tuple(sources))
+    return chain, ChainFrames(base, pre, anim, fixed, q_anim)
+
+
+def end_offset_for(skeleton: Skeleton, joint: int) -> tuple[np.ndarray, str]:
+    """End effector of a hand joint in its own frame, and how it was chosen.
+
+    The End Site offset if it is non-zero; else the offset of a child whose name contains
+    "end"; else the longest child offset; else zero (the end effector is the joint itself).
+
+    Returns:
+        ``((3,) offset, source)``.
+    """
+    j = skeleton.joints[joint]
+    if j.end_site is not None and np.linalg.norm(j.end_site) > 0.0:
+        return np.asarray(j.end_site, dtype=np.float64), "end site"
+    kids = skeleton.children(joint)
+    named = [c for c in kids if "end" in skeleton.joints[c].name.lower()]
+    for c in named:
+        off = np.asarray(skeleton.joints[c].offset, dtype=np.float64)
+        if np.linalg.norm(off) > 0.0:
+            return off, f"child {skeleton.joints[c].name!r}"
+    if kids:
+        c = max(kids, key=lambda i: float(np.linalg.norm(skeleton.joints[i].offset)))
+        off = np.asarray(skeleton.joints[c].offset, dtype=np.float64)
+        if np.linalg.norm(off) > 0.0:
+            return off, f"child {skeleton.joints[c].name!r}"
+    return np.zeros(3), "zero"
+
+
+def chain_frames_from_motion(skeleton: Skeleton, values: np.ndarray, chain_joints: ChainJoints | None = None,
+                             kind: str = "LEFT_ARM", *, end_offset: np.ndarray | None = None,
+                             hinge_axes: Mapping[int, np.ndarray] | None = None,
+                             limits: np.ndarray | None = None,
+                             hinge_ranges: Mapping[str, tuple[float, float]] = DEFAULT_HINGE_RANGES) -> ChainModel:
+    """Per-frame chain inputs from a BVH skeleton and its MOTION rows.
+
+    ``pre_k = T(t_k)`` for the first joint (``t`` = OFFSET or animated position channels),
+    and ``pre_k = L_{m_1} ... L_{m_j} @ T(t_k)`` when non-IK joints ``m`` (animated local
+    transforms ``L``) sit between chain joints (the clavicle for THORAX). The base is the
+    animated world transform of the first joint's parent.
+
+    Args:
+        skeleton: the hierarchy.
+        values: ``(F, C)`` MOTION rows (degrees, file units).
+        chain_joints: from :func:`find_chain`; found by name when None.
+        kind: ``"LEFT_ARM"`` (ball, hinge, hinge) or ``"THORAX"`` (ball, ball, hinge, hinge).
+        end_offset: ``(3,)`` override of the end effector (file units, hand frame).
+        hinge_axes: explicit hinge axes keyed by chain position (1 = elbow for LEFT_ARM).
+        limits: ``(n_dof, 2)`` radian override (NaN keeps the derived value).
+        hinge_ranges: anatomical ranges from neutral in degrees.
+
+    Returns:
+        The :class:`ChainModel` (lengths in file units).
+    """
+    kind = str(kind).upper()
+    if chain_joints is None:
+        rest = world_transforms(skeleton, np.zeros((1, skeleton.channel_count)))[0, :, :3, 3]
+        chain_joints = find_chain(skeleton.names, skeleton.parents, kind, rest_positions=rest)
+    ids = chain_joints.ik_joints(kind)
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 2 or values.shape[1] != skeleton.channel_count or len(values) < 1:
+        raise ChainError(f"motion values must have shape (F >= 1, {skeleton.channel_count}), got {values.shape}")
+    local = local_transforms(skeleton, values)
+    world = world_transforms(skeleton, values)
+    f = len(values)
+    parent0 = skeleton.joints[ids[0]].parent
+    base = world[:, parent0] if parent0 >= 0 else np.broadcast_to(np.eye(4), (f, 4, 4)).copy()
+    pre = np.empty((f, len(ids), 4, 4))
+    for k, j in enumerate(ids):
+        t = np.broadcast_to(np.eye(4), (f, 4, 4)).copy()
+        t[:, :3, 3] = local[:, j, :3, 3]
+        stop = ids[k - 1] if k > 0 else parent0
+        between = []
+        p = skeleton.joints[j].parent
+        while p != stop:
+            if p < 0:
+                raise ChainError(f"{skeleton.joints[ids[k - 1]].name!r} is not an ancestor of "
+                                 f"{skeleton.joints[j].name!r}")
+            between.append(p)
+            p = skeleton.joints[p].parent
+        for m in between:  # nearest first: pre = L_far ... L_near @ T
+            t = local[:, m] @ t
+        pre[:, k] = t
+    anim = local[:, list(ids), :3, :3]
+    warnings = []
+    if end_offset is None:
+        end, source = end_offset_for(skeleton, ids[-1])
+        if source == "zero":
+            warnings.append(f"{skeleton.joints[ids[-1]].name!r} has no End Site or child with a length: the end "
+                            "effector is the joint itself")
+    else:
+        end = np.asarray(end_offset, dtype=np.float64).reshape(3)
+    types = (BALL,) * (len(ids) - 2) + (HINGE, HINGE)
+    roles = ("",) * (len(ids) - 2) + ("elbow", "wrist")
+    names = tuple(skeleton.joints[j].name for j in ids)
+    chain, frames = make_chain_frames(base, pre, anim, end, types, names=names, hinge_roles=roles,
+                                      hinge_axes=hinge_axes, limits=limits, hinge_ranges=hinge_ranges)
+    return ChainModel(chain, frames, tuple(ids), chain_joints, tuple(warnings))
+
+
+def chain_kind_roles(kind: str) -> tuple[str, ...]:
+    """Role names of the IK joints of ``kind`` (base first)."""
+    return CHAIN_KINDS[str(kind).upper()]

@@ -1,0 +1,332 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Find the left-arm and thorax IK chains in a joint hierarchy, by name and, failing that, by shape.
+
+Works on plain lists of names and parent indices, so the same code serves BVH skeletons and
+Blender armatures.
+
+Name matching:
+    A name is split into lower-case tokens: namespaces (``mixamorig:``, ``Armature|``) and
+    Blender's ``.001`` suffixes are dropped, camelCase and ``_ . - space`` separate tokens,
+    and rig prefixes (``DEF``, ``ORG``, ``Bip01``, ``mixamorig``...) are ignored. ``left``/``l``
+    tokens (``LeftArm``, ``upper_arm.L``, ``Bip01 L UpperArm``, ``Shoulder_L``) or an ``l``
+    glued to a known word (``lhumerus``, SNU/ASF style) give the side; the remaining tokens,
+    joined, are the *base* (``upperarm``, ``forearm``, ``hand``...).
+
+Chain resolution (generic over naming schemes):
+    1. forearm: a left joint whose base is a forearm word (``forearm``, ``lowerarm``,
+       ``lowarm``, ``radius``, ``ulna``; ``elbow`` ranks lower), the top one of a run of
+       segments (``forearm.L`` rather than ``forearm.L.001``);
+    2. hand: the nearest descendant of the forearm (at most 3 levels down) named ``hand``,
+       ``wrist`` or ``palm``; otherwise the forearm's child with the largest subtree;
+    3. upper arm: the forearm's parent (skipping twist/roll joints and same-name segments);
+    4. clavicle: the upper arm's parent if it is a left joint or a collar word; else none;
+    5. thorax: the clavicle's parent (or the upper arm's parent when there is no clavicle).
+    Because the upper arm is found from the forearm's parent, the ambiguous word
+    "shoulder" resolves by position: CMU ``LeftShoulder`` (clavicle) above ``LeftArm``, and
+    the Biped-like ``LeftShoulder`` (upper arm) below ``LeftCollar``, both come out right.
+
+Hierarchy fallback (no forearm name found): the thorax is the deepest joint with at least
+three children of which at least two start chains of four or more joints; the left arm is
+the one of those two whose rest position has the larger x (the BVH convention: a
+character facing +Z has its left hand at +X), or the first listed when no positions are
+given; clavicle, upper arm, forearm and hand are the first four joints of that branch
+(following, at each level, the child with the largest subtree).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import ChainError
+
+__all__ = ["ChainJoints", "CHAIN_KINDS", "find_chain", "split_name"]
+
+#: Chain kinds and the roles of their IK joints, base first.
+CHAIN_KINDS = {"LEFT_ARM": ("shoulder", "elbow", "wrist"), "THORAX": ("thorax", "shoulder", "elbow", "wrist")}
+
+_NOISE = {"def", "org", "mch", "drv", "bip", "bip01", "bip001", "mixamorig", "b", "j", "jnt", "joint", "bn",
+          "bone", "ik", "fk", "c", "cc", "base", "sk", "skel"}
+_FOREARM = {"forearm": 2, "lowerarm": 2, "lowarm": 2, "radius": 2, "ulna": 2, "forarm": 2, "elbow": 1}
+_HAND = {"hand", "wrist", "palm"}
+_COLLAR = {"clavicle", "collar", "shoulder", "clav", "collarbone", "scapula"}
+_TWIST = ("twist", "roll", "helper", "ctrl", "pole", "target")
+_GLUED = {"humerus", "radius", "ulna", "hand", "clavicle", "wrist", "elbow", "forearm", "collar", "shoulder",
+          "femur", "tibia", "foot", "toes", "upperarm", "lowerarm"}
+
+
+class ChainJoints(NamedTuple):
+    """Joint indices of an arm chain in a hierarchy (``-1`` when a role has no joint).
+
+    Attributes:
+        thorax: the joint the left clavicle hangs from (the clavicle's parent).
+        clavicle: the left clavicle/collar, or -1 when the upper arm hangs from the spine.
+        shoulder: the upper-arm joint (the IK shoulder ball joint).
+        elbow: the forearm joint (the elbow hinge).
+        wrist: the hand joint (the wrist hinge); the end effector is its tail.
+        names: the names of (thorax, clavicle, shoulder, elbow, wrist), ``""`` for -1.
+        method: ``"names"``, ``"hierarchy"`` or ``"custom"``: how the chain was found.
+    """
+
+    thorax: int
+    clavicle: int
+    shoulder: int
+    elbow: int
+    wrist: int
+    names: tuple[str, ...]
+    method: str = "names"
+
+    def ik_joints(self, kind: str) -> tuple[int, ...]:
+        """IK joint indices of ``kind``: LEFT_ARM (shoulder, elbow, wrist) or THORAX (thorax first)."""
+        kind = _check_kind(kind)
+        if kind == "THORAX" and self.thorax < 0:
+            raise ChainError("THORAX chain needs a thorax joint (the clavicle's parent), but none was found")
+        return tuple(getattr(self, role) for role in CHAIN_KINDS[kind])
+
+
+def _check_kind(kind: str) -> str:
+    k = str(kind).upper()
+    if k not in CHAIN_KINDS:
+        raise ChainError(f"unknown chain kind {kind!r}: expected one of {sorted(CHAIN_KINDS)}")
+    return k
+
+
+def split_name(name: str) -> tuple[str, str]:
+    """Split a joint name into ``(side, base)``.
+
+    Args:
+        name: joint or bone name, e.g. ``"mixamorig:LeftForeArm"``, ``"DEF-upper_arm.L.001"``.
+
+    Returns:
+        ``side`` in ``{"L", "R", ""}`` and the lower-case ``base`` without side and rig tokens,
+        e.g. ``("L", "forearm")``, ``("L", "upperarm")``.
+    """
+    s = re.split(r"[:|]", name.strip())[-1]
+    s = re.sub(r"\.\d+$", "", s)
+    s = re.sub(r"([a-z0-9])([A-Z])", r"\1 \2", s)
+    s = re.sub(r"([A-Z]+)([A-Z][a-z])", r"\1 \2", s)
+    tokens = [t for t in re.split(r"[^A-Za-z0-9]+", s.lower()) if t]
+    side = ""
+    rest = []
+    for t in tokens:
+        if t in ("left", "l", "lft") and not side:
+            side = "L"
+        elif t in ("right", "r", "rgt") and not side:
+            side = "R"
+        elif t not in _NOISE:
+            rest.append(t)
+    base = "".join(rest)
+    if not side and len(base) > 1 and base[0] in "lr" and base[1:] in _GLUED:
+        side, base = base[0].upper(), base[1:]
+    return side, base
+
+
+def _strip_digits(base: str) -> str:
+    return base.rstrip("0123456789")
+
+
+def _is_twist(name: str) -> bool:
+    low = name.lower()
+    return any(w in low for w in _TWIST)
+
+
+def _children_lists(parents: Sequence[int]) -> list[list[int]]:
+    kids: list[list[int]] = [[] for _ in parents]
+    for i, p in enumerate(parents):
+        if 0 <= p < len(parents):
+            kids[p].append(i)
+    return kids
+
+
+def _subtree_sizes(kids: list[list[int]], parents: Sequence[int]) -> list[int]:
+    size = [1] * len(parents)
+    order = _topological(parents)
+    for i in reversed(order):
+        for c in kids[i]:
+            size[i] += size[c]
+    return size
+
+
+def _topological(parents: Sequence[int]) -> list[int]:
+    kids = _children_lists(parents)
+    out, stack = [], [i for i, p in enumerate(parents) if p < 0 or p >= len(parents)]
+    while stack:
+        i = stack.pop()
+        out.append(i)
+        stack.extend(reversed(kids[i]))
+    return out
+
+
+def _up_run(i: int, parents: Sequence[int], names: Sequence[str], bases: list[tuple[str, str]]) -> int:
+    """Move from ``i`` up past twist joints and same-name segments (``x.001`` under ``x``)."""
+    while True:
+        p = parents[i]
+        if p < 0:
+            return i
+        if bases[p] == bases[i] or _is_twist(names[i]):
+            i = p
+            continue
+        return i
+
+
+def _finish(thorax: int, clavicle: int, shoulder: int, elbow: int, wrist: int, names: Sequence[str],
+            method: str) -> ChainJoints:
+    idx = (thorax, clavicle, shoulder, elbow, wrist)
+    return ChainJoints(thorax, clavicle, shoulder, elbow, wrist, tuple(names[i] if i >= 0 else "" for i in idx),
+                       method)
+
+
+def _by_names(names: Sequence[str], parents: Sequence[int]) -> ChainJoints | None:
+    bases = [split_name(n) for n in names]
+    kids = _children_lists(parents)
+    sizes = _subtree_sizes(kids, parents)
+    candidates = []
+    for i, (side, base) in enumerate(bases):
+        rank = _FOREARM.get(base, _FOREARM.get(_strip_digits(base), 0))
+        if side == "L" and rank and not _is_twist(names[i]):
+            p = parents[i]
+            if p >= 0 and bases[p] == bases[i]:
+                continue  # a lower segment of the same forearm
+            candidates.append((-rank, i))
+    for _, elbow in sorted(candidates):
+        wrist = -1
+        frontier = [(elbow, 0)]
+        while frontier and wrist < 0:
+            nxt = []
+            for j, depth in frontier:
+                for c in kids[j]:
+                    if _strip_digits(bases[c][1]) in _HAND and bases[c][0] in ("L", "") and not _is_twist(names[c]):
+                        wrist = c
+                        break
+                    if depth + 1 < 3:
+                        nxt.append((c, depth + 1))
+                if wrist >= 0:
+                    break
+            frontier = nxt
+        if wrist < 0:
+            if not kids[elbow]:
+                continue
+            wrist = max(kids[elbow], key=lambda c: (sizes[c], -c))
+        shoulder = parents[elbow]
+        if shoulder < 0:
+            continue
+        shoulder = _up_run(shoulder, parents, names, bases)
+        clavicle = parents[shoulder]
+        thorax = -1
+        if clavicle >= 0:
+            clavicle = _up_run(clavicle, parents, names, bases)
+            side, base = bases[clavicle]
+            if side == "L" or _strip_digits(base) in _COLLAR:
+                thorax = parents[clavicle]
+            else:
+                clavicle, thorax = -1, clavicle
+        return _finish(thorax, clavicle, shoulder, elbow, wrist, names, "names")
+    return None
+
+
+def _by_hierarchy(names: Sequence[str], parents: Sequence[int], rest_positions: np.ndarray | None) -> ChainJoints | None:
+    kids = _children_lists(parents)
+    sizes = _subtree_sizes(kids, parents)
+    depth = [0] * len(parents)
+    for i in _topological(parents):
+        depth[i] = depth[parents[i]] + 1 if parents[i] >= 0 else 0
+
+    def branch(c: int) -> list[int]:
+        out = [c]
+        while kids[out[-1]] and len(out) < 4:
+            out.append(max(kids[out[-1]], key=lambda k: (sizes[k], -k)))
+        return out
+
+    best = None
+    for i in range(len(parents)):
+        if len(kids[i]) < 3:
+            continue
+        arms = [branch(c) for c in kids[i]]
+        arms = [a for a in arms if len(a) == 4]
+        if len(arms) >= 2 and (best is None or depth[i] > depth[best[0]]):
+            best = (i, arms)
+    if best is None:
+        return None
+    thorax, arms = best
+    arms = sorted(arms, key=lambda a: -sizes[a[0]])[:2]
+    arms.sort(key=lambda a: a[0])
+    if rest_positions is not None:
+        pos = np.asarray(rest_positions, dtype=np.float64)
+        arms.sort(key=lambda a: -float(pos[a[3], 0]))
+    clavicle, shoulder, elbow, wrist = arms[0]
+    return _finish(thorax, clavicle, shoulder, elbow, wrist, names, "hierarchy")
+
+
+def _custom(names: Sequence[str], parents: Sequence[int], custom: Sequence[str]) -> ChainJoints:
+    index = {n: i for i, n in enumerate(names)}
+    missing = [n for n in custom if n not in index]
+    if missing:
+        raise ChainError(f"custom chain: joint(s) {missing} not found among {len(names)} joints")
+    ids = [index[n] for n in custom]
+    if len(ids) not in (3, 4):
+        raise ChainError(f"custom chain needs 3 names (shoulder, elbow, wrist) or 4 (thorax first), got {len(ids)}")
+
+    def ancestors(i: int) -> list[int]:
+        out = []
+        while parents[i] >= 0:
+            i = parents[i]
+            out.append(i)
+        return out
+
+    for a, b in zip(ids[:-1], ids[1:]):
+        if a not in ancestors(b):
+            raise ChainError(f"custom chain: {names[a]!r} is not an ancestor of {names[b]!r}")
+    shoulder, elbow, wrist = ids[-3:]
+    up = parents[shoulder]
+    if len(ids) == 4:
+        thorax = ids[0]
+        clavicle = up if up != thorax else -1
+    else:
+        clavicle = up
+        thorax = parents[up] if up >= 0 else -1
+    return _finish(thorax, clavicle, shoulder, elbow, wrist, names, "custom")
+
+
+def find_chain(names: Sequence[str], parents: Sequence[int], kind: str = "LEFT_ARM", *,
+               custom: Sequence[str] | None = None, rest_positions: np.ndarray | None = None) -> ChainJoints:
+    """Find the left arm (and the thorax above it) in a hierarchy.
+
+    Args:
+        names: ``(J,)`` joint or bone names.
+        parents: ``(J,)`` parent index of each joint, -1 for roots.
+        kind: ``"LEFT_ARM"`` or ``"THORAX"``; THORAX additionally requires a thorax joint.
+        custom: explicit chain names, ``(shoulder, elbow, wrist)`` or ``(thorax, shoulder, elbow,
+            wrist)``; each must be an ancestor of the next. Skips the search.
+        rest_positions: optional ``(J, 3)`` rest positions, used by the hierarchy fallback to
+            tell left (+X) from right.
+
+    Returns:
+        The :class:`ChainJoints`.
+
+    Raises:
+        ChainError: nothing matched by name or by shape (the message says what was looked for),
+            or a custom chain is not a chain.
+    """
+    kind = _check_kind(kind)
+    names = [str(n) for n in names]
+    parents = [int(p) for p in parents]
+    if len(names) != len(parents):
+        raise ChainError(f"{len(names)} names but {len(parents)} parent indices")
+    if custom is not None:
+        chain = _custom(names, parents, custom)
+    else:
+        found = _by_names(names, parents) or _by_hierarchy(names, parents, rest_positions)
+        if found is None:
+            raise ChainError(
+                "no left-arm chain found: looked for a left forearm joint (names like 'LeftForeArm', "
+                "'forearm.L', 'lradius', 'LowerArm_L', 'LeftLowArm', 'LeftElbow', 'Bip01 L Forearm') with a "
+                "parent (upper arm) and a hand child, and for a branch joint with two arm chains of 4 joints; "
+                f"joints: {', '.join(names[:40])}{' ...' if len(names) > 40 else ''}")
+        chain = found
+    if kind == "THORAX" and chain.thorax < 0:
+        raise ChainError(f"THORAX chain: the left arm ({chain.names[2]!r}) has no joint above its clavicle "
+                         "to use as the thorax")
+    return chain

@@ -1,0 +1,758 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Damped-least-squares (damped pseudoinverse) Jacobian IK, batched over frames (numpy only).
+
+Model: see :mod:`addon.core.chain`. Per frame, the task error is
+
+    e = [p_target - p_end ; w_o * log(R_target @ R_end^T)]        (6,)  or  (3,) position only
+
+(``log`` is the world-frame rotation vector, whose norm equals ``|log(q_target^-1 q_hand)|``),
+and the Jacobian's DOF columns are ``[w_i x (p_end - p_i) ; w_o * w_i]`` with ``w_i`` the
+world axis of DOF ``i`` and ``p_i`` its joint's position. A step is
+
+    dq = (J^T J + lambda^2 I)^-1 J^T e     (n_dof <= rows)   or   dq = J^T (J J^T + lambda^2 I)^-1 e   (else),
+
+which are the same matrix (push-through identity); the smaller system is solved.
+
+Two modes:
+
+``seed``
+    The write-up's loop, batched: ball joints are Euler XYZ (``Rx Ry Rz``), constant
+    ``lambda = damping``, lengths in the skeleton's own units. Each iteration measures
+    ``error = |e_p|^2 + |e_q|^2`` at the current pose, takes the step anyway, counts the
+    iteration, returns "not converged" when ``iterations >= max_iterations`` and "converged"
+    when ``error < seed_threshold`` (0.1), in that order, exactly as ``solveIKArm``.
+
+``robust`` (default)
+    Lengths in metres (``units_to_metres``). Ball joints use an incremental rotation
+    ``R <- R @ exp([dq]x)`` about their local axes (no gimbal lock; ``q`` reports the rotation
+    vector ``log(R)``); hinges ``theta <- theta + dtheta``. Levenberg-Marquardt damping per
+    frame: a step that does not lower ``E = |e|^2`` is rejected and ``lambda`` grows 4x, an
+    accepted one shrinks it 3x, so damping rises exactly where the linearisation fails
+    (near singular or stretched configurations) and the error never increases. Steps are
+    clamped to ``max_step`` radians; hinges are clamped to their limits (and a hinge held at
+    a limit leaves the Jacobian while the error pushes it outward). In redundant cases
+    (fewer task rows than DOF) a null-space term pulls toward a reference pose (the
+    animated one): ``dq = z + J^+ (e - J z)``, ``z = k (q_ref - q)``. A frame stops when
+    ``|e_p| <= tolerance`` (metres) and the angle error ``<= angle_tolerance`` (radians), when
+    ``E`` stagnates, or at ``max_iterations``.
+
+Frames that have stopped are dropped from the working arrays (active-set compression).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .chain import BALL, ArmChain, ChainFrames, axis_angle_matrix
+from .errors import SolverError
+from .transforms import euler_to_matrix, matrix_to_euler, rotation_log
+
+__all__ = ["IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinematics", "local_rotations_from_q",
+           "apply_step", "MODES", "STARTS"]
+
+MODES = ("robust", "seed")
+STARTS = ("animated", "rest", "previous")
+
+
+class IKResult(NamedTuple):
+    """Per-frame IK results (F frames, n chain joints, n_dof DOF).
+
+    Attributes:
+        q: ``(F, n_dof)`` joint values, per joint in chain order: a ball gives 3 values
+            (robust: rotation vector of its local rotation; seed: Euler XYZ angles), a hinge 1
+            (angle about its axis). Radians.
+        local_rotations: ``(F, n, 3, 3)`` full local rotation of each chain joint,
+            ``R_fixed @ Rot(q)`` (the Blender layer's basis rotation).
+        converged: ``(F,)`` True when the frame met the tolerances (seed: the write-up's test).
+        iterations: ``(F,)`` steps taken.
+        position_error: ``(F,)`` ``|p_target - p_end|`` at the returned pose, chain units.
+        position_error_m: ``(F,)`` the same in metres.
+        angle_error: ``(F,)`` radians between target and hand rotations (0 without a target).
+        end_position: ``(F, 3)`` end effector at the returned pose (chain units).
+        end_rotation: ``(F, 3, 3)`` last joint's world rotation at the returned pose.
+        warnings: non-fatal notes (unconverged frames, ...).
+        history: ``(max_iterations + 1, F)`` error ``E`` per iteration (robust: accepted
+            ``|e|^2`` in metres; seed: the write-up's error), NaN after a frame stopped; None
+            unless asked for.
+    """
+
+    q: np.ndarray
+    local_rotations: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+    position_error: np.ndarray
+    position_error_m: np.ndarray
+    angle_error: np.ndarray
+    end_position: np.ndarray
+    end_rotation: np.ndarray
+    warnings: tuple[str, ...] = ()
+    history: np.ndarray | None = None
+
+
+# ----------------------------------------------------------------------------- small batched helpers
+
+
+def _exp_so3(v: np.ndarray) -> np.ndarray:
+    """``exp([v]x)`` for ``(..., 3)`` rotation vectors (series near zero, no division by 0)."""
+    t2 = np.einsum("...i,...i->...", v, v)
+    t = np.sqrt(t2)
+    small = t < 1e-6
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
+    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / (ts * ts))
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    out = np.empty(v.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1.0 - b * (y * y + z * z)
+    out[..., 1, 1] = 1.0 - b * (x * x + z * z)
+    out[..., 2, 2] = 1.0 - b * (x * x + y * y)
+    out[..., 0, 1] = b * x * y - a * z
+    out[..., 1, 0] = b * x * y + a * z
+    out[..., 0, 2] = b * x * z + a * y
+    out[..., 2, 0] = b * x * z - a * y
+    out[..., 1, 2] = b * y * z - a * x
+    out[..., 2, 1] = b * y * z + a * x
+    return out
+
+
+def _vee_skew(m: np.ndarray) -> np.ndarray:
+    """``vee((M - M^T) / 2)``: ``sin(angle) * axis`` of a rotation ``M``."""
+    return 0.5 * np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]],
+                          axis=-1)
+
+
+def _rotvec(m: np.ndarray) -> np.ndarray:
+    """Rotation vector of rotations ``(A, 3, 3)`` with atan2; rows near pi use the quaternion route."""
+    v = _vee_skew(m)
+    s = np.sqrt(np.einsum("ai,ai->a", v, v))
+    c = 0.5 * (m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2] - 1.0)
+    ang = np.arctan2(s, c)
+    safe = s > 1e-7
+    out = v * np.where(safe, ang / np.where(safe, s, 1.0), 1.0)[:, None]
+    bad = (~safe) & (c < 0.0)
+    if bad.any():
+        out[bad] = rotation_log(m[bad])
+    return out
+
+
+def _spd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve ``S x = b`` for symmetric positive definite ``S`` ``(A, k, k)``, ``b`` ``(A, k)``.
+
+    Closed-form Cholesky ``S = L L^T`` vectorised over ``A`` (k <= 8 column steps), then
+    forward and back substitution. Avoids LAPACK's per-matrix overhead on tiny systems.
+    """
+    k = s.shape[-1]
+    low = np.zeros_like(s)
+    for j in range(k):
+        row = low[:, j, :j]
+        d2 = s[:, j, j] - np.einsum("ai,ai->a", row, row)
+        d = np.sqrt(np.maximum(d2, 1e-300))
+        low[:, j, j] = d
+        if j + 1 < k:
+            low[:, j + 1:, j] = (s[:, j + 1:, j] - np.einsum("aki,ai->ak", low[:, j + 1:, :j], row)) / d[:, None]
+    y = np.empty_like(b)
+    for j in range(k):
+        y[:, j] = (b[:, j] - np.einsum("ai,ai->a", low[:, j, :j], y[:, :j])) / low[:, j, j]
+    x = np.empty_like(b)
+    for j in range(k - 1, -1, -1):
+        x[:, j] = (y[:, j] - np.einsum("ai,ai->a", low[:, j + 1:, j], x[:, j + 1:])) / low[:, j, j]
+    return x
+
+
+class _Consts(NamedTuple):
+    """Chain constants in solver units."""
+
+    types: tuple[str, ...]
+    axes: np.ndarray  # (n, 3)
+    end: np.ndarray  # (3,)
+    dof_offsets: tuple[int, ...]
+    n_dof: int
+    hinge_cols: np.ndarray  # (nh,)
+    hinge_joints: tuple[int, ...]
+    ball_joints: tuple[int, ...]
+    pre_identity: bool
+
+
+def _consts(chain: ArmChain, frames: ChainFrames, scale: float) -> _Consts:
+    types = tuple(chain.joint_types)
+    hinge_joints = tuple(k for k, t in enumerate(types) if t != BALL)
+    offs = chain.dof_offsets
+    pre_rot = frames.pre[..., :3, :3]
+    ident = bool(np.array_equal(pre_rot, np.broadcast_to(np.eye(3), pre_rot.shape)))
+    return _Consts(types, np.asarray(chain.hinge_axes, dtype=np.float64), np.asarray(chain.end_offset) * scale,
+                   offs, chain.n_dof, np.array([offs[k] for k in hinge_joints], dtype=np.int64), hinge_joints,
+                   tuple(k for k, t in enumerate(types) if t == BALL), ident)
+
+
+def _fk(c: _Consts, base_r: np.ndarray, base_p: np.ndarray, pre_r: np.ndarray | None, pre_t: np.ndarray,
+        local: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """World rotations, positions and pre-rotation frames of each chain joint, and the end point.
+
+    Args:
+        base_r, base_p: ``(A, 3, 3)``, ``(A, 3)`` base frame.
+        pre_r: ``(A, n, 3, 3)`` or None (identity); pre_t: ``(A, n, 3)``.
+        local: n arrays ``(A, 3, 3)`` of full local rotations.
+
+    Returns:
+        ``(R_k list, p_k list, C_k list (world rotation before L_k), p_end (A, 3))``.
+    """
+    r, p = base_r, base_p
+    rs, ps, cs = [], [], []
+    for k in range(len(c.types)):
+        p = p + np.einsum("aij,aj->ai", r, pre_t[:, k])
+        cr = r if pre_r is None else r @ pre_r[:, k]
+        r = cr @ local[k]
+        rs.append(r)
+        ps.append(p)
+        cs.append(cr)
+    return rs, ps, cs, p + r @ c.end
+
+
+def _axes_positions(c: _Consts, rs: list[np.ndarray], ps: list[np.ndarray], cs: list[np.ndarray],
+                    euler: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """World axes ``(A, n_dof, 3)`` and joint positions ``(A, n_dof, 3)`` of every DOF.
+
+    Robust parametrisation: a ball's axes are the columns of its world rotation (derivative of
+    ``R exp([dq]x)``), a hinge's is ``R_world a``. Seed (``euler`` given, ``(A, n_dof)``):
+    ``C e_x``, ``C Rx(q0) e_y``, ``R_world e_z`` for ``C Rx Ry Rz``.
+    """
+    a = rs[0].shape[0]
+    w = np.empty((a, c.n_dof, 3))
+    pos = np.empty((a, c.n_dof, 3))
+    for k, t in enumerate(c.types):
+        o = c.dof_offsets[k]
+        if t == BALL:
+            if euler is None:
+                w[:, o:o + 3] = np.swapaxes(rs[k], 1, 2)
+            else:
+                q0 = euler[:, o]
+                w[:, o] = cs[k][:, :, 0]
+                w[:, o + 1] = cs[k][:, :, 1] * np.cos(q0)[:, None] + cs[k][:, :, 2] * np.sin(q0)[:, None]
+                w[:, o + 2] = rs[k][:, :, 2]
+            pos[:, o:o + 3] = ps[k][:, None, :]
+        else:
+            w[:, o] = rs[k] @ c.axes[k]
+            pos[:, o] = ps[k]
+    return w, pos
+
+
+def _jacobian_t(w: np.ndarray, pos: np.ndarray, p_end: np.ndarray, rows: int, ow: float) -> np.ndarray:
+    """``J^T`` ``(A, n_dof, rows)``: ``[w x (p_end - p), ow * w]``."""
+    d = p_end[:, None, :] - pos
+    jt = np.empty(w.shape[:2] + (rows,))
+    jt[..., 0] = w[..., 1] * d[..., 2] - w[..., 2] * d[..., 1]
+    jt[..., 1] = w[..., 2] * d[..., 0] - w[..., 0] * d[..., 2]
+    jt[..., 2] = w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]
+    if rows == 6:
+        jt[..., 3:] = ow * w
+    return jt
+
+
+def _dls_step(jt: np.ndarray, e: np.ndarray, lam2: np.ndarray, use_lapack: bool) -> np.ndarray:
+    """Damped pseudoinverse step ``J^+ e`` (smaller of the two normal systems)."""
+    n, m = jt.shape[1], jt.shape[2]
+    solve = (lambda s, b: np.linalg.solve(s, b[..., None])[..., 0]) if use_lapack else _spd_solve
+    if n <= m:
+        s = jt @ np.swapaxes(jt, 1, 2)
+        s[:, np.arange(n), np.arange(n)] += lam2[:, None]
+        return solve(s, np.einsum("anm,am->an", jt, e))
+    s = np.swapaxes(jt, 1, 2) @ jt
+    s[:, np.arange(m), np.arange(m)] += lam2[:, None]
+    return np.einsum("anm,am->an", jt, solve(s, e))
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _check_positive(name: str, value: float) -> float:
+    v = float(value)
+    if not np.isfinite(v) or v <= 0.0:
+        raise SolverError(f"{name} must be a finite number > 0, got {value!r}")
+    return v
+
+
+def _validate(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None,
+              mode: str, start: str, damping: float, max_iterations: int, tolerance: float, angle_tolerance: float,
+              orientation_weight: float, units_to_metres: float, limits: np.ndarray | None
+              ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    if mode not in MODES:
+        raise SolverError(f"mode must be one of {MODES}, got {mode!r}")
+    if start not in STARTS:
+        raise SolverError(f"start must be one of {STARTS}, got {start!r}")
+    _check_positive("damping", damping)
+    _check_positive("tolerance", tolerance)
+    _check_positive("angle_tolerance", angle_tolerance)
+    _check_positive("units_to_metres", units_to_metres)
+    if isinstance(max_iterations, bool) or int(max_iterations) != max_iterations or max_iterations < 1:
+        raise SolverError(f"max_iterations must be an integer >= 1, got {max_iterations!r}")
+    ow = float(orientation_weight)
+    if not np.isfinite(ow) or ow < 0.0:
+        raise SolverError(f"orientation_weight must be a finite number >= 0, got {orientation_weight!r}")
+    f = frames.frame_count
+    n = chain.n_joints
+    tp = np.asarray(target_pos, dtype=np.float64)
+    if tp.shape != (f, 3):
+        raise SolverError(f"target_pos must have shape ({f}, 3), got {tp.shape}")
+    tr = None if target_rot is None else np.asarray(target_rot, dtype=np.float64)
+    if tr is not None and tr.shape != (f, 3, 3):
+        raise SolverError(f"target_rot must have shape ({f}, 3, 3), got {tr.shape}")
+    shapes = {"base_to_world": (frames.base_to_world, (f, 4, 4)), "pre": (frames.pre, (f, n, 4, 4)),
+              "fixed_rot": (frames.fixed_rot, (f, n, 3, 3)), "q_animated": (frames.q_animated, (f, chain.n_dof))}
+    for name, (arr, shape) in shapes.items():
+        if np.shape(arr) != shape:
+            raise SolverError(f"{name} must have shape {shape}, got {np.shape(arr)}")
+    checks = [("target_pos", tp), ("base_to_world", frames.base_to_world), ("pre", frames.pre),
+              ("fixed_rot", frames.fixed_rot), ("q_animated", frames.q_animated), ("end_offset", chain.end_offset),
+              ("hinge_axes", chain.hinge_axes)]
+    if tr is not None:
+        checks.append(("target_rot", tr))
+    for name, arr in checks:
+        bad = ~np.isfinite(np.asarray(arr, dtype=np.float64))
+        if bad.any():
+            where = np.argwhere(bad)[0]
+            raise SolverError(f"{name} contains NaN or inf (first at index {tuple(int(i) for i in where)})")
+    lim = np.asarray(chain.limits if limits is None else limits, dtype=np.float64)
+    if lim.shape != (chain.n_dof, 2) or np.isnan(lim).any() or (lim[:, 0] > lim[:, 1]).any():
+        raise SolverError(f"limits must be ({chain.n_dof}, 2) with lower <= upper and no NaN, got {lim.tolist()}")
+    return tp, tr, lim
+
+
+# ----------------------------------------------------------------------------- public kinematics
+
+
+def local_rotations_from_q(chain: ArmChain, frames: ChainFrames, q: np.ndarray, *, mode: str = "robust") -> np.ndarray:
+    """Full local rotations ``(F, n, 3, 3)`` = ``R_fixed @ Rot(q)`` for joint values ``q`` ``(F, n_dof)``.
+
+    ``mode="robust"``: ball values are rotation vectors; ``"seed"``: Euler XYZ (``Rx Ry Rz``).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    out = np.array(frames.fixed_rot, dtype=np.float64, copy=True)
+    for k, t in enumerate(chain.joint_types):
+        o = chain.dof_offsets[k]
+        if t == BALL:
+            out[:, k] = _exp_so3(q[:, o:o + 3]) if mode == "robust" else euler_to_matrix(q[:, o:o + 3], "XYZ")
+        else:
+            out[:, k] = out[:, k] @ axis_angle_matrix(chain.hinge_axes[k], q[:, o])
+    return out
+
+
+def forward_kinematics(chain: ArmChain, frames: ChainFrames, local_rotations: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Chain FK: ``joint_to_world`` ``(F, n, 4, 4)``, end position ``(F, 3)`` and rotation ``(F, 3, 3)``.
+
+    ``joint_to_world_k = base_to_world @ prod_{i<=k} (pre_i @ [L_i | 0])``, chain units.
+    """
+    c = _consts(chain, frames, 1.0)
+    base = np.asarray(frames.base_to_world, dtype=np.float64)
+    lr = np.asarray(local_rotations, dtype=np.float64)
+    rs, ps, _, p_end = _fk(c, base[:, :3, :3], base[:, :3, 3], frames.pre[..., :3, :3], frames.pre[..., :3, 3],
+                           [lr[:, k] for k in range(chain.n_joints)])
+    f = base.shape[0]
+    out = np.zeros((f, chain.n_joints, 4, 4))
+    out[..., 3, 3] = 1.0
+    for k in range(chain.n_joints):
+        out[:, k, :3, :3] = rs[k]
+        out[:, k, :3, 3] = ps[k]
+    return out, p_end, rs[-1]
+
+
+def jacobian(chain: ArmChain, frames: ChainFrames, q: np.ndarray, *, mode: str = "robust",
+             orientation: bool = True, orientation_weight: float = 1.0) -> np.ndarray:
+    """Jacobian ``(F, 6, n_dof)`` (or ``(F, 3, n_dof)`` position only) at ``q``, chain units.
+
+    Column ``i`` is ``[w_i x (p_end - p_i) ; orientation_weight * w_i]``: the derivative of the
+    end position and of the end rotation's world rotation vector with respect to DOF ``i``
+    of :func:`apply_step` at ``dq = 0``.
+    """
+    c = _consts(chain, frames, 1.0)
+    q = np.asarray(q, dtype=np.float64)
+    base = np.asarray(frames.base_to_world, dtype=np.float64)
+    lr = local_rotations_from_q(chain, frames, q, mode=mode)
+    rs, ps, cs, p_end = _fk(c, base[:, :3, :3], base[:, :3, 3], frames.pre[..., :3, :3], frames.pre[..., :3, 3],
+                            [lr[:, k] for k in range(chain.n_joints)])
+    w, pos = _axes_positions(c, rs, ps, cs, q if mode == "seed" else None)
+    return np.swapaxes(_jacobian_t(w, pos, p_end, 6 if orientation else 3, orientation_weight), 1, 2)
+
+
+def apply_step(chain: ArmChain, frames: ChainFrames, q: np.ndarray, dq: np.ndarray, *, mode: str = "robust"
+               ) -> np.ndarray:
+    """The update the Jacobian differentiates: robust balls ``R <- R exp([dq]x)`` (q stays a
+    rotation vector), seed balls and hinges ``q <- q + dq``. ``q``, ``dq``: ``(F, n_dof)``."""
+    q = np.asarray(q, dtype=np.float64)
+    dq = np.asarray(dq, dtype=np.float64)
+    out = q + dq
+    if mode == "robust":
+        for k, t in enumerate(chain.joint_types):
+            if t == BALL:
+                o = chain.dof_offsets[k]
+                out[:, o:o + 3] = _rotvec(_exp_so3(q[:, o:o + 3]) @ _exp_so3(dq[:, o:o + 3]))
+    return out
+
+
+# ----------------------------------------------------------------------------- solvers
+
+
+class _Problem(NamedTuple):
+    base_r: np.ndarray
+    base_p: np.ndarray
+    pre_r: np.ndarray | None
+    pre_t: np.ndarray
+    fixed: np.ndarray  # (F, n, 3, 3)
+    tp: np.ndarray
+    tr: np.ndarray | None
+
+
+def _take(pb: _Problem, idx: np.ndarray) -> _Problem:
+    return _Problem(*(None if a is None else a[idx] for a in pb))
+
+
+def _orientation_error(tr: np.ndarray, r_end: np.ndarray) -> np.ndarray:
+    return _rotvec(tr @ np.swapaxes(r_end, 1, 2))
+
+
+class _Out(NamedTuple):
+    q: np.ndarray
+    local: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+    history: np.ndarray | None
+
+
+def _seed_core(c: _Consts, pb: _Problem, q0: np.ndarray, damping: float, max_iter: int, ow: float,
+               threshold: float, record: bool) -> _Out:
+    f = q0.shape[0]
+    q_all = q0.copy()
+    conv = np.zeros(f, dtype=bool)
+    iters = np.zeros(f, dtype=np.int64)
+    hist = np.full((max_iter + 1, f), np.nan) if record else None
+    rows = 6 if pb.tr is not None else 3
+    idx = np.arange(f)
+    p = pb
+    q = q_all
+    lam2 = None
+    for it in range(max_iter):
+        local = []
+        for k, t in enumerate(c.types):
+            o = c.dof_offsets[k]
+            if t == BALL:
+                local.append(euler_to_matrix(q[:, o:o + 3], "XYZ"))
+            else:
+                local.append(p.fixed[:, k] @ axis_angle_matrix(c.axes[k], q[:, o]))
+        rs, ps, cs, p_end = _fk(c, p.base_r, p.base_p, p.pre_r, p.pre_t, local)
+        e = np.empty((len(idx), rows))
+        e[:, :3] = p.tp - p_end
+        err = np.einsum("ai,ai->a", e[:, :3], e[:, :3])
+        if rows == 6:
+            eq = _orientation_error(p.tr, rs[-1])
+            e[:, 3:] = ow * eq
+            err = err + np.einsum("ai,ai->a", eq, eq)
+        if hist is not None:
+            hist[it, idx] = err
+        w, pos = _axes_positions(c, rs, ps, cs, q)
+        jt = _jacobian_t(w, pos, p_end, rows, ow)
+        if lam2 is None or len(lam2) != len(idx):
+            lam2 = np.full(len(idx), damping * damping)
+        q = q + _dls_step(jt, e, lam2, use_lapack=True)
+        n_it = it + 1
+        stop_max = np.full(len(idx), n_it >= max_iter)
+        stop_ok = (~stop_max) & (err < threshold)
+        done = stop_max | stop_ok
+        q_all[idx] = q
+        iters[idx] = n_it
+        conv[idx[stop_ok]] = True
+        if done.all():
+            break
+        keep = ~done
+        idx = idx[keep]
+        q = q[keep]
+        p = _take(p, keep)
+    lr = np.empty((f, len(c.types), 3, 3))
+    for k, t in enumerate(c.types):
+        o = c.dof_offsets[k]
+        lr[:, k] = (euler_to_matrix(q_all[:, o:o + 3], "XYZ") if t == BALL
+                    else pb.fixed[:, k] @ axis_angle_matrix(c.axes[k], q_all[:, o]))
+    return _Out(q_all, lr, conv, iters, hist)
+
+
+def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
+                 ref_theta: np.ndarray, lim: np.ndarray, damping: float, max_iter: int, tol: float, ang_tol: float,
+                 ow: float, null_gain: float, max_step: float, record: bool) -> _Out:
+    """Levenberg-Marquardt DLS over the active frames; lengths in metres. See the module docstring."""
+    f = ball0.shape[0]
+    nb, nh = len(c.ball_joints), len(c.hinge_joints)
+    rows = 6 if pb.tr is not None else 3
+    redundant = rows < c.n_dof and null_gain > 0.0
+    hcols = c.hinge_cols
+    lo, hi = lim[hcols, 0], lim[hcols, 1]
+    out_ball = ball0.copy()
+    out_theta = np.clip(theta0, lo, hi)
+    conv = np.zeros(f, dtype=bool)
+    iters = np.zeros(f, dtype=np.int64)
+    hist = np.full((max_iter + 1, f), np.nan) if record else None
+    ball_cols = np.array([c.dof_offsets[k] + i for k in c.ball_joints for i in range(3)], dtype=np.int64)
+
+    def evaluate(p: _Problem, ball: np.ndarray, theta: np.ndarray):
+        local: list[np.ndarray] = [None] * len(c.types)  # type: ignore[list-item]
+        for i, k in enumerate(c.ball_joints):
+            local[k] = ball[:, i]
+        for i, k in enumerate(c.hinge_joints):
+            local[k] = p.fixed[:, k] @ axis_angle_matrix(c.axes[k], theta[:, i])
+        rs, ps, cs, p_end = _fk(c, p.base_r, p.base_p, p.pre_r, p.pre_t, local)
+        e = np.empty((len(ball), rows))
+        e[:, :3] = p.tp - p_end
+        pe2 = np.einsum("ai,ai->a", e[:, :3], e[:, :3])
+        if rows == 6:
+            eq = _orientation_error(p.tr, rs[-1])
+            e[:, 3:] = ow * eq
+            ang = np.sqrt(np.einsum("ai,ai->a", eq, eq))
+        else:
+            ang = np.zeros(len(ball))
+        big_e = np.einsum("ai,ai->a", e, e)
+        w, pos = _axes_positions(c, rs, ps, cs, None)
+        jt = _jacobian_t(w, pos, p_end, rows, ow)
+        return e, big_e, np.sqrt(pe2), ang, jt
+
+    idx = np.arange(f)
+    p = pb
+    ball, theta = out_ball.copy(), out_theta.copy()
+    rb, rt = ref_ball, ref_theta
+    e, big_e, perr, ang, jt = evaluate(p, ball, theta)
+    lam = np.full(f, damping)
+    lam_min, lam_max = damping * 1e-6, damping * 1e6
+    nscale = np.ones(f)
+    slow = np.zeros(f, dtype=np.int64)
+    if hist is not None:
+        hist[0] = big_e
+    done = (perr <= tol) & (ang <= ang_tol)
+    conv[:] = done
+    for it in range(1, max_iter + 1):
+        if done.all():
+            break
+        if done.any():
+            keep = ~done
+            idx, p, ball, theta, rb, rt = idx[keep], _take(p, keep), ball[keep], theta[keep], rb[keep], rt[keep]
+            e, big_e, jt, lam, nscale, slow = e[keep], big_e[keep], jt[keep], lam[keep], nscale[keep], slow[keep]
+        # hinges held at a limit while the error pushes them outward leave the Jacobian
+        g = np.einsum("anm,am->an", jt[:, hcols], e)
+        blocked = ((theta <= lo + 1e-12) & (g < 0.0)) | ((theta >= hi - 1e-12) & (g > 0.0))
+        jt_s = jt
+        if blocked.any():
+            jt_s = jt.copy()
+            jt_s[:, hcols] *= (~blocked)[:, :, None]
+        if redundant:
+            z = np.empty((len(idx), c.n_dof))
+            for i, k in enumerate(c.ball_joints):
+                o = c.dof_offsets[k]
+                z[:, o:o + 3] = _vee_skew(np.swapaxes(ball[:, i], 1, 2) @ rb[:, i])
+            z[:, hcols] = rt - theta
+            z *= (null_gain * nscale)[:, None]
+            z[:, hcols] *= ~blocked
+            dq = z + _dls_step(jt_s, e - np.einsum("anm,an->am", jt_s, z), lam * lam, use_lapack=False)
+        else:
+            dq = _dls_step(jt_s, e, lam * lam, use_lapack=False)
+        norm = np.sqrt(np.einsum("an,an->a", dq, dq))
+        dq *= np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
+        new_ball = ball.copy()
+        if nb:
+            steps = _exp_so3(dq[:, ball_cols].reshape(len(idx), nb, 3))
+            new_ball = ball @ steps
+        new_theta = np.clip(theta + dq[:, hcols], lo, hi)
+        e2, big_e2, perr2, ang2, jt2 = evaluate(p, new_ball, new_theta)
+        ok = big_e2 <= big_e * (1.0 + 1e-12) + 1e-30
+        gain = big_e - big_e2
+        slow = np.where(ok & (gain <= 1e-9 * big_e), slow + 1, np.where(ok, 0, slow))
+        ball = np.where(ok[:, None, None, None], new_ball, ball)
+        theta = np.where(ok[:, None], new_theta, theta)
+        e = np.where(ok[:, None], e2, e)
+        big_e = np.where(ok, big_e2, big_e)
+        jt = np.where(ok[:, None, None], jt2, jt)
+        lam = np.clip(np.where(ok, lam / 3.0, lam * 4.0), lam_min, lam_max)
+        nscale = np.where(ok, nscale, nscale * 0.25)
+        iters[idx] = it
+        if hist is not None:
+            hist[it, idx] = big_e
+        good = ok & (perr2 <= tol) & (ang2 <= ang_tol)
+        stagnated = (slow >= 3) | ((~ok) & (lam >= lam_max))
+        done = good | stagnated
+        conv[idx[good]] = True
+        out_ball[idx] = ball
+        out_theta[idx] = theta
+    lr = np.empty((f, len(c.types), 3, 3))
+    q = np.empty((f, c.n_dof))
+    for i, k in enumerate(c.ball_joints):
+        lr[:, k] = out_ball[:, i]
+        o = c.dof_offsets[k]
+        q[:, o:o + 3] = rotation_log(out_ball[:, i])
+    for i, k in enumerate(c.hinge_joints):
+        lr[:, k] = pb.fixed[:, k] @ axis_angle_matrix(c.axes[k], out_theta[:, i])
+    q[:, hcols] = out_theta
+    return _Out(q, lr, conv, iters, hist)
+
+
+def _residual(chain: ArmChain, frames: ChainFrames, sel: np.ndarray, local: np.ndarray, tp: np.ndarray,
+              tr: np.ndarray | None, ow: float, scale: float) -> np.ndarray:
+    """``|e|^2`` (solver units) of frames ``sel`` posed with ``local`` rotations."""
+    sub = ChainFrames(*(np.asarray(a)[sel] for a in frames))
+    _, p_end, r_end = forward_kinematics(chain, sub, local)
+    out = np.sum(((tp[sel] - p_end) * scale) ** 2, axis=-1)
+    if tr is not None:
+        out = out + ow * ow * np.sum(_orientation_error(tr[sel], r_end) ** 2, axis=-1)
+    return out
+
+
+def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
+                   *, mode: str = "robust", damping: float = 0.1, max_iterations: int = 100,
+                   tolerance: float = 1e-5, angle_tolerance: float = 1.0e-4, orientation_weight: float = 1.0,
+                   units_to_metres: float = 1.0, start: str = "animated", limits: np.ndarray | None = None,
+                   null_space_gain: float = 0.5, reference: np.ndarray | None = None, max_step: float = 0.6,
+                   seed_threshold: float = 0.1, previous_stride: int = 4, restarts: int = 2,
+                   record_history: bool = False) -> IKResult:
+    """Solve the chain's IK on every frame of a clip, vectorised over frames.
+
+    Args:
+        chain: the :class:`~addon.core.chain.ArmChain`.
+        frames: its per-frame inputs (F frames, chain units).
+        target_pos: ``(F, 3)`` end effector targets, chain units (world frame).
+        target_rot: ``(F, 3, 3)`` world rotation targets of the last joint, or None for position only.
+        mode: ``"robust"`` (default) or ``"seed"`` (the write-up's loop; see the module docstring).
+        damping: lambda > 0 (seed: constant; robust: initial value of the adaptive damping,
+            with J in metres and ``orientation_weight`` metres per radian).
+        max_iterations: steps per frame, >= 1.
+        tolerance: robust: position tolerance in metres (> 0). Default 0.01 mm.
+        angle_tolerance: robust: orientation tolerance in radians (> 0). Default ~0.0057 deg.
+        orientation_weight: weight of the orientation rows (robust: metres per radian; seed:
+            skeleton units per radian), >= 0.
+        units_to_metres: metres per chain unit (robust only).
+        start: ``"animated"`` (the frame's animated pose), ``"rest"`` (balls identity, hinges
+            0 clamped into the limits) or ``"previous"`` (the solution of frame f-1; frames are
+            solved in ``previous_stride`` interleaved passes, the first from the animated pose).
+        limits: ``(n_dof, 2)`` radians overriding ``chain.limits`` (hinge rows are enforced in robust mode).
+        null_space_gain: robust: gain k of the null-space pull (redundant cases only), >= 0.
+        reference: ``(F, n_dof)`` robust-parametrisation pose for the pull; defaults to the animated pose.
+        max_step: robust: largest step norm in radians per iteration.
+        seed_threshold: seed: stop when ``|e_p|^2 + |e_q|^2`` is below this (0.1 in the write-up).
+        previous_stride: number of interleaved passes for ``start="previous"``.
+        restarts: robust: frames that stop unconverged are solved again from up to this many
+            other starts (same balls, hinges at 1/2 then 1/4 of their limited range: a straight
+            arm at its hyperextension stop is a local minimum), and the best result is kept.
+        record_history: fill :attr:`IKResult.history`.
+
+    Returns:
+        The :class:`IKResult`.
+
+    Raises:
+        SolverError: an option out of range, a shape mismatch, or NaN/inf in the inputs.
+    """
+    tp, tr, lim = _validate(chain, frames, target_pos, target_rot, mode, start, damping, max_iterations, tolerance,
+                            angle_tolerance, orientation_weight, units_to_metres, limits)
+    if float(null_space_gain) < 0.0 or not np.isfinite(null_space_gain):
+        raise SolverError(f"null_space_gain must be a finite number >= 0, got {null_space_gain!r}")
+    _check_positive("max_step", max_step)
+    _check_positive("seed_threshold", seed_threshold)
+    if int(previous_stride) < 1:
+        raise SolverError(f"previous_stride must be an integer >= 1, got {previous_stride!r}")
+    f = frames.frame_count
+    scale = float(units_to_metres) if mode == "robust" else 1.0
+    c = _consts(chain, frames, scale)
+    base = np.asarray(frames.base_to_world, dtype=np.float64)
+    pre = np.asarray(frames.pre, dtype=np.float64)
+    pb = _Problem(base[:, :3, :3], base[:, :3, 3] * scale, None if c.pre_identity else pre[..., :3, :3],
+                  pre[..., :3, 3] * scale, np.asarray(frames.fixed_rot, dtype=np.float64), tp * scale, tr)
+    qa = np.asarray(frames.q_animated, dtype=np.float64)
+    hcols = c.hinge_cols
+    anim_rot = np.asarray(frames.anim_rot, dtype=np.float64)
+    if mode == "seed":
+        q_anim = qa.copy()
+        for k in c.ball_joints:
+            o = c.dof_offsets[k]
+            q_anim[:, o:o + 3] = matrix_to_euler(anim_rot[:, k], "XYZ")
+    else:
+        q_anim = qa
+    q_rest = np.zeros_like(qa)
+    q_rest[:, hcols] = np.clip(0.0, lim[hcols, 0], lim[hcols, 1])
+    ref = qa if reference is None else np.asarray(reference, dtype=np.float64)
+    if ref.shape != qa.shape or not np.isfinite(ref).all():
+        raise SolverError(f"reference must be a finite ({f}, {chain.n_dof}) array")
+    ref_ball = np.stack([_exp_so3(ref[:, c.dof_offsets[k]:c.dof_offsets[k] + 3]) for k in c.ball_joints], axis=1) \
+        if c.ball_joints else np.zeros((f, 0, 3, 3))
+    ow = float(orientation_weight)
+
+    def run(sel: np.ndarray, q0: np.ndarray) -> _Out:
+        sub = _take(pb, sel)
+        if mode == "seed":
+            return _seed_core(c, sub, q0, float(damping), int(max_iterations), ow, float(seed_threshold),
+                              record_history)
+        ball0 = np.stack([_exp_so3(q0[:, c.dof_offsets[k]:c.dof_offsets[k] + 3]) for k in c.ball_joints], axis=1) \
+            if c.ball_joints else np.zeros((len(sel), 0, 3, 3))
+        return _robust_core(c, sub, ball0, q0[:, hcols], ref_ball[sel], ref[sel][:, hcols], lim, float(damping),
+                            int(max_iterations), float(tolerance), float(angle_tolerance), ow,
+                            float(null_space_gain), float(max_step), record_history)
+
+    lo_h, hi_h = lim[hcols, 0], lim[hcols, 1]
+    span = np.where(np.isfinite(hi_h - lo_h), hi_h - lo_h, 2.0 * np.pi)
+    low_end = np.where(np.isfinite(lo_h), lo_h, -np.pi)
+
+    def run_restarts(sel: np.ndarray, q0: np.ndarray) -> _Out:
+        o = run(sel, q0)
+        if mode == "seed":
+            return o
+        for frac in (0.5, 0.25)[:max(0, int(restarts))]:
+            bad = np.flatnonzero(~o.converged)
+            if not len(bad):
+                break
+            q1 = q0[bad].copy()
+            q1[:, hcols] = low_end + frac * span
+            o2 = run(sel[bad], q1)
+            e_old = _residual(chain, frames, sel[bad], o.local[bad], tp, tr, ow, scale)
+            e_new = _residual(chain, frames, sel[bad], o2.local, tp, tr, ow, scale)
+            better = o2.converged | ((~o.converged[bad]) & (e_new < e_old))
+            take = bad[better]
+            o.q[take], o.local[take], o.converged[take] = o2.q[better], o2.local[better], o2.converged[better]
+            o.iterations[take] += o2.iterations[better]
+        return o
+
+    if start in ("animated", "rest"):
+        outs = [(np.arange(f), run_restarts(np.arange(f), (q_anim if start == "animated" else q_rest).copy()))]
+    else:
+        outs = []
+        q_prev = np.empty((f, chain.n_dof))
+        stride = min(int(previous_stride), f)
+        for pss in range(stride):
+            sel = np.arange(pss, f, stride)
+            q0 = q_anim[sel].copy() if pss == 0 else q_prev[sel - 1]
+            o = run_restarts(sel, q0)
+            q_prev[sel] = o.q
+            outs.append((sel, o))
+    q = np.empty((f, chain.n_dof))
+    lr = np.empty((f, chain.n_joints, 3, 3))
+    conv = np.empty(f, dtype=bool)
+    iters = np.empty(f, dtype=np.int64)
+    hist = np.full((int(max_iterations) + 1, f), np.nan) if record_history else None
+    for sel, o in outs:
+        q[sel], lr[sel], conv[sel], iters[sel] = o.q, o.local, o.converged, o.iterations
+        if hist is not None and o.history is not None:
+            hist[:, sel] = o.history
+    _, p_end, r_end = forward_kinematics(chain, frames, lr)
+    perr = np.linalg.norm(tp - p_end, axis=-1)
+    ang = np.zeros(f) if tr is None else np.linalg.norm(_orientation_error(tr, r_end), axis=-1)
+    warnings = []
+    if not conv.all():
+        bad = np.flatnonzero(~conv)
+        warnings.append(f"{len(bad)} of {f} frames did not converge (first: frame {int(bad[0])}, "
+                        f"max position error {float(perr[bad].max()) * units_to_metres * 1000.0:.3g} mm)")
+    return IKResult(q, lr, conv, iters, perr, perr * float(units_to_metres), ang, p_end, r_end, tuple(warnings),
+                    hist)
+
+
+def solve_dls(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
+              **options: object) -> IKResult:
+    """Single-frame convenience: ``target_pos`` ``(3,)``, ``target_rot`` ``(3, 3)`` or None, one-frame ``frames``.
+
+    Same options as :func:`solve_sequence`; returns a one-frame :class:`IKResult`.
+    """
+    if frames.frame_count != 1:
+        raise SolverError(f"solve_dls needs one frame, got {frames.frame_count}")
+    tp = np.asarray(target_pos, dtype=np.float64).reshape(1, 3)
+    tr = None if target_rot is None else np.asarray(target_rot, dtype=np.float64).reshape(1, 3, 3)
+    return solve_sequence(chain, frames, tp, tr, **options)  # type: ignore[arg-type]
