@@ -30,8 +30,10 @@ def native_rotation_mode(channel_order: str) -> str:
     """Blender Euler mode for a joint's rotation channels (``"ZXY"`` -> ``'YXZ'``).
 
     Joints with fewer than three rotation channels get the missing axes appended (any order is exact,
-    as rotations are converted through matrices).
+    as rotations are converted through matrices); joints without any get Blender's default ``'XYZ'``.
     """
+    if not channel_order:
+        return "XYZ"
     order = channel_order.upper() + "".join(a for a in "XYZ" if a not in channel_order.upper())
     return blender_euler_order(order)
 

@@ -1,0 +1,313 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""BVH import: exact against Blender's bundled importer, atomic on bad files, options honoured."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import requires_bpy, shared_bvh_files
+
+pytestmark = requires_bpy
+
+SAMPLES = {"trial001_like_reach.bvh": 19, "cmu_like_tpose_reach.bvh": 31}
+
+GOOD = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Spine
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0 10 0
+    }
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.0333333
+0 90 0 0 0 0 10 0 0
+0 90 0 0 0 0 20 0 0
+0 90 0 0 0 0 30 0 0
+"""
+
+
+def _deep(levels: int) -> str:
+    head = "HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nCHANNELS 3 Zrotation Xrotation Yrotation\n"
+    return head + "".join(f"JOINT j{i}\n{{\nOFFSET 0 1 0\nCHANNELS 3 Zrotation Xrotation Yrotation\n"
+                          for i in range(levels))
+
+
+# (case id, text): every one is malformed; the message must name the line.
+MALFORMED = [
+    ("empty", ""),
+    ("whitespace_only", " \n\t\r\n"),
+    ("binary", "HIERARCHY\x00\x01\x02"),
+    ("missing_brace", GOOD.replace("    }\n  }\n}\n", "    }\n}\n")),
+    ("unknown_keyword", GOOD.replace("    OFFSET 0 10 0\n    CHANNELS", "    OFSET 0 10 0\n    CHANNELS")),
+    ("unknown_channel", GOOD.replace("3 Zrotation Xrotation Yrotation", "3 Zrotation Xrotation Wrotation")),
+    ("non_numeric_value", GOOD.replace("0 90 0 0 0 0 20 0 0", "0 90 0 0 abc 0 20 0 0")),
+    ("non_numeric_offset", GOOD.replace("OFFSET 0 10 0\n    CHANNELS", "OFFSET 0 ten 0\n    CHANNELS")),
+    ("nan_value", GOOD.replace("0 90 0 0 0 0 20 0 0", "0 90 0 0 nan 0 20 0 0")),
+    ("inf_value", GOOD.replace("0 90 0 0 0 0 20 0 0", "0 90 0 0 -inf 0 20 0 0")),
+    ("short_row", GOOD.replace("0 90 0 0 0 0 20 0 0", "0 90 0 0 0 0 20 0")),
+    ("long_row", GOOD.replace("0 90 0 0 0 0 20 0 0", "0 90 0 0 0 0 20 0 0 1")),
+    ("zero_frame_time", GOOD.replace("Frame Time: 0.0333333", "Frame Time: 0")),
+    ("negative_frame_time", GOOD.replace("Frame Time: 0.0333333", "Frame Time: -0.01")),
+    ("zero_frames", GOOD.split("Frames:")[0] + "Frames: 0\nFrame Time: 0.0333333\n"),
+    ("no_rows", GOOD.split("0 90 0 0 0 0 10")[0]),
+    ("duplicate_names", GOOD.replace("JOINT Spine", "JOINT Hips")),
+    ("too_deep", _deep(300)),
+    ("no_motion", GOOD.split("MOTION")[0]),
+]
+
+
+def _snapshot() -> dict:
+    import bpy
+
+    scene = bpy.context.scene
+    counts = {attr: len(getattr(bpy.data, attr))
+              for attr in ("objects", "armatures", "actions", "meshes", "collections", "materials", "cameras")}
+    return {**counts, "fps": (scene.render.fps, scene.render.fps_base),
+            "range": (scene.frame_start, scene.frame_end, scene.frame_current),
+            "names": sorted(o.name for o in bpy.data.objects),
+            "active": getattr(bpy.context.view_layer.objects.active, "name", None)}
+
+
+def _world_heads(obj) -> dict[str, np.ndarray]:
+    m = obj.matrix_world
+    return {pb.name: np.array(m @ pb.head) for pb in obj.pose.bones}
+
+
+def _patch_blender_importer(monkeypatch) -> None:
+    """Debian's Blender 3.4 runs Python 3.11, where its bundled importer's ``open(path, 'rU')`` fails.
+
+    Strip the obsolete ``U`` from the mode inside that module only (harmless on other versions).
+    """
+    import builtins
+    import importlib
+
+    module = importlib.import_module("io_anim_bvh.import_bvh")
+
+    def open_without_u(file, mode="r", *args, **kwargs):
+        return builtins.open(file, mode.replace("U", ""), *args, **kwargs)
+
+    monkeypatch.setattr(module, "open", open_without_u, raising=False)
+
+
+def _import_ours(path: Path, **kwargs):
+    import bpy
+
+    assert bpy.ops.mocap_ik.import_bvh(filepath=str(path), **kwargs) == {'FINISHED'}
+    return bpy.context.view_layer.objects.active
+
+
+# --- real files against Blender's importer ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("path", shared_bvh_files(), ids=lambda p: p.stem)
+def test_shared_file_matches_blender_importer(shared_bvh, path, monkeypatch):
+    import bpy
+
+    from addon.core.bvh import load_bvh
+    from addon.core.skeleton import guess_unit, tree_diameter
+
+    data = load_bvh(path)
+    scale = guess_unit(data.skeleton)[1] / bpy.context.scene.unit_settings.scale_length  # what scale=0 resolves to
+    ours = _import_ours(path)
+    assert ours.type == 'ARMATURE' and len(ours.data.bones) == len(data.skeleton)
+    # the automatic scale really was the guessed unit: a bone with a non-zero offset sits at offset * scale
+    root_kids = [i for i, j in enumerate(data.skeleton.joints) if j.parent == 0]
+    k = max(root_kids, key=lambda i: np.linalg.norm(data.skeleton.offsets[i]))
+    head = ours.data.bones[data.skeleton.joints[k].name].head_local - ours.data.bones[0].head_local
+    np.testing.assert_allclose(head, data.skeleton.offsets[k] * scale, atol=1e-6)
+
+    before = set(bpy.data.objects)
+    _patch_blender_importer(monkeypatch)
+    assert bpy.ops.import_anim.bvh(filepath=str(path), global_scale=scale) == {'FINISHED'}
+    (theirs,) = set(bpy.data.objects) - before
+
+    frames_n = data.motion.frame_count
+    frames = sorted({1, frames_n, *np.linspace(1, frames_n, 12).round().astype(int).tolist()})
+    assert len(frames) >= min(12, frames_n)
+    tol = 1e-5 * tree_diameter(data.skeleton) * scale  # the skeleton's size (stature) in scene units
+    scene = bpy.context.scene
+    for frame in frames:
+        scene.frame_set(frame)
+        a, b = _world_heads(ours), _world_heads(theirs)
+        for name, pos in a.items():
+            other = b.get(name, b.get(name.replace(" ", "_")))  # Blender joins spaces in names with "_"
+            assert other is not None, f"bone {name!r} missing from Blender's import"
+            np.testing.assert_allclose(pos, other, atol=tol, err_msg=f"{path.name} frame {frame} bone {name}")
+
+
+# --- malformed files: error names the line, nothing changes -------------------------------------------------------
+
+@pytest.mark.parametrize("text", [t for _, t in MALFORMED], ids=[c for c, _ in MALFORMED])
+def test_malformed_file_reports_line_and_changes_nothing(tmp_path, text):
+    import bpy
+
+    path = tmp_path / "bad.bvh"
+    path.write_bytes(text.encode("utf-8"))
+    bpy.context.scene.render.fps = 25
+    before = _snapshot()
+    with pytest.raises(RuntimeError, match="line"):
+        bpy.ops.mocap_ik.import_bvh(filepath=str(path), update_scene_fps=True, use_frame_range=True)
+    assert _snapshot() == before
+
+
+def test_missing_file_reports_error(tmp_path):
+    import bpy
+
+    before = _snapshot()
+    with pytest.raises(RuntimeError, match="cannot read"):
+        bpy.ops.mocap_ik.import_bvh(filepath=str(tmp_path / "nope.bvh"))
+    assert _snapshot() == before
+
+
+def _fail_after(monkeypatch, module, name: str):
+    original = getattr(module, name)
+
+    def wrapper(*args, **kwargs):
+        original(*args, **kwargs)
+        raise RuntimeError("injected failure")
+
+    monkeypatch.setattr(module, name, wrapper)
+
+
+@pytest.mark.parametrize("target", ["armature._add_bones", "armature.build_armature", "animation.write_curves",
+                                    "animation.new_action_for"])
+def test_failure_while_building_leaves_no_data(tmp_path, monkeypatch, target):
+    import bpy
+
+    from addon.blender import animation, armature
+
+    module_name, func = target.split(".")
+    _fail_after(monkeypatch, {"armature": armature, "animation": animation}[module_name], func)
+    path = tmp_path / "good.bvh"
+    path.write_text(GOOD)
+    scene = bpy.context.scene
+    scene.render.fps, scene.frame_start, scene.frame_end, scene.frame_current = 24, 5, 50, 7
+    before = _snapshot()
+    with pytest.raises(RuntimeError, match="injected failure"):
+        bpy.ops.mocap_ik.import_bvh(filepath=str(path), update_scene_fps=True, use_frame_range=True, frame_start=3)
+    assert _snapshot() == before
+    assert bpy.context.mode == 'OBJECT'
+    monkeypatch.undo()  # and a clean import still works afterwards
+    assert _import_ours(path).type == 'ARMATURE'
+
+
+# --- structure and options --------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("filename,bones", SAMPLES.items())
+def test_samples_import(sample_bvh, filename, bones):
+    import bpy
+
+    path = sample_bvh / filename
+    if not path.is_file():
+        pytest.skip(f"{path} not generated yet")
+    obj = _import_ours(path)
+    assert len(obj.data.bones) == bones
+    assert obj.select_get() and bpy.context.view_layer.objects.active == obj
+    assert all(b.length > 0 for b in obj.data.bones)
+
+
+def test_heads_at_joints_and_no_zero_length_bones(shared_bvh):
+    from addon.core.bvh import load_bvh
+    path = shared_bvh / "cmu_cgspeed_01_01_delfem2.bvh"  # zero-length clavicles, hips, hand
+    data = load_bvh(path)
+    obj = _import_ours(path, scale=1.0)
+    rest = np.zeros((len(data.skeleton), 3))  # cumulative OFFSETs: the joints' rest positions
+    for i, joint in enumerate(data.skeleton.joints):
+        rest[i] = data.skeleton.offsets[i] + (rest[joint.parent] if joint.parent >= 0 else 0.0)
+    for i, joint in enumerate(data.skeleton.joints):
+        bone = obj.data.bones[joint.name]
+        np.testing.assert_allclose(bone.head_local, rest[i], atol=1e-4, err_msg=joint.name)
+        assert bone.length > 0.1, joint.name  # 2 % of ~30 CMU units
+        parent = joint.parent
+        assert (bone.parent.name if bone.parent else None) == (data.skeleton.joints[parent].name
+                                                               if parent >= 0 else None)
+
+
+def test_options_frame_start_fps_and_range(tmp_path):
+    import bpy
+
+    from addon.blender import animation
+
+    path = tmp_path / "clip.bvh"
+    path.write_text(GOOD)
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 24, 1.0
+    obj = _import_ours(path, frame_start=10, scale=0.5)
+    curves = list(animation.iter_fcurves(obj, obj.animation_data.action))
+    keys = animation.read_curve(curves[0])
+    np.testing.assert_allclose(keys[:, 0], [10, 11, 12])
+    assert (scene.frame_start, scene.frame_end, scene.render.fps) == (10, 12, 24)
+    assert obj.data.bones["Spine"].head_local[1] == pytest.approx(5.0)  # offset 10 * scale 0.5
+
+    obj = _import_ours(path, use_fps_scale=True, use_frame_range=False)
+    keys = animation.read_curve(next(iter(animation.iter_fcurves(obj, obj.animation_data.action))))
+    np.testing.assert_allclose(keys[:, 0], 1 + np.arange(3) * 24 * 0.0333333, rtol=1e-6)
+    assert (scene.frame_start, scene.frame_end) == (10, 12)
+
+    _import_ours(path, update_scene_fps=True, use_fps_scale=True)
+    assert scene.render.fps == 30
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(1 / 0.0333333)
+    assert (scene.frame_start, scene.frame_end) == (1, 3)
+
+
+def test_axes_set_the_object_matrix(tmp_path):
+    import bpy
+    from bpy_extras.io_utils import axis_conversion
+
+    path = tmp_path / "clip.bvh"
+    path.write_text(GOOD)
+    obj = _import_ours(path, scale=1.0)
+    np.testing.assert_allclose(np.array(obj.matrix_world),
+                               np.array(axis_conversion(from_forward='-Z', from_up='Y').to_4x4()), atol=1e-7)
+    bpy.context.scene.frame_set(1)
+    # BVH up (+Y) is Blender's up (+Z): the root at y = 90 is 90 above the floor.
+    assert (obj.matrix_world @ obj.pose.bones["Hips"].head)[2] == pytest.approx(90.0, abs=1e-4)
+    obj = _import_ours(path, scale=1.0, axis_forward='Y', axis_up='Z')
+    np.testing.assert_allclose(np.array(obj.matrix_world), np.eye(4), atol=1e-7)
+
+
+def test_names_with_spaces_colons_and_long_names(tmp_path):
+    from addon.blender.armature import MAX_NAME_BYTES, bone_names
+
+    long_a = "mixamorig:" + "VeryLongJointName" * 5 + "A"
+    long_b = "mixamorig:" + "VeryLongJointName" * 5 + "B"
+    text = GOOD.replace("ROOT Hips", "ROOT mixamorig:Hips Bone").replace(
+        "JOINT Spine\n  {\n    OFFSET 0 10 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n    End Site\n"
+        "    {\n      OFFSET 0 10 0\n    }\n  }\n",
+        f"JOINT {long_a}\n  {{\n    OFFSET 0 10 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n    End Site\n"
+        f"    {{\n      OFFSET 0 10 0\n    }}\n  }}\n  JOINT {long_b}\n  {{\n    OFFSET 0 10 0\n    CHANNELS 0\n"
+        "    End Site\n    {\n      OFFSET 0 10 0\n    }\n  }\n")
+    path = tmp_path / "names.bvh"
+    path.write_text(text)
+    obj = _import_ours(path, scale=1.0)
+    names = [b.name for b in obj.data.bones]
+    assert names[0] == "mixamorig:Hips Bone"
+    assert len(set(names)) == 3 and all(len(n.encode()) <= MAX_NAME_BYTES for n in names)
+    from addon.core.bvh import parse_bvh
+
+    assert tuple(names) == bone_names(parse_bvh(text).skeleton)  # deterministic
+
+
+def test_menu_entry_and_poll(tmp_path):
+    import bpy
+
+    import addon.ops_import as ops_import
+
+    assert ops_import.menu_func_import in bpy.types.TOPBAR_MT_file_import._dyn_ui_initialize()
+    path = tmp_path / "clip.bvh"
+    path.write_text(GOOD)
+    obj = _import_ours(path)
+    bpy.ops.object.mode_set(mode='POSE')
+    assert not bpy.ops.mocap_ik.import_bvh.poll()
+    bpy.ops.object.mode_set(mode='OBJECT')
+    assert obj.name in bpy.data.objects and bpy.ops.mocap_ik.import_bvh.poll()
