@@ -477,7 +477,7 @@ def _seed_core(c: _Consts, pb: _Problem, q0: np.ndarray, damping: float, max_ite
 
 def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
                  ref_theta: np.ndarray, lim: np.ndarray, damping: float, max_iter: int, tol: float, ang_tol: float,
-                 ow: float, null_gain: float, max_step: float, record: bool) -> _Out:
+                 ow: float, null_gain: float, null_tol: float, max_step: float, record: bool) -> _Out:
     """Levenberg-Marquardt DLS over the active frames; lengths in metres. See the module docstring."""
     f = ball0.shape[0]
     nb, nh = len(c.ball_joints), len(c.hinge_joints)
@@ -513,6 +513,15 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
         jt = _jacobian_t(w, pos, p_end, rows, ow)
         return e, big_e, np.sqrt(pe2), ang, jt
 
+    def pull(ball: np.ndarray, theta: np.ndarray, rb: np.ndarray, rt: np.ndarray) -> np.ndarray:
+        """``q_ref - q`` in step coordinates (balls: rotation vector of ``R^T R_ref``)."""
+        z = np.empty((len(ball), c.n_dof))
+        for i, k in enumerate(c.ball_joints):
+            o = c.dof_offsets[k]
+            z[:, o:o + 3] = _rotvec(np.swapaxes(ball[:, i], 1, 2) @ rb[:, i])
+        z[:, hcols] = rt - theta
+        return z
+
     idx = np.arange(f)
     p = pb
     ball, theta = out_ball.copy(), out_theta.copy()
@@ -522,10 +531,16 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
     lam_min, lam_max = damping * 1e-6, damping * 1e6
     nscale = np.ones(f)
     slow = np.zeros(f, dtype=np.int64)
+    # below this E, null-space motion may trade task error (it stays well inside the tolerances)
+    band = (0.25 * tol) ** 2 if redundant else 0.0
     if hist is not None:
         hist[0] = big_e
-    done = (perr <= tol) & (ang <= ang_tol)
-    conv[:] = done
+    task_ok = (perr <= tol) & (ang <= ang_tol)
+    conv[:] = task_ok
+    done = task_ok.copy()
+    if redundant:
+        z0 = pull(ball, theta, rb, rt)
+        done &= np.sqrt(np.einsum("an,an->a", z0, z0)) * null_gain < null_tol
     for it in range(1, max_iter + 1):
         if done.all():
             break
@@ -533,6 +548,7 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
             keep = ~done
             idx, p, ball, theta, rb, rt = idx[keep], _take(p, keep), ball[keep], theta[keep], rb[keep], rt[keep]
             e, big_e, jt, lam, nscale, slow = e[keep], big_e[keep], jt[keep], lam[keep], nscale[keep], slow[keep]
+            task_ok = task_ok[keep]
         # hinges held at a limit while the error pushes them outward leave the Jacobian
         g = np.einsum("anm,am->an", jt[:, hcols], e)
         blocked = ((theta <= lo + 1e-12) & (g < 0.0)) | ((theta >= hi - 1e-12) & (g > 0.0))
@@ -541,11 +557,7 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
             jt_s = jt.copy()
             jt_s[:, hcols] *= (~blocked)[:, :, None]
         if redundant:
-            z = np.empty((len(idx), c.n_dof))
-            for i, k in enumerate(c.ball_joints):
-                o = c.dof_offsets[k]
-                z[:, o:o + 3] = _vee_skew(np.swapaxes(ball[:, i], 1, 2) @ rb[:, i])
-            z[:, hcols] = rt - theta
+            z = pull(ball, theta, rb, rt)
             z *= (null_gain * nscale)[:, None]
             z[:, hcols] *= ~blocked
             dq = z + _dls_step(jt_s, e - np.einsum("anm,an->am", jt_s, z), lam * lam, use_lapack=False)
@@ -559,23 +571,24 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
             new_ball = ball @ steps
         new_theta = np.clip(theta + dq[:, hcols], lo, hi)
         e2, big_e2, perr2, ang2, jt2 = evaluate(p, new_ball, new_theta)
-        ok = big_e2 <= big_e * (1.0 + 1e-12) + 1e-30
+        ok = big_e2 <= np.maximum(big_e, band) * (1.0 + 1e-12) + 1e-30
         gain = big_e - big_e2
-        slow = np.where(ok & (gain <= 1e-9 * big_e), slow + 1, np.where(ok, 0, slow))
+        slow = np.where(ok & (gain <= 1e-9 * big_e) & ~task_ok, slow + 1, np.where(ok, 0, slow))
         ball = np.where(ok[:, None, None, None], new_ball, ball)
         theta = np.where(ok[:, None], new_theta, theta)
         e = np.where(ok[:, None], e2, e)
         big_e = np.where(ok, big_e2, big_e)
         jt = np.where(ok[:, None, None], jt2, jt)
         lam = np.clip(np.where(ok, lam / 3.0, lam * 4.0), lam_min, lam_max)
-        nscale = np.where(ok, nscale, nscale * 0.25)
+        nscale = np.where(ok, np.minimum(1.0, nscale * 2.0), nscale * 0.25)
         iters[idx] = it
         if hist is not None:
             hist[it, idx] = big_e
-        good = ok & (perr2 <= tol) & (ang2 <= ang_tol)
+        task_ok = np.where(ok, (perr2 <= tol) & (ang2 <= ang_tol), task_ok)
+        settled = task_ok & ok & (norm < null_tol) if redundant else task_ok
         stagnated = (slow >= 3) | ((~ok) & (lam >= lam_max))
-        done = good | stagnated
-        conv[idx[good]] = True
+        done = settled | stagnated
+        conv[idx] = task_ok
         out_ball[idx] = ball
         out_theta[idx] = theta
     lr = np.empty((f, len(c.types), 3, 3))
@@ -605,8 +618,8 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                    *, mode: str = "robust", damping: float = 0.1, max_iterations: int = 100,
                    tolerance: float = 1e-5, angle_tolerance: float = 1.0e-4, orientation_weight: float = 1.0,
                    units_to_metres: float = 1.0, start: str = "animated", limits: np.ndarray | None = None,
-                   null_space_gain: float = 0.5, reference: np.ndarray | None = None, max_step: float = 0.6,
-                   seed_threshold: float = 0.1, previous_stride: int = 4, restarts: int = 2,
+                   null_space_gain: float = 0.8, null_space_tolerance: float = 1e-4, reference: np.ndarray | None = None, max_step: float = 0.6,
+                   seed_threshold: float = 0.1, previous_stride: int = 4, restarts: int = 2, continuity_sweeps: int = 8,
                    record_history: bool = False) -> IKResult:
     """Solve the chain's IK on every frame of a clip, vectorised over frames.
 
@@ -629,6 +642,9 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
             solved in ``previous_stride`` interleaved passes, the first from the animated pose).
         limits: ``(n_dof, 2)`` radians overriding ``chain.limits`` (hinge rows are enforced in robust mode).
         null_space_gain: robust: gain k of the null-space pull (redundant cases only), >= 0.
+        null_space_tolerance: robust, redundant cases: once the task is within tolerance, keep
+            stepping (null-space motion) until the step norm is below this many radians, so the
+            pose settles on the solution nearest the reference (smooth over frames).
         reference: ``(F, n_dof)`` robust-parametrisation pose for the pull; defaults to the animated pose.
         max_step: robust: largest step norm in radians per iteration.
         seed_threshold: seed: stop when ``|e_p|^2 + |e_q|^2`` is below this (0.1 in the write-up).
@@ -636,6 +652,9 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         restarts: robust: frames that stop unconverged are solved again from up to this many
             other starts (same balls, hinges at 1/2 then 1/4 of their limited range: a straight
             arm at its hyperextension stop is a local minimum), and the best result is kept.
+        continuity_sweeps: robust, redundant chains: sweeps of the continuity repair (a frame
+            whose pose is > 5 deg from the reference and > 3x farther than its neighbours is
+            solved again from the nearer neighbour's solution); 0 disables it.
         record_history: fill :attr:`IKResult.history`.
 
     Returns:
@@ -687,7 +706,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
             if c.ball_joints else np.zeros((len(sel), 0, 3, 3))
         return _robust_core(c, sub, ball0, q0[:, hcols], ref_ball[sel], ref[sel][:, hcols], lim, float(damping),
                             int(max_iterations), float(tolerance), float(angle_tolerance), ow,
-                            float(null_space_gain), float(max_step), record_history)
+                            float(null_space_gain), float(null_space_tolerance), float(max_step), record_history)
 
     lo_h, hi_h = lim[hcols, 0], lim[hcols, 1]
     span = np.where(np.isfinite(hi_h - lo_h), hi_h - lo_h, 2.0 * np.pi)
@@ -728,9 +747,36 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     lr = np.empty((f, chain.n_joints, 3, 3))
     conv = np.empty(f, dtype=bool)
     iters = np.empty(f, dtype=np.int64)
-    hist = np.full((int(max_iterations) + 1, f), np.nan) if record_history else None
     for sel, o in outs:
         q[sel], lr[sel], conv[sel], iters[sel] = o.q, o.local, o.converged, o.iterations
+    rows = 6 if tr is not None else 3
+    if mode == "robust" and rows < chain.n_dof and f > 1 and null_space_gain > 0.0:
+        # Redundant chains have several solution branches; a frame that lands on another branch
+        # than its neighbours (far from the reference while they are close) is solved again from
+        # a neighbour's solution (temporal continuity), a few sweeps so runs of such frames heal.
+        ref_lr = local_rotations_from_q(chain, frames, ref)
+        for _ in range(int(continuity_sweeps)):
+            dev = np.max(np.linalg.norm(
+                _rotvec((np.swapaxes(lr, -1, -2) @ ref_lr).reshape(-1, 3, 3)).reshape(f, -1, 3), axis=-1), axis=1)
+            nb_dev = np.minimum(np.r_[np.inf, dev[:-1]], np.r_[dev[1:], np.inf])
+            out = np.flatnonzero((dev > np.radians(5.0)) & (dev > 3.0 * nb_dev + np.radians(1.0)))
+            if not len(out):
+                break
+            left = np.r_[np.inf, dev[:-1]][out] <= np.r_[dev[1:], np.inf][out]
+            src = np.where(left, out - 1, out + 1)
+            o2 = run(out, q[src].copy())
+            lr2 = o2.local
+            dev2 = np.max(np.linalg.norm(
+                _rotvec((np.swapaxes(lr2, -1, -2) @ ref_lr[out]).reshape(-1, 3, 3)).reshape(len(out), -1, 3),
+                axis=-1), axis=1)
+            better = o2.converged & (dev2 < dev[out])
+            take = out[better]
+            if not len(take):
+                break
+            q[take], lr[take], conv[take] = o2.q[better], lr2[better], o2.converged[better]
+            iters[take] += o2.iterations[better]
+    hist = np.full((int(max_iterations) + 1, f), np.nan) if record_history else None
+    for sel, o in outs:
         if hist is not None and o.history is not None:
             hist[:, sel] = o.history
     _, p_end, r_end = forward_kinematics(chain, frames, lr)
