@@ -14,9 +14,9 @@ bl_info = {
     "category": "Animation",
 }
 
-from . import operators, ops_import, panels, properties  # noqa: E402  (bl_info must come first)
+from . import live, operators, ops_import, panels, properties  # noqa: E402  (bl_info must come first)
 
-_modules = (properties, ops_import, operators, panels)
+_modules = (properties, live, ops_import, operators, panels)
 
 
 def register() -> None:

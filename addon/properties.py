@@ -4,7 +4,15 @@
 from __future__ import annotations
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import (
+    BoolProperty,
+    EnumProperty,
+    FloatProperty,
+    FloatVectorProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
 
 CHAIN_ITEMS = (
     ("LEFT_ARM", "Left Arm (5 DOF)", "Shoulder 3 DOF, elbow 1, wrist 1; joints above the shoulder keep their motion"),
@@ -23,11 +31,23 @@ def _poll_target(_self: bpy.types.PropertyGroup, obj: bpy.types.Object) -> bool:
     return obj.type != 'ARMATURE'
 
 
+def _reset_axes(self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:
+    # A different chain bends about different axes: derive them again on the next solve.
+    self.elbow_axis = (0.0, 0.0, 0.0)
+    self.wrist_axis = (0.0, 0.0, 0.0)
+
+
+def _update_live(_self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:
+    from . import live
+
+    live.sync_handlers()
+
+
 class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     """Mocap IK settings of one armature."""
 
     chain: EnumProperty(name="Chain", description="Which joints the solver moves to reach the target",
-                        items=CHAIN_ITEMS, default="LEFT_ARM")
+                        items=CHAIN_ITEMS, default="LEFT_ARM", update=_reset_axes)
     target: PointerProperty(name="Target", description="Object the left hand reaches for (usually an Empty)",
                             type=bpy.types.Object, poll=_poll_target)
     mode: EnumProperty(name="Mode", description="Solver variant", items=MODE_ITEMS, default="ROBUST")
@@ -48,16 +68,24 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     use_joint_limits: BoolProperty(name="Joint Limits",
                                    description="Keep the elbow and wrist hinges from hyperextending",
                                    default=True)
-    shoulder_bone: StringProperty(name="Shoulder", description="Upper-arm bone (custom chain)")
-    elbow_bone: StringProperty(name="Elbow", description="Forearm bone (custom chain)")
-    wrist_bone: StringProperty(name="Wrist", description="Hand bone (custom chain); its tail is the end effector")
-    thorax_bone: StringProperty(name="Thorax", description="Optional thorax bone above the clavicle (custom chain)")
+    shoulder_bone: StringProperty(name="Shoulder", description="Upper-arm bone (custom chain)", update=_reset_axes)
+    elbow_bone: StringProperty(name="Elbow", description="Forearm bone (custom chain)", update=_reset_axes)
+    wrist_bone: StringProperty(name="Wrist", description="Hand bone (custom chain); its tail is the end effector",
+                               update=_reset_axes)
+    thorax_bone: StringProperty(name="Thorax", description="Optional thorax bone above the clavicle (custom chain)",
+                                update=_reset_axes)
+    elbow_axis: FloatVectorProperty(name="Elbow Axis", description="Hinge axis of the elbow in the forearm bone's "
+                                    "local frame; zero = derive it from the motion on the next solve",
+                                    size=3, default=(0.0, 0.0, 0.0), subtype='XYZ')
+    wrist_axis: FloatVectorProperty(name="Wrist Axis", description="Hinge axis of the wrist in the hand bone's local "
+                                    "frame; zero = derive it from the motion on the next solve",
+                                    size=3, default=(0.0, 0.0, 0.0), subtype='XYZ')
     use_live: BoolProperty(name="Live", description="Re-solve the current frame whenever the target moves or the "
-                                                    "frame changes", default=False)
-    frame_start: IntProperty(name="Start", description="First frame to bake", default=1)
-    frame_end: IntProperty(name="End", description="Last frame to bake", default=250)
+                                                    "frame changes", default=False, update=_update_live)
     original_action: PointerProperty(name="Original Action", description="Action the armature had before the bake",
                                      type=bpy.types.Action)
+    baked_action: PointerProperty(name="Baked Action", description="Action written by the last bake",
+                                  type=bpy.types.Action)
     report_json: StringProperty(name="Last Bake Report", description="Summary of the last bake (JSON)")
 
 

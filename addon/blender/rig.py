@@ -1,0 +1,125 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The chain on a Blender armature: which bones, their rest frames, and the target Empty."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import bpy
+import numpy as np
+
+from ..core.errors import ChainError, MocapIKError
+from ..core.naming import find_chain
+
+__all__ = ["RigChain", "resolve_chain", "add_target", "check_target", "bone_rest_matrices"]
+
+_ROLE_LABELS = {"thorax": "Thorax", "clavicle": "Clavicle", "shoulder": "Shoulder", "elbow": "Elbow",
+                "wrist": "Wrist"}
+
+
+class RigChain(NamedTuple):
+    """A resolved chain on an armature (bone names, never bpy references).
+
+    Attributes:
+        kind: ``"LEFT_ARM"`` or ``"THORAX"``.
+        ik_bones: names of the IK bones, base first (shoulder, elbow, wrist; thorax first for THORAX).
+        path: every bone from the first IK bone down to the hand, including fixed ones between
+            (the clavicle in THORAX).
+        base: the parent bone of the first IK bone ("" when it is a root bone).
+        roles: display label per entry of ``bones``.
+        bones: names shown in the panel, in the order of ``roles``.
+        hand: the hand bone; its tail is the end effector.
+    """
+
+    kind: str
+    ik_bones: tuple[str, ...]
+    path: tuple[str, ...]
+    base: str
+    roles: tuple[str, ...]
+    bones: tuple[str, ...]
+    hand: str
+
+
+def _bone_parents(arm: bpy.types.Armature) -> tuple[list[str], list[int]]:
+    names = [b.name for b in arm.bones]
+    index = {n: i for i, n in enumerate(names)}
+    parents = [index[b.parent.name] if b.parent else -1 for b in arm.bones]
+    return names, parents
+
+
+def resolve_chain(obj: bpy.types.Object) -> RigChain:
+    """Resolve ``obj.mocap_ik.chain`` on the armature ``obj``.
+
+    Raises:
+        ChainError: not an armature, or no chain found (the message says what was looked for).
+    """
+    if obj is None or obj.type != 'ARMATURE':
+        raise ChainError(f"{getattr(obj, 'name', 'nothing')!r} is not an armature")
+    settings = obj.mocap_ik
+    names, parents = _bone_parents(obj.data)
+    if not names:
+        raise ChainError(f"armature {obj.name!r} has no bones")
+    kind = settings.chain
+    custom = None
+    if kind == 'CUSTOM':
+        custom = [settings.shoulder_bone, settings.elbow_bone, settings.wrist_bone]
+        if settings.thorax_bone:
+            custom.insert(0, settings.thorax_bone)
+        missing = [n for n in custom if n not in obj.data.bones]
+        if missing or not all(custom):
+            raise ChainError(f"custom chain of {obj.name!r}: pick existing bones for shoulder, elbow and wrist "
+                             f"(missing: {', '.join(repr(m) for m in missing) or 'empty fields'})")
+        kind = "THORAX" if settings.thorax_bone else "LEFT_ARM"
+    rest = np.array([b.head_local for b in obj.data.bones], dtype=np.float64)
+    joints = find_chain(names, parents, kind, custom=custom, rest_positions=rest)
+    ik = tuple(names[i] for i in joints.ik_joints(kind))
+    path = [ik[-1]]
+    bone = obj.data.bones[ik[-1]]
+    while bone.name != ik[0]:
+        bone = bone.parent
+        if bone is None:
+            raise ChainError(f"{ik[0]!r} is not an ancestor of {ik[-1]!r} in {obj.name!r}")
+        path.append(bone.name)
+    path.reverse()
+    first = obj.data.bones[ik[0]]
+    roles, shown = [], []
+    for role in ("thorax", "clavicle", "shoulder", "elbow", "wrist"):
+        idx = getattr(joints, role)
+        if idx >= 0 and (names[idx] in path):
+            roles.append(_ROLE_LABELS[role] + ("" if names[idx] in ik else " (fixed)"))
+            shown.append(names[idx])
+    return RigChain(kind=kind, ik_bones=ik, path=tuple(path), base=first.parent.name if first.parent else "",
+                    roles=tuple(roles), bones=tuple(shown), hand=ik[-1])
+
+
+def check_target(obj: bpy.types.Object) -> bpy.types.Object:
+    """The target of ``obj``'s chain; raises MocapIKError when it is missing or was deleted."""
+    target = obj.mocap_ik.target
+    if target is None:
+        raise MocapIKError(f"{obj.name!r} has no target: pick an object or use Add Target")
+    if target.name not in bpy.data.objects or bpy.data.objects[target.name] != target:
+        raise MocapIKError(f"the target of {obj.name!r} was deleted")
+    if not any(target.name in s.objects for s in bpy.data.scenes):
+        raise MocapIKError(f"the target {target.name!r} of {obj.name!r} is not in any scene")
+    return target
+
+
+def add_target(obj: bpy.types.Object, chain: RigChain, collection: bpy.types.Collection) -> bpy.types.Object:
+    """Create an Empty at the hand bone's tail, oriented like the hand bone, in ``collection``; make it the target."""
+    pb = obj.pose.bones[chain.hand]
+    world = obj.matrix_world @ pb.matrix
+    tail = obj.matrix_world @ pb.tail
+    empty = bpy.data.objects.new(f"{obj.name}_hand_target", None)
+    empty.empty_display_type = 'ARROWS'
+    empty.empty_display_size = max(0.05, 0.5 * pb.length * obj.matrix_world.median_scale)
+    collection.objects.link(empty)
+    rot = world.to_3x3().normalized()
+    empty.matrix_world = rot.to_4x4()
+    empty.location = tail
+    obj.mocap_ik.target = empty
+    return empty
+
+
+def bone_rest_matrices(obj: bpy.types.Object, names: tuple[str, ...]) -> np.ndarray:
+    """``(B, 4, 4)`` armature-space rest matrices (``bone.matrix_local``) of the named bones."""
+    return np.array([np.array(obj.data.bones[n].matrix_local) for n in names], dtype=np.float64)

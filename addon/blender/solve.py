@@ -1,0 +1,406 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Solve the chain of an armature on one frame (pose only) or on a frame range (baked to keys).
+
+Three passes, like ``anim_utils.bake_action``: sample (the target's world matrix and the
+chain's parent pose, from the keys when that is exact, else with one ``frame_set`` loop),
+solve (``core.solve_sequence`` on arrays), write (one new action, keys in bulk). The bake is
+non-destructive: the armature's action is copied, the chain bones' rotation curves of the copy
+are replaced, and the copy is assigned; the original stays untouched and can be restored.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import bpy
+import numpy as np
+
+from ..core.chain import BALL, HINGE, ArmChain, ChainFrames, make_chain_frames
+from ..core.errors import MocapIKError
+from ..core.solver import IKResult, solve_sequence
+from . import animation, convert, sampling
+from .rig import RigChain, check_target, resolve_chain
+
+__all__ = ["ChainInputs", "chain_inputs", "solver_options", "solve_frame", "bake", "restore_original",
+           "ERROR_PROPERTY", "CHUNK_FRAMES"]
+
+#: Custom property on the armature that the bake keys with the per-frame position error (mm).
+ERROR_PROPERTY = "mocap_ik_error_mm"
+#: Frames sampled and solved at once; bounds memory on very long ranges.
+CHUNK_FRAMES = 20000
+
+
+class ChainInputs(NamedTuple):
+    """Everything the solver needs for F frames, in world space (scene units)."""
+
+    rig: RigChain
+    chain: ArmChain
+    frames: ChainFrames
+    target: np.ndarray  # (F, 4, 4) target world matrices
+
+
+def _rotation_only(m: np.ndarray) -> np.ndarray:
+    """Rotation part of ``(..., 3, 3)`` matrices with the scale divided out of each column."""
+    return m / np.linalg.norm(m, axis=-2, keepdims=True)
+
+
+def _ancestors(obj: bpy.types.Object, name: str) -> list[str]:
+    """Bone names from the root down to ``name`` (inclusive); empty for ``name == ""``."""
+    out = []
+    bone = obj.data.bones.get(name) if name else None
+    while bone is not None:
+        out.append(bone.name)
+        bone = bone.parent
+    return out[::-1]
+
+
+def _keys_are_exact(obj: bpy.types.Object, bones: list[str]) -> bool:
+    """True when the armature's pose of ``bones`` follows from its action's keys alone."""
+    if not sampling.object_keys_are_exact(obj):
+        return False
+    for name in bones:
+        pb = obj.pose.bones[name]
+        b = obj.data.bones[name]
+        if len(pb.constraints) or not b.use_inherit_rotation or b.inherit_scale != 'FULL' or not b.use_local_location:
+            return False
+    return True
+
+
+def _pose_fk(obj: bpy.types.Object, names: list[str], basis: np.ndarray) -> np.ndarray:
+    """``(F, B, 4, 4)`` armature-space pose matrices of an ancestor path ``names`` (root first)."""
+    rest = np.array([np.array(obj.data.bones[n].matrix_local) for n in names])
+    out = np.empty_like(basis)
+    for b in range(len(names)):
+        if b == 0:
+            out[:, 0] = rest[0] @ basis[:, 0]
+        else:
+            rel = np.linalg.inv(rest[b - 1]) @ rest[b]
+            out[:, b] = out[:, b - 1] @ rel @ basis[:, b]
+    return out
+
+
+def _hinge_axes(obj: bpy.types.Object) -> dict[int, np.ndarray] | None:
+    s = obj.mocap_ik
+    elbow, wrist = np.array(s.elbow_axis, dtype=np.float64), np.array(s.wrist_axis, dtype=np.float64)
+    if np.linalg.norm(elbow) < 1e-6 or np.linalg.norm(wrist) < 1e-6:
+        return None
+    return {"elbow": elbow, "wrist": wrist}  # keyed by role; mapped to chain indices by the caller
+
+
+def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pose: np.ndarray | None,
+           path_basis: np.ndarray, target: np.ndarray, axes: dict[str, np.ndarray] | None) -> ChainInputs:
+    """Assemble the chain from per-frame armature data.
+
+    Args:
+        arm_world: ``(F, 4, 4)`` armature object world matrices.
+        base_pose: ``(F, 4, 4)`` armature-space pose of ``rig.base`` (None when the chain starts at a root).
+        path_basis: ``(F, P, 4, 4)`` ``matrix_basis`` of every bone in ``rig.path``.
+        target: ``(F, 4, 4)`` target world matrices.
+    """
+    f = arm_world.shape[0]
+    base_world = arm_world if base_pose is None else arm_world @ base_pose
+    rest = {n: np.array(obj.data.bones[n].matrix_local) for n in rig.path}
+    parent_rest = np.array(obj.data.bones[rig.base].matrix_local) if rig.base else np.eye(4)
+    n = len(rig.ik_bones)
+    pre = np.empty((f, n, 4, 4))
+    anim = np.empty((f, n, 3, 3))
+    acc = np.broadcast_to(np.eye(4), (f, 4, 4)).copy()
+    prev_rest = parent_rest
+    k = 0
+    for p, name in enumerate(rig.path):
+        rel = np.linalg.inv(prev_rest) @ rest[name]
+        basis = path_basis[:, p]
+        if name in rig.ik_bones:
+            loc = np.broadcast_to(np.eye(4), (f, 4, 4)).copy()
+            loc[:, :3, 3] = basis[:, :3, 3]
+            pre[:, k] = acc @ rel @ loc
+            anim[:, k] = _rotation_only(basis[:, :3, :3])
+            acc = np.broadcast_to(np.eye(4), (f, 4, 4)).copy()
+            k += 1
+        else:  # a fixed bone between IK joints (the clavicle): fold its animated pose into the next pre
+            acc = acc @ rel @ basis
+        prev_rest = rest[name]
+    types = (BALL,) * (n - 2) + (HINGE, HINGE)
+    hinge_axes = None if axes is None else {n - 2: axes["elbow"], n - 1: axes["wrist"]}
+    hand = obj.data.bones[rig.hand]
+    chain, frames = make_chain_frames(base_world, pre, anim, np.array([0.0, hand.length, 0.0]), types,
+                                      names=rig.ik_bones, hinge_axes=hinge_axes)
+    return ChainInputs(rig, chain, frames, target)
+
+
+def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarray, *,
+                 axes: dict[str, np.ndarray] | None = None, progress: Callable[[int], None] | None = None
+                 ) -> ChainInputs:
+    """Sample the chain's inputs of ``obj`` on ``frames`` (keys when exact, else ``frame_set``)."""
+    rig = resolve_chain(obj)
+    target = check_target(obj)
+    frames = np.asarray(frames, dtype=np.float64)
+    ancestors = _ancestors(obj, rig.base)
+    if _keys_are_exact(obj, ancestors + list(rig.path)) and sampling.object_keys_are_exact(target):
+        arm_world = sampling.object_basis_matrices(obj, frames)
+        basis = sampling.pose_basis_matrices(obj, ancestors + list(rig.path), frames)
+        base_pose = _pose_fk(obj, ancestors, basis[:, :len(ancestors)])[:, -1] if ancestors else None
+        path_basis = basis[:, len(ancestors):]
+        tgt = sampling.object_basis_matrices(target, frames)
+    else:
+        bones = ([rig.base] if rig.base else []) + list(rig.path)
+        worlds, pose, basis = sampling.sample_scene(scene, frames, [obj, target], obj, bones, progress=progress)
+        arm_world, tgt = worlds[:, 0], worlds[:, 1]
+        base_pose = pose[:, 0] if rig.base else None
+        path_basis = basis[:, 1:] if rig.base else basis
+    return _build(obj, rig, arm_world, base_pose, path_basis, tgt, axes)
+
+
+def current_inputs(obj: bpy.types.Object, *, axes: dict[str, np.ndarray] | None = None) -> ChainInputs:
+    """The chain's inputs on the current, already evaluated frame (no frame change: fast)."""
+    rig = resolve_chain(obj)
+    target = check_target(obj)
+    arm_world = np.array(obj.matrix_world)[None]
+    base_pose = np.array(obj.pose.bones[rig.base].matrix)[None] if rig.base else None
+    path_basis = np.array([np.array(obj.pose.bones[n].matrix_basis) for n in rig.path])[None]
+    return _build(obj, rig, arm_world, base_pose, path_basis, np.array(target.matrix_world)[None], axes)
+
+
+def solver_options(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict:
+    """Keyword options of ``core.solve_sequence`` from ``obj.mocap_ik`` (tolerances converted to metres)."""
+    s = obj.mocap_ik
+    metres = scene.unit_settings.scale_length or 1.0
+    opts = dict(mode=s.mode.lower(), damping=s.damping, max_iterations=s.max_iterations,
+                tolerance=s.tolerance * metres, angle_tolerance=s.angle_tolerance,
+                orientation_weight=s.orientation_weight if s.use_orientation else 0.0,
+                units_to_metres=metres)
+    if s.mode == 'SEED':
+        opts.pop("tolerance")
+        opts.pop("angle_tolerance")
+    return opts
+
+
+def _targets(inputs: ChainInputs, use_orientation: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    pos = inputs.target[:, :3, 3]
+    rot = _rotation_only(inputs.target[:, :3, :3]) if use_orientation else None
+    return pos, rot
+
+
+def ensure_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict[str, np.ndarray]:
+    """Hinge axes of the chain, derived once from the armature's motion and kept in ``obj.mocap_ik``.
+
+    Stored axes (set here or by the user) are used as given, so a single-frame solve and a bake
+    bend the elbow about the same axis.
+    """
+    axes = _hinge_axes(obj)
+    if axes is not None:
+        return axes
+    adt = obj.animation_data
+    if adt is not None and adt.action is not None:
+        lo, hi = adt.action.frame_range
+    else:
+        lo = hi = scene.frame_current
+    frames = np.unique(np.round(np.linspace(lo, hi, min(500, int(hi - lo) + 1))))
+    if sampling.object_keys_are_exact(obj):
+        rig = resolve_chain(obj)
+        basis = sampling.pose_basis_matrices(obj, list(rig.path), frames)
+        f = len(frames)
+        eye = np.broadcast_to(np.eye(4), (f, 4, 4))
+        inputs = _build(obj, rig, eye.copy(), None if not rig.base else eye.copy(), basis, eye.copy(), None)
+    else:
+        inputs = chain_inputs(scene, obj, frames)
+    n = inputs.chain.n_joints
+    s = obj.mocap_ik
+    s.elbow_axis = inputs.chain.hinge_axes[n - 2]
+    s.wrist_axis = inputs.chain.hinge_axes[n - 1]
+    return {"elbow": inputs.chain.hinge_axes[n - 2], "wrist": inputs.chain.hinge_axes[n - 1]}
+
+
+def _write_pose(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray) -> None:
+    """Set the IK bones' rotation channels (current frame, no keys) from ``(n, 3, 3)`` basis rotations."""
+    for name, rot in zip(rig.ik_bones, rotations):
+        pb = obj.pose.bones[name]
+        if pb.rotation_mode == 'QUATERNION':
+            pb.rotation_quaternion = convert.rotations_to_quaternion(rot[None, None])[0, 0]
+        elif pb.rotation_mode == 'AXIS_ANGLE':
+            q = convert.rotations_to_quaternion(rot[None, None])[0, 0]
+            angle = 2.0 * np.arctan2(np.linalg.norm(q[1:]), q[0])
+            axis = q[1:] / np.linalg.norm(q[1:]) if np.linalg.norm(q[1:]) > 1e-12 else np.array([0.0, 1.0, 0.0])
+            pb.rotation_axis_angle = (angle, *axis)
+        else:
+            e = convert.rotations_to_euler(rot[None, None], [pb.rotation_mode])[0, 0]
+            # Stay close to the current values (no 360 degree flips while dragging).
+            cur = np.array(pb.rotation_euler)
+            pb.rotation_euler = cur + np.remainder(e - cur + np.pi, 2 * np.pi) - np.pi
+
+
+class FrameResult(NamedTuple):
+    """Result of :func:`solve_frame`."""
+
+    position_error_mm: float
+    angle_error_deg: float
+    converged: bool
+    iterations: int
+
+
+def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
+    """Solve the current frame and pose the chain's bones (no keys)."""
+    axes = ensure_hinge_axes(scene, obj)
+    inputs = current_inputs(obj, axes=axes)
+    pos, rot = _targets(inputs, obj.mocap_ik.use_orientation)
+    result = solve_sequence(inputs.chain, inputs.frames, pos, rot, **solver_options(scene, obj))
+    _write_pose(obj, inputs.rig, result.local_rotations[0])
+    metres = scene.unit_settings.scale_length or 1.0
+    return FrameResult(float(result.position_error[0] * metres * 1000.0), float(np.degrees(result.angle_error[0])),
+                       bool(result.converged[0]), int(result.iterations[0]))
+
+
+def _bone_curves(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray
+                 ) -> tuple[list[tuple[str, int, str]], list[np.ndarray], list[str]]:
+    """F-curve specs and ``(F,)`` values for the IK bones' rotations, in each bone's rotation mode."""
+    curves, columns, warnings = [], [], []
+    for k, name in enumerate(rig.ik_bones):
+        pb = obj.pose.bones[name]
+        prefix = f'pose.bones["{bpy.utils.escape_identifier(name)}"].'
+        if pb.rotation_mode == 'AXIS_ANGLE':
+            pb.rotation_mode = 'QUATERNION'
+            warnings.append(f"bone {name!r}: axis-angle rotation switched to quaternion for the bake")
+        if pb.rotation_mode == 'QUATERNION':
+            values = convert.rotations_to_quaternion(rotations[:, k:k + 1])[:, 0]
+            path = prefix + "rotation_quaternion"
+        else:
+            values = convert.rotations_to_euler(rotations[:, k:k + 1], [pb.rotation_mode])[:, 0]
+            path = prefix + "rotation_euler"
+        for i in range(values.shape[1]):
+            curves.append((path, i, name))
+            columns.append(values[:, i])
+    return curves, columns, warnings
+
+
+def _assign_action(obj: bpy.types.Object, action: bpy.types.Action | None, slot_identifier: str | None) -> None:
+    adt = obj.animation_data or obj.animation_data_create()
+    adt.action = action
+    if action is not None and animation.uses_slots(action) and getattr(adt, "action_slot", None) is None:
+        slots = [s for s in action.slots if s.identifier == slot_identifier] or \
+                [s for s in action.slots if s.target_id_type == obj.id_type]
+        if slots:
+            adt.action_slot = slots[0]
+
+
+def _slot_identifier(obj: bpy.types.Object) -> str | None:
+    adt = obj.animation_data
+    slot = getattr(adt, "action_slot", None) if adt is not None else None
+    return slot.identifier if slot is not None else None
+
+
+def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_end: int, *,
+         progress: Callable[[float], None] | None = None, fail_after_solve: bool = False) -> dict:
+    """Solve every frame of ``[frame_start, frame_end]`` and key the chain into a new action.
+
+    The original action is kept (``obj.mocap_ik.original_action``); a previous bake's action is
+    replaced. If anything fails, the armature keeps the action it had and nothing new remains.
+
+    Args:
+        progress: called with a fraction in [0, 1].
+        fail_after_solve: testing hook: raise after solving, before assigning (checks atomicity).
+
+    Returns:
+        The bake report (also stored as JSON in ``obj.mocap_ik.report_json``).
+    """
+    if frame_end < frame_start:
+        raise MocapIKError(f"empty frame range {frame_start}..{frame_end}: the end must not be before the start")
+    settings = obj.mocap_ik
+    rig = resolve_chain(obj)
+    check_target(obj)
+    t0 = time.perf_counter()
+    adt = obj.animation_data
+    had_action = adt.action if adt is not None else None
+    had_slot = _slot_identifier(obj)
+    baked_before = settings.baked_action
+    source = had_action
+    if baked_before is not None and had_action == baked_before:
+        source = settings.original_action  # re-bake from the original motion, not from the last result
+    new_action = None
+    try:
+        if source is not had_action:
+            _assign_action(obj, source, had_slot)
+        axes = ensure_hinge_axes(scene, obj)
+        all_frames = np.arange(frame_start, frame_end + 1, dtype=np.float64)
+        total = len(all_frames)
+        opts = solver_options(scene, obj)
+        rotations = np.empty((total, len(rig.ik_bones), 3, 3))
+        pos_err = np.empty(total)
+        ang_err = np.empty(total)
+        converged = np.empty(total, dtype=bool)
+        warnings: list[str] = []
+        for start in range(0, total, CHUNK_FRAMES):
+            chunk = all_frames[start:start + CHUNK_FRAMES]
+            inputs = chain_inputs(scene, obj, chunk, axes=axes)
+            pos, rot = _targets(inputs, settings.use_orientation)
+            result: IKResult = solve_sequence(inputs.chain, inputs.frames, pos, rot, **opts)
+            sl = slice(start, start + len(chunk))
+            rotations[sl] = result.local_rotations
+            pos_err[sl] = result.position_error
+            ang_err[sl] = result.angle_error
+            converged[sl] = result.converged
+            if progress is not None:
+                progress(min(1.0, (start + len(chunk)) / total))
+        if fail_after_solve:
+            raise RuntimeError("injected failure after solving (test hook)")
+        curves, columns, warn = _bone_curves(obj, rig, rotations)
+        warnings += warn
+        metres = scene.unit_settings.scale_length or 1.0
+        err_mm = pos_err * metres * 1000.0
+        if source is not None:
+            new_action = source.copy()
+            new_action.name = f"{source.name}_IK"
+        else:
+            new_action = bpy.data.actions.new(f"{obj.name}_IK")
+        _assign_action(obj, new_action, had_slot)
+        if animation.uses_slots(new_action) and obj.animation_data.action_slot is None:
+            obj.animation_data.action_slot = new_action.slots.new(obj.id_type, animation.SLOT_NAME)
+        obj[ERROR_PROPERTY] = 0.0
+        curves.append((f'["{ERROR_PROPERTY}"]', 0, "Mocap IK"))
+        columns.append(err_mm)
+        animation.write_curves(obj, new_action, curves, all_frames, np.stack(columns, axis=1))
+    except BaseException:
+        # Leave the armature exactly as it was: its action, and no new action.
+        _assign_action(obj, had_action, had_slot)
+        if new_action is not None:
+            bpy.data.actions.remove(new_action)
+        if ERROR_PROPERTY in obj.keys() and not (baked_before is not None and had_action == baked_before):
+            del obj[ERROR_PROPERTY]
+        raise
+    settings.original_action = source
+    settings.baked_action = new_action
+    if baked_before is not None and baked_before != new_action and baked_before.users == 0:
+        bpy.data.actions.remove(baked_before)
+    seconds = time.perf_counter() - t0
+    failed = [int(f) for f in all_frames[~converged]]
+    report = {
+        "chain": rig.kind,
+        "frames": total,
+        "converged": int(converged.sum()),
+        "max_position_error_mm": float(err_mm.max()),
+        "mean_position_error_mm": float(err_mm.mean()),
+        "max_orientation_error_deg": float(np.degrees(ang_err.max())) if settings.use_orientation else None,
+        "not_converged_frames": failed,
+        "worst_frame": int(all_frames[int(np.argmax(err_mm))]),
+        "seconds": seconds,
+        "warnings": warnings,
+    }
+    settings.report_json = json.dumps(report)
+    return report
+
+
+def restore_original(obj: bpy.types.Object) -> None:
+    """Give the armature back its original action and drop the baked one."""
+    settings = obj.mocap_ik
+    baked = settings.baked_action
+    if baked is None:
+        raise MocapIKError(f"{obj.name!r} has no bake to undo")
+    _assign_action(obj, settings.original_action, _slot_identifier(obj))
+    settings.baked_action = None
+    settings.original_action = None
+    if ERROR_PROPERTY in obj.keys():
+        del obj[ERROR_PROPERTY]
+    if baked.users == 0:
+        bpy.data.actions.remove(baked)
