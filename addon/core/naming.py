@@ -119,6 +119,11 @@ def split_name(name: str) -> tuple[str, str]:
         elif t not in _NOISE:
             rest.append(t)
     base = "".join(rest)
+    for word, letter in (("left", "L"), ("right", "R")):
+        if not side and base.startswith(word) and len(base) > len(word):  # all-caps "LEFTFOREARM"
+            side, base = letter, base[len(word):]
+        elif not side and base.endswith(word) and len(base) > len(word):
+            side, base = letter, base[:-len(word)]
     if not side and len(base) > 1 and base[0] in "lr" and base[1:] in _GLUED:
         side, base = base[0].upper(), base[1:]
     return side, base
