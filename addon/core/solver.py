@@ -619,7 +619,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                    tolerance: float = 1e-5, angle_tolerance: float = 1.0e-4, orientation_weight: float = 1.0,
                    units_to_metres: float = 1.0, start: str = "animated", limits: np.ndarray | None = None,
                    null_space_gain: float = 0.8, null_space_tolerance: float = 1e-4, reference: np.ndarray | None = None, max_step: float = 0.6,
-                   seed_threshold: float = 0.1, previous_stride: int = 4, restarts: int = 2, continuity_sweeps: int = 8,
+                   seed_threshold: float = 0.1, previous_stride: int = 4, restarts: int = 5, continuity_sweeps: int = 8,
                    record_history: bool = False) -> IKResult:
     """Solve the chain's IK on every frame of a clip, vectorised over frames.
 
@@ -650,8 +650,10 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         seed_threshold: seed: stop when ``|e_p|^2 + |e_q|^2`` is below this (0.1 in the write-up).
         previous_stride: number of interleaved passes for ``start="previous"``.
         restarts: robust: frames that stop unconverged are solved again from up to this many
-            other starts (same balls, hinges at 1/2 then 1/4 of their limited range: a straight
-            arm at its hyperextension stop is a local minimum), and the best result is kept.
+            other starts (hinges at 1/2, 1/100 and 1/4 of their limited range: a straight arm
+            at its hyperextension stop, or bent the wrong way through the straight singularity,
+            is a local minimum; then the shoulder ball turned 86 deg about its local z and x),
+            and the best result is kept.
         continuity_sweeps: robust, redundant chains: sweeps of the continuity repair (a frame
             whose pose is > 5 deg from the reference and > 3x farther than its neighbours is
             solved again from the nearer neighbour's solution); 0 disables it.
@@ -716,12 +718,17 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         o = run(sel, q0)
         if mode == "seed":
             return o
-        for frac in (0.5, 0.25)[:max(0, int(restarts))]:
+        plan = ((0.5, None), (0.01, None), (0.25, None), (0.5, (0.0, 0.0, 1.5)), (0.5, (1.5, 0.0, 0.0)))
+        for frac, turn in plan[:max(0, int(restarts))]:
             bad = np.flatnonzero(~o.converged)
             if not len(bad):
                 break
             q1 = q0[bad].copy()
             q1[:, hcols] = low_end + frac * span
+            if turn is not None:
+                for k in c.ball_joints[-1:]:  # turn the shoulder ball about one local axis
+                    o_ = c.dof_offsets[k]
+                    q1[:, o_:o_ + 3] = _rotvec(_exp_so3(q1[:, o_:o_ + 3]) @ _exp_so3(np.array(turn)))
             o2 = run(sel[bad], q1)
             e_old = _residual(chain, frames, sel[bad], o.local[bad], tp, tr, ow, scale)
             e_new = _residual(chain, frames, sel[bad], o2.local, tp, tr, ow, scale)
