@@ -45,7 +45,7 @@ def _on_update(scene: bpy.types.Scene, _depsgraph=None) -> None:
     state = _state
     if state is None or state.busy or state.suspended:
         return
-    from .blender import rig
+    from .blender import solve
     from .core.errors import MocapIKError
 
     state.busy = True
@@ -58,7 +58,7 @@ def _on_update(scene: bpy.types.Scene, _depsgraph=None) -> None:
                 continue
             state.last[obj.name] = key
             try:
-                rig.solve_frame(scene, obj)
+                solve.solve_frame(scene, obj)
             except MocapIKError as err:  # a live drag must never raise; the panel shows the chain error
                 print(f"Mocap IK live follow on {obj.name!r}: {err}")
     finally:

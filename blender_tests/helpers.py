@@ -43,3 +43,34 @@ def count_data() -> dict[str, int]:
     out["frame_start"] = scene.frame_start
     out["frame_end"] = scene.frame_end
     return out
+
+
+def blender_import_bvh(**kwargs) -> set[str]:
+    """``bpy.ops.import_anim.bvh(**kwargs)``, working around Blender 3.4 on Python 3.11.
+
+    Blender 3.4's bundled importer opens files with mode ``'rU'``, which Python 3.11 removed
+    (Debian 12 builds Blender 3.4 against Python 3.11), so it fails there on every file. The
+    importer module gets an ``open`` that drops the ``U``; nothing else changes.
+    """
+    import builtins
+
+    import bpy
+
+    try:
+        import io_anim_bvh.import_bvh as module
+    except ImportError:  # not importable as a module: call it as it is
+        return bpy.ops.import_anim.bvh(**kwargs)
+
+    def _open(file, mode="r", *args, **kw):
+        return builtins.open(file, mode.replace("U", ""), *args, **kw)
+
+    had = "open" in vars(module)
+    old = vars(module).get("open")
+    module.open = _open
+    try:
+        return bpy.ops.import_anim.bvh(**kwargs)
+    finally:
+        if had:
+            module.open = old
+        else:
+            del module.open

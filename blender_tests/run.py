@@ -23,8 +23,9 @@ except ImportError:  # Debian's Blender uses the system Python: its packages liv
     import pytest
 
 args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
-code = int(pytest.main(["--rootdir", str(ROOT), "-c", str(ROOT / "pyproject.toml"), str(ROOT / "blender_tests"),
-                        *args]))
+# Run the whole suite unless a test path was given.
+paths = [] if any(not a.startswith("-") and Path(a.split("::")[0]).exists() for a in args) else [str(ROOT / "blender_tests")]
+code = int(pytest.main(["--rootdir", str(ROOT), "-c", str(ROOT / "pyproject.toml"), *paths, *args]))
 # os._exit: Blender swallows SystemExit from --python scripts on some versions; this always works.
 sys.stdout.flush()
 sys.stderr.flush()

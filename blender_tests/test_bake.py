@@ -1,0 +1,427 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Target, solve_frame, bake, restore and live follow, on every Blender version."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+
+import numpy as np
+import pytest
+from conftest import ROOT, requires_bpy
+from helpers import blender_import_bvh, blender_subprocess_command, count_data
+
+pytestmark = requires_bpy
+SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
+OFFSET = np.array([0.0, -0.05, 0.03])  # metres: 5 cm forward (-Y) and 3 cm up from the original hand path
+
+
+def _hand_track(obj, hand: str, frames) -> tuple[np.ndarray, np.ndarray]:
+    """World tail positions (F, 3) and world rotations (F, 3, 3) of the hand bone, via frame_set."""
+    import bpy
+
+    scene = bpy.context.scene
+    pos, rot = [], []
+    current = scene.frame_current
+    for f in frames:
+        scene.frame_set(int(f))
+        pb = obj.pose.bones[hand]
+        pos.append(np.array(obj.matrix_world @ pb.tail))
+        m = np.array((obj.matrix_world @ pb.matrix).to_3x3())
+        rot.append(m / np.linalg.norm(m, axis=0))
+    scene.frame_set(current)
+    return np.array(pos), np.array(rot)
+
+
+def _setup(chain: str = "THORAX", use_orientation: bool = True):
+    """Import the sample, add a target and key it on the original hand path moved by OFFSET."""
+    import bpy
+
+    from addon.blender import animation
+    from addon.blender.rig import resolve_chain
+    from addon.core.transforms import make_quaternions_continuous, matrix_to_quaternion
+
+    assert bpy.ops.mocap_ik.import_bvh(filepath=str(SAMPLE)) == {'FINISHED'}
+    obj = bpy.context.object
+    obj.mocap_ik.chain = chain
+    obj.mocap_ik.use_orientation = use_orientation
+    assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
+    target = obj.mocap_ik.target
+    scene = bpy.context.scene
+    frames = np.arange(scene.frame_start, scene.frame_end + 1)
+    hand = resolve_chain(obj).hand
+    pos, rot = _hand_track(obj, hand, frames)
+    target.rotation_mode = 'QUATERNION'
+    quat = make_quaternions_continuous(matrix_to_quaternion(rot))
+    curves = [("location", i, "Object Transforms") for i in range(3)] + \
+             [("rotation_quaternion", i, "Object Transforms") for i in range(4)]
+    action = animation.new_action_for(target, "TargetPath")
+    animation.write_curves(target, action, curves, frames, np.concatenate([pos + OFFSET, quat], axis=1))
+    return obj, target, frames, hand
+
+
+def _curves(obj, action) -> dict[tuple[str, int], np.ndarray]:
+    from addon.blender import animation
+
+    return {(fc.data_path, fc.array_index): animation.read_curve(fc) for fc in animation.iter_fcurves(obj, action)}
+
+
+def _target_track(target, frames) -> tuple[np.ndarray, np.ndarray]:
+    import bpy
+
+    scene = bpy.context.scene
+    pos, rot = [], []
+    for f in frames:
+        scene.frame_set(int(f))
+        pos.append(np.array(target.matrix_world.translation))
+        rot.append(np.array(target.matrix_world.to_3x3()))
+    return np.array(pos), np.array(rot)
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    from addon.core.transforms import rotation_angle
+
+    return np.degrees(rotation_angle(a, b))
+
+
+@pytest.mark.parametrize("chain,use_orientation", [("LEFT_ARM", False), ("THORAX", True)])
+def test_bake_reaches_target_and_keys_every_frame(chain, use_orientation):
+    import bpy
+
+    from addon.blender.rig import resolve_chain
+
+    obj, target, frames, hand = _setup(chain, use_orientation)
+    original = obj.animation_data.action
+    before = _curves(obj, original)
+    assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
+    report = json.loads(obj.mocap_ik.report_json)
+    baked = obj.animation_data.action
+    assert baked != original and obj.mocap_ik.original_action == original
+    assert report["frames"] == len(frames)
+    after = _curves(obj, baked)
+    rig = resolve_chain(obj)
+    for bone in rig.ik_bones:
+        mode = obj.pose.bones[bone].rotation_mode
+        path = f'pose.bones["{bone}"].' + ("rotation_quaternion" if mode == 'QUATERNION' else "rotation_euler")
+        for i in range(4 if mode == 'QUATERNION' else 3):
+            keys = after[(path, i)]
+            assert len(keys) == len(frames), f"{path}[{i}]"
+            np.testing.assert_array_equal(keys[:, 0], frames)
+    # Every other curve (other bones, locations) is untouched.
+    for key, keys in before.items():
+        if not any(f'"{b}"].rotation' in key[0] for b in rig.ik_bones):
+            np.testing.assert_array_equal(after[key], keys, err_msg=str(key))
+    assert ('["mocap_ik_error_mm"]', 0) in after
+    # The hand really is on the target on converged frames (measured in the scene, not trusted from the report).
+    converged = np.ones(len(frames), dtype=bool)
+    converged[np.isin(frames, report["not_converged_frames"])] = False
+    assert converged.mean() >= (0.99 if chain == "THORAX" else 0.5), report
+    pos, rot = _hand_track(obj, hand, frames)
+    tpos, trot = _target_track(target, frames)
+    err_mm = np.linalg.norm(pos - tpos, axis=1) * 1000.0
+    worst = int(np.argmax(np.where(converged, err_mm, 0)))
+    assert err_mm[converged].max() < 0.1, f"frame {frames[worst]}: hand {hand!r} {err_mm[worst]:.4f} mm from target"
+    if use_orientation:
+        assert _angle_deg(rot, trot)[converged].max() < 0.05
+    assert report["max_position_error_mm"] == pytest.approx(err_mm.max(), abs=0.01)
+
+
+def test_baked_file_plays_back_without_the_addon(tmp_path):
+    import bpy
+
+    obj, target, frames, hand = _setup("THORAX", True)
+    assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
+    report = json.loads(obj.mocap_ik.report_json)
+    path = tmp_path / "baked.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+    script = (
+        "import bpy, json, addon_utils\n"
+        f"bpy.ops.wm.open_mainfile(filepath={str(path)!r})\n"
+        "assert not hasattr(bpy.types.Object, 'mocap_ik'), 'the add-on must not be enabled here'\n"
+        f"obj = bpy.data.objects[{obj.name!r}]; tgt = bpy.data.objects[{target.name!r}]\n"
+        "scene = bpy.context.scene; out = []\n"
+        f"for f in range({int(frames[0])}, {int(frames[-1]) + 1}):\n"
+        "    scene.frame_set(f)\n"
+        f"    tail = obj.matrix_world @ obj.pose.bones[{hand!r}].tail\n"
+        "    out.append((f, (tail - tgt.matrix_world.translation).length * 1000.0))\n"
+        "print('MOCAP_IK_ERRORS ' + json.dumps(out))\n"
+    )
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"))
+    proc = subprocess.run(blender_subprocess_command(script), capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("MOCAP_IK_ERRORS "))
+    errors = dict(json.loads(line.split(" ", 1)[1]))
+    bad = {f: e for f, e in errors.items() if f not in report["not_converged_frames"] and e >= 0.1}
+    assert not bad, f"frames off target without the add-on (mm): {dict(list(bad.items())[:5])}"
+
+
+def test_restore_brings_back_the_original_keys_exactly():
+    import bpy
+
+    obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
+    original = obj.animation_data.action
+    name = original.name
+    before = _curves(obj, original)
+    assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
+    baked_name = obj.animation_data.action.name
+    assert bpy.ops.mocap_ik.restore_original() == {'FINISHED'}
+    assert obj.animation_data.action.name == name
+    after = _curves(obj, obj.animation_data.action)
+    assert after.keys() == before.keys()
+    for key in before:
+        np.testing.assert_array_equal(after[key], before[key], err_msg=str(key))
+    assert baked_name not in bpy.data.actions, "the baked action is dropped on restore"
+    assert "mocap_ik_error_mm" not in obj.keys()
+
+
+def test_baking_twice_gives_the_same_keys():
+    import bpy
+
+    obj, _target, _frames, _hand = _setup("THORAX", True)
+    assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
+    first = _curves(obj, obj.animation_data.action)
+    n_actions = len(bpy.data.actions)
+    assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
+    second = _curves(obj, obj.animation_data.action)
+    assert len(bpy.data.actions) == n_actions, "a re-bake replaces the previous baked action"
+    assert first.keys() == second.keys()
+    for key in first:
+        np.testing.assert_array_equal(first[key], second[key], err_msg=str(key))
+
+
+def test_solve_frame_poses_the_chain_without_keys():
+    import bpy
+
+    obj, target, _frames, hand = _setup("THORAX", True)
+    scene = bpy.context.scene
+    scene.frame_set(200)
+    curves_before = len(_curves(obj, obj.animation_data.action))
+    assert bpy.ops.mocap_ik.solve_frame() == {'FINISHED'}
+    bpy.context.view_layer.update()
+    tail = np.array(obj.matrix_world @ obj.pose.bones[hand].tail)
+    np.testing.assert_allclose(tail, np.array(target.matrix_world.translation), atol=1e-4,
+                               err_msg=f"frame 200: tail of {hand!r}")
+    assert len(_curves(obj, obj.animation_data.action)) == curves_before
+
+
+def test_add_target_sits_on_the_hand_tail_oriented_like_the_hand():
+    import bpy
+
+    from addon.blender.rig import resolve_chain
+
+    assert bpy.ops.mocap_ik.import_bvh(filepath=str(SAMPLE)) == {'FINISHED'}
+    obj = bpy.context.object
+    bpy.context.scene.frame_set(100)
+    assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
+    target = obj.mocap_ik.target
+    assert target is not None and target.type == 'EMPTY' and obj.name in target.name
+    pb = obj.pose.bones[resolve_chain(obj).hand]
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(np.array(target.matrix_world.translation), np.array(obj.matrix_world @ pb.tail),
+                               atol=1e-6)
+    hand_rot = np.array((obj.matrix_world @ pb.matrix).to_3x3())
+    assert _angle_deg(np.array(target.matrix_world.to_3x3()), hand_rot / np.linalg.norm(hand_rot, axis=0)) < 1e-3
+
+
+def _snapshot(obj) -> tuple:
+    action = obj.animation_data.action if obj.animation_data else None
+    return count_data(), (action.name if action else None), _curves(obj, action) if action else {}
+
+
+def _assert_unchanged(obj, snap) -> None:
+    data, name, curves = snap
+    assert count_data() == data
+    action = obj.animation_data.action if obj.animation_data else None
+    assert (action.name if action else None) == name
+    now = _curves(obj, action) if action else {}
+    assert now.keys() == curves.keys()
+    for key in curves:
+        np.testing.assert_array_equal(now[key], curves[key])
+
+
+def test_missing_target_is_a_clear_error_and_changes_nothing():
+    import bpy
+
+    obj, target, _frames, _hand = _setup("LEFT_ARM", False)
+    bpy.data.objects.remove(target)
+    snap = _snapshot(obj)
+    with pytest.raises(RuntimeError, match="target"):
+        bpy.ops.mocap_ik.bake()
+    with pytest.raises(RuntimeError, match="target"):
+        bpy.ops.mocap_ik.solve_frame()
+    _assert_unchanged(obj, snap)
+
+
+def test_renamed_target_still_works():
+    import bpy
+
+    obj, target, _frames, _hand = _setup("LEFT_ARM", False)
+    target.name = "Renamed Target"
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=10) == {'FINISHED'}
+
+
+def test_empty_frame_range_is_a_clear_error_and_changes_nothing():
+    import bpy
+
+    obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
+    snap = _snapshot(obj)
+    with pytest.raises(RuntimeError, match="empty frame range"):
+        bpy.ops.mocap_ik.bake(frame_start=20, frame_end=10)
+    _assert_unchanged(obj, snap)
+
+
+def test_non_armature_cannot_bake():
+    import bpy
+
+    obj, target, _frames, _hand = _setup("LEFT_ARM", False)
+    snap = _snapshot(obj)
+    bpy.context.view_layer.objects.active = target
+    with pytest.raises(RuntimeError):
+        bpy.ops.mocap_ik.bake()
+    with pytest.raises(RuntimeError):
+        bpy.ops.mocap_ik.solve_frame()
+    _assert_unchanged(obj, snap)
+
+
+def test_failure_during_bake_leaves_the_original_untouched():
+    import bpy
+
+    from addon.blender import solve
+
+    obj, _target, _frames, _hand = _setup("THORAX", True)
+    snap = _snapshot(obj)
+    with pytest.raises(RuntimeError, match="injected"):
+        solve.bake(bpy.context.scene, obj, 1, 100, fail_after_solve=True)
+    _assert_unchanged(obj, snap)
+    assert obj.mocap_ik.baked_action is None
+
+
+def test_live_follow_installs_and_removes_its_handlers():
+    import bpy
+
+    from addon import live
+
+    obj, target, _frames, hand = _setup("THORAX", True)
+    assert not live.handlers_installed()
+    obj.mocap_ik.use_live = True
+    assert live.handlers_installed()
+    bpy.context.scene.frame_set(150)
+    target.location.x += 0.02
+    bpy.context.view_layer.update()  # runs depsgraph_update_post: the chain follows
+    tail = np.array(obj.matrix_world @ obj.pose.bones[hand].tail)
+    np.testing.assert_allclose(tail, np.array(target.matrix_world.translation), atol=1e-4)
+    obj.mocap_ik.use_live = False
+    assert not live.handlers_installed()
+    obj.mocap_ik.use_live = True
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)  # loading a file drops them
+    assert not live.handlers_installed()
+
+
+def test_bake_suspends_live_follow(monkeypatch):
+    import bpy
+
+    from addon.blender import sampling, solve
+
+    obj, target, _frames, _hand = _setup("LEFT_ARM", False)
+    obj.mocap_ik.use_live = True
+    sampling_now = [False]
+    solved_while_sampling = []
+    sampled = []
+    real_sample, real_solve = sampling.sample_scene, solve.solve_frame
+
+    def sample_spy(*args, **kwargs):
+        sampled.append(1)
+        sampling_now[0] = True
+        try:
+            return real_sample(*args, **kwargs)
+        finally:
+            sampling_now[0] = False
+
+    def solve_spy(*args, **kwargs):
+        solved_while_sampling.append(sampling_now[0])
+        return real_solve(*args, **kwargs)
+
+    monkeypatch.setattr(sampling, "sample_scene", sample_spy)
+    monkeypatch.setattr(solve, "solve_frame", solve_spy)
+    # A constraint on the target makes the bake sample the scene with frame_set, which fires
+    # frame_change_post and depsgraph_update_post on every frame.
+    target.constraints.new('COPY_SCALE')
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=30) == {'FINISHED'}
+    assert sampled, "the bake should have gone through frame_set sampling"
+    assert not any(solved_while_sampling), "live follow solved during the bake"
+    bpy.context.scene.frame_set(40)  # after the bake, live follow works again
+    assert solved_while_sampling, "live follow did not run after the bake"
+    obj.mocap_ik.use_live = False
+
+
+def test_chain_resolves_on_blenders_own_bvh_import():
+    import bpy
+
+    from addon.blender.rig import resolve_chain
+
+    assert blender_import_bvh(filepath=str(SAMPLE)) == {'FINISHED'}
+    obj = bpy.context.object
+    obj.mocap_ik.chain = 'THORAX'
+    rig = resolve_chain(obj)
+    assert rig.ik_bones == ("thorax", "lhumerus", "lradius", "lhand")
+    assert rig.path == ("thorax", "lclavicle", "lhumerus", "lradius", "lhand")
+    assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
+    obj.mocap_ik.target.location.z += 0.03
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=40) == {'FINISHED'}
+    assert json.loads(obj.mocap_ik.report_json)["converged"] == 40
+
+
+@pytest.mark.parametrize("names", [
+    ("spine.003", "shoulder.L", "upper_arm.L", "forearm.L", "hand.L"),
+    ("mixamorig:Spine2", "mixamorig:LeftShoulder", "mixamorig:LeftArm", "mixamorig:LeftForeArm",
+     "mixamorig:LeftHand"),
+])
+def test_chain_resolves_on_rigify_and_mixamo_names(names):
+    import bpy
+
+    from addon.blender.rig import resolve_chain
+
+    arm = bpy.data.armatures.new("Rig")
+    obj = bpy.data.objects.new("Rig", arm)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode='EDIT')
+    heads = [(0, 0, 1.3), (0.02, 0, 1.45), (0.18, 0, 1.45), (0.45, 0, 1.45), (0.7, 0, 1.45)]
+    tails = heads[1:] + [(0.85, 0, 1.45)]
+    parent = None
+    for name, head, tail in zip(names, heads, tails):
+        eb = arm.edit_bones.new(name)
+        eb.head, eb.tail = head, tail
+        eb.parent = parent
+        parent = eb
+    mirror = arm.edit_bones.new(names[2].replace("Left", "Right").replace(".L", ".R"))
+    mirror.head, mirror.tail, mirror.parent = (-0.18, 0, 1.45), (-0.45, 0, 1.45), arm.edit_bones[names[0]]
+    bpy.ops.object.mode_set(mode='OBJECT')
+    obj.mocap_ik.chain = 'THORAX'
+    rig = resolve_chain(obj)
+    assert rig.ik_bones == (names[0], names[2], names[3], names[4])
+    obj.mocap_ik.chain = 'LEFT_ARM'
+    assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
+    obj.mocap_ik.target.location = (0.6, -0.2, 1.4)
+    assert bpy.ops.mocap_ik.solve_frame() == {'FINISHED'}
+    bpy.context.view_layer.update()
+    tail = np.array(obj.matrix_world @ obj.pose.bones[names[4]].tail)
+    np.testing.assert_allclose(tail, (0.6, -0.2, 1.4), atol=1e-4)
+
+
+def test_missing_chain_names_what_was_looked_for():
+    import bpy
+
+    arm = bpy.data.armatures.new("Blob")
+    obj = bpy.data.objects.new("Blob", arm)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode='EDIT')
+    eb = arm.edit_bones.new("tentacle")
+    eb.head, eb.tail = (0, 0, 0), (0, 0, 1)
+    bpy.ops.object.mode_set(mode='OBJECT')
+    before = count_data()
+    with pytest.raises(RuntimeError, match="forearm"):
+        bpy.ops.mocap_ik.add_target()
+    assert count_data() == before
