@@ -24,7 +24,8 @@ except ImportError:  # Debian's Blender uses the system Python: its packages liv
 
 args = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
 # Run the whole suite unless a test path was given.
-paths = [] if any(not a.startswith("-") and Path(a.split("::")[0]).exists() for a in args) else [str(ROOT / "blender_tests")]
+given = any(not a.startswith("-") and Path(a.split("::")[0]).exists() for a in args)
+paths = [] if given else [str(ROOT / "blender_tests")]
 code = int(pytest.main(["--rootdir", str(ROOT), "-c", str(ROOT / "pyproject.toml"), *paths, *args]))
 # os._exit: Blender swallows SystemExit from --python scripts on some versions; this always works.
 sys.stdout.flush()
