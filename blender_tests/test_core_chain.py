@@ -8,12 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from addon.core.chain import (BALL, HINGE, axis_angle_matrix, chain_frames_from_motion, hinge_axis_from_rotations,
-                              make_chain_frames, swing_twist)
+from addon.core.chain import (
+    BALL,
+    HINGE,
+    axis_angle_matrix,
+    chain_frames_from_motion,
+    hinge_axis_from_rotations,
+    make_chain_frames,
+    swing_twist,
+)
 from addon.core.errors import ChainError
 from addon.core.naming import find_chain, split_name
-from addon.core.solver import forward_kinematics
 from addon.core.skeleton import Joint, Skeleton, joint_positions
+from addon.core.solver import forward_kinematics
 
 SHARED_BVH = Path(__file__).resolve().parent.parent.parent / "shared" / "bvh"
 

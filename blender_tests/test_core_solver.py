@@ -11,8 +11,14 @@ import pytest
 
 from addon.core.chain import BALL, HINGE, ChainFrames, axis_angle_matrix, chain_frames_from_motion, make_chain_frames
 from addon.core.errors import SolverError
-from addon.core.solver import (apply_step, forward_kinematics, jacobian, local_rotations_from_q, solve_dls,
-                               solve_sequence)
+from addon.core.solver import (
+    apply_step,
+    forward_kinematics,
+    jacobian,
+    local_rotations_from_q,
+    solve_dls,
+    solve_sequence,
+)
 from addon.core.transforms import euler_to_matrix, matrix_to_euler, rotation_angle, rotation_log
 
 SHARED_BVH = Path(__file__).resolve().parent.parent.parent / "shared" / "bvh"

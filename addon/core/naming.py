@@ -232,7 +232,8 @@ def _by_names(names: Sequence[str], parents: Sequence[int]) -> ChainJoints | Non
     return None
 
 
-def _by_hierarchy(names: Sequence[str], parents: Sequence[int], rest_positions: np.ndarray | None) -> ChainJoints | None:
+def _by_hierarchy(names: Sequence[str], parents: Sequence[int],
+                  rest_positions: np.ndarray | None) -> ChainJoints | None:
     kids = _children_lists(parents)
     sizes = _subtree_sizes(kids, parents)
     depth = [0] * len(parents)

@@ -480,7 +480,7 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
                  ow: float, null_gain: float, null_tol: float, max_step: float, record: bool) -> _Out:
     """Levenberg-Marquardt DLS over the active frames; lengths in metres. See the module docstring."""
     f = ball0.shape[0]
-    nb, nh = len(c.ball_joints), len(c.hinge_joints)
+    nb = len(c.ball_joints)
     rows = 6 if pb.tr is not None else 3
     redundant = rows < c.n_dof and null_gain > 0.0
     hcols = c.hinge_cols
@@ -618,8 +618,10 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                    *, mode: str = "robust", damping: float = 0.1, max_iterations: int = 100,
                    tolerance: float = 1e-5, angle_tolerance: float = 1.0e-4, orientation_weight: float = 1.0,
                    units_to_metres: float = 1.0, start: str = "animated", limits: np.ndarray | None = None,
-                   null_space_gain: float = 0.8, null_space_tolerance: float = 1e-4, reference: np.ndarray | None = None, max_step: float = 0.6,
-                   seed_threshold: float = 0.1, previous_stride: int = 4, restarts: int = 5, continuity_sweeps: int = 8,
+                   null_space_gain: float = 0.8, null_space_tolerance: float = 1e-4,
+                   reference: np.ndarray | None = None, max_step: float = 0.6,
+                   seed_threshold: float = 0.1, previous_stride: int = 4, restarts: int = 5,
+                   continuity_sweeps: int = 64,
                    record_history: bool = False) -> IKResult:
     """Solve the chain's IK on every frame of a clip, vectorised over frames.
 
@@ -655,7 +657,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
             is a local minimum; then the shoulder ball turned 86 deg about its local z and x),
             and the best result is kept.
         continuity_sweeps: robust, redundant chains: sweeps of the continuity repair (a frame
-            whose pose is > 5 deg from the reference and > 3x farther than its neighbours is
+            whose pose is > 1 deg from the reference and > 3x (+0.5 deg) farther than its nearer neighbour is
             solved again from the nearer neighbour's solution); 0 disables it.
         record_history: fill :attr:`IKResult.history`.
 
@@ -766,7 +768,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
             dev = np.max(np.linalg.norm(
                 _rotvec((np.swapaxes(lr, -1, -2) @ ref_lr).reshape(-1, 3, 3)).reshape(f, -1, 3), axis=-1), axis=1)
             nb_dev = np.minimum(np.r_[np.inf, dev[:-1]], np.r_[dev[1:], np.inf])
-            out = np.flatnonzero((dev > np.radians(5.0)) & (dev > 3.0 * nb_dev + np.radians(1.0)))
+            out = np.flatnonzero((dev > np.radians(1.0)) & (dev > 3.0 * nb_dev + np.radians(0.5)))
             if not len(out):
                 break
             left = np.r_[np.inf, dev[:-1]][out] <= np.r_[dev[1:], np.inf][out]
