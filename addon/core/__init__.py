@@ -15,11 +15,16 @@ Conventions (used by every module of the core):
 """
 
 from .bvh import BvhData, format_bvh, load_bvh, parse_bvh
+from .chain import ArmChain, ChainFrames, ChainModel, chain_frames_from_motion, make_chain_frames
 from .errors import BvhParseError, ChainError, MocapIKError, SolverError
+from .naming import ChainJoints, find_chain
 from .skeleton import Joint, Motion, Skeleton, guess_unit, joint_positions, world_transforms
+from .solver import IKResult, forward_kinematics, jacobian, solve_dls, solve_sequence
 
 __all__ = [
     "MocapIKError", "BvhParseError", "ChainError", "SolverError",
     "Joint", "Skeleton", "Motion", "world_transforms", "joint_positions", "guess_unit",
     "BvhData", "parse_bvh", "load_bvh", "format_bvh",
+    "ChainJoints", "find_chain", "ArmChain", "ChainFrames", "ChainModel", "chain_frames_from_motion",
+    "make_chain_frames", "IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinematics",
 ]
