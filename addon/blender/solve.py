@@ -47,6 +47,15 @@ def _rotation_only(m: np.ndarray) -> np.ndarray:
     return m / np.linalg.norm(m, axis=-2, keepdims=True)
 
 
+def _rigid_inverse(m: np.ndarray) -> np.ndarray:
+    """Inverse of a rest matrix (rotation + translation): cheaper and exacter than np.linalg.inv."""
+    out = np.eye(4)
+    rt = m[:3, :3].T
+    out[:3, :3] = rt
+    out[:3, 3] = -rt @ m[:3, 3]
+    return out
+
+
 def _ancestors(obj: bpy.types.Object, name: str) -> list[str]:
     """Bone names from the root down to ``name`` (inclusive); empty for ``name == ""``."""
     out = []
@@ -77,7 +86,7 @@ def _pose_fk(obj: bpy.types.Object, names: list[str], basis: np.ndarray) -> np.n
         if b == 0:
             out[:, 0] = rest[0] @ basis[:, 0]
         else:
-            rel = np.linalg.inv(rest[b - 1]) @ rest[b]
+            rel = _rigid_inverse(rest[b - 1]) @ rest[b]
             out[:, b] = out[:, b - 1] @ rel @ basis[:, b]
     return out
 
@@ -111,7 +120,7 @@ def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pos
     prev_rest = parent_rest
     k = 0
     for p, name in enumerate(rig.path):
-        rel = np.linalg.inv(prev_rest) @ rest[name]
+        rel = _rigid_inverse(prev_rest) @ rest[name]
         basis = path_basis[:, p]
         if name in rig.ik_bones:
             loc = np.broadcast_to(np.eye(4), (f, 4, 4)).copy()

@@ -100,31 +100,24 @@ def blender_euler_order(channel_order: str) -> str:
 
 
 def matrix_to_quaternion(matrix: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(..., 4)`` wxyz (w >= 0) from rotation matrices ``(..., 3, 3)``."""
+    """Unit quaternions ``(..., 4)`` wxyz (w >= 0) from rotation matrices ``(..., 3, 3)``.
+
+    Shepperd's method: each of the four rows below is ``4 q_k q`` for one component ``q_k``;
+    the row of the largest ``q_k`` is used, so nothing small is divided by.
+    """
     m = np.asarray(matrix, dtype=np.float64)
-    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    # Pick, per matrix, the largest of 4w^2, 4x^2, 4y^2, 4z^2 for a stable square root.
-    cand = np.stack(
-        [tr, m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2], m[..., 1, 1] - m[..., 0, 0] - m[..., 2, 2],
-         m[..., 2, 2] - m[..., 0, 0] - m[..., 1, 1]], axis=-1)
-    best = np.argmax(cand, axis=-1)
-    q = np.empty(m.shape[:-2] + (4,))
-    r = np.sqrt(np.maximum(1.0 + np.take_along_axis(cand, best[..., None], -1)[..., 0], 1e-300))
-    h = 0.5 / r
-    x = np.select([best == 0, best == 1, best == 2, best == 3],
-                  [(m[..., 2, 1] - m[..., 1, 2]) * h, 0.5 * r, (m[..., 0, 1] + m[..., 1, 0]) * h,
-                   (m[..., 0, 2] + m[..., 2, 0]) * h])
-    y = np.select([best == 0, best == 1, best == 2, best == 3],
-                  [(m[..., 0, 2] - m[..., 2, 0]) * h, (m[..., 0, 1] + m[..., 1, 0]) * h, 0.5 * r,
-                   (m[..., 1, 2] + m[..., 2, 1]) * h])
-    z = np.select([best == 0, best == 1, best == 2, best == 3],
-                  [(m[..., 1, 0] - m[..., 0, 1]) * h, (m[..., 0, 2] + m[..., 2, 0]) * h,
-                   (m[..., 1, 2] + m[..., 2, 1]) * h, 0.5 * r])
-    w = np.select([best == 0, best == 1, best == 2, best == 3],
-                  [0.5 * r, (m[..., 2, 1] - m[..., 1, 2]) * h, (m[..., 0, 2] - m[..., 2, 0]) * h,
-                   (m[..., 1, 0] - m[..., 0, 1]) * h])
-    q[..., 0], q[..., 1], q[..., 2], q[..., 3] = w, x, y, z
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    t0, t1 = 1.0 + m00 + m11 + m22, 1.0 + m00 - m11 - m22
+    t2, t3 = 1.0 - m00 + m11 - m22, 1.0 - m00 - m11 + m22
+    a, b, c = m21 - m12, m02 - m20, m10 - m01
+    d, e, g = m01 + m10, m02 + m20, m12 + m21
+    rows = np.stack([np.stack([t0, a, b, c], -1), np.stack([a, t1, d, e], -1),
+                     np.stack([b, d, t2, g], -1), np.stack([c, e, g, t3], -1)], -2)
+    best = np.argmax(np.stack([t0, t1, t2, t3], -1), axis=-1)
+    q = np.take_along_axis(rows, best[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0.0, -q, q)
 
 
