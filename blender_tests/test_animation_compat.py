@@ -252,3 +252,29 @@ def test_bone_segments_zero_lengths():
     # Hand's End Site is zero: short bone continuing Arm -> Hand (+X)
     np.testing.assert_allclose(tails[3], heads[3] + [short, 0, 0])
     assert connect.tolist() == [False, True, False, True]
+
+
+def test_fast_quaternion_path_matches_matrices_and_chunks():
+    from addon.blender import convert
+    from addon.core.transforms import euler_to_matrix, quaternion_to_matrix
+
+    rng = np.random.default_rng(5)
+    rest = euler_to_matrix(rng.normal(size=(3, 3)), "YZX")
+    walk = np.cumsum(rng.normal(scale=0.3, size=(3, 3, 400)), axis=-1)  # (J, n, F), crosses gimbal and +-pi
+    for order in ("ZXY", "ZYX", "XZ", "Y"):
+        angles = walk[:, :len(order)]
+        local = euler_to_matrix(np.moveaxis(angles, -1, 0), order)  # (F, J, 3, 3)
+        basis = convert.local_to_basis_rotation(rest, local)
+        q = convert.bvh_euler_to_basis_quaternions(rest, angles, order)
+        np.testing.assert_allclose(quaternion_to_matrix(np.moveaxis(q, -1, 0)), basis, atol=1e-12)
+        for blender_order in ("YXZ", "XYZ", "ZYX"):
+            full = convert.quaternion_rows_to_euler(q, blender_order)
+            np.testing.assert_allclose(np.moveaxis(full, -1, 0), convert.rotations_to_euler(basis, [blender_order] * 3),
+                                       atol=1e-9)
+            first = convert.quaternion_rows_to_euler(q[..., :150], blender_order)
+            rest_part = convert.quaternion_rows_to_euler(q[..., 150:], blender_order, first[..., -1])
+            np.testing.assert_allclose(np.concatenate([first, rest_part], axis=-1), full, atol=1e-9)
+        qc = convert.quaternion_rows_continuous(q)
+        first = convert.quaternion_rows_continuous(q[..., :150])
+        np.testing.assert_allclose(
+            np.concatenate([first, convert.quaternion_rows_continuous(q[..., 150:], first[..., -1])], axis=-1), qc)

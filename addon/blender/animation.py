@@ -183,7 +183,8 @@ def write_curves(obj: bpy.types.Object, action: bpy.types.Action, curves: Sequen
     co = np.empty((n, 2), dtype=np.float32)
     co[:, 0] = frames
     linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
-    interpolation = np.full(n, linear, dtype=np.int32)
+    # uint8 matches BezTriple.ipo, so foreach_set copies raw memory (any other dtype is ~10x slower).
+    interpolation = np.full(n, linear, dtype=np.uint8)
     out = []
     for k, (data_path, index, group_name) in enumerate(curves):
         fc = factory.new(data_path, index, group_name)

@@ -23,10 +23,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..core.transforms import make_quaternions_continuous, matrix_to_euler, matrix_to_quaternion
+from ..core.transforms import AXES, make_quaternions_continuous, matrix_to_euler, matrix_to_quaternion
 
 __all__ = ["local_to_basis_rotation", "local_to_basis_location", "basis_to_local_rotation",
-           "basis_to_local_location", "rotations_to_euler", "rotations_to_quaternion", "euler_continuous"]
+           "basis_to_local_location", "rotations_to_euler", "rotations_to_quaternion", "euler_continuous",
+           "bvh_euler_to_basis_quaternions", "quaternion_rows_to_euler", "quaternion_rows_continuous",
+           "basis_location_rows"]
+
+
+_TWO_PI = 2.0 * np.pi
 
 
 def _t(m: np.ndarray) -> np.ndarray:
@@ -74,6 +79,44 @@ def basis_to_local_location(rest: np.ndarray, location: np.ndarray, offset: np.n
     return t + np.asarray(offset, dtype=np.float64)
 
 
+def _wrap(d: np.ndarray) -> np.ndarray:
+    """Angle differences brought into [-pi, pi] (nearest 2 pi shift)."""
+    return d - _TWO_PI * np.rint(d * (1.0 / _TWO_PI))
+
+
+def _continuous_last(a: np.ndarray, b: np.ndarray, c: np.ndarray,
+                     previous: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Continuity of Euler triples given as three ``(..., F)`` arrays (frames last); see :func:`euler_continuous`.
+
+    ``previous`` (``(..., 3)``), when given, is the already continuous triple of the frame before the
+    first one: the result then continues from it (used to process a clip in chunks).
+    """
+    if previous is not None:
+        p = np.asarray(previous, dtype=np.float64)
+        a, b, c = (np.concatenate([p[..., n, None], x], axis=-1) for n, x in enumerate((a, b, c)))
+    if a.shape[-1] < 2:
+        out3 = (a.copy(), b.copy(), c.copy())
+    else:
+        da, dc = a[..., 1:] - a[..., :-1], c[..., 1:] - c[..., :-1]
+        same = _wrap(da) ** 2 + _wrap(b[..., 1:] - b[..., :-1]) ** 2 + _wrap(dc) ** 2
+        other = _wrap(da + np.pi) ** 2 + _wrap(np.pi - b[..., 1:] - b[..., :-1]) ** 2 + _wrap(dc + np.pi) ** 2
+        switch = other < same
+        if switch.any():
+            parity = np.zeros(a.shape, dtype=bool)
+            parity[..., 1:] = np.cumsum(switch, axis=-1) % 2 == 1
+            a, b, c = (np.where(parity, x + y, x) for x, y in ((a, np.pi), (b, np.pi - 2.0 * b), (c, np.pi)))
+        out = []
+        for x in (a, b, c):
+            y = np.empty_like(x)
+            y[..., :1] = x[..., :1]
+            y[..., 1:] = x[..., :1] + np.cumsum(_wrap(x[..., 1:] - x[..., :-1]), axis=-1)
+            out.append(y)
+        out3 = (out[0], out[1], out[2])
+    if previous is not None:
+        out3 = tuple(x[..., 1:] for x in out3)
+    return out3[0], out3[1], out3[2]
+
+
 def euler_continuous(angles: np.ndarray) -> np.ndarray:
     """Make Euler triples continuous along axis 0, like Blender's ``to_euler(order, compat)``.
 
@@ -82,7 +125,7 @@ def euler_continuous(angles: np.ndarray) -> np.ndarray:
     (after the best 2 pi shift per angle) between ``A_f`` and ``A_{f-1}`` equals the one between
     ``B_f`` and ``B_{f-1}``, and ``A_f``-``B_{f-1}`` equals ``B_f``-``A_{f-1}``, so whether frame f
     switches solution does not depend on the solution chosen before: the choice is a cumulative
-    parity, and the 2 pi shifts are then ``np.unwrap``.
+    parity, and the 2 pi shifts are then a cumulative sum of wrapped differences.
 
     Args:
         angles: ``(F, ..., 3)`` radians in the order of the letters passed to ``matrix_to_euler``.
@@ -90,20 +133,9 @@ def euler_continuous(angles: np.ndarray) -> np.ndarray:
     Returns:
         ``(F, ..., 3)`` radians describing the same rotations.
     """
-    a = np.asarray(angles, dtype=np.float64)
-    if len(a) < 2:
-        return a.copy()
-    alt = np.stack([a[..., 0] + np.pi, np.pi - a[..., 1], a[..., 2] + np.pi], axis=-1)
-
-    def dist(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        d = np.remainder(x - y + np.pi, 2.0 * np.pi) - np.pi
-        return np.sum(d * d, axis=-1)
-
-    switch = dist(alt[1:], a[:-1]) < dist(a[1:], a[:-1])
-    parity = np.concatenate([np.zeros((1,) + switch.shape[1:], dtype=bool),
-                             np.cumsum(switch, axis=0) % 2 == 1], axis=0)
-    chosen = np.where(parity[..., None], alt, a)
-    return np.unwrap(chosen, axis=0)
+    a = np.moveaxis(np.asarray(angles, dtype=np.float64), 0, -1)  # (..., 3, F)
+    x, y, z = _continuous_last(a[..., 0, :], a[..., 1, :], a[..., 2, :])
+    return np.moveaxis(np.stack([x, y, z], axis=-2), -1, 0)
 
 
 def rotations_to_euler(matrices: np.ndarray, orders: Sequence[str]) -> np.ndarray:
@@ -134,3 +166,116 @@ def rotations_to_quaternion(matrices: np.ndarray) -> np.ndarray:
     """Blender ``rotation_quaternion`` values ``(F, J, 4)`` wxyz, one hemisphere per bone over frames."""
     return make_quaternions_continuous(matrix_to_quaternion(matrices))
 
+
+
+# --- Fast path for whole clips: frames-last ("rows") layout, quaternion algebra ------------------------------------
+#
+# A BVH rotation R = R_a @ R_b @ R_c is the quaternion q = q_a q_b q_c, and the basis rotation
+# Rb^-1 @ R @ Rb is the quaternion (w, Rb^-1 v) for q = (w, v): a few multiply-adds per frame
+# instead of 3x3 matrix products. Arrays are (J, n, F), one row per component, so every numpy
+# operation runs over J * F contiguous values.
+
+# Hamilton product terms: (output component, a component, b component, sign).
+_HAMILTON = ((0, 0, 0, 1), (0, 1, 1, -1), (0, 2, 2, -1), (0, 3, 3, -1),
+             (1, 0, 1, 1), (1, 1, 0, 1), (1, 2, 3, 1), (1, 3, 2, -1),
+             (2, 0, 2, 1), (2, 1, 3, -1), (2, 2, 0, 1), (2, 3, 1, 1),
+             (3, 0, 3, 1), (3, 1, 2, 1), (3, 2, 1, -1), (3, 3, 0, 1))
+
+
+def _sparse_hamilton(a: list, b: list) -> list:
+    """Hamilton product of quaternions given as 4 components, each an array or None (zero)."""
+    out: list = [None] * 4
+    for o, i, k, sign in _HAMILTON:
+        if a[i] is None or b[k] is None:
+            continue
+        term = a[i] * b[k]
+        if out[o] is None:
+            out[o] = term if sign > 0 else -term
+        elif sign > 0:
+            out[o] += term
+        else:
+            out[o] -= term
+    return out
+
+
+def bvh_euler_to_basis_quaternions(rest: np.ndarray, angles: np.ndarray, order: str) -> np.ndarray:
+    """Pose-basis quaternions ``quat(Rb^-1 @ R @ Rb)`` of joints that share one BVH channel order.
+
+    Args:
+        rest: ``(J, 3, 3)`` armature-space rest rotations of the bones.
+        angles: ``(J, n, F)`` radians, row ``m`` for axis ``order[m]``.
+        order: ``n`` (0 to 3) axis letters in multiplication (BVH channel) order.
+
+    Returns:
+        ``(J, 4, F)`` unit quaternions wxyz (sign not normalised).
+    """
+    angles = np.asarray(angles, dtype=np.float64)
+    j, _n, f = angles.shape
+    q: list = [np.ones((j, f)), None, None, None]
+    for m, letter in enumerate(order.upper()):
+        half = 0.5 * angles[:, m]
+        axis_q: list = [np.cos(half), None, None, None]
+        axis_q[1 + AXES[letter]] = np.sin(half)
+        q = _sparse_hamilton(q, axis_q)
+    rest = np.asarray(rest, dtype=np.float64)
+    out = np.zeros((j, 4, f))
+    out[:, 0] = q[0]
+    for b in range(3):  # vector part rotated by Rb^-1 = Rb^T: v'_a = sum_b Rb[b, a] v_b
+        if q[1 + b] is not None:
+            out[:, 1:] += rest[:, b, :, None] * q[1 + b][:, None, :]
+    return out
+
+
+def quaternion_rows_continuous(q: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
+    """Flip signs so consecutive quaternions of ``(J, 4, F)`` rows lie in one hemisphere.
+
+    The first frame is put near ``previous`` (``(J, 4)``, the frame before, for chunked clips) or,
+    without it, given ``w >= 0``.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    dots = np.einsum("jcf,jcf->jf", q[..., 1:], q[..., :-1])
+    flips = np.ones(q.shape[:1] + q.shape[2:])
+    first = q[:, 0, 0] if previous is None else np.einsum("jc,jc->j", q[:, :, 0], previous)
+    flips[:, 0] = np.where(first < 0.0, -1.0, 1.0)
+    flips[:, 1:] = np.where(dots < 0.0, -1.0, 1.0)
+    return q * np.cumprod(flips, axis=-1)[:, None, :]
+
+
+def quaternion_rows_to_euler(q: np.ndarray, blender_order: str, previous: np.ndarray | None = None) -> np.ndarray:
+    """Continuous Blender ``rotation_euler`` rows ``(J, 3, F)`` (x, y, z) from unit quaternion rows ``(J, 4, F)``.
+
+    Args:
+        q: ``(J, 4, F)`` unit quaternions wxyz.
+        blender_order: Blender rotation mode, e.g. ``'YXZ'`` (``Rz @ Rx @ Ry``).
+        previous: optional ``(J, 3)`` Euler (x, y, z) of the frame before, to continue from (chunks).
+    """
+    w, x, y, z = (np.asarray(q[:, c], dtype=np.float64) for c in range(4))
+    letters = blender_order.upper()[::-1]  # multiplication order
+    i, j, k = (AXES[c] for c in letters)
+
+    def entry(r: int, c: int) -> np.ndarray:  # element (r, c) of the rotation matrix of q
+        v = (x, y, z)
+        if r == c:
+            o1, o2 = (t for t in range(3) if t != r)
+            return 1.0 - 2.0 * (v[o1] * v[o1] + v[o2] * v[o2])
+        third = 3 - r - c
+        sign = 1.0 if (c - r) % 3 == 1 else -1.0  # m01 = 2(xy - wz), m10 = 2(xy + wz), ...
+        return 2.0 * (v[r] * v[c] - sign * w * v[third])
+
+    s = 1.0 if letters in ("XYZ", "YZX", "ZXY") else -1.0
+    m_ii, m_ij = entry(i, i), entry(i, j)
+    beta = np.arctan2(s * entry(i, k), np.hypot(m_ii, m_ij))
+    alpha = np.arctan2(-s * entry(j, k), entry(k, k))
+    gamma = np.arctan2(-s * m_ij, m_ii)
+    prev = None if previous is None else np.asarray(previous)[:, [AXES[c] for c in letters]]
+    angles = _continuous_last(alpha, beta, gamma, prev)
+    out = np.empty((q.shape[0], 3, q.shape[2]))
+    for n, letter in enumerate(letters):
+        out[:, AXES[letter]] = angles[n]
+    return out
+
+
+def basis_location_rows(rest: np.ndarray, translation: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Pose-bone location rows ``Rb^-1 @ (t - o)``: ``rest (J, 3, 3)``, ``translation (J, 3, F)``, ``offset (J, 3)``."""
+    d = np.asarray(translation, dtype=np.float64) - np.asarray(offset, dtype=np.float64)[:, :, None]
+    return np.swapaxes(np.asarray(rest, dtype=np.float64), -1, -2) @ d

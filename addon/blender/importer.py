@@ -9,7 +9,7 @@ from collections.abc import Callable
 import bpy
 import numpy as np
 
-from ..core.skeleton import Skeleton, local_rotations, local_translations
+from ..core.skeleton import Skeleton
 from ..core.transforms import blender_euler_order
 from . import animation, armature, convert
 
@@ -17,6 +17,9 @@ __all__ = ["ROTATION_MODES", "import_bvh_data", "native_rotation_mode", "pose_ch
 
 #: Rotation modes of :func:`import_bvh_data`.
 ROTATION_MODES = ("NATIVE", "QUATERNION")
+
+#: Values (joints x frames) converted per numpy pass when computing rotations.
+_CHUNK_VALUES = 1 << 16
 
 #: ``bpy.data`` collections an import may add to; all of them are checked when rolling back.
 _TRACKED = ("objects", "armatures", "actions")
@@ -40,7 +43,7 @@ def native_rotation_mode(channel_order: str) -> str:
 
 def pose_channels(skeleton: Skeleton, values: np.ndarray, rest: np.ndarray, *, scale: float,
                   rotation_mode: str) -> tuple[list[int], np.ndarray, list[int], np.ndarray]:
-    """Pose-bone channel values for every frame.
+    """Pose-bone channel values for every frame, frames last.
 
     Args:
         skeleton: the hierarchy.
@@ -50,28 +53,44 @@ def pose_channels(skeleton: Skeleton, values: np.ndarray, rest: np.ndarray, *, s
         rotation_mode: ``'NATIVE'`` (per-joint Euler, see :func:`native_rotation_mode`) or ``'QUATERNION'``.
 
     Returns:
-        ``(rot_joints, rotations (F, R, 3|4), loc_joints, locations (F, L, 3))``: the joints that have
+        ``(rot_joints, rotations (R, 3|4, F), loc_joints, locations (L, 3, F))``: the joints that have
         rotation channels and their ``rotation_euler``/``rotation_quaternion`` values, the joints that
         have position channels and their ``location`` values.
     """
     joints = skeleton.joints
+    by_t = np.asarray(values, dtype=np.float64).T  # (C, F): one contiguous row per channel
+    f = by_t.shape[1]
     rot_idx = [i for i, j in enumerate(joints) if j.rotation_order]
     loc_idx = [i for i, j in enumerate(joints) if j.has_position]
-    f = values.shape[0]
-    if rot_idx:
-        basis = convert.local_to_basis_rotation(rest[rot_idx], local_rotations(skeleton, values)[:, rot_idx])
-        if rotation_mode == "QUATERNION":
-            rotations = convert.rotations_to_quaternion(basis)
-        else:
-            orders = [native_rotation_mode(joints[i].rotation_order) for i in rot_idx]
-            rotations = convert.rotations_to_euler(basis, orders)
-    else:
-        rotations = np.zeros((f, 0, 4 if rotation_mode == "QUATERNION" else 3))
-    if loc_idx:
-        t = local_translations(skeleton, values)[:, loc_idx] * scale
-        locations = convert.local_to_basis_location(rest[loc_idx], t, skeleton.offsets[loc_idx] * scale)
-    else:
-        locations = np.zeros((f, 0, 3))
+    width = 4 if rotation_mode == "QUATERNION" else 3
+    rotations = np.empty((len(rot_idx), width, f))
+    groups: dict[str, list[int]] = {}  # BVH channel order -> positions in rot_idx
+    for n, i in enumerate(rot_idx):
+        groups.setdefault(joints[i].rotation_order, []).append(n)
+    for order, members in groups.items():
+        idx = [rot_idx[n] for n in members]
+        cols = np.array([[skeleton.channel_column(i, f"{a}rotation") for a in order] for i in idx])
+        # Chunks of frames keep the temporaries small (cache-sized); continuity carries across chunks.
+        chunk = max(256, _CHUNK_VALUES // max(1, len(idx)))
+        out = rotations[members]
+        for a in range(0, f, chunk):
+            b = min(f, a + chunk)
+            angles = np.radians(by_t[cols, a:b])  # (Jg, n, frames)
+            q = convert.bvh_euler_to_basis_quaternions(rest[idx], angles, order)
+            previous = out[:, :, a - 1] if a else None
+            if rotation_mode == "QUATERNION":
+                out[:, :, a:b] = convert.quaternion_rows_continuous(q, previous)
+            else:
+                out[:, :, a:b] = convert.quaternion_rows_to_euler(q, native_rotation_mode(order), previous)
+        rotations[members] = out
+    offsets = skeleton.offsets[loc_idx] * scale
+    translations = np.repeat(offsets[:, :, None], f, axis=2)
+    for n, i in enumerate(loc_idx):
+        for axis, channel in enumerate(("Xposition", "Yposition", "Zposition")):
+            col = skeleton.channel_column(i, channel)
+            if col is not None:
+                translations[n, axis] = by_t[col] * scale
+    locations = convert.basis_location_rows(rest[loc_idx], translations, offsets)
     return rot_idx, rotations, loc_idx, locations
 
 
@@ -191,7 +210,7 @@ def _write_action(obj: bpy.types.Object, name: str, names, skeleton: Skeleton, r
             'QUATERNION' if rotation_mode == "QUATERNION" else native_rotation_mode(joint.rotation_order))
     rot_path = "rotation_quaternion" if rotation_mode == "QUATERNION" else "rotation_euler"
     curves: list[tuple[str, int, str]] = []
-    columns: list[np.ndarray] = []
+    rows: list[np.ndarray] = []
     # Per bone: location first, then rotation, as Blender's importer orders them.
     loc_of = {j: k for k, j in enumerate(loc_idx)}
     rot_of = {j: k for k, j in enumerate(rot_idx)}
@@ -200,10 +219,11 @@ def _write_action(obj: bpy.types.Object, name: str, names, skeleton: Skeleton, r
         prefix = f'pose.bones["{escape_identifier(bone)}"].'
         if i in loc_of:
             curves += [(prefix + "location", a, bone) for a in range(3)]
-            columns.append(locations[:, loc_of[i]])
+            rows.append(locations[loc_of[i]])
         if i in rot_of:
-            curves += [(prefix + rot_path, a, bone) for a in range(rotations.shape[-1])]
-            columns.append(rotations[:, rot_of[i]])
+            curves += [(prefix + rot_path, a, bone) for a in range(rotations.shape[1])]
+            rows.append(rotations[rot_of[i]])
     action = animation.new_action_for(obj, name)
     if curves:
-        animation.write_curves(obj, action, curves, frames, np.concatenate(columns, axis=1))
+        # (K, F) transposed: each curve's values are one contiguous row.
+        animation.write_curves(obj, action, curves, frames, np.concatenate(rows, axis=0).T)
