@@ -82,8 +82,13 @@ def main() -> None:
                 prof.disable()
                 pstats.Stats(prof).sort_stats("cumulative").print_stats(25)
 
-            ours, theirs = [], []
+            from addon.core.bvh import load_bvh
+
+            ours, theirs, parse = [], [], []
             for _ in range(args.repeat):
+                t0 = time.perf_counter()
+                load_bvh(path)
+                parse.append(time.perf_counter() - t0)
                 t, _obj = _time(bpy.ops.mocap_ik.import_bvh, filepath=str(path), scale=0.01)
                 ours.append(t)
                 t, _obj = _time(bpy.ops.import_anim.bvh, filepath=str(path), global_scale=0.01)
@@ -105,6 +110,7 @@ def main() -> None:
         t_ours, t_theirs = statistics.median(ours), statistics.median(theirs)
         print(f"mocap_ik.import_bvh : {t_ours:.3f} s  (runs: {', '.join(f'{t:.3f}' for t in ours)})")
         print(f"import_anim.bvh     : {t_theirs:.3f} s  (runs: {', '.join(f'{t:.3f}' for t in theirs)})")
+        print(f"  of which load_bvh : {statistics.median(parse):.3f} s (parsing, addon.core.bvh)")
         print(f"speed-up            : {t_theirs / t_ours:.1f}x")
         print(f"max head difference : {worst:.2e} m over 7 frames x 31 bones")
     finally:
