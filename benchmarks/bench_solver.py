@@ -1,0 +1,151 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Benchmark of the batched DLS solver (robust mode), with ikpy on the same 5-DOF targets.
+
+Run: ``/work/venvs/bpy50/bin/python benchmarks/bench_solver.py [--frames 10000] [--ikpy-frames 200]``
+
+The clip is synthetic and smooth (a 1.7 m figure's left arm, metres): the animated pose
+moves with a few sinusoids, and the targets are the forward kinematics of the animated pose
+plus a smooth edit of about 0.2 rad per DOF (so every target is reachable, with orientation).
+``start="animated"`` is the bake use case (warm start at the frame's animated pose);
+``"previous"`` warm-starts from the previous frame's solution; ``"rest"`` is a cold start.
+ikpy (benchmark-only dependency, never imported by the add-on) solves the same 5-DOF
+position + orientation targets frame by frame from the animated pose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from addon.core.chain import BALL, HINGE, axis_angle_matrix, make_chain_frames  # noqa: E402
+from addon.core.solver import forward_kinematics, local_rotations_from_q, solve_dls, solve_sequence  # noqa: E402
+from addon.core.transforms import euler_to_matrix  # noqa: E402
+
+OFFSETS = {"thorax": (0.0, 0.2, 0.0), "shoulder": (0.17, 0.30, 0.0), "elbow": (0.0, -0.30, 0.0),
+           "wrist": (0.0, -0.27, 0.0)}
+END = np.array([0.0, -0.08, 0.0])
+
+
+def make_clip(kind: str, f: int):
+    """Chain, frames, targets (position, rotation) for a smooth synthetic clip of ``f`` frames."""
+    t = np.linspace(0.0, 40.0, f)
+    names = (["thorax"] if kind == "THORAX" else []) + ["shoulder", "elbow", "wrist"]
+    types = [BALL] * (len(names) - 2) + [HINGE, HINGE]
+    pre = np.broadcast_to(np.eye(4), (f, len(names), 4, 4)).copy()
+    for k, n in enumerate(names):
+        pre[:, k, :3, 3] = OFFSETS[n]
+    base = np.broadcast_to(np.eye(4), (f, 4, 4)).copy()
+    base[:, :3, 3] = [0.0, 1.1, 0.0]
+    base[:, :3, :3] = axis_angle_matrix(np.array([0.0, 1.0, 0.0]), 0.3 * np.sin(0.2 * t))
+    anim = np.empty((f, len(names), 3, 3))
+    for k, ty in enumerate(types):
+        if ty == BALL:
+            ang = np.stack([0.4 * np.sin(0.7 * t + k), 0.3 * np.sin(0.5 * t + 2 * k), 0.5 + 0.3 * np.cos(0.3 * t)], 1)
+            anim[:, k] = euler_to_matrix(ang * (0.3 if names[k] == "thorax" else 1.0), "XYZ")
+        else:
+            anim[:, k] = axis_angle_matrix(np.array([1.0, 0.0, 0.0]), 0.9 + 0.5 * np.sin(0.9 * t + k))
+    chain, frames = make_chain_frames(base, pre, anim, END, types, names=names,
+                                      hinge_axes={len(names) - 2: np.array([1.0, 0.0, 0.0]),
+                                                  len(names) - 1: np.array([1.0, 0.0, 0.0])})
+    edit = 0.2 * np.sin(np.outer(0.37 * t, np.ones(chain.n_dof)) + np.arange(chain.n_dof))
+    q = frames.q_animated + edit
+    q = np.clip(q, chain.limits[:, 0] + 1e-3, chain.limits[:, 1] - 1e-3)  # reachable within the hinge limits
+    _, tp, tr = forward_kinematics(chain, frames, local_rotations_from_q(chain, frames, q))
+    return chain, frames, tp, tr
+
+
+def time_solver(chain, frames, tp, tr, start: str, repeats: int = 3):
+    best, res = np.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = solve_sequence(chain, frames, tp, tr, start=start)
+        best = min(best, time.perf_counter() - t0)
+    return best, res
+
+
+def run_ikpy(chain, frames, tp, tr, n: int):
+    """ikpy on the first ``n`` frames (position + full orientation), from the animated pose."""
+    try:
+        from ikpy.chain import Chain
+        from ikpy.link import OriginLink, URDFLink
+    except ImportError:
+        return None
+    names = chain.names
+    links = [OriginLink()]
+    for axis in ("x", "y", "z"):
+        off = OFFSETS[names[0]] if axis == "x" else (0.0, 0.0, 0.0)
+        vec = {"x": [1, 0, 0], "y": [0, 1, 0], "z": [0, 0, 1]}[axis]
+        links.append(URDFLink(name=f"shoulder_{axis}", origin_translation=off, origin_orientation=[0, 0, 0],
+                              rotation=vec))
+    for k in (1, 2):
+        links.append(URDFLink(name=names[k], origin_translation=OFFSETS[names[k]], origin_orientation=[0, 0, 0],
+                              rotation=chain.hinge_axes[k].tolist(), bounds=tuple(chain.limits[2 + k])))
+    links.append(URDFLink(name="end", origin_translation=END, origin_orientation=[0, 0, 0], joint_type="fixed"))
+    mask = [False, True, True, True, True, True, False]
+    ik = Chain(name="arm", links=links, active_links_mask=mask)
+    from addon.core.transforms import matrix_to_euler
+
+    errs, angs = [], []
+    t0 = time.perf_counter()
+    for i in range(n):
+        base = frames.base_to_world[i]
+        inv = np.linalg.inv(base)
+        p_local = inv[:3, :3] @ tp[i] + inv[:3, 3]
+        r_local = inv[:3, :3] @ tr[i]
+        init = np.zeros(len(links))
+        init[1:4] = matrix_to_euler(frames.anim_rot[i, 0], "XYZ")
+        init[4:6] = frames.q_animated[i, 3:5]
+        sol = ik.inverse_kinematics(p_local, target_orientation=r_local, orientation_mode="all",
+                                    initial_position=init)
+        fk = ik.forward_kinematics(sol)
+        errs.append(np.linalg.norm(fk[:3, 3] - p_local))
+        rel = fk[:3, :3].T @ r_local
+        angs.append(np.degrees(np.arccos(np.clip((np.trace(rel) - 1) / 2, -1, 1))))
+    dt = time.perf_counter() - t0
+    return dt / n, np.array(errs), np.array(angs)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=10000)
+    ap.add_argument("--ikpy-frames", type=int, default=200)
+    args = ap.parse_args()
+    f = args.frames
+    rows = []
+    for kind in ("THORAX", "LEFT_ARM"):
+        chain, frames, tp, tr = make_clip(kind, f)
+        for start in ("animated", "previous", "rest"):
+            dt, res = time_solver(chain, frames, tp, tr, start)
+            rows.append((f"{chain.n_dof}-DOF + orientation", start, f, dt / f * 1e6, float(np.median(res.iterations)),
+                         float(res.converged.mean()) * 100, res.position_error_m.max() * 1e3,
+                         np.degrees(res.angle_error.max())))
+        if kind == "LEFT_ARM":
+            one = frames._replace(**{k: np.asarray(v)[:1] for k, v in frames._asdict().items()})
+            t0 = time.perf_counter()
+            reps = 200
+            for _ in range(reps):
+                r1 = solve_dls(chain, one, tp[0], tr[0])
+            rows.append(("5-DOF solve_dls (1 frame)", "animated", 1, (time.perf_counter() - t0) / reps * 1e6,
+                         float(r1.iterations[0]), float(r1.converged[0]) * 100, r1.position_error_m[0] * 1e3,
+                         np.degrees(r1.angle_error[0])))
+            ik = run_ikpy(chain, frames, tp, tr, min(args.ikpy_frames, f))
+            if ik is None:
+                rows.append(("ikpy 5-DOF (not installed)", "-", 0, np.nan, np.nan, np.nan, np.nan, np.nan))
+            else:
+                per, errs, angs = ik
+                rows.append(("ikpy 4.x 5-DOF + orientation", "animated", len(errs), per * 1e6, np.nan,
+                             float(np.mean((errs <= 1e-5) & (angs <= 0.01))) * 100, errs.max() * 1e3, angs.max()))
+    print(f"{'case':32} {'start':9} {'frames':>6} {'us/frame':>10} {'med it':>7} {'conv %':>7} {'max mm':>9} "
+          f"{'max deg':>9}")
+    for r in rows:
+        print(f"{r[0]:32} {r[1]:9} {r[2]:6d} {r[3]:10.1f} {r[4]:7.1f} {r[5]:7.1f} {r[6]:9.2g} {r[7]:9.2g}")
+
+
+if __name__ == "__main__":
+    main()
