@@ -425,3 +425,15 @@ def test_missing_chain_names_what_was_looked_for():
     with pytest.raises(RuntimeError, match="forearm"):
         bpy.ops.mocap_ik.add_target()
     assert count_data() == before
+
+
+def test_rebake_keeps_the_action_name():
+    import bpy
+
+    obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
+    source = obj.animation_data.action.name
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=20) == {'FINISHED'}
+    obj.mocap_ik.chain = 'THORAX'
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=20) == {'FINISHED'}
+    assert obj.animation_data.action.name == f"{source}_IK"
+    assert [a.name for a in bpy.data.actions if a.name.startswith(source)] == sorted([source, f"{source}_IK"])

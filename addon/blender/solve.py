@@ -358,6 +358,9 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
         warnings += warn
         metres = scene.unit_settings.scale_length or 1.0
         err_mm = pos_err * metres * 1000.0
+        if baked_before is not None:
+            # Free the name for the new result; the previous result is removed once this one is in place.
+            baked_before.name = baked_before.name + "~previous"
         if source is not None:
             new_action = source.copy()
             new_action.name = f"{source.name}_IK"
@@ -375,6 +378,8 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
         _assign_action(obj, had_action, had_slot)
         if new_action is not None:
             bpy.data.actions.remove(new_action)
+        if baked_before is not None and baked_before.name.endswith("~previous"):
+            baked_before.name = baked_before.name[:-len("~previous")]
         if ERROR_PROPERTY in obj.keys() and not (baked_before is not None and had_action == baked_before):
             del obj[ERROR_PROPERTY]
         raise
