@@ -150,10 +150,13 @@ def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """
     a = np.asarray(axis, dtype=np.float64)
     t = np.asarray(angle, dtype=np.float64)
-    a, t = np.broadcast_arrays(a, t[..., None])
-    t = t[..., 0]
+    if a.shape == (3,):  # one axis for every angle (the solver's case): scalar components, no broadcast
+        x, y, z = float(a[0]), float(a[1]), float(a[2])
+    else:
+        a, t = np.broadcast_arrays(a, t[..., None])
+        t = t[..., 0]
+        x, y, z = a[..., 0], a[..., 1], a[..., 2]
     s, c = np.sin(t), 1.0 - np.cos(t)
-    x, y, z = a[..., 0], a[..., 1], a[..., 2]
     out = np.empty(t.shape + (3, 3))
     out[..., 0, 0] = 1.0 - c * (y * y + z * z)
     out[..., 1, 1] = 1.0 - c * (x * x + z * z)

@@ -139,25 +139,45 @@ def _rotvec(m: np.ndarray) -> np.ndarray:
 def _spd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Solve ``S x = b`` for symmetric positive definite ``S`` ``(A, k, k)``, ``b`` ``(A, k)``.
 
-    Closed-form Cholesky ``S = L L^T`` vectorised over ``A`` (k <= 8 column steps), then
-    forward and back substitution. Avoids LAPACK's per-matrix overhead on tiny systems.
+    Closed-form Cholesky ``S = L L^T`` vectorised over ``A``, then forward and back
+    substitution, on frames-last copies (each operation is on a contiguous ``(A,)`` vector).
+    Avoids LAPACK's per-matrix overhead on tiny systems; few systems go to LAPACK.
     """
-    k = s.shape[-1]
-    low = np.zeros_like(s)
+    a, k = s.shape[0], s.shape[-1]
+    if a <= 16:  # few systems: LAPACK's per-matrix cost is below the ~150 vector operations below
+        return np.linalg.solve(s, b[..., None])[..., 0]
+    st = np.moveaxis(s, 0, -1).copy()  # (k, k, A)
+    bt = b.T.copy()  # (k, A)
+    low: list[list[np.ndarray]] = [[None] * k for _ in range(k)]  # type: ignore[list-item]
     for j in range(k):
-        row = low[:, j, :j]
-        d2 = s[:, j, j] - np.einsum("ai,ai->a", row, row)
-        d = np.sqrt(np.maximum(d2, 1e-300))
-        low[:, j, j] = d
-        if j + 1 < k:
-            low[:, j + 1:, j] = (s[:, j + 1:, j] - np.einsum("aki,ai->ak", low[:, j + 1:, :j], row)) / d[:, None]
-    y = np.empty_like(b)
+        lj = low[j]
+        acc = st[j, j].copy()
+        for i in range(j):
+            acc -= lj[i] * lj[i]
+        d = np.sqrt(np.maximum(acc, 1e-300))
+        lj[j] = d
+        for r in range(j + 1, k):
+            lr = low[r]
+            acc = st[r, j].copy()
+            for i in range(j):
+                acc -= lr[i] * lj[i]
+            acc /= d
+            lr[j] = acc
+    y: list[np.ndarray] = []
     for j in range(k):
-        y[:, j] = (b[:, j] - np.einsum("ai,ai->a", low[:, j, :j], y[:, :j])) / low[:, j, j]
-    x = np.empty_like(b)
+        acc = bt[j].copy()
+        for i in range(j):
+            acc -= low[j][i] * y[i]
+        acc /= low[j][j]
+        y.append(acc)
+    x = np.empty((k, a))
     for j in range(k - 1, -1, -1):
-        x[:, j] = (y[:, j] - np.einsum("ai,ai->a", low[:, j + 1:, j], x[:, j + 1:])) / low[:, j, j]
-    return x
+        acc = x[j]
+        acc[:] = y[j]
+        for i in range(j + 1, k):
+            acc -= low[i][j] * x[i]
+        acc /= low[j][j]
+    return x.T
 
 
 class _Consts(NamedTuple):
@@ -239,14 +259,19 @@ def _axes_positions(c: _Consts, rs: list[np.ndarray], ps: list[np.ndarray], cs: 
 
 def _jacobian_t(w: np.ndarray, pos: np.ndarray, p_end: np.ndarray, rows: int, ow: float) -> np.ndarray:
     """``J^T`` ``(A, n_dof, rows)``: ``[w x (p_end - p), ow * w]``."""
-    d = p_end[:, None, :] - pos
-    jt = np.empty(w.shape[:2] + (rows,))
-    jt[..., 0] = w[..., 1] * d[..., 2] - w[..., 2] * d[..., 1]
-    jt[..., 1] = w[..., 2] * d[..., 0] - w[..., 0] * d[..., 2]
-    jt[..., 2] = w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]
+    # component-first scratch (contiguous per component: much faster than strided last-axis writes)
+    d = np.moveaxis(p_end[:, None, :] - pos, -1, 0)
+    wt = np.moveaxis(w, -1, 0)
+    jt = np.empty((rows,) + w.shape[:2])
+    np.multiply(wt[1], d[2], out=jt[0])
+    jt[0] -= wt[2] * d[1]
+    np.multiply(wt[2], d[0], out=jt[1])
+    jt[1] -= wt[0] * d[2]
+    np.multiply(wt[0], d[1], out=jt[2])
+    jt[2] -= wt[1] * d[0]
     if rows == 6:
-        jt[..., 3:] = ow * w
-    return jt
+        np.multiply(ow, wt, out=jt[3:])
+    return np.ascontiguousarray(np.moveaxis(jt, 0, -1))
 
 
 def _dls_step(jt: np.ndarray, e: np.ndarray, lam2: np.ndarray, use_lapack: bool) -> np.ndarray:
