@@ -101,6 +101,8 @@ def _split_lines(text: str) -> list[str]:
 
 
 def _gib(n: float) -> str:
+    if n >= 1 << 1050:  # a 'Frames:' count with hundreds of digits: n / 2**30 would overflow a float
+        return f"more than {2.0 ** 1020:.1e} GiB"
     return f"{n / (1 << 30):.2f} GiB"
 
 
@@ -121,21 +123,29 @@ class _Parser:
         self.pos = 0
         self.motion_line = -1  # 0-based index of the MOTION line
         self.warnings: list[str] = []
-        self._tokenize_hierarchy()
+        self._next_line = 0  # 0-based index of the next line to tokenize
 
     # -- helpers ---------------------------------------------------------------------------
 
     def error(self, line: int, message: str) -> BvhParseError:
         return BvhParseError(line, message, source=self.source)
 
-    def _tokenize_hierarchy(self) -> None:
-        """Tokenize lines up to and including the first line that starts with MOTION."""
-        for n, line in enumerate(self.lines):
-            found = [_Token(m.group(), n + 1, m.end()) for m in _TOKEN.finditer(line)]
-            self.tokens.extend(found)
-            if found and found[0].text.upper() == "MOTION":
-                self.motion_line = n
-                return
+    def _tokenize_line(self) -> bool:
+        """Tokenize the next line, unless the first line that starts with MOTION is already done.
+
+        Lines are tokenized on demand (not all up front), so an error early in a huge
+        hierarchy, such as nesting deeper than MAX_DEPTH, costs only the lines read so far.
+        Returns False when there is nothing left to tokenize.
+        """
+        n = self._next_line
+        if self.motion_line >= 0 or n >= len(self.lines):
+            return False
+        self._next_line = n + 1
+        found = [_Token(m.group(), n + 1, m.end()) for m in _TOKEN.finditer(self.lines[n])]
+        self.tokens.extend(found)
+        if found and found[0].text.upper() == "MOTION":
+            self.motion_line = n
+        return True
 
     def _last_line(self) -> int:
         n = len(self.lines)
@@ -144,6 +154,8 @@ class _Parser:
         return n
 
     def peek(self) -> _Token | None:
+        while self.pos >= len(self.tokens) and self._tokenize_line():
+            pass
         return self.tokens[self.pos] if self.pos < len(self.tokens) else None
 
     def take(self, expected: str) -> _Token:
@@ -322,6 +334,8 @@ class _Parser:
         return n, m.group(1)
 
     def parse_motion(self, channel_count: int) -> Motion:
+        while self._tokenize_line():  # find the MOTION line if the hierarchy ended before it ("} MOTION")
+            pass
         m = self.motion_line
         extra = self.same_line(m + 1)
         if extra:
@@ -335,7 +349,7 @@ class _Parser:
             what = "zero frames" if frames == 0 else f"{frames} frames"
             raise self.error(fl + 1, f"expected at least 1 frame after 'Frames:', found {what}")
         limit = self.memory_limit if self.memory_limit is not None else _available_memory() // 2
-        need = frames * channel_count * 8
+        need = frames * max(channel_count, 1) * 8  # a frame costs at least one value, even with no channels
         if need > limit:
             raise self.error(fl + 1, f"motion too large for memory: {frames} frames x {channel_count} channels "
                                      f"need {_gib(need)}, more than the {_gib(limit)} available")
