@@ -41,6 +41,7 @@ Frames that have stopped are dropped from the working arrays (active-set compres
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -144,8 +145,8 @@ def _spd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
     Avoids LAPACK's per-matrix overhead on tiny systems; few systems go to LAPACK.
     """
     a, k = s.shape[0], s.shape[-1]
-    if a <= 16:  # few systems: LAPACK's per-matrix cost is below the ~150 vector operations below
-        return np.linalg.solve(s, b[..., None])[..., 0]
+    if a <= 4:  # a few systems (single-frame solves, tails): plain Python floats, same results
+        return np.array([_spd_solve_one(si, bi) for si, bi in zip(s.tolist(), b.tolist())]).reshape(a, k)
     st = np.moveaxis(s, 0, -1).copy()  # (k, k, A)
     bt = b.T.copy()  # (k, A)
     low: list[list[np.ndarray]] = [[None] * k for _ in range(k)]  # type: ignore[list-item]
@@ -178,6 +179,39 @@ def _spd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
             acc -= low[i][j] * x[i]
         acc /= low[j][j]
     return x.T
+
+
+def _spd_solve_one(s: list[list[float]], b: list[float]) -> list[float]:
+    """:func:`_spd_solve` for one system, on Python floats (same operation order)."""
+    k = len(b)
+    low = [[0.0] * k for _ in range(k)]
+    for j in range(k):
+        lj = low[j]
+        acc = s[j][j]
+        for i in range(j):
+            acc -= lj[i] * lj[i]
+        d = math.sqrt(max(acc, 1e-300))
+        lj[j] = d
+        for r in range(j + 1, k):
+            lr = low[r]
+            acc = s[r][j]
+            for i in range(j):
+                acc -= lr[i] * lj[i]
+            lr[j] = acc / d
+    y = [0.0] * k
+    for j in range(k):
+        acc = b[j]
+        lj = low[j]
+        for i in range(j):
+            acc -= lj[i] * y[i]
+        y[j] = acc / lj[j]
+    x = [0.0] * k
+    for j in range(k - 1, -1, -1):
+        acc = y[j]
+        for i in range(j + 1, k):
+            acc -= low[i][j] * x[i]
+        x[j] = acc / low[j][j]
+    return x
 
 
 class _Consts(NamedTuple):
@@ -426,6 +460,10 @@ class _Problem(NamedTuple):
     fixed: np.ndarray  # (F, n, 3, 3)
     tp: np.ndarray
     tr: np.ndarray | None
+    # robust core only: hinge local rotation R_fixed Rot(a, t) = h0 + sin(t) h1 + (1 - cos(t)) h2
+    h0: np.ndarray | None = None  # (F, nh, 3, 3) R_fixed
+    h1: np.ndarray | None = None  # R_fixed [a]x
+    h2: np.ndarray | None = None  # R_fixed [a]x^2
 
 
 def _take(pb: _Problem, idx: np.ndarray) -> _Problem:
@@ -452,6 +490,14 @@ def _seed_core(c: _Consts, pb: _Problem, q0: np.ndarray, damping: float, max_ite
     iters = np.zeros(f, dtype=np.int64)
     hist = np.full((max_iter + 1, f), np.nan) if record else None
     rows = 6 if pb.tr is not None else 3
+    if c.hinge_joints:
+        kx = []
+        for k in c.hinge_joints:
+            x, y, z_ = c.axes[k]
+            kx.append(np.array([[0.0, -z_, y], [z_, 0.0, -x], [-y, x, 0.0]]))
+        kx1 = np.stack(kx)  # (nh, 3, 3)
+        h0 = pb.fixed[:, list(c.hinge_joints)]
+        pb = pb._replace(h0=h0, h1=h0 @ kx1, h2=h0 @ (kx1 @ kx1))
     idx = np.arange(f)
     p = pb
     q = q_all
@@ -500,6 +546,181 @@ def _seed_core(c: _Consts, pb: _Problem, q0: np.ndarray, damping: float, max_ite
     return _Out(q_all, lr, conv, iters, hist)
 
 
+def _rotvec_one(m: np.ndarray) -> np.ndarray:
+    """:func:`_rotvec` of one rotation ``(3, 3)`` (Python floats)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m.tolist()
+    vx, vy, vz = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
+    s = math.sqrt(vx * vx + vy * vy + vz * vz)
+    c = 0.5 * (m00 + m11 + m22 - 1.0)
+    if s > 1e-7:
+        f = math.atan2(s, c) / s
+        return np.array([vx * f, vy * f, vz * f])
+    if c < 0.0:
+        return rotation_log(m[None])[0]
+    return np.array([vx, vy, vz])
+
+
+def _exp_so3_one(v: np.ndarray) -> np.ndarray:
+    """:func:`_exp_so3` of one rotation vector ``(3,)`` (Python floats)."""
+    x, y, z = v.tolist()
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-12:
+        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / (t * t)
+    return np.array([[1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+                     [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
+                     [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)]])
+
+
+def _robust_single(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
+                   ref_theta: np.ndarray, lim: np.ndarray, damping: float, max_iter: int, tol: float,
+                   ang_tol: float, ow: float, null_gain: float, null_tol: float, max_step: float, record: bool
+                   ) -> tuple[np.ndarray, np.ndarray, bool, int, np.ndarray | None]:
+    """:func:`_robust_core` for one frame without the batch machinery (the same steps, small arrays).
+
+    Returns ``(ball (nb, 3, 3), theta (nh,), converged, iterations, history (max_iter + 1,) or None)``.
+    """
+    nb = len(c.ball_joints)
+    nj = len(c.types)
+    rows = 6 if pb.tr is not None else 3
+    n = c.n_dof
+    redundant = rows < n and null_gain > 0.0
+    hcols = c.hinge_cols
+    lo, hi = lim[hcols, 0], lim[hcols, 1]
+    hist = np.full(max_iter + 1, np.nan) if record else None
+    base_r, base_p, pre_t = pb.base_r[0], pb.base_p[0], pb.pre_t[0]
+    pre_r = None if pb.pre_r is None else pb.pre_r[0]
+    tp = pb.tp[0]
+    tr = None if pb.tr is None else pb.tr[0]
+    h0, h1, h2 = (None, None, None) if pb.h0 is None else (pb.h0[0], pb.h1[0], pb.h2[0])
+    ball_pos = {k: i for i, k in enumerate(c.ball_joints)}
+    hinge_pos = {k: i for i, k in enumerate(c.hinge_joints)}
+    end = c.end
+    rb = ref_ball[0]
+    rt = ref_theta[0]
+
+    def evaluate(ball: np.ndarray, theta: np.ndarray):
+        hl = None
+        if h0 is not None:
+            hl = h0 + np.sin(theta)[:, None, None] * h1 + (1.0 - np.cos(theta))[:, None, None] * h2
+        r, p = base_r, base_p
+        w = np.empty((n, 3))
+        pos = np.empty((n, 3))
+        for k in range(nj):
+            p = p + r @ pre_t[k]
+            cr = r if pre_r is None else r @ pre_r[k]
+            o = c.dof_offsets[k]
+            if k in ball_pos:
+                r = cr @ ball[ball_pos[k]]
+                w[o:o + 3] = r.T
+                pos[o:o + 3] = p
+            else:
+                r = cr @ hl[hinge_pos[k]]
+                w[o] = r @ c.axes[k]
+                pos[o] = p
+        p_end = p + r @ end
+        e = np.empty(rows)
+        e[:3] = tp - p_end
+        pe2 = float(e[:3] @ e[:3])
+        ang = 0.0
+        if rows == 6:
+            eq = _rotvec_one(tr @ r.T)
+            e[3:] = ow * eq
+            ang = math.sqrt(float(eq @ eq))
+        big_e = float(e @ e)
+        d = p_end - pos
+        jt = np.empty((n, rows))
+        wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
+        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+        jt[:, 0] = wy * dz - wz * dy
+        jt[:, 1] = wz * dx - wx * dz
+        jt[:, 2] = wx * dy - wy * dx
+        if rows == 6:
+            jt[:, 3:] = ow * w
+        return e, big_e, math.sqrt(pe2), ang, jt
+
+    def pull(ball: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        z = np.empty(n)
+        for i, k in enumerate(c.ball_joints):
+            o = c.dof_offsets[k]
+            z[o:o + 3] = _rotvec_one(ball[i].T @ rb[i])
+        z[hcols] = rt - theta
+        return z
+
+    def dls(jt: np.ndarray, e: np.ndarray, lam2: float) -> np.ndarray:
+        if n <= rows:
+            s = jt @ jt.T
+            s[np.diag_indices(n)] += lam2
+            return np.array(_spd_solve_one(s.tolist(), (jt @ e).tolist()))
+        s = jt.T @ jt
+        s[np.diag_indices(rows)] += lam2
+        return jt @ np.array(_spd_solve_one(s.tolist(), e.tolist()))
+
+    ball, theta = ball0[0].copy(), np.clip(theta0[0], lo, hi)
+    e, big_e, perr, ang, jt = evaluate(ball, theta)
+    lam = damping
+    lam_min, lam_max = damping * 1e-6, damping * 1e6
+    nscale = 1.0
+    slow = 0
+    band = (0.25 * tol) ** 2 if redundant else 0.0
+    if hist is not None:
+        hist[0] = big_e
+    task_ok = perr <= tol and ang <= ang_tol
+    done = task_ok
+    if redundant and done:
+        z0 = pull(ball, theta)
+        done = math.sqrt(float(z0 @ z0)) * null_gain < null_tol
+    it_done = 0
+    nh = len(hcols)
+    for it in range(1, max_iter + 1):
+        if done:
+            break
+        jt_s = jt
+        if nh:
+            g = jt[hcols] @ e
+            blocked = ((theta <= lo + 1e-12) & (g < 0.0)) | ((theta >= hi - 1e-12) & (g > 0.0))
+            if blocked.any():
+                jt_s = jt.copy()
+                jt_s[hcols[blocked]] = 0.0
+        else:
+            blocked = np.zeros(0, dtype=bool)
+        if redundant:
+            z = pull(ball, theta)
+            z *= null_gain * nscale
+            z[hcols[blocked]] = 0.0
+            dq = z + dls(jt_s, e - z @ jt_s, lam * lam)
+        else:
+            dq = dls(jt_s, e, lam * lam)
+        norm = math.sqrt(float(dq @ dq))
+        if norm > 0.0:
+            dq *= min(1.0, max_step / max(norm, 1e-300))
+        if nb:
+            new_ball = np.stack([ball[i] @ _exp_so3_one(dq[c.dof_offsets[k]:c.dof_offsets[k] + 3])
+                                 for i, k in enumerate(c.ball_joints)])
+        else:
+            new_ball = ball
+        new_theta = np.clip(theta + dq[hcols], lo, hi)
+        e2, big_e2, perr2, ang2, jt2 = evaluate(new_ball, new_theta)
+        ok = big_e2 <= max(big_e, band) * (1.0 + 1e-12) + 1e-30
+        gain = big_e - big_e2
+        if ok:
+            slow = slow + 1 if (gain <= 1e-9 * big_e and not task_ok) else 0
+            ball, theta, e, big_e, jt = new_ball, new_theta, e2, big_e2, jt2
+        lam = min(max(lam / 3.0 if ok else lam * 4.0, lam_min), lam_max)
+        nscale = min(1.0, nscale * 2.0) if ok else nscale * 0.25
+        it_done = it
+        if hist is not None:
+            hist[it] = big_e
+        if ok:
+            task_ok = perr2 <= tol and ang2 <= ang_tol
+        settled = (task_ok and ok and norm < null_tol) if redundant else task_ok
+        stagnated = slow >= 3 or ((not ok) and lam >= lam_max)
+        done = settled or stagnated
+    return ball, theta, bool(task_ok), it_done, hist
+
+
 def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
                  ref_theta: np.ndarray, lim: np.ndarray, damping: float, max_iter: int, tol: float, ang_tol: float,
                  ow: float, null_gain: float, null_tol: float, max_step: float, record: bool) -> _Out:
@@ -521,8 +742,10 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
         local: list[np.ndarray] = [None] * len(c.types)  # type: ignore[list-item]
         for i, k in enumerate(c.ball_joints):
             local[k] = ball[:, i]
-        for i, k in enumerate(c.hinge_joints):
-            local[k] = p.fixed[:, k] @ axis_angle_matrix(c.axes[k], theta[:, i])
+        if c.hinge_joints:
+            hl = p.h0 + np.sin(theta)[:, :, None, None] * p.h1 + (1.0 - np.cos(theta))[:, :, None, None] * p.h2
+            for i, k in enumerate(c.hinge_joints):
+                local[k] = hl[:, i]
         rs, ps, cs, p_end = _fk(c, p.base_r, p.base_p, p.pre_r, p.pre_t, local)
         e = np.empty((len(ball), rows))
         e[:, :3] = p.tp - p_end
@@ -541,81 +764,95 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
     def pull(ball: np.ndarray, theta: np.ndarray, rb: np.ndarray, rt: np.ndarray) -> np.ndarray:
         """``q_ref - q`` in step coordinates (balls: rotation vector of ``R^T R_ref``)."""
         z = np.empty((len(ball), c.n_dof))
-        for i, k in enumerate(c.ball_joints):
-            o = c.dof_offsets[k]
-            z[:, o:o + 3] = _rotvec(np.swapaxes(ball[:, i], 1, 2) @ rb[:, i])
+        if nb:
+            z[:, ball_cols] = _rotvec((np.swapaxes(ball, -1, -2) @ rb).reshape(-1, 3, 3)).reshape(len(ball), 3 * nb)
         z[:, hcols] = rt - theta
         return z
 
-    idx = np.arange(f)
-    p = pb
-    ball, theta = out_ball.copy(), out_theta.copy()
-    rb, rt = ref_ball, ref_theta
-    e, big_e, perr, ang, jt = evaluate(p, ball, theta)
-    lam = np.full(f, damping)
-    lam_min, lam_max = damping * 1e-6, damping * 1e6
-    nscale = np.ones(f)
-    slow = np.zeros(f, dtype=np.int64)
-    # below this E, null-space motion may trade task error (it stays well inside the tolerances)
-    band = (0.25 * tol) ** 2 if redundant else 0.0
-    if hist is not None:
-        hist[0] = big_e
-    task_ok = (perr <= tol) & (ang <= ang_tol)
-    conv[:] = task_ok
-    done = task_ok.copy()
-    if redundant:
-        z0 = pull(ball, theta, rb, rt)
-        done &= np.sqrt(np.einsum("an,an->a", z0, z0)) * null_gain < null_tol
-    for it in range(1, max_iter + 1):
-        if done.all():
-            break
-        if done.any():
-            keep = ~done
-            idx, p, ball, theta, rb, rt = idx[keep], _take(p, keep), ball[keep], theta[keep], rb[keep], rt[keep]
-            e, big_e, jt, lam, nscale, slow = e[keep], big_e[keep], jt[keep], lam[keep], nscale[keep], slow[keep]
-            task_ok = task_ok[keep]
-        # hinges held at a limit while the error pushes them outward leave the Jacobian
-        g = np.einsum("anm,am->an", jt[:, hcols], e)
-        blocked = ((theta <= lo + 1e-12) & (g < 0.0)) | ((theta >= hi - 1e-12) & (g > 0.0))
-        jt_s = jt
-        if blocked.any():
-            jt_s = jt.copy()
-            jt_s[:, hcols] *= (~blocked)[:, :, None]
-        if redundant:
-            z = pull(ball, theta, rb, rt)
-            z *= (null_gain * nscale)[:, None]
-            z[:, hcols] *= ~blocked
-            dq = z + _dls_step(jt_s, e - np.einsum("anm,an->am", jt_s, z), lam * lam, use_lapack=False)
-        else:
-            dq = _dls_step(jt_s, e, lam * lam, use_lapack=False)
-        norm = np.sqrt(np.einsum("an,an->a", dq, dq))
-        dq *= np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
-        new_ball = ball.copy()
-        if nb:
-            steps = _exp_so3(dq[:, ball_cols].reshape(len(idx), nb, 3))
-            new_ball = ball @ steps
-        new_theta = np.clip(theta + dq[:, hcols], lo, hi)
-        e2, big_e2, perr2, ang2, jt2 = evaluate(p, new_ball, new_theta)
-        ok = big_e2 <= np.maximum(big_e, band) * (1.0 + 1e-12) + 1e-30
-        gain = big_e - big_e2
-        slow = np.where(ok & (gain <= 1e-9 * big_e) & ~task_ok, slow + 1, np.where(ok, 0, slow))
-        ball = np.where(ok[:, None, None, None], new_ball, ball)
-        theta = np.where(ok[:, None], new_theta, theta)
-        e = np.where(ok[:, None], e2, e)
-        big_e = np.where(ok, big_e2, big_e)
-        jt = np.where(ok[:, None, None], jt2, jt)
-        lam = np.clip(np.where(ok, lam / 3.0, lam * 4.0), lam_min, lam_max)
-        nscale = np.where(ok, np.minimum(1.0, nscale * 2.0), nscale * 0.25)
-        iters[idx] = it
+    if c.hinge_joints:
+        kx = []
+        for k in c.hinge_joints:
+            x, y, z_ = c.axes[k]
+            kx.append(np.array([[0.0, -z_, y], [z_, 0.0, -x], [-y, x, 0.0]]))
+        kx1 = np.stack(kx)  # (nh, 3, 3)
+        h0 = pb.fixed[:, list(c.hinge_joints)]
+        pb = pb._replace(h0=h0, h1=h0 @ kx1, h2=h0 @ (kx1 @ kx1))
+    if f == 1:  # single-frame solves (solve_dls during drags): no batch machinery
+        b1, t1, cv, n_it, h1_ = _robust_single(c, pb, ball0, theta0, ref_ball, ref_theta, lim, damping, max_iter,
+                                               tol, ang_tol, ow, null_gain, null_tol, max_step, record)
+        out_ball[0], out_theta[0], conv[0], iters[0] = b1, t1, cv, n_it
         if hist is not None:
-            hist[it, idx] = big_e
-        task_ok = np.where(ok, (perr2 <= tol) & (ang2 <= ang_tol), task_ok)
-        settled = task_ok & ok & (norm < null_tol) if redundant else task_ok
-        stagnated = (slow >= 3) | ((~ok) & (lam >= lam_max))
-        done = settled | stagnated
-        conv[idx] = task_ok
-        out_ball[idx] = ball
-        out_theta[idx] = theta
+            hist[:, 0] = h1_
+    else:
+        idx = np.arange(f)
+        p = pb
+        ball, theta = out_ball.copy(), out_theta.copy()
+        rb, rt = ref_ball, ref_theta
+        e, big_e, perr, ang, jt = evaluate(p, ball, theta)
+        lam = np.full(f, damping)
+        lam_min, lam_max = damping * 1e-6, damping * 1e6
+        nscale = np.ones(f)
+        slow = np.zeros(f, dtype=np.int64)
+        # below this E, null-space motion may trade task error (it stays well inside the tolerances)
+        band = (0.25 * tol) ** 2 if redundant else 0.0
+        if hist is not None:
+            hist[0] = big_e
+        task_ok = (perr <= tol) & (ang <= ang_tol)
+        conv[:] = task_ok
+        done = task_ok.copy()
+        if redundant:
+            z0 = pull(ball, theta, rb, rt)
+            done &= np.sqrt(np.einsum("an,an->a", z0, z0)) * null_gain < null_tol
+        for it in range(1, max_iter + 1):
+            if done.all():
+                break
+            if done.any():
+                keep = ~done
+                idx, p, ball, theta, rb, rt = idx[keep], _take(p, keep), ball[keep], theta[keep], rb[keep], rt[keep]
+                e, big_e, jt, lam, nscale, slow = e[keep], big_e[keep], jt[keep], lam[keep], nscale[keep], slow[keep]
+                task_ok = task_ok[keep]
+            # hinges held at a limit while the error pushes them outward leave the Jacobian
+            g = np.einsum("anm,am->an", jt[:, hcols], e)
+            blocked = ((theta <= lo + 1e-12) & (g < 0.0)) | ((theta >= hi - 1e-12) & (g > 0.0))
+            jt_s = jt
+            if blocked.any():
+                jt_s = jt.copy()
+                jt_s[:, hcols] *= (~blocked)[:, :, None]
+            if redundant:
+                z = pull(ball, theta, rb, rt)
+                z *= (null_gain * nscale)[:, None]
+                z[:, hcols] *= ~blocked
+                dq = z + _dls_step(jt_s, e - np.einsum("anm,an->am", jt_s, z), lam * lam, use_lapack=False)
+            else:
+                dq = _dls_step(jt_s, e, lam * lam, use_lapack=False)
+            norm = np.sqrt(np.einsum("an,an->a", dq, dq))
+            dq *= np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
+            new_ball = ball.copy()
+            if nb:
+                steps = _exp_so3(dq[:, ball_cols].reshape(len(idx), nb, 3))
+                new_ball = ball @ steps
+            new_theta = np.clip(theta + dq[:, hcols], lo, hi)
+            e2, big_e2, perr2, ang2, jt2 = evaluate(p, new_ball, new_theta)
+            ok = big_e2 <= np.maximum(big_e, band) * (1.0 + 1e-12) + 1e-30
+            gain = big_e - big_e2
+            slow = np.where(ok & (gain <= 1e-9 * big_e) & ~task_ok, slow + 1, np.where(ok, 0, slow))
+            ball = np.where(ok[:, None, None, None], new_ball, ball)
+            theta = np.where(ok[:, None], new_theta, theta)
+            e = np.where(ok[:, None], e2, e)
+            big_e = np.where(ok, big_e2, big_e)
+            jt = np.where(ok[:, None, None], jt2, jt)
+            lam = np.clip(np.where(ok, lam / 3.0, lam * 4.0), lam_min, lam_max)
+            nscale = np.where(ok, np.minimum(1.0, nscale * 2.0), nscale * 0.25)
+            iters[idx] = it
+            if hist is not None:
+                hist[it, idx] = big_e
+            task_ok = np.where(ok, (perr2 <= tol) & (ang2 <= ang_tol), task_ok)
+            settled = task_ok & ok & (norm < null_tol) if redundant else task_ok
+            stagnated = (slow >= 3) | ((~ok) & (lam >= lam_max))
+            done = settled | stagnated
+            conv[idx] = task_ok
+            out_ball[idx] = ball
+            out_theta[idx] = theta
     lr = np.empty((f, len(c.types), 3, 3))
     q = np.empty((f, c.n_dof))
     for i, k in enumerate(c.ball_joints):
