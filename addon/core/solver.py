@@ -97,6 +97,8 @@ class IKResult(NamedTuple):
 
 def _exp_so3(v: np.ndarray) -> np.ndarray:
     """``exp([v]x)`` for ``(..., 3)`` rotation vectors (series near zero, no division by 0)."""
+    if v.size == 3:  # one vector (single-frame solves): Python floats, same formula
+        return _exp_so3_one(v.reshape(3)).reshape(v.shape[:-1] + (3, 3))
     t2 = np.einsum("...i,...i->...", v, v)
     t = np.sqrt(t2)
     small = t < 1e-6
@@ -125,6 +127,8 @@ def _vee_skew(m: np.ndarray) -> np.ndarray:
 
 def _rotvec(m: np.ndarray) -> np.ndarray:
     """Rotation vector of rotations ``(A, 3, 3)`` with atan2; rows near pi use the quaternion route."""
+    if m.shape[0] == 1:  # one rotation (single-frame solves): Python floats, same formula
+        return _rotvec_one(m[0])[None]
     v = _vee_skew(m)
     s = np.sqrt(np.einsum("ai,ai->a", v, v))
     c = 0.5 * (m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2] - 1.0)
@@ -564,10 +568,10 @@ def _exp_so3_one(v: np.ndarray) -> np.ndarray:
     """:func:`_exp_so3` of one rotation vector ``(3,)`` (Python floats)."""
     x, y, z = v.tolist()
     t2 = x * x + y * y + z * z
-    if t2 < 1e-12:
+    t = math.sqrt(t2)
+    if t < 1e-6:
         a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
     else:
-        t = math.sqrt(t2)
         a, b = math.sin(t) / t, (1.0 - math.cos(t)) / (t * t)
     return np.array([[1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
                      [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
@@ -858,9 +862,10 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
     for i, k in enumerate(c.ball_joints):
         lr[:, k] = out_ball[:, i]
         o = c.dof_offsets[k]
-        q[:, o:o + 3] = rotation_log(out_ball[:, i])
-    for i, k in enumerate(c.hinge_joints):
-        lr[:, k] = pb.fixed[:, k] @ axis_angle_matrix(c.axes[k], out_theta[:, i])
+        q[:, o:o + 3] = _rotvec_one(out_ball[0, i]) if f == 1 else rotation_log(out_ball[:, i])
+    if c.hinge_joints:
+        th = out_theta[:, :, None, None]
+        lr[:, list(c.hinge_joints)] = pb.h0 + np.sin(th) * pb.h1 + (1.0 - np.cos(th)) * pb.h2
     q[:, hcols] = out_theta
     return _Out(q, lr, conv, iters, hist)
 
