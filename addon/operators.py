@@ -167,6 +167,34 @@ class MOCAP_IK_OT_restore_original(bpy.types.Operator):
         return {'FINISHED'}
 
 
+class MOCAP_IK_OT_detect_axes(bpy.types.Operator):
+    """Derive the elbow and wrist hinge axes again from the armature's motion"""
+
+    bl_idname = "mocap_ik.detect_axes"
+    bl_label = "Detect Hinge Axes"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return _poll_armature(cls, context, need_target=False)
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        from .blender import solve
+        from .core.errors import MocapIKError
+
+        obj = _armature(context)
+        obj.mocap_ik.elbow_axis = obj.mocap_ik.wrist_axis = (0.0, 0.0, 0.0)
+        try:
+            axes = solve.ensure_hinge_axes(context.scene, obj)
+        except MocapIKError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        fmt = ", ".join
+        self.report({'INFO'}, f"Elbow axis ({fmt(f'{v:.3f}' for v in axes['elbow'])}), "
+                              f"wrist axis ({fmt(f'{v:.3f}' for v in axes['wrist'])})")
+        return {'FINISHED'}
+
+
 class MOCAP_IK_OT_jump_to_worst_frame(bpy.types.Operator):
     """Go to the frame with the largest position error of the last bake"""
 
@@ -181,6 +209,6 @@ class MOCAP_IK_OT_jump_to_worst_frame(bpy.types.Operator):
 
 
 classes = (MOCAP_IK_OT_add_target, MOCAP_IK_OT_solve_frame, MOCAP_IK_OT_bake, MOCAP_IK_OT_restore_original,
-           MOCAP_IK_OT_jump_to_worst_frame)
+           MOCAP_IK_OT_detect_axes, MOCAP_IK_OT_jump_to_worst_frame)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

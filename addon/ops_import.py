@@ -130,6 +130,18 @@ def menu_func_import(self: bpy.types.Menu, _context: bpy.types.Context) -> None:
     self.layout.operator(MOCAP_IK_OT_import_bvh.bl_idname, text=MENU_LABEL)
 
 
+def _describe_axes(cls: type) -> type:
+    """Give orientation_helper's axis properties tooltips (it creates them without a description)."""
+    texts = {"axis_forward": "Axis of the BVH file that points forward (BVH files usually face -Z)",
+             "axis_up": "Axis of the BVH file that points up (BVH files are usually Y-up)"}
+    for name, text in texts.items():
+        deferred = cls.__annotations__[name]
+        cls.__annotations__[name] = deferred.function(**{**deferred.keywords, "description": text})
+    return cls
+
+
+_describe_axes(MOCAP_IK_OT_import_bvh)
+
 classes = (MOCAP_IK_OT_import_bvh,)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
 

@@ -88,6 +88,10 @@ class VIEW3D_PT_mocap_ik_solver(_MocapIKPanel, bpy.types.Panel):
         sub.active = settings.use_orientation
         sub.prop(settings, "orientation_weight")
         layout.prop(settings, "use_joint_limits")
+        col = layout.column(align=True)
+        col.prop(settings, "elbow_axis")
+        col.prop(settings, "wrist_axis")
+        col.operator("mocap_ik.detect_axes", icon='ORIENTATION_GIMBAL')
 
 
 class VIEW3D_PT_mocap_ik_solve(_MocapIKPanel, bpy.types.Panel):

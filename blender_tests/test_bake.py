@@ -437,3 +437,66 @@ def test_rebake_keeps_the_action_name():
     assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=20) == {'FINISHED'}
     assert obj.animation_data.action.name == f"{source}_IK"
     assert [a.name for a in bpy.data.actions if a.name.startswith(source)] == sorted([source, f"{source}_IK"])
+
+
+def test_every_property_and_operator_has_a_tooltip():
+    import bpy
+
+    import addon.operators
+    import addon.ops_import
+    from addon.properties import MOCAP_IK_PG_settings
+
+    missing = []
+    groups = [("settings", MOCAP_IK_PG_settings.bl_rna)]
+    for module in (addon.operators, addon.ops_import):
+        for cls in module.classes:
+            if not (cls.__doc__ or "").strip():
+                missing.append(f"{cls.__name__} (operator)")
+            module_name, op_name = cls.bl_idname.split(".")
+            rna = getattr(getattr(bpy.ops, module_name), op_name).get_rna_type()
+            assert rna.description.strip(), cls.bl_idname
+            groups.append((cls.bl_idname, rna))
+    for owner, rna in groups:
+        for prop in rna.properties:
+            if prop.identifier in ("rna_type", "name") or prop.is_hidden:
+                continue
+            if not prop.description.strip():
+                missing.append(f"{owner}.{prop.identifier}")
+    assert not missing, f"no tooltip: {missing}"
+    assert bpy.types.Object.bl_rna.properties["mocap_ik"].fixed_type.identifier == "MOCAP_IK_PG_settings"
+
+
+def test_joint_limits_toggle_reaches_the_solver(monkeypatch):
+    import bpy
+
+    from addon.blender import solve
+
+    obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
+    seen = []
+    real = solve.solve_sequence
+
+    def spy(chain, frames, *args, **kwargs):
+        seen.append(kwargs.get("limits"))
+        return real(chain, frames, *args, **kwargs)
+
+    monkeypatch.setattr(solve, "solve_sequence", spy)
+    assert bpy.ops.mocap_ik.solve_frame() == {'FINISHED'}
+    obj.mocap_ik.use_joint_limits = False
+    assert bpy.ops.mocap_ik.solve_frame() == {'FINISHED'}
+    assert seen[0] is None, "with joint limits on, the chain's own limits are used"
+    assert seen[1] is not None and np.isinf(seen[1]).all()
+
+
+def test_detect_axes_stores_unit_hinge_axes():
+    import bpy
+
+    obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
+    assert tuple(obj.mocap_ik.elbow_axis) == (0.0, 0.0, 0.0)
+    assert bpy.ops.mocap_ik.detect_axes() == {'FINISHED'}
+    for axis in (obj.mocap_ik.elbow_axis, obj.mocap_ik.wrist_axis):
+        assert np.linalg.norm(np.array(axis)) == pytest.approx(1.0, abs=1e-5)
+    elbow = np.array(obj.mocap_ik.elbow_axis)
+    obj.mocap_ik.chain = 'THORAX'  # a new chain derives its axes again
+    assert tuple(obj.mocap_ik.elbow_axis) == (0.0, 0.0, 0.0)
+    assert bpy.ops.mocap_ik.detect_axes() == {'FINISHED'}
+    np.testing.assert_allclose(np.array(obj.mocap_ik.elbow_axis), elbow, atol=1e-5)

@@ -187,6 +187,13 @@ def solver_options(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict:
     return opts
 
 
+def _limit_options(obj: bpy.types.Object, chain: ArmChain) -> dict:
+    """``limits`` option: the chain's own hinge limits, or none when the user turned joint limits off."""
+    if obj.mocap_ik.use_joint_limits:
+        return {}
+    return {"limits": np.tile([-np.inf, np.inf], (chain.n_dof, 1))}
+
+
 def _targets(inputs: ChainInputs, use_orientation: bool) -> tuple[np.ndarray, np.ndarray | None]:
     pos = inputs.target[:, :3, 3]
     rot = _rotation_only(inputs.target[:, :3, :3]) if use_orientation else None
@@ -255,7 +262,8 @@ def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
     axes = ensure_hinge_axes(scene, obj)
     inputs = current_inputs(obj, axes=axes)
     pos, rot = _targets(inputs, obj.mocap_ik.use_orientation)
-    result = solve_sequence(inputs.chain, inputs.frames, pos, rot, **solver_options(scene, obj))
+    result = solve_sequence(inputs.chain, inputs.frames, pos, rot, **solver_options(scene, obj),
+                            **_limit_options(obj, inputs.chain))
     _write_pose(obj, inputs.rig, result.local_rotations[0])
     metres = scene.unit_settings.scale_length or 1.0
     return FrameResult(float(result.position_error[0] * metres * 1000.0), float(np.degrees(result.angle_error[0])),
@@ -344,7 +352,8 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
             chunk = all_frames[start:start + CHUNK_FRAMES]
             inputs = chain_inputs(scene, obj, chunk, axes=axes)
             pos, rot = _targets(inputs, settings.use_orientation)
-            result: IKResult = solve_sequence(inputs.chain, inputs.frames, pos, rot, **opts)
+            result: IKResult = solve_sequence(inputs.chain, inputs.frames, pos, rot, **opts,
+                                              **_limit_options(obj, inputs.chain))
             sl = slice(start, start + len(chunk))
             rotations[sl] = result.local_rotations
             pos_err[sl] = result.position_error
