@@ -309,7 +309,7 @@ def _jacobian_t(w: np.ndarray, pos: np.ndarray, p_end: np.ndarray, rows: int, ow
     jt[2] -= wt[1] * d[0]
     if rows == 6:
         np.multiply(ow, wt, out=jt[3:])
-    return np.ascontiguousarray(np.moveaxis(jt, 0, -1))
+    return np.moveaxis(jt, 0, -1)
 
 
 def _dls_step(jt: np.ndarray, e: np.ndarray, lam2: np.ndarray, use_lapack: bool) -> np.ndarray:
@@ -807,10 +807,14 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
         if redundant:
             z0 = pull(ball, theta, rb, rt)
             done &= np.sqrt(np.einsum("an,an->a", z0, z0)) * null_gain < null_tol
+        last_it = 0  # results are written when a frame leaves the active set (or at the end)
         for it in range(1, max_iter + 1):
             if done.all():
                 break
             if done.any():
+                gone = idx[done]
+                iters[gone], conv[gone] = last_it, task_ok[done]
+                out_ball[gone], out_theta[gone] = ball[done], theta[done]
                 keep = ~done
                 idx, p, ball, theta, rb, rt = idx[keep], _take(p, keep), ball[keep], theta[keep], rb[keep], rt[keep]
                 e, big_e, jt, lam, nscale, slow = e[keep], big_e[keep], jt[keep], lam[keep], nscale[keep], slow[keep]
@@ -847,16 +851,14 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
             jt = np.where(ok[:, None, None], jt2, jt)
             lam = np.clip(np.where(ok, lam / 3.0, lam * 4.0), lam_min, lam_max)
             nscale = np.where(ok, np.minimum(1.0, nscale * 2.0), nscale * 0.25)
-            iters[idx] = it
+            last_it = it
             if hist is not None:
                 hist[it, idx] = big_e
             task_ok = np.where(ok, (perr2 <= tol) & (ang2 <= ang_tol), task_ok)
             settled = task_ok & ok & (norm < null_tol) if redundant else task_ok
             stagnated = (slow >= 3) | ((~ok) & (lam >= lam_max))
             done = settled | stagnated
-            conv[idx] = task_ok
-            out_ball[idx] = ball
-            out_theta[idx] = theta
+        iters[idx], conv[idx], out_ball[idx], out_theta[idx] = last_it, task_ok, ball, theta
     lr = np.empty((f, len(c.types), 3, 3))
     q = np.empty((f, c.n_dof))
     for i, k in enumerate(c.ball_joints):
