@@ -648,6 +648,9 @@ class BytesCase(NamedTuple):
     data: bytes
 
 
+_TEXT_BYTES = bytes([9, 10, 13, *range(32, 256)])  # what a Latin-1 text may hold (decodes, then parses)
+
+
 @st.composite
 def byte_cases(draw: Callable[..., Any]) -> BytesCase:
     """A seed file's bytes with 1 to 6 random bytes inserted or overwritten (UTF-8 breakage, NULs, controls)."""
@@ -655,7 +658,8 @@ def byte_cases(draw: Callable[..., Any]) -> BytesCase:
     data = bytearray(text.encode("utf-8"))
     for _ in range(draw(st.integers(1, 6))):
         pos = draw(st.integers(0, len(data)))
-        junk = draw(st.binary(min_size=1, max_size=4))
+        junk = draw(st.one_of(st.binary(min_size=1, max_size=4),  # any bytes: mostly binary or broken UTF-8
+                              st.lists(st.sampled_from(_TEXT_BYTES), min_size=1, max_size=4).map(bytes)))
         data[pos:pos + draw(st.integers(0, 2))] = junk
     return BytesCase(seed, bytes(data))
 

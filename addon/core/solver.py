@@ -698,7 +698,10 @@ def _robust_single(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarr
         else:
             dq = dls(jt_s, e, lam * lam)
         norm = math.sqrt(float(dq @ dq))
-        if norm > 0.0:
+        finite = math.isfinite(norm)
+        if not finite:  # numerically singular system (damping at its floor): reject the step, as the batch does
+            dq = np.zeros(n)
+        elif norm > 0.0:
             dq *= min(1.0, max_step / max(norm, 1e-300))
         if nb:
             new_ball = np.stack([ball[i] @ _exp_so3_one(dq[c.dof_offsets[k]:c.dof_offsets[k] + 3])
@@ -707,7 +710,7 @@ def _robust_single(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarr
             new_ball = ball
         new_theta = np.clip(theta + dq[hcols], lo, hi)
         e2, big_e2, perr2, ang2, jt2 = evaluate(new_ball, new_theta)
-        ok = big_e2 <= max(big_e, band) * (1.0 + 1e-12) + 1e-30
+        ok = finite and big_e2 <= max(big_e, band) * (1.0 + 1e-12) + 1e-30
         gain = big_e - big_e2
         if ok:
             slow = slow + 1 if (gain <= 1e-9 * big_e and not task_ok) else 0
