@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Screenshot of the Mocap IK sidebar panel, taken by a real (windowed) Blender under Xvfb.
 
-    BLENDER_USER_RESOURCES=$(mktemp -d) xvfb-run -a -s "-screen 0 1600x1300x24" \
+    BLENDER_USER_RESOURCES=$(mktemp -d) xvfb-run -a -s "-screen 0 1600x1600x24" \
         blender --factory-startup --enable-event-simulate --python-exit-code 1 --python tools/ui_screenshot.py \
         -- --zip ZIP --out PNG [--bvh FILE] [--bake] [--crop sidebar|area|window] [--ui-scale 1.5]
 
