@@ -184,6 +184,7 @@ class MOCAP_IK_OT_detect_axes(bpy.types.Operator):
 
         obj = _armature(context)
         obj.mocap_ik.elbow_axis = obj.mocap_ik.wrist_axis = (0.0, 0.0, 0.0)
+        obj.mocap_ik.elbow_limits = obj.mocap_ik.wrist_limits = (0.0, 0.0)
         try:
             axes = solve.ensure_hinge_axes(context.scene, obj)
         except MocapIKError as err:

@@ -57,7 +57,7 @@ def _chain_names(obj: bpy.types.Object) -> tuple[list[tuple[str, str]], str]:
     from .core.errors import MocapIKError
 
     try:
-        chain = rig.resolve_chain(obj)
+        chain = rig.resolve_chain(obj, remember=False)  # draw() may not write to ID data
     except MocapIKError as err:
         return [], str(err)
     return list(zip(chain.roles, chain.bones)), ""
@@ -91,6 +91,8 @@ class VIEW3D_PT_mocap_ik_solver(_MocapIKPanel, bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(settings, "elbow_axis")
         col.prop(settings, "wrist_axis")
+        col.prop(settings, "elbow_limits")
+        col.prop(settings, "wrist_limits")
         col.operator("mocap_ik.detect_axes", icon='ORIENTATION_GIMBAL')
 
 

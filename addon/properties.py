@@ -35,6 +35,9 @@ def _reset_axes(self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> N
     # A different chain bends about different axes: derive them again on the next solve.
     self.elbow_axis = (0.0, 0.0, 0.0)
     self.wrist_axis = (0.0, 0.0, 0.0)
+    self.elbow_limits = (0.0, 0.0)
+    self.wrist_limits = (0.0, 0.0)
+    self.resolved_chain = ""
 
 
 def _update_live(_self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:
@@ -84,8 +87,16 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
                                                     "frame changes", default=False, update=_update_live)
     original_action: PointerProperty(name="Original Action", description="Action the armature had before the bake",
                                      type=bpy.types.Action)
+    elbow_limits: FloatVectorProperty(name="Elbow Limits", description="Lowest and highest elbow hinge angle "
+                                      "about its axis (0, 0 = derive from the motion: straight arm to full flexion)",
+                                      size=2, default=(0.0, 0.0), subtype='NONE', unit='ROTATION')
+    wrist_limits: FloatVectorProperty(name="Wrist Limits", description="Lowest and highest wrist hinge angle "
+                                      "about its axis (0, 0 = derive from the motion)",
+                                      size=2, default=(0.0, 0.0), subtype='NONE', unit='ROTATION')
     baked_action: PointerProperty(name="Baked Action", description="Action written by the last bake",
                                   type=bpy.types.Action)
+    resolved_chain: StringProperty(name="Resolved Chain", description="Bones of the chain as last resolved (JSON; "
+                                   "cleared when the chain settings change)", options={'HIDDEN'})
     report_json: StringProperty(name="Last Bake Report", description="Summary of the last bake (JSON)")
 
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import NamedTuple
 
 import bpy
@@ -47,14 +48,54 @@ def _bone_parents(arm: bpy.types.Armature) -> tuple[list[str], list[int]]:
     return names, parents
 
 
-def resolve_chain(obj: bpy.types.Object) -> RigChain:
+def _settings_key(obj: bpy.types.Object) -> list[str]:
+    s = obj.mocap_ik
+    return [s.chain, s.thorax_bone, s.shoulder_bone, s.elbow_bone, s.wrist_bone]
+
+
+def _remembered(obj: bpy.types.Object) -> RigChain | None:
+    """The chain stored by an earlier resolve, if the settings and the bones still match it."""
+    text = obj.mocap_ik.resolved_chain
+    if not text:
+        return None
+    try:
+        stored = json.loads(text)
+        chain = RigChain(*(tuple(v) if isinstance(v, list) else v for v in stored["chain"]))
+    except (ValueError, KeyError, TypeError):
+        return None
+    if stored.get("key") != _settings_key(obj):
+        return None
+    bones = obj.data.bones
+    parent = chain.base
+    for name in chain.path:  # every bone still there, still hanging from the one before
+        bone = bones.get(name)
+        if bone is None or (bone.parent.name if bone.parent else "") != parent:
+            return None
+        parent = name
+    return chain
+
+
+def resolve_chain(obj: bpy.types.Object, *, remember: bool = True) -> RigChain:
     """Resolve ``obj.mocap_ik.chain`` on the armature ``obj``.
+
+    The result is kept in ``obj.mocap_ik.resolved_chain`` (with ``remember``; not possible from a
+    panel's draw) and reused while the settings and the chain's bones are unchanged, so solving
+    during a drag does not match names again.
 
     Raises:
         ChainError: not an armature, or no chain found (the message says what was looked for).
     """
     if obj is None or obj.type != 'ARMATURE':
         raise ChainError(f"{getattr(obj, 'name', 'nothing')!r} is not an armature")
+    chain = _remembered(obj)
+    if chain is None:
+        chain = _resolve(obj)
+        if remember:
+            obj.mocap_ik.resolved_chain = json.dumps({"key": _settings_key(obj), "chain": list(chain)})
+    return chain
+
+
+def _resolve(obj: bpy.types.Object) -> RigChain:
     settings = obj.mocap_ik
     names, parents = _bone_parents(obj.data)
     if not names:

@@ -91,12 +91,18 @@ def _pose_fk(obj: bpy.types.Object, names: list[str], basis: np.ndarray) -> np.n
     return out
 
 
-def _hinge_axes(obj: bpy.types.Object) -> dict[int, np.ndarray] | None:
+def _hinge_axes(obj: bpy.types.Object) -> dict[str, np.ndarray] | None:
+    """Stored hinge axes and limits keyed by role (``elbow``, ``wrist``, ``elbow_limits``, ...), or None."""
     s = obj.mocap_ik
     elbow, wrist = np.array(s.elbow_axis, dtype=np.float64), np.array(s.wrist_axis, dtype=np.float64)
     if np.linalg.norm(elbow) < 1e-6 or np.linalg.norm(wrist) < 1e-6:
         return None
-    return {"elbow": elbow, "wrist": wrist}  # keyed by role; mapped to chain indices by the caller
+    out = {"elbow": elbow, "wrist": wrist}
+    for role in ("elbow", "wrist"):
+        lo, hi = getattr(s, f"{role}_limits")
+        if hi > lo:
+            out[f"{role}_limits"] = np.array([lo, hi])
+    return out
 
 
 def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pose: np.ndarray | None,
@@ -134,9 +140,15 @@ def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pos
         prev_rest = rest[name]
     types = (BALL,) * (n - 2) + (HINGE, HINGE)
     hinge_axes = None if axes is None else {n - 2: axes["elbow"], n - 1: axes["wrist"]}
+    limits = None
+    if axes is not None:
+        limits = np.full((3 * (n - 2) + 2, 2), np.nan)
+        for row, role in ((-2, "elbow"), (-1, "wrist")):
+            if f"{role}_limits" in axes:
+                limits[row] = axes[f"{role}_limits"]
     hand = obj.data.bones[rig.hand]
     chain, frames = make_chain_frames(base_world, pre, anim, np.array([0.0, hand.length, 0.0]), types,
-                                      names=rig.ik_bones, hinge_axes=hinge_axes)
+                                      names=rig.ik_bones, hinge_axes=hinge_axes, limits=limits)
     return ChainInputs(rig, chain, frames, target)
 
 
@@ -207,45 +219,53 @@ def ensure_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict[str
     bend the elbow about the same axis.
     """
     axes = _hinge_axes(obj)
-    if axes is not None:
+    if axes is not None and "elbow_limits" in axes and "wrist_limits" in axes:
         return axes
     adt = obj.animation_data
     if adt is not None and adt.action is not None:
         lo, hi = adt.action.frame_range
     else:
         lo = hi = scene.frame_current
-    frames = np.unique(np.round(np.linspace(lo, hi, min(500, int(hi - lo) + 1))))
+    frames = np.unique(np.round(np.linspace(lo, hi, min(CHUNK_FRAMES, int(hi - lo) + 1))))
     if sampling.object_keys_are_exact(obj):
         rig = resolve_chain(obj)
         basis = sampling.pose_basis_matrices(obj, list(rig.path), frames)
         f = len(frames)
         eye = np.broadcast_to(np.eye(4), (f, 4, 4))
-        inputs = _build(obj, rig, eye.copy(), None if not rig.base else eye.copy(), basis, eye.copy(), None)
+        inputs = _build(obj, rig, eye.copy(), None if not rig.base else eye.copy(), basis, eye.copy(), axes)
     else:
-        inputs = chain_inputs(scene, obj, frames)
-    n = inputs.chain.n_joints
+        inputs = chain_inputs(scene, obj, frames, axes=axes)
+    chain = inputs.chain
+    n = chain.n_joints
     s = obj.mocap_ik
-    s.elbow_axis = inputs.chain.hinge_axes[n - 2]
-    s.wrist_axis = inputs.chain.hinge_axes[n - 1]
-    return {"elbow": inputs.chain.hinge_axes[n - 2], "wrist": inputs.chain.hinge_axes[n - 1]}
+    s.elbow_axis = chain.hinge_axes[n - 2]
+    s.wrist_axis = chain.hinge_axes[n - 1]
+    s.elbow_limits = chain.limits[-2]
+    s.wrist_limits = chain.limits[-1]
+    return _hinge_axes(obj)
 
 
 def _write_pose(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray) -> None:
-    """Set the IK bones' rotation channels (current frame, no keys) from ``(n, 3, 3)`` basis rotations."""
+    """Set the IK bones' rotation channels (current frame, no keys) from ``(n, 3, 3)`` basis rotations.
+
+    mathutils does the per-bone conversion here: for three bones it is much cheaper than numpy,
+    and ``to_euler(order, compat)`` / ``make_compatible`` keep the values next to the current ones,
+    so a drag never flips a channel by 360 degrees.
+    """
+    from mathutils import Matrix
+
     for name, rot in zip(rig.ik_bones, rotations):
         pb = obj.pose.bones[name]
+        m = Matrix(rot.tolist())
         if pb.rotation_mode == 'QUATERNION':
-            pb.rotation_quaternion = convert.rotations_to_quaternion(rot[None, None])[0, 0]
+            q = m.to_quaternion()
+            q.make_compatible(pb.rotation_quaternion)
+            pb.rotation_quaternion = q
         elif pb.rotation_mode == 'AXIS_ANGLE':
-            q = convert.rotations_to_quaternion(rot[None, None])[0, 0]
-            angle = 2.0 * np.arctan2(np.linalg.norm(q[1:]), q[0])
-            axis = q[1:] / np.linalg.norm(q[1:]) if np.linalg.norm(q[1:]) > 1e-12 else np.array([0.0, 1.0, 0.0])
+            axis, angle = m.to_quaternion().to_axis_angle()
             pb.rotation_axis_angle = (angle, *axis)
         else:
-            e = convert.rotations_to_euler(rot[None, None], [pb.rotation_mode])[0, 0]
-            # Stay close to the current values (no 360 degree flips while dragging).
-            cur = np.array(pb.rotation_euler)
-            pb.rotation_euler = cur + np.remainder(e - cur + np.pi, 2 * np.pi) - np.pi
+            pb.rotation_euler = m.to_euler(pb.rotation_mode, pb.rotation_euler)
 
 
 class FrameResult(NamedTuple):

@@ -402,6 +402,11 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
     q_anim = np.zeros((f, n_dof))
     lim = np.full((n_dof, 2), [-np.inf, np.inf])
     sources = [""] * n
+    user = None
+    if limits is not None:
+        user = np.asarray(limits, dtype=np.float64)
+        if user.shape != (n_dof, 2):
+            raise ChainError(f"limits must have shape ({n_dof}, 2), got {user.shape}")
     col = 0
     for k, t in enumerate(types):
         if t == BALL:
@@ -425,6 +430,11 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
                 u_loc = anim[0, k].T @ u_pre[0]
                 a, sources[k] = _geometric_axis(u_loc, d), "geometry"
         sw, theta = swing_twist(anim[:, k], a)
+        if explicit is not None and user is not None and not np.isnan(user[col]).any():
+            # Axis and limits both given (e.g. stored from an earlier solve): nothing to derive.
+            axes[k], fixed[:, k], q_anim[:, col], lim[col] = a, sw, theta, user[col]
+            col += 1
+            continue
         u_twist = np.einsum("fji,fj->fi", sw, u_pre)
         straight = _straight_angle(u_twist, d, a)
         sign, hl, _ = hinge_limits(theta, straight, roles[k] or "", hinge_ranges)
@@ -440,10 +450,7 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
         q_anim[:, col] = theta
         lim[col] = hl
         col += 1
-    if limits is not None:
-        user = np.asarray(limits, dtype=np.float64)
-        if user.shape != (n_dof, 2):
-            raise ChainError(f"limits must have shape ({n_dof}, 2), got {user.shape}")
+    if user is not None:
         lim = np.where(np.isnan(user), lim, user)
     chain = ArmChain(names, types, axes, lim, end, tuple(sources))
     return chain, ChainFrames(base, pre, anim, fixed, q_anim)

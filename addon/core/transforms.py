@@ -113,9 +113,8 @@ def matrix_to_quaternion(matrix: np.ndarray) -> np.ndarray:
     t2, t3 = 1.0 - m00 + m11 - m22, 1.0 - m00 - m11 + m22
     a, b, c = m21 - m12, m02 - m20, m10 - m01
     d, e, g = m01 + m10, m02 + m20, m12 + m21
-    rows = np.stack([np.stack([t0, a, b, c], -1), np.stack([a, t1, d, e], -1),
-                     np.stack([b, d, t2, g], -1), np.stack([c, e, g, t3], -1)], -2)
-    best = np.argmax(np.stack([t0, t1, t2, t3], -1), axis=-1)
+    rows = np.stack([t0, a, b, c, a, t1, d, e, b, d, t2, g, c, e, g, t3], -1).reshape(m.shape[:-2] + (4, 4))
+    best = np.argmax(np.diagonal(rows, axis1=-2, axis2=-1), axis=-1)
     q = np.take_along_axis(rows, best[..., None, None], axis=-2)[..., 0, :]
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0.0, -q, q)
