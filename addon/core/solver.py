@@ -232,12 +232,14 @@ class _Consts(NamedTuple):
     pre_identity: bool
 
 
-def _consts(chain: ArmChain, frames: ChainFrames, scale: float) -> _Consts:
+def _consts(chain: ArmChain, frames: ChainFrames, scale: float, check_pre: bool = True) -> _Consts:
     types = tuple(chain.joint_types)
     hinge_joints = tuple(k for k, t in enumerate(types) if t != BALL)
     offs = chain.dof_offsets
-    pre_rot = frames.pre[..., :3, :3]
-    ident = bool(np.array_equal(pre_rot, np.broadcast_to(np.eye(3), pre_rot.shape)))
+    ident = False
+    if check_pre:  # (only the solvers use pre_identity)
+        pre_rot = np.asarray(frames.pre)[..., :3, :3]
+        ident = bool(np.array_equal(pre_rot, np.broadcast_to(np.eye(3), pre_rot.shape)))
     return _Consts(types, np.asarray(chain.hinge_axes, dtype=np.float64), np.asarray(chain.end_offset) * scale,
                    offs, chain.n_dof, np.array([offs[k] for k in hinge_joints], dtype=np.int64), hinge_joints,
                    tuple(k for k, t in enumerate(types) if t == BALL), ident)
@@ -406,7 +408,7 @@ def forward_kinematics(chain: ArmChain, frames: ChainFrames, local_rotations: np
 
     ``joint_to_world_k = base_to_world @ prod_{i<=k} (pre_i @ [L_i | 0])``, chain units.
     """
-    c = _consts(chain, frames, 1.0)
+    c = _consts(chain, frames, 1.0, check_pre=False)
     base = np.asarray(frames.base_to_world, dtype=np.float64)
     lr = np.asarray(local_rotations, dtype=np.float64)
     rs, ps, _, p_end = _fk(c, base[:, :3, :3], base[:, :3, 3], frames.pre[..., :3, :3], frames.pre[..., :3, 3],
@@ -428,7 +430,7 @@ def jacobian(chain: ArmChain, frames: ChainFrames, q: np.ndarray, *, mode: str =
     end position and of the end rotation's world rotation vector with respect to DOF ``i``
     of :func:`apply_step` at ``dq = 0``.
     """
-    c = _consts(chain, frames, 1.0)
+    c = _consts(chain, frames, 1.0, check_pre=False)
     q = np.asarray(q, dtype=np.float64)
     base = np.asarray(frames.base_to_world, dtype=np.float64)
     lr = local_rotations_from_q(chain, frames, q, mode=mode)
