@@ -500,3 +500,27 @@ def test_detect_axes_stores_unit_hinge_axes():
     assert tuple(obj.mocap_ik.elbow_axis) == (0.0, 0.0, 0.0)
     assert bpy.ops.mocap_ik.detect_axes() == {'FINISHED'}
     np.testing.assert_allclose(np.array(obj.mocap_ik.elbow_axis), elbow, atol=1e-5)
+
+
+def test_bake_honours_target_parents_and_constraints():
+    import bpy
+
+    obj, target, frames, hand = _setup("THORAX", False)
+    # Parent the target to a moving Empty and add a constraint: its world transform must come from the scene.
+    carrier = bpy.data.objects.new("Carrier", None)
+    bpy.context.scene.collection.objects.link(carrier)
+    carrier.location = (0.0, 0.0, 0.0)
+    carrier.keyframe_insert("location", frame=1)
+    carrier.location = (0.0, 0.0, 0.04)
+    carrier.keyframe_insert("location", frame=480)
+    target.parent = carrier
+    limit = target.constraints.new('LIMIT_LOCATION')
+    limit.use_max_z, limit.max_z = True, 1.2
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=120) == {'FINISHED'}
+    report = json.loads(obj.mocap_ik.report_json)
+    assert report["converged"] == 120, report
+    check = frames[:120:7]
+    pos, _rot = _hand_track(obj, hand, check)
+    tpos, _trot = _target_track(target, check)
+    err = np.linalg.norm(pos - tpos, axis=1) * 1000.0
+    assert err.max() < 0.1, f"frame {check[int(np.argmax(err))]}: {err.max():.4f} mm"
