@@ -680,13 +680,14 @@ def _robust_single(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarr
         done = math.sqrt(float(z0 @ z0)) * null_gain < null_tol
     it_done = 0
     nh = len(hcols)
+    lo_b, hi_b = lo + 1e-12, hi - 1e-12
     for it in range(1, max_iter + 1):
         if done:
             break
         jt_s = jt
         if nh:
             g = jt[hcols] @ e
-            blocked = ((theta <= lo + 1e-12) & (g < 0.0)) | ((theta >= hi - 1e-12) & (g > 0.0))
+            blocked = ((theta <= lo_b) & (g < 0.0)) | ((theta >= hi_b) & (g > 0.0))
             if blocked.any():
                 jt_s = jt.copy()
                 jt_s[hcols[blocked]] = 0.0
@@ -710,7 +711,7 @@ def _robust_single(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarr
                                  for i, k in enumerate(c.ball_joints)])
         else:
             new_ball = ball
-        new_theta = np.clip(theta + dq[hcols], lo, hi)
+        new_theta = np.minimum(np.maximum(theta + dq[hcols], lo), hi)  # np.clip, without its dispatch cost
         e2, big_e2, perr2, ang2, jt2 = evaluate(new_ball, new_theta)
         ok = finite and big_e2 <= max(big_e, band) * (1.0 + 1e-12) + 1e-30
         gain = big_e - big_e2
