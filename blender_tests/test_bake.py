@@ -524,3 +524,15 @@ def test_bake_honours_target_parents_and_constraints():
     tpos, _trot = _target_track(target, check)
     err = np.linalg.norm(pos - tpos, axis=1) * 1000.0
     assert err.max() < 0.1, f"frame {check[int(np.argmax(err))]}: {err.max():.4f} mm"
+
+
+def test_long_bake_prints_progress_to_the_console(capsys):
+    import bpy
+
+    obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=100) == {'FINISHED'}
+    assert "Mocap IK bake" not in capsys.readouterr().out, "short bakes stay quiet"
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=2500) == {'FINISHED'}
+    out = capsys.readouterr().out
+    assert f"Mocap IK bake {obj.name}: 100%" in out, out
+    assert json.loads(obj.mocap_ik.report_json)["frames"] == 2500
