@@ -34,7 +34,7 @@ def _hand_track(obj, hand: str, frames) -> tuple[np.ndarray, np.ndarray]:
     return np.array(pos), np.array(rot)
 
 
-def _setup(chain: str = "THORAX", use_orientation: bool = True):
+def _setup(chain: str = "THORAX", use_orientation: bool = True, rotation_mode: str = "NATIVE"):
     """Import the sample, add a target and key it on the original hand path moved by OFFSET."""
     import bpy
 
@@ -42,7 +42,7 @@ def _setup(chain: str = "THORAX", use_orientation: bool = True):
     from addon.blender.rig import resolve_chain
     from addon.core.transforms import make_quaternions_continuous, matrix_to_quaternion
 
-    assert bpy.ops.mocap_ik.import_bvh(filepath=str(SAMPLE)) == {'FINISHED'}
+    assert bpy.ops.mocap_ik.import_bvh(filepath=str(SAMPLE), rotation_mode=rotation_mode) == {'FINISHED'}
     obj = bpy.context.object
     obj.mocap_ik.chain = chain
     obj.mocap_ik.use_orientation = use_orientation
@@ -85,13 +85,14 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(rotation_angle(a, b))
 
 
-@pytest.mark.parametrize("chain,use_orientation", [("LEFT_ARM", False), ("THORAX", True)])
-def test_bake_reaches_target_and_keys_every_frame(chain, use_orientation):
+@pytest.mark.parametrize("chain,use_orientation,rotation_mode", [
+    ("LEFT_ARM", False, "NATIVE"), ("THORAX", True, "NATIVE"), ("THORAX", True, "QUATERNION")])
+def test_bake_reaches_target_and_keys_every_frame(chain, use_orientation, rotation_mode):
     import bpy
 
     from addon.blender.rig import resolve_chain
 
-    obj, target, frames, hand = _setup(chain, use_orientation)
+    obj, target, frames, hand = _setup(chain, use_orientation, rotation_mode)
     original = obj.animation_data.action
     before = _curves(obj, original)
     assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
@@ -103,11 +104,17 @@ def test_bake_reaches_target_and_keys_every_frame(chain, use_orientation):
     rig = resolve_chain(obj)
     for bone in rig.ik_bones:
         mode = obj.pose.bones[bone].rotation_mode
+        assert (mode == 'QUATERNION') == (rotation_mode == 'QUATERNION'), "keys stay in the bone's rotation mode"
         path = f'pose.bones["{bone}"].' + ("rotation_quaternion" if mode == 'QUATERNION' else "rotation_euler")
         for i in range(4 if mode == 'QUATERNION' else 3):
             keys = after[(path, i)]
             assert len(keys) == len(frames), f"{path}[{i}]"
             np.testing.assert_array_equal(keys[:, 0], frames)
+        values = np.stack([after[(path, i)][:, 1] for i in range(4 if mode == 'QUATERNION' else 3)], axis=1)
+        if mode == 'QUATERNION':  # one hemisphere: consecutive keys never flip sign
+            assert (np.sum(values[1:] * values[:-1], axis=1) > 0).all(), f"{bone}: quaternion sign flip"
+        else:  # no 360 degree jumps
+            assert np.abs(np.diff(values, axis=0)).max() < np.pi / 2, f"{bone}: Euler jump"
     # Every other curve (other bones, locations) is untouched.
     for key, keys in before.items():
         if not any(f'"{b}"].rotation' in key[0] for b in rig.ik_bones):
