@@ -138,7 +138,7 @@ def solver_cases(draw: Callable[..., Any], mode: str | None = None, straight: bo
     length = draw(st.sampled_from([1.0, 0.3, 30.0, 1e-3]))  # metres, cm-like, mm-like chains
     # Offsets: random, zero-length, or all along -y (a straight arm: the singular configuration).
     offsets = []
-    for k in range(n + 1):
+    for _ in range(n + 1):
         kind = draw(st.sampled_from(["random", "random", "zero", "axis"]))
         if straight:
             kind = "zero" if kind == "zero" else "axis"
@@ -275,14 +275,16 @@ def check_solver(case: SolverCase) -> str:
     assert np.allclose(np.linalg.det(lr), 1.0, atol=1e-9)
     mine = locals_from_q(chain, frames, res.q, mode)
     assert np.allclose(mine, lr, atol=1e-7), f"q and local_rotations disagree by {np.abs(mine - lr).max():.3g}"
-    # Independent FK from the returned q.
-    _, p_end, r_end = chain_fk(chain, frames, mine)
+    # Independent FK (4x4 products) of the returned rotations, the ones the Blender layer keys.
+    _, p_end, r_end = chain_fk(chain, frames, lr)
     scale = float(np.max(np.abs(frames.base_to_world[:, :3, 3]), initial=0.0)) + float(
         np.max(np.abs(frames.pre[..., :3, 3]), initial=0.0)) * chain.n_joints + float(np.abs(chain.end_offset).sum())
-    slack = 1e-9 * (1.0 + scale + float(np.abs(case.target_pos).max()))
+    slack = 1e-12 * (1.0 + scale + float(np.abs(case.target_pos).max()))  # float rounding of FK, chain units
     perr = np.linalg.norm(case.target_pos - p_end, axis=-1)
-    assert np.allclose(res.end_position, p_end, rtol=0, atol=slack * 10), "end_position disagrees with FK of q"
-    assert np.allclose(res.position_error, perr, rtol=0, atol=slack * 10), "position_error disagrees with FK"
+    assert np.allclose(res.end_position, p_end, rtol=0, atol=slack * 1e3), "end_position disagrees with FK"
+    assert np.allclose(res.position_error, perr, rtol=0, atol=slack * 1e3), "position_error disagrees with FK"
+    _, p_end_q, _ = chain_fk(chain, frames, mine)
+    assert np.allclose(p_end_q, p_end, rtol=0, atol=1e-6 * (1.0 + scale)), "FK of q disagrees with FK of rotations"
     ang = np.zeros(f) if case.target_rot is None else rotation_angle_between(case.target_rot, r_end)
     if case.target_rot is not None:
         assert np.allclose(res.angle_error, ang, atol=1e-6), (res.angle_error, ang)
@@ -407,9 +409,9 @@ class Property(NamedTuple):
 
 
 SOLVER_PROPERTIES: tuple[Property, ...] = (
-    Property("solver_robust", lambda: solver_cases(mode="robust"), check_solver, 250),
-    Property("solver_robust_straight_arm", lambda: solver_cases(mode="robust", straight=True), check_solver, 80),
-    Property("solver_seed", lambda: solver_cases(mode="seed"), check_solver, 150),
-    Property("solver_bad_inputs", bad_cases, check_bad_input, 80),
+    Property("solver_robust", lambda: solver_cases(mode="robust"), check_solver, 600),
+    Property("solver_robust_straight_arm", lambda: solver_cases(mode="robust", straight=True), check_solver, 200),
+    Property("solver_seed", lambda: solver_cases(mode="seed"), check_solver, 300),
+    Property("solver_bad_inputs", bad_cases, check_bad_input, 100),
 )
 SOLVER_PROPERTIES_BY_NAME = {p.name: p for p in SOLVER_PROPERTIES}

@@ -27,10 +27,9 @@ for _p in (ROOT, ROOT / "blender_tests"):  # a development tool, run from a chec
     if str(_p) not in sys.path:
         sys.path.insert(0, str(_p))
 
+import fuzz_strategies  # noqa: E402
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import seed as hypothesis_seed  # noqa: E402
-
-import fuzz_strategies  # noqa: E402
 
 #: Longest time one case may take (ms), as in the tests.
 DEADLINE_MS = 2000
@@ -133,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
         print("no failures")
         return 0
     for name, (chunk_seed, tb, case) in failures.items():
-        print(f"\n=== {name}: failed (re-run: --seed {base} or chunk seed {chunk_seed})\n{tb}\nminimal example:\n{case}")
+        print(f"\n=== {name}: failed (re-run: --only {name} --chunk-seed {chunk_seed})\n{tb}\n"
+              f"minimal example:\n{case}")
     return 1
 
 
