@@ -1,14 +1,21 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The main job on the bundled sample: a target path 10 cm in front of the hand, baked with both chains.
+"""The main job on the bundled sample: one reachable target path per chain, baked with both chains.
 
     python3 build.py demo [--out DIR] [--update-docs]
 
-Imports ``sample_bvh/trial001_like_reach.bvh``, adds the target Empty and animates it along the
-original left-hand path moved 10 cm forward (rotation: the hand's original world rotation), bakes
-the ``LEFT_ARM`` chain (position only) and the ``THORAX`` chain (position + orientation), and writes
-``DIR/demo.blend`` (THORAX bake assigned, the LEFT_ARM bake kept as a fake-user action),
-``DIR/demo_report.json`` and ``DIR/demo.png``. ``--update-docs`` also copies the picture to
-``docs/demo.png``. Nothing else in the repository is written; the working directory does not matter.
+Imports ``sample_bvh/trial001_like_reach.bvh`` and adds two target Empties:
+
+* ``THORAX`` (position + orientation): the original left-hand path moved 10 cm forward, rotated like
+  the original hand. The arm alone cannot get there (it is almost straight on every frame and its
+  shoulder is fixed); leaning the thorax can.
+* ``LEFT_ARM`` (position only): the path the hand tail traces when the elbow is bent 30 degrees more
+  (flexion, about the detected hinge axis) on every frame, moved 2 cm forward. It is checked to lie
+  inside the arm's reach from the animated shoulder on every frame before anything is baked.
+
+Each chain is baked onto its own target; the demo writes ``DIR/demo.blend`` (THORAX bake assigned,
+the LEFT_ARM bake kept as a fake-user action), ``DIR/demo_report.json`` and ``DIR/demo.png``.
+``--update-docs`` also copies the picture to ``docs/demo.png``. Nothing else in the repository is
+written; the working directory does not matter.
 """
 
 from __future__ import annotations
@@ -25,9 +32,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
 DOCS_PNG = ROOT / "docs" / "demo.png"
-OFFSET_M = 0.10
+OFFSET_M = 0.10  # THORAX target: the original hand path moved this far forward
+BEND_DEG = 30.0  # LEFT_ARM target: the hand path with the elbow flexed this much more ...
+ARM_OFFSET_M = 0.02  # ... then moved this far forward
+REACH_MARGIN_MM = 10.0  # the LEFT_ARM target must lie at least this far inside the arm's reach
 CHAINS = (("LEFT_ARM", False), ("THORAX", True))
-COLORS = {"original": "#9a9a9a", "target": "#111111", "LEFT_ARM": "#e07b00", "THORAX": "#1f6fd1"}
+COLORS = {"original": "#9a9a9a", "LEFT_ARM": "#e07b00", "THORAX": "#1f6fd1"}
+TARGET_TEXT = {
+    "THORAX": f"original left-hand path moved {OFFSET_M * 100:.0f} cm forward, hand's original rotation",
+    "LEFT_ARM": f"left-hand path with the elbow flexed {BEND_DEG:.0f}° more on every frame, moved "
+                f"{ARM_OFFSET_M * 100:.0f} cm forward (position only)",
+}
 
 
 class DemoError(RuntimeError):
@@ -68,11 +83,86 @@ def _sample_hand(scene, obj, bone: str, frames: np.ndarray, prop: str | None = N
     return tails, rots, values
 
 
-def _pose_segments(scene, obj, frame: int) -> np.ndarray:
-    """``(B, 2, 3)`` world head/tail of every bone at ``frame`` (a stick figure)."""
+def _pose_segments(scene, obj, frame: int, bones: tuple[str, ...] | None = None) -> np.ndarray:
+    """``(B, 2, 3)`` world head/tail of every bone (or of ``bones``) at ``frame`` (a stick figure)."""
     scene.frame_set(frame)
     mw = obj.matrix_world
-    return np.array([[mw @ pb.head, mw @ pb.tail] for pb in obj.pose.bones], dtype=np.float64)
+    pbs = obj.pose.bones if bones is None else [obj.pose.bones[n] for n in bones]
+    return np.array([[mw @ pb.head, mw @ pb.tail] for pb in pbs], dtype=np.float64)
+
+
+def _rotation4(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """``(..., 4, 4)`` rotations by ``angles`` (radians) about the unit ``axis`` (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    a = np.asarray(angles, dtype=np.float64)[..., None, None]
+    out = np.broadcast_to(np.eye(4), a.shape[:-2] + (4, 4)).copy()
+    out[..., :3, :3] = np.eye(3) + np.sin(a) * k + (1.0 - np.cos(a)) * (k @ k)
+    return out
+
+
+def _bent_elbow_path(bpy, scene, obj, rig, frames: np.ndarray) -> dict:
+    """The hand-tail path with the elbow flexed ``BEND_DEG`` more, and the arm's reach, per frame.
+
+    Uses the elbow hinge axis of ``mocap_ik.detect_axes`` (forearm bone's local frame, positive =
+    flexion). On every frame the forearm's animated rotation is composed with the extra rotation
+    (``R_anim @ Rot(axis, BEND_DEG)``) and Blender evaluates the pose (the keys are untouched; the
+    next ``frame_set`` restores the motion); the same hand tail is also computed in numpy from the
+    unbent pose matrices, and both must agree.
+    The reach from the shoulder (the upper arm's head; a free ball joint) is the range of
+    shoulder-to-hand-tail distances over the elbow's whole hinge range, the wrist as animated.
+    """
+    from mathutils import Matrix
+
+    from addon.core.chain import swing_twist
+
+    if bpy.ops.mocap_ik.detect_axes() != {'FINISHED'}:
+        raise DemoError("mocap_ik.detect_axes failed")
+    axis = np.array(obj.mocap_ik.elbow_axis, dtype=np.float64)
+    lo, hi = obj.mocap_ik.elbow_limits
+    if abs(np.linalg.norm(axis) - 1.0) > 1e-4 or not hi > lo:
+        raise DemoError(f"detect_axes gave elbow axis {axis.round(4)} and limits ({lo:.3f}, {hi:.3f}) rad")
+    shoulder, elbow = rig.ik_bones[-3], rig.ik_bones[-2]
+    bend = np.radians(BEND_DEG)
+    rot = _rotation4(axis, bend)
+    sweep = np.linspace(lo, hi, 331)
+    out = {name: np.empty(len(frames)) for name in ("theta", "reach_min", "reach_max")}
+    out.update(tail=np.empty((len(frames), 3)), shoulder=np.empty((len(frames), 3)), gap=0.0)
+    pbs = obj.pose.bones
+    for i, f in enumerate(frames):
+        scene.frame_set(int(f))
+        mw = np.array(obj.matrix_world)
+        elbow_world = mw @ np.array(pbs[elbow].matrix)
+        tail_local = np.linalg.solve(np.array(pbs[elbow].matrix), np.append(np.array(pbs[rig.hand].tail), 1.0))
+        out["shoulder"][i] = (mw @ np.append(np.array(pbs[shoulder].head), 1.0))[:3]
+        basis = np.array(pbs[elbow].matrix_basis)
+        theta = float(swing_twist(basis[None, :3, :3], axis)[1][0])
+        out["theta"][i] = theta
+        numpy_tail = (elbow_world @ rot @ tail_local)[:3]
+        # The elbow at every angle of its hinge range: the distances the hand can have from the shoulder.
+        swept = np.einsum("ij,sjk,k->si", elbow_world, _rotation4(axis, sweep - theta), tail_local)[:, :3]
+        dist = np.linalg.norm(swept - out["shoulder"][i], axis=1)
+        out["reach_min"][i], out["reach_max"][i] = dist.min(), dist.max()
+        # Blender's own evaluation of the bent pose (only the keyed rotation channel is written, so
+        # the next frame_set restores it; matrix_basis would leave float32 residue in the unkeyed scale).
+        bent_rot = Matrix((basis[:3, :3] @ rot[:3, :3]).tolist())
+        if pbs[elbow].rotation_mode == 'QUATERNION':
+            pbs[elbow].rotation_quaternion = bent_rot.to_quaternion()
+        elif pbs[elbow].rotation_mode == 'AXIS_ANGLE':
+            raise DemoError(f"{elbow!r} uses axis-angle rotation; the demo expects Euler or quaternion keys")
+        else:
+            pbs[elbow].rotation_euler = bent_rot.to_euler(pbs[elbow].rotation_mode, pbs[elbow].rotation_euler)
+        bpy.context.view_layer.update()
+        out["tail"][i] = np.array(obj.matrix_world @ pbs[rig.hand].tail, dtype=np.float64)
+        out["gap"] = max(out["gap"], float(np.linalg.norm(out["tail"][i] - numpy_tail)))
+    if out["gap"] > 1e-5:
+        raise DemoError(f"bent elbow: Blender's pose and the numpy FK differ by {out['gap'] * 1000:.4f} mm")
+    bent = out["theta"] + bend
+    if bent.max() > hi:
+        raise DemoError(f"elbow +{BEND_DEG:.0f}° leaves its hinge range on frame {int(frames[np.argmax(bent)])} "
+                        f"({np.degrees(bent.max()):.1f}° > {np.degrees(hi):.1f}°)")
+    out["limits"] = (lo, hi)
+    out["axis"] = axis
+    return out
 
 
 def _body_frame(scene, obj, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -139,6 +229,7 @@ def run(out: Path) -> dict:
     if obj is None or obj.type != 'ARMATURE':
         raise DemoError("the import did not leave an active armature")
     frames = np.arange(scene.frame_start, scene.frame_end + 1)
+    obj.mocap_ik.chain = "LEFT_ARM"  # the target construction below uses this chain's bones and elbow axis
     hand = resolve_chain(obj).hand
 
     # The original motion, sampled once before any bake.
@@ -149,30 +240,61 @@ def run(out: Path) -> dict:
     if reach[peak] @ forward < 0.1:
         raise DemoError(f"the sample's hand does not reach forward (peak {reach[peak] @ forward:.3f} m)")
     rest_frame, peak_frame = int(frames[0]), int(frames[peak])
-    figures = {"original": _pose_segments(scene, obj, peak_frame), "rest": _pose_segments(scene, obj, rest_frame)}
+    arm_bones = resolve_chain(obj).path  # LEFT_ARM: upper arm, forearm, hand
+    figures = {"original": _pose_segments(scene, obj, peak_frame), "rest": _pose_segments(scene, obj, rest_frame),
+               "arm": _pose_segments(scene, obj, peak_frame, arm_bones)}
 
-    # The target: the hand path moved forward, rotated like the hand.
+    # LEFT_ARM's target: the hand path of the same motion with the elbow bent further, then a little forward.
+    bent = _bent_elbow_path(bpy, scene, obj, resolve_chain(obj), frames)
     scene.frame_set(int(frames[0]))
-    if bpy.ops.mocap_ik.add_target() != {'FINISHED'}:
-        raise DemoError("mocap_ik.add_target failed")
-    empty = obj.mocap_ik.target
-    target_pos = orig_tail + OFFSET_M * forward
-    empty.rotation_mode = 'QUATERNION'
-    action = animation.new_action_for(empty, "Target")
-    curves = [("location", i, "Object Transforms") for i in range(3)]
-    curves += [("rotation_quaternion", i, "Object Transforms") for i in range(4)]
-    animation.write_curves(empty, action, curves, frames, np.hstack([target_pos, _quaternions(orig_rot)]))
+    restored = np.linalg.norm(_world_tail_and_rot(obj, hand)[0] - orig_tail[0])
+    if restored > 1e-9:
+        raise DemoError(f"frame_set did not restore the unbent pose (hand {restored * 1000:.6f} mm off)")
+    targets = {"THORAX": orig_tail + OFFSET_M * forward, "LEFT_ARM": bent["tail"] + ARM_OFFSET_M * forward}
+    dist = np.linalg.norm(targets["LEFT_ARM"] - bent["shoulder"], axis=1)
+    slack = np.minimum(bent["reach_max"] - dist, dist - bent["reach_min"]) * 1000.0
+    worst = int(np.argmin(slack))
+    if slack[worst] < REACH_MARGIN_MM:
+        raise DemoError(f"LEFT_ARM target out of the arm's reach on frame {int(frames[worst])}: {dist[worst]:.4f} m "
+                        f"from the shoulder, reach {bent['reach_min'][worst]:.4f}-{bent['reach_max'][worst]:.4f} m "
+                        f"(needs {REACH_MARGIN_MM:.0f} mm inside)")
+    reach_check = {"min_margin_mm": float(slack[worst]), "frame": int(frames[worst]),
+                   "elbow_deg": (float(np.degrees(bent["theta"].min())), float(np.degrees(bent["theta"].max()))),
+                   "elbow_limits_deg": tuple(float(np.degrees(v)) for v in bent["limits"])}
+
+    # One Empty per chain; THORAX's is also rotated like the original hand (orientation is solved there).
+    empties = {}
+    for chain, _ori in CHAINS:
+        if bpy.ops.mocap_ik.add_target() != {'FINISHED'}:
+            raise DemoError("mocap_ik.add_target failed")
+        empty = empties[chain] = obj.mocap_ik.target
+        empty.name = f"{obj.name}_target_{chain}"
+        empty.rotation_mode = 'QUATERNION'
+        action = animation.new_action_for(empty, f"Target_{chain}")
+        curves = [("location", i, "Object Transforms") for i in range(3)]
+        values = targets[chain]
+        if chain == "THORAX":
+            curves += [("rotation_quaternion", i, "Object Transforms") for i in range(4)]
+            values = np.hstack([values, _quaternions(orig_rot)])
+        animation.write_curves(empty, action, curves, frames, values)
 
     results = {}
     for chain, use_orientation in CHAINS:
         obj.mocap_ik.chain = chain
         obj.mocap_ik.use_orientation = use_orientation
+        obj.mocap_ik.target = empties[chain]
         bpy.context.view_layer.objects.active = obj
         if bpy.ops.mocap_ik.bake() != {'FINISHED'}:
             raise DemoError(f"baking {chain} failed (see the messages above)")
         report = json.loads(obj.mocap_ik.report_json)
+        if report["converged"] != report["frames"]:
+            raise DemoError(f"{chain}: only {report['converged']}/{report['frames']} frames converged on a "
+                            f"reachable target (worst frame {report['worst_frame']})")
+        if chain == "LEFT_ARM" and np.abs(np.array(obj.mocap_ik.elbow_axis) - bent["axis"]).max() > 1e-6:
+            raise DemoError(f"the bake's elbow axis {tuple(obj.mocap_ik.elbow_axis)} is not the one the target "
+                            f"was bent about {tuple(bent['axis'])}")
         tails, rots, err_prop = _sample_hand(scene, obj, hand, frames, ERROR_PROPERTY)
-        measured = np.linalg.norm(tails - target_pos, axis=1) * 1000.0
+        measured = np.linalg.norm(tails - targets[chain], axis=1) * 1000.0
         # The keyed error must be what the baked keys really give (to float32 key precision).
         gap = float(np.abs(measured - err_prop).max())
         if gap > 0.05:
@@ -181,9 +303,11 @@ def run(out: Path) -> dict:
         if use_orientation and abs(float(angle.max()) - report["max_orientation_error_deg"]) > 0.01:
             raise DemoError(f"{chain}: reported max orientation error {report['max_orientation_error_deg']:.4f}° "
                             f"but the baked hand is {float(angle.max()):.4f}° off")
-        results[chain] = {"report": report, "tails": tails, "error_mm": measured,
-                          "angle_deg": angle, "use_orientation": use_orientation,
-                          "pose": _pose_segments(scene, obj, peak_frame)}
+        results[chain] = {"report": report, "tails": tails, "error_mm": measured, "target": targets[chain],
+                          "key_gap_mm": gap, "angle_deg": angle, "use_orientation": use_orientation,
+                          "empty": empties[chain].name,
+                          "pose": _pose_segments(scene, obj, peak_frame),
+                          "arm": _pose_segments(scene, obj, peak_frame, arm_bones)}
         if chain != CHAINS[-1][0]:  # keep this bake for inspection; the next bake replaces the assigned one
             keep = obj.animation_data.action.copy()
             keep.name = f"{obj.name}_IK_{chain}"
@@ -194,32 +318,39 @@ def run(out: Path) -> dict:
     blend = out / "demo.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=False)
     return {"bpy": bpy.app.version_string, "frames": frames, "forward": forward, "left": left,
-            "original": orig_tail, "target": target_pos, "results": results, "figures": figures,
+            "original": orig_tail, "results": results, "figures": figures, "reach": reach_check,
             "peak_frame": peak_frame, "rest_frame": rest_frame, "tolerance_mm": obj.mocap_ik.tolerance * 1000.0,
             "fps": scene.render.fps / scene.render.fps_base, "seconds": time.perf_counter() - t_start}
 
 
 def write_report(data: dict, path: Path) -> dict:
-    """``demo_report.json``: the sample, the target offset and, per chain, the bake report's figures."""
+    """``demo_report.json``: the sample and, per chain, its target and the bake report's figures."""
     chains = {}
     for chain, res in data["results"].items():
         r = res["report"]
         chains[chain] = {
+            "target": TARGET_TEXT[chain],
+            "target_empty": res["empty"],
             "orientation": res["use_orientation"],
             "frames": r["frames"],
             "converged": r["converged"],
             "max_position_error_mm": r["max_position_error_mm"],
             "mean_position_error_mm": r["mean_position_error_mm"],
             "max_orientation_error_deg": r["max_orientation_error_deg"],
+            "max_position_error_on_keys_mm": float(res["error_mm"].max()),
             "seconds": r["seconds"],
             "worst_frame": r["worst_frame"],
             "not_converged_frames": len(r["not_converged_frames"]),
             "warnings": r["warnings"],
         }
+    reach = data["reach"]
+    chains["LEFT_ARM"]["reach_check"] = {
+        "min_margin_inside_reach_mm": round(reach["min_margin_mm"], 2), "at_frame": reach["frame"],
+        "animated_elbow_deg": [round(v, 2) for v in reach["elbow_deg"]],
+        "elbow_limits_deg": [round(v, 2) for v in reach["elbow_limits_deg"]]}
     report = {"sample": SAMPLE.name, "blender": data["bpy"],
-              "target": f"original left-hand path moved {OFFSET_M * 100:.0f} cm forward, hand's original rotation",
               "forward": [round(float(v), 4) for v in data["forward"]], "chains": chains}
-    path.write_text(json.dumps(report, indent=2) + "\n")
+    path.write_text(json.dumps(report, indent=2, ensure_ascii=False) + "\n")
     return report
 
 
@@ -246,25 +377,34 @@ def draw(data: dict, path: Path) -> None:
             x, y = _side(seg, fwd)
             ax.plot(x, y, color=color, lw=lw, alpha=alpha, solid_capstyle="round", label=label if k == 0 else None)
 
-    stick(data["figures"]["original"], "#c4c4c4", 5, 1.0, f"original pose, frame {data['peak_frame']}")
-    stick(data["results"]["THORAX"]["pose"], COLORS["THORAX"], 2, 0.6, f"THORAX bake, frame {data['peak_frame']}")
+    peak = data["peak_frame"]
+    stick(data["figures"]["original"], "#c4c4c4", 5, 1.0, f"original pose and hand path (dashed), frame {peak}")
     x, y = _side(data["original"], fwd)
-    ax.plot(x, y, color=COLORS["original"], lw=2.5, ls="--", label="original hand path")
-    x, y = _side(data["target"], fwd)
-    ax.plot(x, y, color=COLORS["target"], lw=7, alpha=0.18, solid_capstyle="round",
-            label=f"target: original + {OFFSET_M * 100:.0f} cm forward")
-    for chain in ("LEFT_ARM", "THORAX"):
-        x, y = _side(data["results"][chain]["tails"], fwd)
-        ax.plot(x, y, color=COLORS[chain], lw=2, label=f"{chain} baked hand")
-    i = int(np.argmax(data["original"] @ fwd))
-    (x0, x1), (y0, _y1) = _side(np.stack([data["original"][i], data["target"][i]]), fwd)
-    ax.annotate("", (x1, y0 + 0.05), (x0, y0 + 0.05), arrowprops={"arrowstyle": "->", "lw": 1.5, "color": "#333333"})
-    ax.text(0.5 * (x0 + x1), y0 + 0.06, f"+{OFFSET_M * 100:.0f} cm", ha="center", va="bottom", fontsize=12)
-    pts = np.concatenate([data["original"], data["target"]])
+    ax.plot(x, y, color=COLORS["original"], lw=2.5, ls="--")
+    stick(data["results"]["THORAX"]["pose"], COLORS["THORAX"], 1.5, 0.6, None)
+    stick(data["results"]["LEFT_ARM"]["arm"], COLORS["LEFT_ARM"], 1.5, 0.7, None)
+    short = {"THORAX": f"original + {OFFSET_M * 100:.0f} cm forward",
+             "LEFT_ARM": f"elbow +{BEND_DEG:.0f}°, + {ARM_OFFSET_M * 100:.0f} cm forward"}
+    pose = {"THORAX": "body", "LEFT_ARM": "arm"}
+    for chain in ("THORAX", "LEFT_ARM"):
+        res = data["results"][chain]
+        x, y = _side(res["target"], fwd)
+        ax.plot(x, y, color=COLORS[chain], lw=9, alpha=0.22, solid_capstyle="round",
+                label=f"{chain} target: {short[chain]}")
+        x, y = _side(res["tails"], fwd)
+        ax.plot(x, y, color=COLORS[chain], lw=1.8, label=f"{chain} baked hand ({pose[chain]} at frame {peak}: thin)")
+    # "+10 cm": a horizontal arrow from the original path to THORAX's target, a little below the peak.
+    orig, thorax_target = data["original"], data["results"]["THORAX"]["target"]
+    i = int(np.argmax(orig @ fwd))
+    j = int(np.argmin(np.abs(orig[:i + 1, 2] - (orig[i, 2] - 0.12))))
+    (x0, x1), (y0, _y1) = _side(np.stack([orig[j], thorax_target[j]]), fwd)
+    ax.annotate("", (x1, y0), (x0, y0), arrowprops={"arrowstyle": "->", "lw": 1.5, "color": "#333333"})
+    ax.text(x1 + 0.02, y0, f"+{OFFSET_M * 100:.0f} cm", ha="left", va="center", fontsize=12)
+    pts = np.concatenate([orig] + [res["target"] for res in data["results"].values()])
     lo_x, hi_x = (pts @ fwd).min(), (pts @ fwd).max()
     lo_y, hi_y = pts[:, 2].min(), data["figures"]["original"][..., 2].max()
-    ax.set_xlim(min(lo_x, -0.2) - 0.05, hi_x + 0.1)
-    ax.set_ylim(lo_y - 0.3, hi_y + 0.08)
+    ax.set_xlim(min(lo_x, -0.2) - 0.05, hi_x + 0.2)
+    ax.set_ylim(lo_y - 0.36, hi_y + 0.06)
     ax.set_aspect("equal")
     ax.set_xlabel("forward (m)")
     ax.set_ylabel("height (m)")
@@ -276,8 +416,11 @@ def draw(data: dict, path: Path) -> None:
     frames = data["frames"]
     seconds = frames / data["fps"]
     floor = 2e-5
-    ex.axhspan(floor, 1e-4, color="#eeeeee", lw=0)
-    ex.text(seconds[0] + 0.02 * (seconds[-1] - seconds[0]), 1.3 * floor, "float32 key precision", color="#777777",
+    # How far the float32 keys move the hand from the solver's float64 result (measured minus keyed error).
+    key_gap = max(res["key_gap_mm"] for res in data["results"].values())
+    ex.axhspan(floor, key_gap, color="#eeeeee", lw=0)
+    ex.text(seconds[0] + 0.02 * (seconds[-1] - seconds[0]), 1.3 * floor,
+            f"float32 key rounding (changes the distance by up to {key_gap:.1g} mm here)", color="#777777",
             fontsize=11, va="bottom")
     ex.axhline(data["tolerance_mm"], color="#555555", lw=1, ls=":")
     ex.text(seconds[-1], data["tolerance_mm"] * 1.15, f"solver tolerance {data['tolerance_mm']:.2g} mm",
@@ -286,31 +429,31 @@ def draw(data: dict, path: Path) -> None:
         res = data["results"][chain]
         r = res["report"]
         label = (f"{chain}{' + orientation' if res['use_orientation'] else ''}: "
-                 f"{r['converged']}/{r['frames']} converged, max {r['max_position_error_mm']:.3g} mm")
+                 f"{r['converged']}/{r['frames']} converged, max {res['error_mm'].max():.2g} mm")
         if r["max_orientation_error_deg"] is not None:
             label += f", {r['max_orientation_error_deg']:.2g}°"
         label += f", {r['seconds']:.2f} s"
         ex.plot(seconds, np.maximum(res["error_mm"], floor), color=COLORS[chain], lw=2, label=label)
-        mid = 0.5 * (seconds[0] + seconds[-1])
-        if r["converged"] == r["frames"]:
-            note, y, va = "reached on every frame", 1.25 * res["error_mm"].max(), "bottom"
-        else:
-            note, y, va = "out of reach: the arm is straight, the shoulder fixed", 0.8 * res["error_mm"].min(), "top"
-        ex.text(mid, y, note, ha="center", va=va, color=COLORS[chain], fontsize=12.5)
     ex.set_yscale("log")
     ex.set_xlim(seconds[0], seconds[-1])
-    ex.set_ylim(floor, None)
+    worst = max(float(res["error_mm"].max()) for res in data["results"].values())
+    ex.set_ylim(floor, max(20.0 * data["tolerance_mm"], 5.0 * worst))
     ex.set_xlabel("time (s)")
     ex.set_ylabel("hand-to-target distance (mm)")
     ex.set_title("Position error per frame (baked keys, measured in Blender)")
     ex.grid(alpha=0.25, which="both")
-    ex.legend(loc="center left", bbox_to_anchor=(0.0, 0.56), frameon=False)
+    ex.legend(loc="upper left", frameon=False, title="each chain on its own target, every frame reached",
+              title_fontsize=12, alignment="left")
 
-    fig.suptitle(f"Mocap IK on {SAMPLE.name}: target {OFFSET_M * 100:.0f} cm in front of the left hand, "
+    fig.suptitle(f"Mocap IK on {SAMPLE.name}: a reachable target path for each chain, "
                  f"{len(frames)} frames baked (Blender {data['bpy']})", fontsize=17, y=0.98)
-    fig.text(0.5, 0.915, "LEFT_ARM: shoulder 3 + elbow 1 + wrist 1 DOF, shoulder fixed, position only    "
-             "THORAX: + thorax 3 DOF, position and orientation", ha="center", fontsize=12.5, color="#444444")
-    fig.tight_layout(rect=(0, 0, 1, 0.915))
+    fig.text(0.5, 0.925, f"LEFT_ARM (shoulder 3 + elbow 1 + wrist 1 DOF, shoulder fixed, position only): the hand "
+             f"path with the elbow flexed {BEND_DEG:.0f}° more, + {ARM_OFFSET_M * 100:.0f} cm forward",
+             ha="center", fontsize=12.5, color=COLORS["LEFT_ARM"])
+    fig.text(0.5, 0.895, f"THORAX (+ thorax 3 DOF, position and orientation): the original hand path "
+             f"+ {OFFSET_M * 100:.0f} cm forward, the hand's rotation", ha="center", fontsize=12.5,
+             color=COLORS["THORAX"])
+    fig.tight_layout(rect=(0, 0, 1, 0.89))
     fig.savefig(path)
     plt.close(fig)
 
@@ -331,8 +474,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as err:  # noqa: BLE001 - one clear line instead of a traceback for the user
         print(f"demo: FAILED: {type(err).__name__}: {err}", file=sys.stderr)
         return 1
-    print(f"demo: {SAMPLE.name}, target = hand path + {OFFSET_M * 100:.0f} cm along {report['forward']} (forward)")
+    print(f"demo: {SAMPLE.name}, forward = {report['forward']}")
     for chain, c in report["chains"].items():
+        print(f"  {chain:8s} target: {c['target']}")
         ori = "" if c["max_orientation_error_deg"] is None else f", max {c['max_orientation_error_deg']:.3g} deg"
         print(f"  {chain:8s} {c['converged']}/{c['frames']} frames converged, max {c['max_position_error_mm']:.3g} mm, "
               f"mean {c['mean_position_error_mm']:.3g} mm{ori}, bake {c['seconds']:.2f} s")
