@@ -543,3 +543,13 @@ def test_long_bake_prints_progress_to_the_console(capsys):
     out = capsys.readouterr().out
     assert f"Mocap IK bake {obj.name}: 100%" in out, out
     assert json.loads(obj.mocap_ik.report_json)["frames"] == 2500
+
+
+def test_orientation_weight_zero_means_position_only():
+    import bpy
+
+    obj, _target, _frames, _hand = _setup("THORAX", True)
+    obj.mocap_ik.orientation_weight = 0.0
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=60) == {'FINISHED'}
+    report = json.loads(obj.mocap_ik.report_json)
+    assert report["converged"] == 60 and report["max_orientation_error_deg"] is None, report

@@ -206,6 +206,12 @@ def _limit_options(obj: bpy.types.Object, chain: ArmChain) -> dict:
     return {"limits": np.tile([-np.inf, np.inf], (chain.n_dof, 1))}
 
 
+def _uses_orientation(obj: bpy.types.Object) -> bool:
+    """Orientation is solved when it is on and has a weight (weight 0 means position only)."""
+    s = obj.mocap_ik
+    return s.use_orientation and s.orientation_weight > 0.0
+
+
 def _targets(inputs: ChainInputs, use_orientation: bool) -> tuple[np.ndarray, np.ndarray | None]:
     pos = inputs.target[:, :3, 3]
     rot = _rotation_only(inputs.target[:, :3, :3]) if use_orientation else None
@@ -281,7 +287,7 @@ def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
     """Solve the current frame and pose the chain's bones (no keys)."""
     axes = ensure_hinge_axes(scene, obj)
     inputs = current_inputs(obj, axes=axes)
-    pos, rot = _targets(inputs, obj.mocap_ik.use_orientation)
+    pos, rot = _targets(inputs, _uses_orientation(obj))
     result = solve_sequence(inputs.chain, inputs.frames, pos, rot, **solver_options(scene, obj),
                             **_limit_options(obj, inputs.chain))
     _write_pose(obj, inputs.rig, result.local_rotations[0])
@@ -352,6 +358,7 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
     had_action = adt.action if adt is not None else None
     had_slot = _slot_identifier(obj)
     baked_before = settings.baked_action
+    had_error = obj.get(ERROR_PROPERTY)  # the previous bake's value (its curve may be in had_action)
     source = had_action
     if baked_before is not None and had_action == baked_before:
         source = settings.original_action  # re-bake from the original motion, not from the last result
@@ -371,7 +378,7 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
         for start in range(0, total, CHUNK_FRAMES):
             chunk = all_frames[start:start + CHUNK_FRAMES]
             inputs = chain_inputs(scene, obj, chunk, axes=axes)
-            pos, rot = _targets(inputs, settings.use_orientation)
+            pos, rot = _targets(inputs, _uses_orientation(obj))
             result: IKResult = solve_sequence(inputs.chain, inputs.frames, pos, rot, **opts,
                                               **_limit_options(obj, inputs.chain))
             sl = slice(start, start + len(chunk))
@@ -409,7 +416,9 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
             bpy.data.actions.remove(new_action)
         if baked_before is not None and baked_before.name.endswith("~previous"):
             baked_before.name = baked_before.name[:-len("~previous")]
-        if ERROR_PROPERTY in obj.keys() and not (baked_before is not None and had_action == baked_before):
+        if had_error is not None:
+            obj[ERROR_PROPERTY] = had_error
+        elif ERROR_PROPERTY in obj.keys():
             del obj[ERROR_PROPERTY]
         raise
     settings.original_action = source
@@ -424,7 +433,7 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
         "converged": int(converged.sum()),
         "max_position_error_mm": float(err_mm.max()),
         "mean_position_error_mm": float(err_mm.mean()),
-        "max_orientation_error_deg": float(np.degrees(ang_err.max())) if settings.use_orientation else None,
+        "max_orientation_error_deg": float(np.degrees(ang_err.max())) if _uses_orientation(obj) else None,
         "not_converged_frames": failed,
         "worst_frame": int(all_frames[int(np.argmax(err_mm))]),
         "seconds": seconds,
