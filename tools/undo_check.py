@@ -1,0 +1,280 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Undo and redo around import and bake, checked in a real (windowed) Blender under Xvfb.
+
+    BLENDER_USER_RESOURCES=$(mktemp -d) xvfb-run -a -s "-screen 0 1280x1024x24" \
+        blender --factory-startup --python-exit-code 1 --python tools/undo_check.py \
+        -- --zip ZIP --bvh FILE --out REPORT.json [--timeout 90]
+
+``bpy.ops.ed.undo()`` needs a window (it fails in ``--background``), and undo steps are only pushed
+between event-loop iterations, so the steps run from ``bpy.app.timers``, one per tick, each operator
+with a window/area/region override. Operators are called with ``undo=True`` (the third positional
+argument of ``bpy.ops``), which pushes their undo step as a click in the UI does. The steps:
+
+1. import the clip -> one undo: the armature and its action are gone -> redo: back, same keys;
+2. add a target, move it (own undo step), bake -> one undo: the original action is assigned again
+   with identical keys, the baked action is not used, no error property -> redo: the baked action
+   is back with the baked keys.
+
+Writes a JSON report (every check with ok/detail) and exits 0 when every check passed, 1 otherwise,
+2 on timeout; a watchdog thread exits 10 s after ``--timeout`` even if the main loop hangs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import threading
+import time
+import traceback
+from pathlib import Path
+from typing import Any, Callable
+
+import bpy
+
+ADDON = "mocap_ik"
+TICK = 0.2  # seconds between steps: lets the event loop run (and push undo steps) in between
+BAKE_RANGE = (1, 60)
+ERROR_PROPERTY = "mocap_ik_error_mm"
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    """Arguments after Blender's ``--``."""
+    parser = argparse.ArgumentParser(prog="undo_check.py")
+    parser.add_argument("--zip", required=True, type=Path, help="legacy add-on zip to install")
+    parser.add_argument("--bvh", required=True, type=Path, help="BVH clip to import")
+    parser.add_argument("--out", required=True, type=Path, help="JSON report to write")
+    parser.add_argument("--timeout", type=float, default=90.0, help="seconds before giving up")
+    return parser.parse_args(argv[argv.index("--") + 1:] if "--" in argv else [])
+
+
+def install_addon(zip_path: Path) -> None:
+    """Install and enable the zip in the throwaway user dir given by BLENDER_USER_RESOURCES."""
+    user = os.environ.get("BLENDER_USER_RESOURCES")
+    if not user or not bpy.utils.resource_path('USER').startswith(user):
+        raise RuntimeError("set BLENDER_USER_RESOURCES to a throwaway folder: the zip is installed there")
+    bpy.ops.preferences.addon_install(filepath=str(zip_path), overwrite=True)
+    bpy.ops.preferences.addon_enable(module=ADDON)
+    if ADDON not in {a.module for a in bpy.context.preferences.addons}:
+        raise RuntimeError(f"add-on {ADDON!r} did not enable")
+
+
+def override() -> dict[str, Any]:
+    """Window, screen, 3D View area and its main region: what ed.undo/redo and our operators need."""
+    win = bpy.context.window_manager.windows[0]
+    area = max((a for a in win.screen.areas if a.type == 'VIEW_3D'), key=lambda a: a.width * a.height)
+    region = next(r for r in area.regions if r.type == 'WINDOW')
+    return {"window": win, "screen": win.screen, "area": area, "region": region}
+
+
+def call(op: Callable, *args: Any, **kwargs: Any) -> set[str]:
+    """Run ``op`` with the window override and ``undo=True`` (pushes an undo step like a UI click)."""
+    with bpy.context.temp_override(**override()):
+        return op('EXEC_DEFAULT', True, *args, **kwargs)
+
+
+def action_keys(obj: bpy.types.Object, action: bpy.types.Action | None) -> dict[str, list]:
+    """Every F-curve of ``action`` for ``obj`` as ``{"path[index]": [[frame, value], ...]}``."""
+    if action is None:
+        return {}
+    animation = sys.modules[f"{ADDON}.blender.animation"]
+    return {f"{fc.data_path}[{fc.array_index}]": animation.read_curve(fc).tolist()
+            for fc in animation.iter_fcurves(obj, action)}
+
+
+class Checker:
+    """Timer-driven steps; each returns the delay to the next one. Records checks in the report."""
+
+    def __init__(self, args: argparse.Namespace, report: dict[str, Any]) -> None:
+        self.args, self.report = args, report
+        self.start = time.monotonic()
+        self.steps: list[Callable[[], None]] = [
+            self.do_import, self.undo, self.after_import_undo, self.redo, self.after_import_redo,
+            self.add_target, self.move_target, self.bake, self.undo, self.after_bake_undo,
+            self.redo, self.after_bake_redo]
+        self.saved: dict[str, Any] = {}
+
+    def check(self, name: str, ok: bool, detail: Any = "") -> None:
+        self.report["checks"].append({"name": name, "ok": bool(ok), "detail": detail if not ok else ""})
+
+    def __call__(self) -> float | None:
+        """The bpy.app.timers callback: one step per call; never lets an exception escape."""
+        try:
+            if time.monotonic() - self.start > self.args.timeout:
+                self.report["errors"].append(f"timed out after {self.args.timeout:.0f} s")
+                return finish(self.args.out, self.report, 2)
+            if not self.steps:
+                ok = all(c["ok"] for c in self.report["checks"]) and not self.report["errors"]
+                return finish(self.args.out, self.report, 0 if ok else 1)
+            step = self.steps.pop(0)
+            self.report["steps"].append([step.__name__, round(time.monotonic() - self.start, 2)])
+            step()
+            return TICK
+        except Exception:
+            self.report["errors"].append(traceback.format_exc())
+            return finish(self.args.out, self.report, 1)
+
+    # --- import ---
+    def do_import(self) -> None:
+        before = set(bpy.data.objects.keys())
+        scene = bpy.context.scene
+        self.saved["range_before"] = [scene.frame_start, scene.frame_end]
+        result = call(bpy.ops.mocap_ik.import_bvh, filepath=str(self.args.bvh))
+        self.check("import finished", result == {'FINISHED'}, sorted(result))
+        (name,) = set(bpy.data.objects.keys()) - before
+        obj = bpy.data.objects[name]
+        action = obj.animation_data.action
+        self.saved.update(armature=name, action=action.name, keys=action_keys(obj, action),
+                          objects=len(bpy.data.objects), actions=len(bpy.data.actions))
+        self.check("import made an animated armature", obj.type == 'ARMATURE' and len(self.saved["keys"]) > 0)
+
+    def undo(self) -> None:
+        with bpy.context.temp_override(**override()):
+            result = bpy.ops.ed.undo()
+        self.check(f"undo #{len(self.report['steps'])} finished", result == {'FINISHED'}, sorted(result))
+
+    def redo(self) -> None:
+        with bpy.context.temp_override(**override()):
+            result = bpy.ops.ed.redo()
+        self.check(f"redo #{len(self.report['steps'])} finished", result == {'FINISHED'}, sorted(result))
+
+    def after_import_undo(self) -> None:
+        s = self.saved
+        self.check("undo import: the armature is gone", s["armature"] not in bpy.data.objects,
+                   sorted(bpy.data.objects.keys()))
+        self.check("undo import: its action is gone", s["action"] not in bpy.data.actions,
+                   sorted(bpy.data.actions.keys()))
+        self.check("undo import: object count as before", len(bpy.data.objects) == s["objects"] - 1,
+                   len(bpy.data.objects))
+        scene = bpy.context.scene
+        self.check("undo import: the scene's frame range as before",
+                   [scene.frame_start, scene.frame_end] == s["range_before"], [scene.frame_start, scene.frame_end])
+
+    def after_import_redo(self) -> None:
+        s = self.saved
+        obj = bpy.data.objects.get(s["armature"])
+        self.check("redo import: the armature is back", obj is not None and obj.type == 'ARMATURE')
+        if obj is None:
+            return
+        action = obj.animation_data.action if obj.animation_data else None
+        self.check("redo import: its action is assigned", action is not None and action.name == s["action"],
+                   getattr(action, "name", None))
+        self.check("redo import: identical keys", action_keys(obj, action) == s["keys"])
+        self.check("redo import: counts as after the import",
+                   (len(bpy.data.objects), len(bpy.data.actions)) == (s["objects"], s["actions"]))
+
+    # --- bake ---
+    def armature(self) -> bpy.types.Object:
+        obj = bpy.data.objects[self.saved["armature"]]
+        layer = bpy.context.view_layer
+        if layer.objects.active != obj:
+            layer.objects.active = obj
+        return obj
+
+    def add_target(self) -> None:
+        self.armature()
+        result = call(bpy.ops.mocap_ik.add_target)
+        self.check("add_target finished", result == {'FINISHED'}, sorted(result))
+
+    def move_target(self) -> None:
+        target = self.armature().mocap_ik.target
+        target.location.z += 0.03  # within reach of the left arm on the first frames
+        self.saved["target_location"] = list(target.location)
+        with bpy.context.temp_override(**override()):
+            bpy.ops.ed.undo_push(message="Move target")
+
+    def bake(self) -> None:
+        obj = self.armature()
+        original = obj.animation_data.action
+        self.saved.update(original=original.name, original_keys=action_keys(obj, original),
+                          actions_before_bake=sorted(bpy.data.actions.keys()))
+        result = call(bpy.ops.mocap_ik.bake, frame_start=BAKE_RANGE[0], frame_end=BAKE_RANGE[1])
+        self.check("bake finished", result == {'FINISHED'}, sorted(result))
+        baked = obj.animation_data.action
+        self.check("bake assigned a new action", baked is not None and baked.name != original.name)
+        self.saved.update(baked=baked.name, baked_keys=action_keys(obj, baked),
+                          report_json=obj.mocap_ik.report_json)
+
+    def after_bake_undo(self) -> None:
+        s = self.saved
+        obj = self.armature()
+        action = obj.animation_data.action if obj.animation_data else None
+        self.check("one undo: the original action is assigned", action is not None and action.name == s["original"],
+                   getattr(action, "name", None))
+        self.check("one undo: the original keys are identical", action_keys(obj, action) == s["original_keys"])
+        baked = bpy.data.actions.get(s["baked"])
+        self.check("one undo: the baked action is not used", baked is None or baked.users == 0,
+                   None if baked is None else baked.users)
+        self.check("one undo: actions as before the bake", sorted(bpy.data.actions.keys()) == s["actions_before_bake"],
+                   sorted(bpy.data.actions.keys()))
+        settings = obj.mocap_ik
+        self.check("one undo: no baked/original action recorded",
+                   settings.baked_action is None and settings.original_action is None,
+                   [getattr(settings.baked_action, "name", None), getattr(settings.original_action, "name", None)])
+        self.check("one undo: no error property", ERROR_PROPERTY not in obj.keys())
+        target = settings.target
+        self.check("one undo: the target is still there, moved (only the bake was undone)",
+                   target is not None and list(target.location) == s["target_location"],
+                   None if target is None else list(target.location))
+
+    def after_bake_redo(self) -> None:
+        s = self.saved
+        obj = self.armature()
+        action = obj.animation_data.action if obj.animation_data else None
+        self.check("redo bake: the baked action is assigned", action is not None and action.name == s["baked"],
+                   getattr(action, "name", None))
+        self.check("redo bake: the baked keys are identical", action_keys(obj, action) == s["baked_keys"])
+        settings = obj.mocap_ik
+        self.check("redo bake: baked/original actions recorded",
+                   getattr(settings.baked_action, "name", None) == s["baked"]
+                   and getattr(settings.original_action, "name", None) == s["original"])
+        self.check("redo bake: the report is back", settings.report_json == s["report_json"])
+        original = bpy.data.actions.get(s["original"])
+        self.check("redo bake: the original keys are still intact",
+                   original is not None and action_keys(obj, original) == s["original_keys"])
+
+
+def finish(out: Path, report: dict[str, Any], code: int) -> None:
+    """Write the JSON report and leave Blender with ``code`` (os._exit: Blender ignores SystemExit here)."""
+    report["exit_code"] = code
+    report["seconds"] = round(time.monotonic() - report.pop("_start", time.monotonic()), 2)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2))
+    print(f"undo_check: exit {code}, report {out}", flush=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def watchdog(out: Path, report: dict[str, Any], seconds: float) -> None:
+    """Last resort if the main loop itself hangs: a thread that writes the report and exits."""
+    def fire() -> None:
+        report["errors"].append(f"watchdog: Blender's main loop did not finish within {seconds:.0f} s")
+        finish(out, report, 2)
+
+    thread = threading.Timer(seconds, fire)
+    thread.daemon = True
+    thread.start()
+
+
+def main() -> None:
+    """Install the add-on now; the checks run from a timer once the window exists."""
+    args = parse_args(sys.argv)
+    args.out = args.out.resolve()
+    args.bvh = args.bvh.resolve()
+    report: dict[str, Any] = {"_start": time.monotonic(), "blender": bpy.app.version_string,
+                              "background": bpy.app.background, "checks": [], "errors": [], "steps": []}
+    watchdog(args.out, report, args.timeout + 10)
+    try:
+        if bpy.app.background:
+            raise RuntimeError("run Blender with a window (under xvfb-run): undo needs one")
+        install_addon(args.zip.resolve())
+        bpy.context.preferences.view.show_splash = False
+    except Exception:
+        report["errors"].append(traceback.format_exc())
+        finish(args.out, report, 1)
+    bpy.app.timers.register(Checker(args, report), first_interval=1.0)
+
+
+main()
