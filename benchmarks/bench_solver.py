@@ -61,16 +61,19 @@ def make_clip(kind: str, f: int):
 
 
 def time_solver(chain, frames, tp, tr, start: str, repeats: int = 3):
-    best, res = np.inf, None
+    """Best wall and best CPU (process) time over ``repeats`` solves, and the last result."""
+    best, best_cpu, res = np.inf, np.inf, None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = solve_sequence(chain, frames, tp, tr, start=start)
-        best = min(best, time.perf_counter() - t0)
-    return best, res
+        best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
+    return best, best_cpu, res
 
 
 def run_ikpy(chain, frames, tp, tr, n: int):
-    """ikpy on the first ``n`` frames (position + full orientation), from the animated pose."""
+    """ikpy on the first ``n`` frames (position + full orientation), from the animated pose; None if n < 1."""
+    if n < 1:
+        return None
     try:
         from ikpy.chain import Chain
         from ikpy.link import OriginLink, URDFLink
@@ -114,37 +117,41 @@ def run_ikpy(chain, frames, tp, tr, n: int):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10000)
-    ap.add_argument("--ikpy-frames", type=int, default=200)
+    ap.add_argument("--ikpy-frames", type=int, default=200, help="frames for ikpy (0 skips it)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed solves per case (best is reported)")
     args = ap.parse_args()
     f = args.frames
     rows = []
     for kind in ("THORAX", "LEFT_ARM"):
         chain, frames, tp, tr = make_clip(kind, f)
         for start in ("animated", "previous", "rest"):
-            dt, res = time_solver(chain, frames, tp, tr, start)
-            rows.append((f"{chain.n_dof}-DOF + orientation", start, f, dt / f * 1e6, float(np.median(res.iterations)),
+            dt, cpu, res = time_solver(chain, frames, tp, tr, start, max(1, args.repeats))
+            rows.append((f"{chain.n_dof}-DOF + orientation", start, f, dt / f * 1e6, cpu / f * 1e6,
+                         float(np.median(res.iterations)),
                          float(res.converged.mean()) * 100, res.position_error_m.max() * 1e3,
                          np.degrees(res.angle_error.max())))
         if kind == "LEFT_ARM":
             one = frames._replace(**{k: np.asarray(v)[:1] for k, v in frames._asdict().items()})
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             reps = 200
             for _ in range(reps):
                 r1 = solve_dls(chain, one, tp[0], tr[0])
             rows.append(("5-DOF solve_dls (1 frame)", "animated", 1, (time.perf_counter() - t0) / reps * 1e6,
-                         float(r1.iterations[0]), float(r1.converged[0]) * 100, r1.position_error_m[0] * 1e3,
-                         np.degrees(r1.angle_error[0])))
-            ik = run_ikpy(chain, frames, tp, tr, min(args.ikpy_frames, f))
+                         (time.process_time() - c0) / reps * 1e6, float(r1.iterations[0]),
+                         float(r1.converged[0]) * 100, r1.position_error_m[0] * 1e3, np.degrees(r1.angle_error[0])))
+            n_ik = min(args.ikpy_frames, f)
+            ik = run_ikpy(chain, frames, tp, tr, n_ik)
             if ik is None:
-                rows.append(("ikpy 5-DOF (not installed)", "-", 0, np.nan, np.nan, np.nan, np.nan, np.nan))
+                label = "ikpy 5-DOF (skipped)" if n_ik < 1 else "ikpy 5-DOF (not installed)"
+                rows.append((label, "-", 0, np.nan, np.nan, np.nan, np.nan, np.nan, np.nan))
             else:
                 per, errs, angs = ik
-                rows.append(("ikpy 4.x 5-DOF + orientation", "animated", len(errs), per * 1e6, np.nan,
+                rows.append(("ikpy 4.x 5-DOF + orientation", "animated", len(errs), per * 1e6, np.nan, np.nan,
                              float(np.mean((errs <= 1e-5) & (angs <= 0.01))) * 100, errs.max() * 1e3, angs.max()))
-    print(f"{'case':32} {'start':9} {'frames':>6} {'us/frame':>10} {'med it':>7} {'conv %':>7} {'max mm':>9} "
-          f"{'max deg':>9}")
+    print(f"{'case':32} {'start':9} {'frames':>6} {'us/frame':>10} {'cpu us/f':>9} {'med it':>7} {'conv %':>7} "
+          f"{'max mm':>9} {'max deg':>9}")
     for r in rows:
-        print(f"{r[0]:32} {r[1]:9} {r[2]:6d} {r[3]:10.1f} {r[4]:7.1f} {r[5]:7.1f} {r[6]:9.2g} {r[7]:9.2g}")
+        print(f"{r[0]:32} {r[1]:9} {r[2]:6d} {r[3]:10.1f} {r[4]:9.1f} {r[5]:7.1f} {r[6]:7.1f} {r[7]:9.2g} {r[8]:9.2g}")
 
 
 if __name__ == "__main__":

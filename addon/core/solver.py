@@ -731,14 +731,457 @@ def _robust_single(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarr
     return ball, theta, bool(task_ok), it_done, hist
 
 
+# ----------------------------------------------------------------------------- frames-last batch kernels
+# Arrays below hold frames on the LAST axis: a rotation is ``(..., 3, 3, A)``, a vector ``(..., 3, A)``, so
+# every numpy call works on contiguous runs of A values (no per-matrix dispatch, no einsum); leading axes
+# batch several joints into one call.
+
+
+def _t(x: np.ndarray) -> np.ndarray:
+    """Frames-first ``(A, ...)`` to a contiguous frames-last ``(..., A)`` copy."""
+    return np.ascontiguousarray(np.moveaxis(x, 0, -1))
+
+
+def _mm_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` per frame for ``(..., 3, 3, A)`` rotations."""
+    out = np.multiply(a[..., :, 0:1, :], b[..., 0:1, :, :])
+    tmp = np.multiply(a[..., :, 1:2, :], b[..., 1:2, :, :])
+    out += tmp
+    np.multiply(a[..., :, 2:3, :], b[..., 2:3, :, :], out=tmp)
+    out += tmp
+    return out
+
+
+def _mtm_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a^T @ b`` per frame for ``(..., 3, 3, A)`` rotations."""
+    out = np.multiply(a[..., 0, :, None, :], b[..., 0, None, :, :])
+    tmp = np.multiply(a[..., 1, :, None, :], b[..., 1, None, :, :])
+    out += tmp
+    np.multiply(a[..., 2, :, None, :], b[..., 2, None, :, :], out=tmp)
+    out += tmp
+    return out
+
+
+def _mmt_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b^T`` per frame for ``(..., 3, 3, A)`` rotations."""
+    out = np.multiply(a[..., :, 0, None, :], b[..., None, :, 0, :])
+    tmp = np.multiply(a[..., :, 1, None, :], b[..., None, :, 1, :])
+    out += tmp
+    np.multiply(a[..., :, 2, None, :], b[..., None, :, 2, :], out=tmp)
+    out += tmp
+    return out
+
+
+def _mv_t(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``a @ v`` per frame: ``(..., 3, 3, A)`` by ``(..., 3, A)``."""
+    out = a[..., :, 0, :] * v[..., 0, None, :]
+    out += a[..., :, 1, :] * v[..., 1, None, :]
+    out += a[..., :, 2, :] * v[..., 2, None, :]
+    return out
+
+
+def _mtv_t(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``a^T @ v`` per frame: ``(..., 3, 3, A)`` by ``(..., 3, A)``."""
+    out = a[..., 0, :, :] * v[..., 0, None, :]
+    out += a[..., 1, :, :] * v[..., 1, None, :]
+    out += a[..., 2, :, :] * v[..., 2, None, :]
+    return out
+
+
+def _mc_t(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``a @ v`` per frame for a constant ``(3,)`` vector."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    out = a[..., :, 0, :] * x
+    out += a[..., :, 1, :] * y
+    out += a[..., :, 2, :] * z
+    return out
+
+
+def _cross_t(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``u x v`` per frame for ``(..., 3, A)`` vectors."""
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    tmp = np.empty(out.shape[:-2] + out.shape[-1:])
+    np.multiply(u[..., 1, :], v[..., 2, :], out=out[..., 0, :])
+    np.multiply(u[..., 2, :], v[..., 1, :], out=tmp)
+    out[..., 0, :] -= tmp
+    np.multiply(u[..., 2, :], v[..., 0, :], out=out[..., 1, :])
+    np.multiply(u[..., 0, :], v[..., 2, :], out=tmp)
+    out[..., 1, :] -= tmp
+    np.multiply(u[..., 0, :], v[..., 1, :], out=out[..., 2, :])
+    np.multiply(u[..., 1, :], v[..., 0, :], out=tmp)
+    out[..., 2, :] -= tmp
+    return out
+
+
+def _exp_so3_t(v: np.ndarray) -> np.ndarray:
+    """:func:`_exp_so3` frames-last: ``(..., 3, A)`` rotation vectors to ``(..., 3, 3, A)``."""
+    x, y, z = v[..., 0, :], v[..., 1, :], v[..., 2, :]
+    sq = v * v
+    xx, yy, zz = sq[..., 0, :], sq[..., 1, :], sq[..., 2, :]
+    t2 = xx + yy
+    t2 += zz
+    t = np.sqrt(t2)
+    small = t < 1e-6
+    any_small = bool(small.any())
+    ts = np.where(small, 1.0, t) if any_small else t
+    a = np.sin(ts)
+    a /= ts
+    b = np.cos(ts)
+    np.subtract(1.0, b, out=b)
+    ts *= ts
+    b /= ts
+    if any_small:
+        np.copyto(a, 1.0 - t2 / 6.0, where=small)
+        np.copyto(b, 0.5 - t2 / 24.0, where=small)
+    out = np.empty(v.shape[:-2] + (3, 3) + v.shape[-1:])
+    for i, (p, q) in enumerate(((yy, zz), (xx, zz), (xx, yy))):
+        o = out[..., i, i, :]
+        np.add(p, q, out=o)
+        o *= b
+        np.subtract(1.0, o, out=o)
+    bx, ax = b * x, a * x
+    bxy, bxz, byz = bx * y, bx * z, b * y
+    byz *= z
+    ay, az = a * y, a * z
+    np.subtract(bxy, az, out=out[..., 0, 1, :])
+    np.add(bxy, az, out=out[..., 1, 0, :])
+    np.add(bxz, ay, out=out[..., 0, 2, :])
+    np.subtract(bxz, ay, out=out[..., 2, 0, :])
+    np.subtract(byz, ax, out=out[..., 1, 2, :])
+    np.add(byz, ax, out=out[..., 2, 1, :])
+    return out
+
+
+def _rotvec_t(m: np.ndarray) -> np.ndarray:
+    """:func:`_rotvec` frames-last: ``(..., 3, 3, A)`` rotations to ``(..., 3, A)`` rotation vectors."""
+    v = np.empty(m.shape[:-3] + (3,) + m.shape[-1:])
+    np.subtract(m[..., 2, 1, :], m[..., 1, 2, :], out=v[..., 0, :])
+    np.subtract(m[..., 0, 2, :], m[..., 2, 0, :], out=v[..., 1, :])
+    np.subtract(m[..., 1, 0, :], m[..., 0, 1, :], out=v[..., 2, :])
+    v *= 0.5
+    sq = v * v
+    s = sq[..., 0, :] + sq[..., 1, :]
+    s += sq[..., 2, :]
+    np.sqrt(s, out=s)
+    c = m[..., 0, 0, :] + m[..., 1, 1, :]
+    c += m[..., 2, 2, :]
+    c -= 1.0
+    c *= 0.5
+    safe = s > 1e-7
+    fac = np.arctan2(s, c)
+    if safe.all():
+        fac /= s
+    else:
+        fac /= np.where(safe, s, 1.0)
+        np.copyto(fac, 1.0, where=~safe)
+        bad = (~safe) & (c < 0.0)
+        if bad.any():
+            ix = np.nonzero(bad)
+            lead, fr = ix[:-1], ix[-1]
+            np.copyto(fac, 1.0, where=bad)
+            v[lead + (slice(None), fr)] = rotation_log(m[lead + (slice(None), slice(None), fr)])
+    v *= fac[..., None, :]
+    return v
+
+
+def _spd_solve_t(s: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve ``S x = b`` frames-last: ``S`` ``(k, k, A)`` SPD (lower triangle read), ``b`` ``(k, A)``.
+
+    Cholesky ``S = L L^T`` column by column (each column's rows in one call), then forward and
+    back substitution; returns ``x`` ``(k, A)``.
+    """
+    k, a = s.shape[0], s.shape[-1]
+    low = np.empty((k, k, a))
+    inv = np.empty((k, a))
+    for j in range(k):
+        d = s[j, j].copy()
+        if j:
+            lj = low[j, :j]
+            d -= np.sum(lj * lj, axis=0)
+        np.maximum(d, 1e-300, out=d)
+        np.sqrt(d, out=d)
+        np.divide(1.0, d, out=inv[j])
+        if j + 1 < k:
+            col = low[j + 1:, j]
+            if j:
+                np.subtract(s[j + 1:, j], np.sum(low[j + 1:, :j] * lj, axis=1), out=col)
+            else:
+                col[...] = s[j + 1:, j]
+            col *= inv[j]
+    y = np.empty((k, a))
+    for j in range(k):
+        if j:
+            np.subtract(b[j], np.sum(low[j, :j] * y[:j], axis=0), out=y[j])
+        else:
+            y[j] = b[j]
+        y[j] *= inv[j]
+    x = np.empty((k, a))
+    for j in range(k - 1, -1, -1):
+        if j + 1 < k:
+            np.subtract(y[j], np.sum(low[j + 1:, j] * x[j + 1:], axis=0), out=x[j])
+        else:
+            x[j] = y[j]
+        x[j] *= inv[j]
+    return x
+
+
+def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
+                  ref_theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, damping: float, max_iter: int, tol: float,
+                  ang_tol: float, ow: float, null_gain: float, null_tol: float, max_step: float,
+                  hist: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The batched :func:`_robust_core` loop on frames-last arrays (the steps of :func:`_robust_single`).
+
+    The Jacobian is kept in factored form: per ball its world rotation ``R`` and lever
+    ``d = p_end - p`` (columns ``[-[d]x R ; ow R]``), per hinge its explicit column. When the
+    damped system is ``J J^T`` (more DOF than rows), a ball's share of it is closed-form
+    (``R R^T = I``): ``[[|d|^2 I - d d^T, -ow [d]x], [ow [d]x, ow^2 I]]``.
+    Frames that stop stay in the working arrays, frozen (no step is accepted), until the live
+    ones are at most 3/4 of them; then the arrays are compressed.
+
+    Returns ``(ball (F, nb, 3, 3), theta (F, nh), converged (F,), iterations (F,))``.
+    """
+    f = ball0.shape[0]
+    nb, nh, nj, n = len(c.ball_joints), len(c.hinge_joints), len(c.types), c.n_dof
+    rows = 6 if pb.tr is not None else 3
+    redundant = rows < n and null_gain > 0.0
+    structured = n > rows
+    ball_pos = {k: i for i, k in enumerate(c.ball_joints)}
+    hinge_pos = {k: i for i, k in enumerate(c.hinge_joints)}
+    lo_c, hi_c = lo[:, None], hi[:, None]
+    lo_b, hi_b = lo_c + 1e-12, hi_c - 1e-12
+    end = c.end
+    ow2 = ow * ow
+    out_ball = np.empty((f, nb, 3, 3))
+    out_theta = np.empty((f, nh))
+    conv = np.zeros(f, dtype=bool)
+    iters = np.zeros(f, dtype=np.int64)
+
+    base_r, base_p = _t(pb.base_r), _t(pb.base_p)
+    pre_r = None if pb.pre_r is None else _t(pb.pre_r)  # (nj, 3, 3, A)
+    pre_t = _t(pb.pre_t)  # (nj, 3, A)
+    d = {"p0": base_p + _mv_t(base_r, pre_t[0]), "cr0": base_r if pre_r is None else _mm_t(base_r, pre_r[0]),
+         "pre_t": pre_t, "tp": _t(pb.tp), "ball": _t(ball0), "theta": _t(theta0), "rb": _t(ref_ball),
+         "rt": _t(ref_theta)}
+    if pre_r is not None:
+        d["pre_r"] = pre_r
+    if pb.tr is not None:
+        d["tr"] = _t(pb.tr)
+    if nh:
+        d["h0"], d["h1"], d["h2"] = _t(pb.h0), _t(pb.h1), _t(pb.h2)
+
+    def evaluate(ball: np.ndarray, theta: np.ndarray):
+        """Task error and factored Jacobian: ``(e, E, |e_p|, angle, R_balls, d_balls, hinge columns)``."""
+        a = ball.shape[-1]
+        if nh:
+            s_, c_ = np.sin(theta), np.cos(theta)
+            np.subtract(1.0, c_, out=c_)
+            hl = d["h1"] * s_[:, None, None]
+            hl += d["h0"]
+            hl += d["h2"] * c_[:, None, None]
+        rw = np.empty((nb, 3, 3, a))
+        wh = np.empty((nh, 3, a))
+        ps = []
+        r, p = None, d["p0"]
+        for k in range(nj):
+            if k == 0:
+                cr = d["cr0"]
+            else:
+                p = p + _mv_t(r, d["pre_t"][k])
+                cr = r if pre_r is None else _mm_t(r, d["pre_r"][k])
+            if k in ball_pos:
+                r = rw[ball_pos[k]] = _mm_t(cr, ball[ball_pos[k]])
+            else:
+                r = _mm_t(cr, hl[hinge_pos[k]])
+                wh[hinge_pos[k]] = _mc_t(r, c.axes[k])
+            ps.append(p)
+        p_end = p + _mc_t(r, end)
+        e = np.empty((rows, a))
+        np.subtract(d["tp"], p_end, out=e[:3])
+        pe2 = e[0] * e[0]
+        pe2 += e[1] * e[1]
+        pe2 += e[2] * e[2]
+        if rows == 6:
+            eq = _rotvec_t(_mmt_t(d["tr"], r))
+            ang = eq[0] * eq[0]
+            ang += eq[1] * eq[1]
+            ang += eq[2] * eq[2]
+            big_e = ang * ow2
+            big_e += pe2
+            np.sqrt(ang, out=ang)
+            np.multiply(eq, ow, out=e[3:])
+        else:
+            ang = np.zeros(a)
+            big_e = pe2.copy()
+        db = np.empty((nb, 3, a))
+        for k in c.ball_joints:
+            np.subtract(p_end, ps[k], out=db[ball_pos[k]])
+        jh = np.empty((nh, rows, a))
+        if nh:
+            dh = np.empty((nh, 3, a))
+            for k in c.hinge_joints:
+                np.subtract(p_end, ps[k], out=dh[hinge_pos[k]])
+            jh[:, :3] = _cross_t(wh, dh)
+            if rows == 6:
+                np.multiply(wh, ow, out=jh[:, 3:])
+        return e, big_e, np.sqrt(pe2, out=pe2), ang, rw, db, jh
+
+    def explicit(rw: np.ndarray, db: np.ndarray, jh: np.ndarray) -> np.ndarray:
+        """``J^T`` ``(n, rows, A)`` in internal order (ball DOF, then hinges)."""
+        jt = np.empty((n, rows, rw.shape[-1]))
+        wcols = np.swapaxes(rw, 1, 2)  # (nb, 3 columns, 3, A)
+        for i in range(nb):
+            jt[3 * i:3 * i + 3, :3] = _cross_t(wcols[i], db[i][None])
+            if rows == 6:
+                np.multiply(wcols[i], ow, out=jt[3 * i:3 * i + 3, 3:])
+        jt[3 * nb:] = jh
+        return jt
+
+    ball, theta = d["ball"], d["theta"]
+    e, big_e, perr, ang, rw, db, jh = evaluate(ball, theta)
+    lam = np.full(f, damping)
+    lam_min, lam_max = damping * 1e-6, damping * 1e6
+    band = (0.25 * tol) ** 2 if redundant else 0.0
+    if hist is not None:
+        hist[0] = big_e
+    task_ok = (perr <= tol) & (ang <= ang_tol)
+    live = ~task_ok
+    if redundant:
+        z0 = np.sum(_rotvec_t(_mtm_t(ball, d["rb"])) ** 2, axis=(0, 1)) + np.sum((d["rt"] - theta) ** 2, axis=0)
+        live |= np.sqrt(z0) * null_gain >= null_tol
+    st = {"e": e, "big_e": big_e, "rw": rw, "db": db, "jh": jh, "lam": lam, "nscale": np.ones(f),
+          "slow": np.zeros(f, dtype=np.int64), "task_ok": task_ok, "live": live,
+          "stop_it": np.zeros(f, dtype=np.int64), "idx": np.arange(f)}
+
+    def flush(sel: np.ndarray) -> None:
+        """Write the results of the working frames ``sel`` (boolean)."""
+        g_ = st["idx"][sel]
+        iters[g_], conv[g_] = st["stop_it"][sel], st["task_ok"][sel]
+        out_ball[g_] = np.moveaxis(d["ball"][..., sel], -1, 0)
+        out_theta[g_] = d["theta"][:, sel].T
+
+    last_it = 0
+    diag = np.arange(rows if structured else n)
+    for it in range(1, max_iter + 1):
+        live = st["live"]
+        n_live = int(np.count_nonzero(live))
+        if not n_live:
+            break
+        if n_live <= 0.75 * len(live):
+            flush(~live)
+            for key in d:
+                d[key] = d[key][..., live]
+            for key in st:
+                st[key] = st[key][..., live]
+            live = st["live"]
+        ball, theta, e, big_e = d["ball"], d["theta"], st["e"], st["big_e"]
+        rw, db, jh = st["rw"], st["db"], st["jh"]
+        lam, nscale, task_ok = st["lam"], st["nscale"], st["task_ok"]
+        a = len(live)
+        # hinges held at a limit while the error pushes them outward leave the Jacobian
+        blocked = None
+        if nh:
+            g = np.sum(jh * e, axis=1)  # (nh, A)
+            blocked = ((theta <= lo_b) & (g < 0.0)) | ((theta >= hi_b) & (g > 0.0))
+            if blocked.any():
+                jh = jh * (~blocked)[:, None, :]
+            else:
+                blocked = None
+        if redundant:
+            zb = _rotvec_t(_mtm_t(ball, d["rb"]))  # (nb, 3, A)
+            zh = d["rt"] - theta
+            gain_z = null_gain * nscale
+            zb *= gain_z
+            zh *= gain_z
+            if blocked is not None:
+                zh *= ~blocked
+            # rhs = e - J z
+            rhs = e - np.sum(jh * zh[:, None, :], axis=0)
+            v = _mv_t(rw, zb)  # (nb, 3, A): R z_b
+            rhs[:3] -= np.sum(_cross_t(v, db), axis=0)
+            if rows == 6:
+                rhs[3:] -= np.sum(v, axis=0) * ow
+        else:
+            rhs = e
+        lam2 = lam * lam
+        if structured:
+            s = np.empty((rows, rows, a))
+            for r_ in range(rows):
+                np.sum(jh[:, r_, None, :] * jh[:, :r_ + 1], axis=0, out=s[r_, :r_ + 1])
+            sq = np.sum(db * db, axis=0)  # (3, A)
+            tot = sq[0] + sq[1]
+            tot += sq[2]
+            for i in range(3):
+                s[i, i] += tot
+                s[i, i] -= sq[i]
+            s[1, 0] -= np.sum(db[:, 0] * db[:, 1], axis=0)
+            s[2, 0] -= np.sum(db[:, 0] * db[:, 2], axis=0)
+            s[2, 1] -= np.sum(db[:, 1] * db[:, 2], axis=0)
+            if rows == 6:
+                dsum = np.sum(db, axis=0) * ow  # (3, A)
+                s[3, 1] -= dsum[2]
+                s[3, 2] += dsum[1]
+                s[4, 0] += dsum[2]
+                s[4, 2] -= dsum[0]
+                s[5, 0] -= dsum[1]
+                s[5, 1] += dsum[0]
+                for i in range(3, 6):
+                    s[i, i] += nb * ow2
+            s[diag, diag] += lam2
+            y = _spd_solve_t(s, rhs)
+            u = _cross_t(db, y[None, :3])  # (nb, 3, A)
+            if rows == 6:
+                u += y[None, 3:] * ow
+            dqb = _mtv_t(rw, u)
+            dqh = np.sum(jh * y, axis=1)
+        else:
+            jt = explicit(rw, db, jh)
+            s = np.empty((n, n, a))
+            for i in range(n):
+                np.sum(jt[i:] * jt[i], axis=1, out=s[i:, i])
+            s[diag, diag] += lam2
+            dq_ = _spd_solve_t(s, np.sum(jt * rhs, axis=1))
+            dqb, dqh = dq_[:3 * nb].reshape(nb, 3, a), dq_[3 * nb:]
+        if redundant:
+            dqb += zb
+            dqh += zh
+        norm = np.sum(dqb * dqb, axis=(0, 1)) + np.sum(dqh * dqh, axis=0)
+        np.sqrt(norm, out=norm)
+        fac = np.minimum(1.0, max_step / np.maximum(norm, 1e-300))
+        dqb *= fac
+        dqh *= fac
+        new_ball = _mm_t(ball, _exp_so3_t(dqb))
+        new_theta = np.minimum(np.maximum(theta + dqh, lo_c), hi_c)
+        e2, big_e2, perr2, ang2, rw2, db2, jh2 = evaluate(new_ball, new_theta)
+        ok = big_e2 <= np.maximum(big_e, band) * (1.0 + 1e-12) + 1e-30
+        ok &= live
+        gain = big_e - big_e2
+        slow = st["slow"]
+        st["slow"] = np.where(ok & (gain <= 1e-9 * big_e) & ~task_ok, slow + 1, np.where(ok, 0, slow))
+        for cur, new in ((ball, new_ball), (theta, new_theta), (e, e2), (big_e, big_e2), (st["rw"], rw2),
+                         (db, db2), (st["jh"], jh2)):
+            np.copyto(cur, new, where=ok)
+        st["lam"] = np.clip(np.where(ok, lam / 3.0, lam * 4.0), lam_min, lam_max)
+        st["nscale"] = np.where(ok, np.minimum(1.0, nscale * 2.0), nscale * 0.25)
+        last_it = it
+        if hist is not None:
+            hist[it, st["idx"][live]] = big_e[live]
+        task_ok = np.where(ok, (perr2 <= tol) & (ang2 <= ang_tol), task_ok)
+        st["task_ok"] = task_ok
+        settled = task_ok & ok & (norm < null_tol) if redundant else task_ok
+        stagnated = (st["slow"] >= 3) | ((~ok) & (st["lam"] >= lam_max))
+        newly = live & (settled | stagnated)
+        st["stop_it"][newly] = it
+        st["live"] = live & ~newly
+    st["stop_it"][st["live"]] = last_it
+    flush(np.ones(len(st["live"]), dtype=bool))
+    return out_ball, out_theta, conv, iters
+
+
 def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
                  ref_theta: np.ndarray, lim: np.ndarray, damping: float, max_iter: int, tol: float, ang_tol: float,
                  ow: float, null_gain: float, null_tol: float, max_step: float, record: bool) -> _Out:
     """Levenberg-Marquardt DLS over the active frames; lengths in metres. See the module docstring."""
     f = ball0.shape[0]
-    nb = len(c.ball_joints)
-    rows = 6 if pb.tr is not None else 3
-    redundant = rows < c.n_dof and null_gain > 0.0
     hcols = c.hinge_cols
     lo, hi = lim[hcols, 0], lim[hcols, 1]
     out_ball = ball0.copy()
@@ -746,39 +1189,6 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
     conv = np.zeros(f, dtype=bool)
     iters = np.zeros(f, dtype=np.int64)
     hist = np.full((max_iter + 1, f), np.nan) if record else None
-    ball_cols = np.array([c.dof_offsets[k] + i for k in c.ball_joints for i in range(3)], dtype=np.int64)
-
-    def evaluate(p: _Problem, ball: np.ndarray, theta: np.ndarray):
-        local: list[np.ndarray] = [None] * len(c.types)  # type: ignore[list-item]
-        for i, k in enumerate(c.ball_joints):
-            local[k] = ball[:, i]
-        if c.hinge_joints:
-            hl = p.h0 + np.sin(theta)[:, :, None, None] * p.h1 + (1.0 - np.cos(theta))[:, :, None, None] * p.h2
-            for i, k in enumerate(c.hinge_joints):
-                local[k] = hl[:, i]
-        rs, ps, cs, p_end = _fk(c, p.base_r, p.base_p, p.pre_r, p.pre_t, local)
-        e = np.empty((len(ball), rows))
-        e[:, :3] = p.tp - p_end
-        pe2 = np.einsum("ai,ai->a", e[:, :3], e[:, :3])
-        if rows == 6:
-            eq = _orientation_error(p.tr, rs[-1])
-            e[:, 3:] = ow * eq
-            ang = np.sqrt(np.einsum("ai,ai->a", eq, eq))
-        else:
-            ang = np.zeros(len(ball))
-        big_e = np.einsum("ai,ai->a", e, e)
-        w, pos = _axes_positions(c, rs, ps, cs, None)
-        jt = _jacobian_t(w, pos, p_end, rows, ow)
-        return e, big_e, np.sqrt(pe2), ang, jt
-
-    def pull(ball: np.ndarray, theta: np.ndarray, rb: np.ndarray, rt: np.ndarray) -> np.ndarray:
-        """``q_ref - q`` in step coordinates (balls: rotation vector of ``R^T R_ref``)."""
-        z = np.empty((len(ball), c.n_dof))
-        if nb:
-            z[:, ball_cols] = _rotvec((np.swapaxes(ball, -1, -2) @ rb).reshape(-1, 3, 3)).reshape(len(ball), 3 * nb)
-        z[:, hcols] = rt - theta
-        return z
-
     if c.hinge_joints:
         kx = []
         for k in c.hinge_joints:
@@ -794,77 +1204,9 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
         if hist is not None:
             hist[:, 0] = h1_
     else:
-        idx = np.arange(f)
-        p = pb
-        ball, theta = out_ball.copy(), out_theta.copy()
-        rb, rt = ref_ball, ref_theta
-        e, big_e, perr, ang, jt = evaluate(p, ball, theta)
-        lam = np.full(f, damping)
-        lam_min, lam_max = damping * 1e-6, damping * 1e6
-        nscale = np.ones(f)
-        slow = np.zeros(f, dtype=np.int64)
-        # below this E, null-space motion may trade task error (it stays well inside the tolerances)
-        band = (0.25 * tol) ** 2 if redundant else 0.0
-        if hist is not None:
-            hist[0] = big_e
-        task_ok = (perr <= tol) & (ang <= ang_tol)
-        conv[:] = task_ok
-        done = task_ok.copy()
-        if redundant:
-            z0 = pull(ball, theta, rb, rt)
-            done &= np.sqrt(np.einsum("an,an->a", z0, z0)) * null_gain < null_tol
-        last_it = 0  # results are written when a frame leaves the active set (or at the end)
-        for it in range(1, max_iter + 1):
-            if done.all():
-                break
-            if done.any():
-                gone = idx[done]
-                iters[gone], conv[gone] = last_it, task_ok[done]
-                out_ball[gone], out_theta[gone] = ball[done], theta[done]
-                keep = ~done
-                idx, p, ball, theta, rb, rt = idx[keep], _take(p, keep), ball[keep], theta[keep], rb[keep], rt[keep]
-                e, big_e, jt, lam, nscale, slow = e[keep], big_e[keep], jt[keep], lam[keep], nscale[keep], slow[keep]
-                task_ok = task_ok[keep]
-            # hinges held at a limit while the error pushes them outward leave the Jacobian
-            g = np.einsum("anm,am->an", jt[:, hcols], e)
-            blocked = ((theta <= lo + 1e-12) & (g < 0.0)) | ((theta >= hi - 1e-12) & (g > 0.0))
-            jt_s = jt
-            if blocked.any():
-                jt_s = jt.copy()
-                jt_s[:, hcols] *= (~blocked)[:, :, None]
-            if redundant:
-                z = pull(ball, theta, rb, rt)
-                z *= (null_gain * nscale)[:, None]
-                z[:, hcols] *= ~blocked
-                dq = z + _dls_step(jt_s, e - np.einsum("anm,an->am", jt_s, z), lam * lam, use_lapack=False)
-            else:
-                dq = _dls_step(jt_s, e, lam * lam, use_lapack=False)
-            norm = np.sqrt(np.einsum("an,an->a", dq, dq))
-            dq *= np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
-            new_ball = ball.copy()
-            if nb:
-                steps = _exp_so3(dq[:, ball_cols].reshape(len(idx), nb, 3))
-                new_ball = ball @ steps
-            new_theta = np.clip(theta + dq[:, hcols], lo, hi)
-            e2, big_e2, perr2, ang2, jt2 = evaluate(p, new_ball, new_theta)
-            ok = big_e2 <= np.maximum(big_e, band) * (1.0 + 1e-12) + 1e-30
-            gain = big_e - big_e2
-            slow = np.where(ok & (gain <= 1e-9 * big_e) & ~task_ok, slow + 1, np.where(ok, 0, slow))
-            ball = np.where(ok[:, None, None, None], new_ball, ball)
-            theta = np.where(ok[:, None], new_theta, theta)
-            e = np.where(ok[:, None], e2, e)
-            big_e = np.where(ok, big_e2, big_e)
-            jt = np.where(ok[:, None, None], jt2, jt)
-            lam = np.clip(np.where(ok, lam / 3.0, lam * 4.0), lam_min, lam_max)
-            nscale = np.where(ok, np.minimum(1.0, nscale * 2.0), nscale * 0.25)
-            last_it = it
-            if hist is not None:
-                hist[it, idx] = big_e
-            task_ok = np.where(ok, (perr2 <= tol) & (ang2 <= ang_tol), task_ok)
-            settled = task_ok & ok & (norm < null_tol) if redundant else task_ok
-            stagnated = (slow >= 3) | ((~ok) & (lam >= lam_max))
-            done = settled | stagnated
-        iters[idx], conv[idx], out_ball[idx], out_theta[idx] = last_it, task_ok, ball, theta
+        out_ball, out_theta, conv, iters = _robust_batch(c, pb, out_ball, out_theta, ref_ball, ref_theta, lo, hi,
+                                                         damping, max_iter, tol, ang_tol, ow, null_gain, null_tol,
+                                                         max_step, hist)
     lr = np.empty((f, len(c.types), 3, 3))
     q = np.empty((f, c.n_dof))
     for i, k in enumerate(c.ball_joints):
