@@ -113,6 +113,11 @@ class VIEW3D_PT_mocap_ik_solve(_MocapIKPanel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("mocap_ik.solve_frame", icon='CON_KINEMATIC')
         row.prop(settings, "use_live", toggle=True, icon='REC')
+        from . import live
+
+        if settings.use_live and not live.handlers_installed():
+            # Blender drops the handlers when a file is loaded or after undo; the toggle still shows on.
+            layout.label(text="Live follow is paused: toggle Live to resume", icon='PAUSE')
         col = layout.column(align=True)
         row = col.row(align=True)
         row.prop(context.scene, "frame_start", text="Start")

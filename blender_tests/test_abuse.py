@@ -201,8 +201,15 @@ def test_bake_one_frame():
     rig = resolve_chain(obj)
     ik = [k for k in curves if k[0] == f'["{ERROR_PROPERTY}"]' or any(f'"{b}"].rotation' in k[0] for b in rig.ik_bones)]
     assert len(ik) >= 1 + 4 * 3
+    before = _curves(obj, original)
     for key in ik:
-        np.testing.assert_array_equal(curves[key][:, 0], [100.0], err_msg=str(key))
+        if key[0] == f'["{ERROR_PROPERTY}"]':  # the error curve covers the baked range only
+            np.testing.assert_array_equal(curves[key][:, 0], [100.0], err_msg=str(key))
+            continue
+        # One frame baked: the other frames keep the original keys.
+        np.testing.assert_array_equal(curves[key][:, 0], before[key][:, 0], err_msg=str(key))
+        others = curves[key][:, 0] != 100.0
+        np.testing.assert_array_equal(curves[key][others], before[key][others], err_msg=str(key))
     pos, _rot = _hand_track(obj, hand, [100])
     tpos, _trot = _target_track(target, [100])
     assert np.linalg.norm(pos - tpos) * 1000.0 < 0.1 or report["not_converged_frames"] == [100]

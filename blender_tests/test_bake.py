@@ -553,3 +553,26 @@ def test_orientation_weight_zero_means_position_only():
     assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=60) == {'FINISHED'}
     report = json.loads(obj.mocap_ik.report_json)
     assert report["converged"] == 60 and report["max_orientation_error_deg"] is None, report
+
+
+def test_baking_part_of_the_clip_keeps_the_rest_of_the_motion():
+    import bpy
+
+    from addon.blender.rig import resolve_chain
+
+    obj, _target, _frames, _hand = _setup("THORAX", True)
+    before = _curves(obj, obj.animation_data.action)
+    assert bpy.ops.mocap_ik.bake(frame_start=200, frame_end=260) == {'FINISHED'}
+    after = _curves(obj, obj.animation_data.action)
+    rig = resolve_chain(obj)
+    for key, old in before.items():
+        new = after[key]
+        if not any(f'"{b}"].rotation' in key[0] for b in rig.ik_bones):
+            np.testing.assert_array_equal(new, old, err_msg=str(key))
+            continue
+        outside = (old[:, 0] < 200) | (old[:, 0] > 260)
+        np.testing.assert_array_equal(new[(new[:, 0] < 200) | (new[:, 0] > 260)], old[outside], err_msg=str(key))
+        np.testing.assert_array_equal(new[:, 0], old[:, 0])  # same frames: one key per frame, inside and out
+        # The pose itself changes where the baked range starts (the target is 5 cm off the original hand),
+        # but never by a full turn: the new keys are brought next to the old ones.
+        assert np.abs(np.diff(new[:, 1])).max() < 1.0, f"{key}: turn where the baked range meets the original"

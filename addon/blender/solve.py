@@ -318,6 +318,44 @@ def _bone_curves(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray
     return curves, columns, warnings
 
 
+def _merge_outside_range(obj: bpy.types.Object, source: bpy.types.Action | None, curves: list[tuple[str, int, str]],
+                         columns: list[np.ndarray], frames: np.ndarray
+                         ) -> list[tuple[tuple[str, int, str], np.ndarray, np.ndarray]]:
+    """Per curve ``(spec, frames, values)``: the new keys inside the range, the source's keys outside it.
+
+    Baking part of a clip must leave the rest of the motion as it was. Each bone's new block is
+    first brought next to the source value just before the range (quaternion sign, Euler 2 pi
+    turns), so the curve does not jump where old and new keys meet.
+    """
+    lo, hi = frames[0], frames[-1]
+    keys = {}
+    for path, index, _group in curves:
+        fc = animation.find_fcurve(obj, source, path, index) if source is not None else None
+        keys[(path, index)] = animation.read_curve(fc) if fc is not None else np.empty((0, 2))
+    out = []
+    by_path: dict[str, list[int]] = {}
+    for c, (path, _index, _group) in enumerate(curves):
+        by_path.setdefault(path, []).append(c)
+    for path, cols in by_path.items():
+        block = np.stack([columns[c] for c in cols], axis=1)
+        before = [keys[curves[c][:2]] for c in cols]
+        if all(len(k) and k[0, 0] < lo for k in before):
+            prev = np.array([np.interp(lo - 1, k[:, 0], k[:, 1]) for k in before])
+            if path.endswith("rotation_quaternion"):
+                if prev @ block[0] < 0.0:
+                    block = -block
+            else:
+                block = block + 2.0 * np.pi * np.round((prev - block[0]) / (2.0 * np.pi))
+        for j, c in enumerate(cols):
+            k = keys[curves[c][:2]]
+            outside = k[(k[:, 0] < lo) | (k[:, 0] > hi)]
+            f = np.concatenate([outside[:, 0], frames])
+            v = np.concatenate([outside[:, 1], block[:, j]])
+            order = np.argsort(f, kind="stable")
+            out.append((curves[c], f[order], v[order]))
+    return out
+
+
 def _assign_action(obj: bpy.types.Object, action: bpy.types.Action | None, slot_identifier: str | None) -> None:
     adt = obj.animation_data or obj.animation_data_create()
     adt.action = action
@@ -405,10 +443,17 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
         _assign_action(obj, new_action, had_slot)
         if animation.uses_slots(new_action) and obj.animation_data.action_slot is None:
             obj.animation_data.action_slot = new_action.slots.new(obj.id_type, animation.SLOT_NAME)
+        merged = _merge_outside_range(obj, source, curves, columns, all_frames)
         obj[ERROR_PROPERTY] = 0.0
-        curves.append((f'["{ERROR_PROPERTY}"]', 0, "Mocap IK"))
-        columns.append(err_mm)
-        animation.write_curves(obj, new_action, curves, all_frames, np.stack(columns, axis=1))
+        inside_only = [(spec, v) for spec, f, v in merged if len(f) == total]
+        if inside_only:  # the common case (a whole clip): one bulk write
+            animation.write_curves(obj, new_action, [spec for spec, _v in inside_only], all_frames,
+                                   np.stack([v for _spec, v in inside_only], axis=1))
+        for spec, f, v in merged:
+            if len(f) != total:
+                animation.write_curves(obj, new_action, [spec], f, v[:, None])
+        animation.write_curves(obj, new_action, [(f'["{ERROR_PROPERTY}"]', 0, "Mocap IK")], all_frames,
+                               err_mm[:, None])
     except BaseException:
         # Leave the armature exactly as it was: its action, and no new action.
         _assign_action(obj, had_action, had_slot)
