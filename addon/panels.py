@@ -88,12 +88,31 @@ class VIEW3D_PT_mocap_ik_solver(_MocapIKPanel, bpy.types.Panel):
         sub.active = settings.use_orientation
         sub.prop(settings, "orientation_weight")
         layout.prop(settings, "use_joint_limits")
+
+
+class VIEW3D_PT_mocap_ik_hinges(_MocapIKPanel, bpy.types.Panel):
+    """Elbow and wrist hinge axes and limits (derived from the motion, editable)."""
+
+    bl_label = "Hinges"
+    bl_parent_id = "VIEW3D_PT_mocap_ik_solver"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return _armature(context) is not None
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = _armature(context).mocap_ik
         col = layout.column(align=True)
         col.prop(settings, "elbow_axis")
-        col.prop(settings, "wrist_axis")
         col.prop(settings, "elbow_limits")
+        col = layout.column(align=True)
+        col.prop(settings, "wrist_axis")
         col.prop(settings, "wrist_limits")
-        col.operator("mocap_ik.detect_axes", icon='ORIENTATION_GIMBAL')
+        layout.operator("mocap_ik.detect_axes", icon='ORIENTATION_GIMBAL')
 
 
 class VIEW3D_PT_mocap_ik_solve(_MocapIKPanel, bpy.types.Panel):
@@ -149,6 +168,6 @@ def _draw_report(layout: bpy.types.UILayout, settings) -> None:
     op.frame = int(report["worst_frame"])
 
 
-classes = (VIEW3D_PT_mocap_ik, VIEW3D_PT_mocap_ik_solver, VIEW3D_PT_mocap_ik_solve)
+classes = (VIEW3D_PT_mocap_ik, VIEW3D_PT_mocap_ik_solver, VIEW3D_PT_mocap_ik_hinges, VIEW3D_PT_mocap_ik_solve)
 
 register, unregister = bpy.utils.register_classes_factory(classes)
