@@ -54,6 +54,8 @@ __all__ = ["IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinem
            "apply_step", "MODES", "STARTS"]
 
 MODES = ("robust", "seed")
+#: up to this many (failed frame, restart) pairs are solved in one batch (lower latency than one restart at a time)
+_SPECULATIVE_RESTARTS = 1024
 STARTS = ("animated", "rest", "previous")
 
 
@@ -1333,22 +1335,40 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     span = np.where(np.isfinite(hi_h - lo_h), hi_h - lo_h, 2.0 * np.pi)
     low_end = np.where(np.isfinite(lo_h), lo_h, -np.pi)
 
+    def restart_start(q0: np.ndarray, frac: float, turn: tuple[float, float, float] | None) -> np.ndarray:
+        q1 = q0.copy()
+        q1[:, hcols] = low_end + frac * span
+        if turn is not None:
+            for k in c.ball_joints[-1:]:  # turn the shoulder ball about one local axis
+                o_ = c.dof_offsets[k]
+                q1[:, o_:o_ + 3] = _rotvec(_exp_so3(q1[:, o_:o_ + 3]) @ _exp_so3(np.array(turn)))
+        return q1
+
     def run_restarts(sel: np.ndarray, q0: np.ndarray) -> _Out:
         o = run(sel, q0)
         if mode == "seed":
             return o
         plan = ((0.5, None), (0.01, None), (0.25, None), (0.5, (0.0, 0.0, 1.5)), (0.5, (1.5, 0.0, 0.0)))
-        for frac, turn in plan[:max(0, int(restarts))]:
+        plan = plan[:max(0, int(restarts))]
+        bad0 = np.flatnonzero(~o.converged)
+        tries: list[_Out] | None = None
+        if plan and 0 < len(bad0) * len(plan) <= _SPECULATIVE_RESTARTS:
+            # Few failures: solve every restart of every failed frame in one batch (each frame's
+            # solve does not depend on the others in its batch), then keep them in plan order
+            # exactly as the one-restart-at-a-time loop below would.
+            m = len(bad0)
+            both = run(np.tile(sel[bad0], len(plan)), np.concatenate([restart_start(q0[bad0], fr, tu)
+                                                                      for fr, tu in plan]))
+            tries = [_Out(*(a[r * m:(r + 1) * m] for a in both[:4]), None) for r in range(len(plan))]
+        for r, (frac, turn) in enumerate(plan):
             bad = np.flatnonzero(~o.converged)
             if not len(bad):
                 break
-            q1 = q0[bad].copy()
-            q1[:, hcols] = low_end + frac * span
-            if turn is not None:
-                for k in c.ball_joints[-1:]:  # turn the shoulder ball about one local axis
-                    o_ = c.dof_offsets[k]
-                    q1[:, o_:o_ + 3] = _rotvec(_exp_so3(q1[:, o_:o_ + 3]) @ _exp_so3(np.array(turn)))
-            o2 = run(sel[bad], q1)
+            if tries is None:
+                o2 = run(sel[bad], restart_start(q0[bad], frac, turn))
+            else:
+                pos = np.searchsorted(bad0, bad)
+                o2 = _Out(*(a[pos] for a in tries[r][:4]), None)
             e_old = _residual(chain, frames, sel[bad], o.local[bad], tp, tr, ow, scale)
             e_new = _residual(chain, frames, sel[bad], o2.local, tp, tr, ow, scale)
             better = o2.converged | ((~o.converged[bad]) & (e_new < e_old))
