@@ -84,12 +84,41 @@ def _wrap(d: np.ndarray) -> np.ndarray:
     return d - _TWO_PI * np.rint(d * (1.0 / _TWO_PI))
 
 
+def _continuous_general(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_continuous_last` without ``previous``, for ``(..., F)`` arrays with ``F >= 2``."""
+    da, dc = a[..., 1:] - a[..., :-1], c[..., 1:] - c[..., :-1]
+    same = _wrap(da) ** 2 + _wrap(b[..., 1:] - b[..., :-1]) ** 2 + _wrap(dc) ** 2
+    other = _wrap(da + np.pi) ** 2 + _wrap(np.pi - b[..., 1:] - b[..., :-1]) ** 2 + _wrap(dc + np.pi) ** 2
+    switch = other < same
+    if switch.any():
+        parity = np.zeros(a.shape, dtype=bool)
+        parity[..., 1:] = np.cumsum(switch, axis=-1) % 2 == 1
+        a, b, c = (np.where(parity, x + y, x) for x, y in ((a, np.pi), (b, np.pi - 2.0 * b), (c, np.pi)))
+    out = []
+    for x in (a, b, c):
+        y = np.empty_like(x)
+        y[..., :1] = x[..., :1]
+        y[..., 1:] = x[..., :1] + np.cumsum(_wrap(x[..., 1:] - x[..., :-1]), axis=-1)
+        out.append(y)
+    return out[0], out[1], out[2]
+
+
+#: Rows whose frame-to-frame steps all stay below this need no continuity work (see _continuous_last).
+_CALM_STEP = 0.25 * np.pi
+
+
 def _continuous_last(a: np.ndarray, b: np.ndarray, c: np.ndarray,
                      previous: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuity of Euler triples given as three ``(..., F)`` arrays (frames last); see :func:`euler_continuous`.
 
     ``previous`` (``(..., 3)``), when given, is the already continuous triple of the frame before the
     first one: the result then continues from it (used to process a clip in chunks).
+
+    Rows (leading indices) whose steps ``|a_f - a_{f-1}|``, ``|b_f - b_{f-1}|``, ``|c_f - c_{f-1}|``
+    all stay below pi/4 are returned as they are: no 2 pi shift applies to a step below pi, and the
+    other solution ``(a + pi, pi - b, c + pi)`` is always further away (its a and c steps alone
+    exceed 3 pi/4 each, so its squared distance is over 9 pi^2/8, against under 3 pi^2/16). Only the
+    other rows go through the general computation.
     """
     if previous is not None:
         p = np.asarray(previous, dtype=np.float64)
@@ -97,21 +126,17 @@ def _continuous_last(a: np.ndarray, b: np.ndarray, c: np.ndarray,
     if a.shape[-1] < 2:
         out3 = (a.copy(), b.copy(), c.copy())
     else:
-        da, dc = a[..., 1:] - a[..., :-1], c[..., 1:] - c[..., :-1]
-        same = _wrap(da) ** 2 + _wrap(b[..., 1:] - b[..., :-1]) ** 2 + _wrap(dc) ** 2
-        other = _wrap(da + np.pi) ** 2 + _wrap(np.pi - b[..., 1:] - b[..., :-1]) ** 2 + _wrap(dc + np.pi) ** 2
-        switch = other < same
-        if switch.any():
-            parity = np.zeros(a.shape, dtype=bool)
-            parity[..., 1:] = np.cumsum(switch, axis=-1) % 2 == 1
-            a, b, c = (np.where(parity, x + y, x) for x, y in ((a, np.pi), (b, np.pi - 2.0 * b), (c, np.pi)))
-        out = []
-        for x in (a, b, c):
-            y = np.empty_like(x)
-            y[..., :1] = x[..., :1]
-            y[..., 1:] = x[..., :1] + np.cumsum(_wrap(x[..., 1:] - x[..., :-1]), axis=-1)
-            out.append(y)
-        out3 = (out[0], out[1], out[2])
+        shape = a.shape
+        a2, b2, c2 = (np.asarray(x, dtype=np.float64).reshape(-1, shape[-1]) for x in (a, b, c))
+        step = np.abs(a2[:, 1:] - a2[:, :-1])
+        np.maximum(step, np.abs(b2[:, 1:] - b2[:, :-1]), out=step)
+        np.maximum(step, np.abs(c2[:, 1:] - c2[:, :-1]), out=step)
+        wild = np.flatnonzero(step.max(axis=-1) >= _CALM_STEP)
+        o3 = (a2.copy(), b2.copy(), c2.copy())
+        if wild.size:
+            for o, x in zip(o3, _continuous_general(a2[wild], b2[wild], c2[wild]), strict=True):
+                o[wild] = x
+        out3 = tuple(o.reshape(shape) for o in o3)
     if previous is not None:
         out3 = tuple(x[..., 1:] for x in out3)
     return out3[0], out3[1], out3[2]
@@ -211,18 +236,27 @@ def bvh_euler_to_basis_quaternions(rest: np.ndarray, angles: np.ndarray, order: 
     """
     angles = np.asarray(angles, dtype=np.float64)
     j, _n, f = angles.shape
-    q: list = [np.ones((j, f)), None, None, None]
+    q: list | None = None  # identity until the first axis
     for m, letter in enumerate(order.upper()):
         half = 0.5 * angles[:, m]
         axis_q: list = [np.cos(half), None, None, None]
         axis_q[1 + AXES[letter]] = np.sin(half)
-        q = _sparse_hamilton(q, axis_q)
+        q = axis_q if q is None else _sparse_hamilton(q, axis_q)
+    if q is None:
+        q = [np.ones((j, f)), None, None, None]
     rest = np.asarray(rest, dtype=np.float64)
-    out = np.zeros((j, 4, f))
+    out = np.empty((j, 4, f))
     out[:, 0] = q[0]
-    for b in range(3):  # vector part rotated by Rb^-1 = Rb^T: v'_a = sum_b Rb[b, a] v_b
-        if q[1 + b] is not None:
-            out[:, 1:] += rest[:, b, :, None] * q[1 + b][:, None, :]
+    vector = [(b, q[1 + b]) for b in range(3) if q[1 + b] is not None]
+    for a in range(3):  # vector part rotated by Rb^-1 = Rb^T: v'_a = sum_b Rb[b, a] v_b
+        row = out[:, 1 + a]
+        if not vector:
+            row[...] = 0.0
+            continue
+        b, v = vector[0]
+        np.multiply(rest[:, b, a, None], v, out=row)
+        for b, v in vector[1:]:
+            row += rest[:, b, a, None] * v
     return out
 
 
@@ -264,7 +298,7 @@ def quaternion_rows_to_euler(q: np.ndarray, blender_order: str, previous: np.nda
 
     s = 1.0 if letters in ("XYZ", "YZX", "ZXY") else -1.0
     m_ii, m_ij = entry(i, i), entry(i, j)
-    beta = np.arctan2(s * entry(i, k), np.hypot(m_ii, m_ij))
+    beta = np.arctan2(s * entry(i, k), np.sqrt(m_ii * m_ii + m_ij * m_ij))  # |m| <= 1: no hypot needed
     alpha = np.arctan2(-s * entry(j, k), entry(k, k))
     gamma = np.arctan2(-s * m_ij, m_ii)
     prev = None if previous is None else np.asarray(previous)[:, [AXES[c] for c in letters]]

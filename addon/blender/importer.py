@@ -19,7 +19,7 @@ __all__ = ["ROTATION_MODES", "import_bvh_data", "native_rotation_mode", "pose_ch
 ROTATION_MODES = ("NATIVE", "QUATERNION")
 
 #: Values (joints x frames) converted per numpy pass when computing rotations.
-_CHUNK_VALUES = 1 << 16
+_CHUNK_VALUES = 1 << 15
 
 #: ``bpy.data`` collections an import may add to; all of them are checked when rolling back.
 _TRACKED = ("objects", "armatures", "actions")
@@ -58,7 +58,8 @@ def pose_channels(skeleton: Skeleton, values: np.ndarray, rest: np.ndarray, *, s
         have position channels and their ``location`` values.
     """
     joints = skeleton.joints
-    by_t = np.asarray(values, dtype=np.float64).T  # (C, F): one contiguous row per channel
+    values = np.asarray(values, dtype=np.float64)
+    by_t = values.T  # (C, F) view: row c is channel c
     f = by_t.shape[1]
     rot_idx = [i for i, j in enumerate(joints) if j.rotation_order]
     loc_idx = [i for i, j in enumerate(joints) if j.has_position]
@@ -67,22 +68,30 @@ def pose_channels(skeleton: Skeleton, values: np.ndarray, rest: np.ndarray, *, s
     groups: dict[str, list[int]] = {}  # BVH channel order -> positions in rot_idx
     for n, i in enumerate(rot_idx):
         groups.setdefault(joints[i].rotation_order, []).append(n)
+    # A joint whose rotation channels never change (fingers, toes, end joints in many files) is
+    # converted for one frame and repeated: the values the per-frame conversion gives.
+    constant = (values == values[:1]).all(axis=0)  # (C,) per channel
     for order, members in groups.items():
         idx = [rot_idx[n] for n in members]
-        cols = np.array([[skeleton.channel_column(i, f"{a}rotation") for a in order] for i in idx])
-        # Chunks of frames keep the temporaries small (cache-sized); continuity carries across chunks.
-        chunk = max(256, _CHUNK_VALUES // max(1, len(idx)))
-        out = rotations[members]
-        for a in range(0, f, chunk):
-            b = min(f, a + chunk)
-            angles = np.radians(by_t[cols, a:b])  # (Jg, n, frames)
-            q = convert.bvh_euler_to_basis_quaternions(rest[idx], angles, order)
-            previous = out[:, :, a - 1] if a else None
-            if rotation_mode == "QUATERNION":
-                out[:, :, a:b] = convert.quaternion_rows_continuous(q, previous)
+        cols = np.array([[skeleton.channel_column(i, f"{a}rotation") for a in order] for i in idx])  # (Jg, n)
+        group_rest = rest[idx]
+        out = rotations if len(members) == len(rot_idx) else np.empty((len(idx), width, f))
+        still = constant[cols].all(axis=1)
+        if still.any():
+            first = np.radians(values[0, cols[still]])[:, :, None]  # (Js, n, 1)
+            out[still] = _convert_rows(group_rest[still], first, order, rotation_mode)
+        moving = np.flatnonzero(~still)
+        if moving.size:
+            # One gather + transpose for the group: (Jm, n, F), each channel's frames contiguous.
+            gathered = np.take(values, cols[moving].ravel(), axis=1)
+            np.radians(gathered, out=gathered)
+            angles = gathered.T.copy().reshape(moving.size, len(order), f)
+            if moving.size == len(idx):
+                _convert_rows(group_rest, angles, order, rotation_mode, out=out)
             else:
-                out[:, :, a:b] = convert.quaternion_rows_to_euler(q, native_rotation_mode(order), previous)
-        rotations[members] = out
+                out[moving] = _convert_rows(group_rest[moving], angles, order, rotation_mode)
+        if out is not rotations:
+            rotations[members] = out
     offsets = skeleton.offsets[loc_idx] * scale
     translations = np.repeat(offsets[:, :, None], f, axis=2)
     for n, i in enumerate(loc_idx):
@@ -92,6 +101,25 @@ def pose_channels(skeleton: Skeleton, values: np.ndarray, rest: np.ndarray, *, s
                 translations[n, axis] = by_t[col] * scale
     locations = convert.basis_location_rows(rest[loc_idx], translations, offsets)
     return rot_idx, rotations, loc_idx, locations
+
+
+def _convert_rows(rest: np.ndarray, angles: np.ndarray, order: str, rotation_mode: str,
+                  out: np.ndarray | None = None) -> np.ndarray:
+    """Pose rotations ``(J, 3|4, F)`` of joints sharing one BVH channel order (``angles``: ``(J, n, F)`` radians)."""
+    j, _n, f = angles.shape
+    if out is None:
+        out = np.empty((j, 4 if rotation_mode == "QUATERNION" else 3, f))
+    # Chunks of frames keep the temporaries small (cache-sized); continuity carries across chunks.
+    chunk = max(256, _CHUNK_VALUES // max(1, j))
+    for a in range(0, f, chunk):
+        b = min(f, a + chunk)
+        q = convert.bvh_euler_to_basis_quaternions(rest, angles[:, :, a:b], order)
+        previous = out[:, :, a - 1] if a else None
+        if rotation_mode == "QUATERNION":
+            out[:, :, a:b] = convert.quaternion_rows_continuous(q, previous)
+        else:
+            out[:, :, a:b] = convert.quaternion_rows_to_euler(q, native_rotation_mode(order), previous)
+    return out
 
 
 def _scene_state(scene: bpy.types.Scene) -> tuple:
