@@ -54,6 +54,8 @@ __all__ = ["IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinem
            "apply_step", "MODES", "STARTS"]
 
 MODES = ("robust", "seed")
+#: frames per block of the batched robust loop (numpy temporaries stay small and cache-resident)
+_BLOCK = 4096
 #: up to this many (failed frame, restart) pairs are solved in one batch (lower latency than one restart at a time)
 _SPECULATIVE_RESTARTS = 1024
 STARTS = ("animated", "rest", "previous")
@@ -744,9 +746,9 @@ def _t(x: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.moveaxis(x, 0, -1))
 
 
-def _mm_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _mm_t(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``a @ b`` per frame for ``(..., 3, 3, A)`` rotations."""
-    out = np.multiply(a[..., :, 0:1, :], b[..., 0:1, :, :])
+    out = np.multiply(a[..., :, 0:1, :], b[..., 0:1, :, :], out=out)
     tmp = np.multiply(a[..., :, 1:2, :], b[..., 1:2, :, :])
     out += tmp
     np.multiply(a[..., :, 2:3, :], b[..., 2:3, :, :], out=tmp)
@@ -754,9 +756,9 @@ def _mm_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _mtm_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _mtm_t(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``a^T @ b`` per frame for ``(..., 3, 3, A)`` rotations."""
-    out = np.multiply(a[..., 0, :, None, :], b[..., 0, None, :, :])
+    out = np.multiply(a[..., 0, :, None, :], b[..., 0, None, :, :], out=out)
     tmp = np.multiply(a[..., 1, :, None, :], b[..., 1, None, :, :])
     out += tmp
     np.multiply(a[..., 2, :, None, :], b[..., 2, None, :, :], out=tmp)
@@ -764,9 +766,9 @@ def _mtm_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _mmt_t(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _mmt_t(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``a @ b^T`` per frame for ``(..., 3, 3, A)`` rotations."""
-    out = np.multiply(a[..., :, 0, None, :], b[..., None, :, 0, :])
+    out = np.multiply(a[..., :, 0, None, :], b[..., None, :, 0, :], out=out)
     tmp = np.multiply(a[..., :, 1, None, :], b[..., None, :, 1, :])
     out += tmp
     np.multiply(a[..., :, 2, None, :], b[..., None, :, 2, :], out=tmp)
@@ -886,43 +888,37 @@ def _rotvec_t(m: np.ndarray) -> np.ndarray:
     return v
 
 
-def _spd_solve_t(s: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve ``S x = b`` frames-last: ``S`` ``(k, k, A)`` SPD (lower triangle read), ``b`` ``(k, A)``.
+def _spd_solve_t(s: np.ndarray) -> np.ndarray:
+    """Solve ``S x = b`` frames-last: ``s`` ``(k + 1, k + 1, A)`` holds SPD ``S`` (lower triangle) and ``b`` (row k).
 
-    Cholesky ``S = L L^T`` column by column (each column's rows in one call), then forward and
-    back substitution; returns ``x`` ``(k, A)``.
+    Cholesky ``S = L L^T`` column by column (each column's rows in one call); factoring the
+    bordered matrix also runs the forward substitution (row k of the factor is
+    ``y = L^-1 b``), then back substitution. Returns ``x`` ``(k, A)``.
     """
-    k, a = s.shape[0], s.shape[-1]
-    low = np.empty((k, k, a))
+    k = s.shape[0] - 1
+    a = s.shape[-1]
+    low = np.empty((k + 1, k, a))
     inv = np.empty((k, a))
     for j in range(k):
-        d = s[j, j].copy()
         if j:
             lj = low[j, :j]
-            d -= np.sum(lj * lj, axis=0)
-        np.maximum(d, 1e-300, out=d)
+            d = s[j, j] - np.sum(lj * lj, axis=0)
+            np.maximum(d, 1e-300, out=d)
+        else:
+            d = np.maximum(s[0, 0], 1e-300)
         np.sqrt(d, out=d)
         np.divide(1.0, d, out=inv[j])
-        if j + 1 < k:
-            col = low[j + 1:, j]
-            if j:
-                np.subtract(s[j + 1:, j], np.sum(low[j + 1:, :j] * lj, axis=1), out=col)
-            else:
-                col[...] = s[j + 1:, j]
-            col *= inv[j]
-    y = np.empty((k, a))
-    for j in range(k):
+        col = low[j + 1:, j]
         if j:
-            np.subtract(b[j], np.sum(low[j, :j] * y[:j], axis=0), out=y[j])
+            np.subtract(s[j + 1:, j], np.sum(low[j + 1:, :j] * lj, axis=1), out=col)
+            col *= inv[j]
         else:
-            y[j] = b[j]
-        y[j] *= inv[j]
+            np.multiply(s[1:, 0], inv[0], out=col)
+    y = low[k]
     x = np.empty((k, a))
-    for j in range(k - 1, -1, -1):
-        if j + 1 < k:
-            np.subtract(y[j], np.sum(low[j + 1:, j] * x[j + 1:], axis=0), out=x[j])
-        else:
-            x[j] = y[j]
+    np.multiply(y[k - 1], inv[k - 1], out=x[k - 1])
+    for j in range(k - 2, -1, -1):
+        np.subtract(y[j], np.sum(low[j + 1:k, j] * x[j + 1:], axis=0), out=x[j])
         x[j] *= inv[j]
     return x
 
@@ -971,8 +967,8 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
     if nh:
         d["h0"], d["h1"], d["h2"] = _t(pb.h0), _t(pb.h1), _t(pb.h2)
 
-    def evaluate(ball: np.ndarray, theta: np.ndarray):
-        """Task error and factored Jacobian: ``(e, E, |e_p|, angle, R_balls, d_balls, hinge columns)``."""
+    def evaluate(d: dict[str, np.ndarray], ball: np.ndarray, theta: np.ndarray):
+        """Task error, factored Jacobian and pull: ``(e, E, |e_p|, angle, R_balls, d_balls, hinge columns, z)``."""
         a = ball.shape[-1]
         if nh:
             s_, c_ = np.sin(theta), np.cos(theta)
@@ -1002,8 +998,18 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         pe2 = e[0] * e[0]
         pe2 += e[1] * e[1]
         pe2 += e[2] * e[2]
+        zr = None
+        if rows == 6 or redundant:
+            m = np.empty((int(rows == 6) + (nb if redundant else 0), 3, 3, a))
+            if rows == 6:
+                _mmt_t(d["tr"], r, out=m[0])
+            if redundant:
+                _mtm_t(ball, d["rb"], out=m[int(rows == 6):])
+            rv = _rotvec_t(m)
+            if redundant:
+                zr = rv[int(rows == 6):]  # q_ref - q of the balls in step coordinates (log(R^T R_ref))
         if rows == 6:
-            eq = _rotvec_t(_mmt_t(d["tr"], r))
+            eq = rv[0]
             ang = eq[0] * eq[0]
             ang += eq[1] * eq[1]
             ang += eq[2] * eq[2]
@@ -1025,7 +1031,7 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
             jh[:, :3] = _cross_t(wh, dh)
             if rows == 6:
                 np.multiply(wh, ow, out=jh[:, 3:])
-        return e, big_e, np.sqrt(pe2, out=pe2), ang, rw, db, jh
+        return e, big_e, np.sqrt(pe2, out=pe2), ang, rw, db, jh, zr
 
     def explicit(rw: np.ndarray, db: np.ndarray, jh: np.ndarray) -> np.ndarray:
         """``J^T`` ``(n, rows, A)`` in internal order (ball DOF, then hinges)."""
@@ -1039,7 +1045,7 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         return jt
 
     ball, theta = d["ball"], d["theta"]
-    e, big_e, perr, ang, rw, db, jh = evaluate(ball, theta)
+    e, big_e, perr, ang, rw, db, jh, zr = evaluate(d, ball, theta)
     lam = np.full(f, damping)
     lam_min, lam_max = damping * 1e-6, damping * 1e6
     band = (0.25 * tol) ** 2 if redundant else 0.0
@@ -1048,11 +1054,13 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
     task_ok = (perr <= tol) & (ang <= ang_tol)
     live = ~task_ok
     if redundant:
-        z0 = np.sum(_rotvec_t(_mtm_t(ball, d["rb"])) ** 2, axis=(0, 1)) + np.sum((d["rt"] - theta) ** 2, axis=0)
+        z0 = np.sum(zr * zr, axis=(0, 1)) + np.sum((d["rt"] - theta) ** 2, axis=0)
         live |= np.sqrt(z0) * null_gain >= null_tol
-    st = {"e": e, "big_e": big_e, "rw": rw, "db": db, "jh": jh, "lam": lam, "nscale": np.ones(f),
+    st = {"e": e, "big_e": big_e, "rw": rw, "db": db, "jh": jh, "zr": zr, "lam": lam, "nscale": np.ones(f),
           "slow": np.zeros(f, dtype=np.int64), "task_ok": task_ok, "live": live,
           "stop_it": np.zeros(f, dtype=np.int64), "idx": np.arange(f)}
+    if zr is None:
+        del st["zr"]
 
     def flush(sel: np.ndarray) -> None:
         """Write the results of the working frames ``sel`` (boolean)."""
@@ -1061,20 +1069,11 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         out_ball[g_] = np.moveaxis(d["ball"][..., sel], -1, 0)
         out_theta[g_] = d["theta"][:, sel].T
 
-    last_it = 0
     diag = np.arange(rows if structured else n)
-    for it in range(1, max_iter + 1):
+
+    def step(it: int, d: dict[str, np.ndarray], st: dict[str, np.ndarray]) -> None:
+        """One LM iteration on a block of working frames (views; state updated in place)."""
         live = st["live"]
-        n_live = int(np.count_nonzero(live))
-        if not n_live:
-            break
-        if n_live <= 0.75 * len(live):
-            flush(~live)
-            for key in d:
-                d[key] = d[key][..., live]
-            for key in st:
-                st[key] = st[key][..., live]
-            live = st["live"]
         ball, theta, e, big_e = d["ball"], d["theta"], st["e"], st["big_e"]
         rw, db, jh = st["rw"], st["db"], st["jh"]
         lam, nscale, task_ok = st["lam"], st["nscale"], st["task_ok"]
@@ -1089,10 +1088,9 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
             else:
                 blocked = None
         if redundant:
-            zb = _rotvec_t(_mtm_t(ball, d["rb"]))  # (nb, 3, A)
-            zh = d["rt"] - theta
             gain_z = null_gain * nscale
-            zb *= gain_z
+            zb = st["zr"] * gain_z  # (nb, 3, A)
+            zh = d["rt"] - theta
             zh *= gain_z
             if blocked is not None:
                 zh *= ~blocked
@@ -1106,7 +1104,8 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
             rhs = e
         lam2 = lam * lam
         if structured:
-            s = np.empty((rows, rows, a))
+            s = np.empty((rows + 1, rows + 1, a))
+            s[rows, :rows] = rhs
             for r_ in range(rows):
                 np.sum(jh[:, r_, None, :] * jh[:, :r_ + 1], axis=0, out=s[r_, :r_ + 1])
             sq = np.sum(db * db, axis=0)  # (3, A)
@@ -1129,7 +1128,7 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
                 for i in range(3, 6):
                     s[i, i] += nb * ow2
             s[diag, diag] += lam2
-            y = _spd_solve_t(s, rhs)
+            y = _spd_solve_t(s)
             u = _cross_t(db, y[None, :3])  # (nb, 3, A)
             if rows == 6:
                 u += y[None, 3:] * ow
@@ -1137,11 +1136,12 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
             dqh = np.sum(jh * y, axis=1)
         else:
             jt = explicit(rw, db, jh)
-            s = np.empty((n, n, a))
+            s = np.empty((n + 1, n + 1, a))
             for i in range(n):
-                np.sum(jt[i:] * jt[i], axis=1, out=s[i:, i])
+                np.sum(jt[i:] * jt[i], axis=1, out=s[i:n, i])
+            np.sum(jt * rhs, axis=1, out=s[n, :n])
             s[diag, diag] += lam2
-            dq_ = _spd_solve_t(s, np.sum(jt * rhs, axis=1))
+            dq_ = _spd_solve_t(s)
             dqb, dqh = dq_[:3 * nb].reshape(nb, 3, a), dq_[3 * nb:]
         if redundant:
             dqb += zb
@@ -1153,27 +1153,47 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         dqh *= fac
         new_ball = _mm_t(ball, _exp_so3_t(dqb))
         new_theta = np.minimum(np.maximum(theta + dqh, lo_c), hi_c)
-        e2, big_e2, perr2, ang2, rw2, db2, jh2 = evaluate(new_ball, new_theta)
+        e2, big_e2, perr2, ang2, rw2, db2, jh2, zr2 = evaluate(d, new_ball, new_theta)
         ok = big_e2 <= np.maximum(big_e, band) * (1.0 + 1e-12) + 1e-30
         ok &= live
         gain = big_e - big_e2
-        slow = st["slow"]
-        st["slow"] = np.where(ok & (gain <= 1e-9 * big_e) & ~task_ok, slow + 1, np.where(ok, 0, slow))
+        slow = st["slow"].copy()
+        st["slow"][...] = np.where(ok & (gain <= 1e-9 * big_e) & ~task_ok, slow + 1, np.where(ok, 0, slow))
         for cur, new in ((ball, new_ball), (theta, new_theta), (e, e2), (big_e, big_e2), (st["rw"], rw2),
-                         (db, db2), (st["jh"], jh2)):
-            np.copyto(cur, new, where=ok)
-        st["lam"] = np.clip(np.where(ok, lam / 3.0, lam * 4.0), lam_min, lam_max)
-        st["nscale"] = np.where(ok, np.minimum(1.0, nscale * 2.0), nscale * 0.25)
-        last_it = it
+                         (db, db2), (st["jh"], jh2), (st.get("zr"), zr2)):
+            if cur is not None:
+                np.copyto(cur, new, where=ok)
+        st["lam"][...] = np.clip(np.where(ok, lam / 3.0, lam * 4.0), lam_min, lam_max)
+        st["nscale"][...] = np.where(ok, np.minimum(1.0, nscale * 2.0), nscale * 0.25)
         if hist is not None:
             hist[it, st["idx"][live]] = big_e[live]
         task_ok = np.where(ok, (perr2 <= tol) & (ang2 <= ang_tol), task_ok)
-        st["task_ok"] = task_ok
+        st["task_ok"][...] = task_ok
         settled = task_ok & ok & (norm < null_tol) if redundant else task_ok
         stagnated = (st["slow"] >= 3) | ((~ok) & (st["lam"] >= lam_max))
         newly = live & (settled | stagnated)
         st["stop_it"][newly] = it
-        st["live"] = live & ~newly
+        st["live"][...] = live & ~newly
+
+    last_it = 0
+    for it in range(1, max_iter + 1):
+        live = st["live"]
+        n_live = int(np.count_nonzero(live))
+        if not n_live:
+            break
+        if n_live <= 0.75 * len(live):
+            flush(~live)
+            for key in d:
+                d[key] = d[key][..., live]
+            for key in st:
+                st[key] = st[key][..., live]
+            live = st["live"]
+        a_all = len(live)
+        nblk = -(-a_all // _BLOCK)
+        for blk in range(nblk):
+            sl = slice(blk * a_all // nblk, (blk + 1) * a_all // nblk)
+            step(it, {k: v[..., sl] for k, v in d.items()}, {k: v[..., sl] for k, v in st.items()})
+        last_it = it
     st["stop_it"][st["live"]] = last_it
     flush(np.ones(len(st["live"]), dtype=bool))
     return out_ball, out_theta, conv, iters
@@ -1220,6 +1240,32 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
         lr[:, list(c.hinge_joints)] = pb.h0 + np.sin(th) * pb.h1 + (1.0 - np.cos(th)) * pb.h2
     q[:, hcols] = out_theta
     return _Out(q, lr, conv, iters, hist)
+
+
+def _pose_deviation(lr: np.ndarray, ref_lr: np.ndarray) -> np.ndarray:
+    """Per frame, the largest joint angle (radians) between local rotations ``lr`` and ``ref_lr`` ``(A, n, 3, 3)``."""
+    if len(lr) <= 4:
+        return np.max(np.linalg.norm(
+            _rotvec((np.swapaxes(lr, -1, -2) @ ref_lr).reshape(-1, 3, 3)).reshape(len(lr), -1, 3), axis=-1), axis=1)
+    rv = _rotvec_t(_mtm_t(_t(lr), _t(ref_lr)))  # (n, 3, A)
+    return np.sqrt(np.max(np.sum(rv * rv, axis=1), axis=0))
+
+
+def _end_pose(c: _Consts, base: np.ndarray, pre: np.ndarray, lr: np.ndarray, tr: np.ndarray | None,
+              end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`forward_kinematics`' end position and rotation (chain units) and the angle error, frames-last inside."""
+    r, p = _t(base[:, :3, :3]), _t(base[:, :3, 3])
+    pre_r, pre_t, loc = _t(pre[..., :3, :3]), _t(pre[..., :3, 3]), _t(lr)
+    for k in range(len(c.types)):
+        p = p + _mv_t(r, pre_t[k])
+        r = _mm_t(_mm_t(r, pre_r[k]), loc[k])
+    p = p + _mc_t(r, end)
+    if tr is None:
+        ang = np.zeros(p.shape[-1])
+    else:
+        rv = _rotvec_t(_mmt_t(_t(tr), r))
+        ang = np.sqrt(np.sum(rv * rv, axis=0))
+    return p.T, np.moveaxis(r, -1, 0), ang
 
 
 def _residual(chain: ArmChain, frames: ChainFrames, sel: np.ndarray, local: np.ndarray, tp: np.ndarray,
@@ -1400,10 +1446,13 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         # Redundant chains have several solution branches; a frame that lands on another branch
         # than its neighbours (far from the reference while they are close) is solved again from
         # a neighbour's solution (temporal continuity), a few sweeps so runs of such frames heal.
-        ref_lr = local_rotations_from_q(chain, frames, ref)
+        ref_lr = np.array(frames.fixed_rot, dtype=np.float64)  # local_rotations_from_q(ref), balls reused
+        for i, k in enumerate(c.ball_joints):
+            ref_lr[:, k] = ref_ball[:, i]
+        for k in c.hinge_joints:
+            ref_lr[:, k] = ref_lr[:, k] @ axis_angle_matrix(chain.hinge_axes[k], ref[:, c.dof_offsets[k]])
+        dev = _pose_deviation(lr, ref_lr) if continuity_sweeps > 0 else None
         for _ in range(int(continuity_sweeps)):
-            dev = np.max(np.linalg.norm(
-                _rotvec((np.swapaxes(lr, -1, -2) @ ref_lr).reshape(-1, 3, 3)).reshape(f, -1, 3), axis=-1), axis=1)
             nb_dev = np.minimum(np.r_[np.inf, dev[:-1]], np.r_[dev[1:], np.inf])
             out = np.flatnonzero((dev > np.radians(1.0)) & (dev > 3.0 * nb_dev + np.radians(0.5)))
             if not len(out):
@@ -1412,22 +1461,24 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
             src = np.where(left, out - 1, out + 1)
             o2 = run(out, q[src].copy())
             lr2 = o2.local
-            dev2 = np.max(np.linalg.norm(
-                _rotvec((np.swapaxes(lr2, -1, -2) @ ref_lr[out]).reshape(-1, 3, 3)).reshape(len(out), -1, 3),
-                axis=-1), axis=1)
+            dev2 = _pose_deviation(lr2, ref_lr[out])
             better = o2.converged & (dev2 < dev[out])
             take = out[better]
             if not len(take):
                 break
             q[take], lr[take], conv[take] = o2.q[better], lr2[better], o2.converged[better]
+            dev[take] = dev2[better]
             iters[take] += o2.iterations[better]
     hist = np.full((int(max_iterations) + 1, f), np.nan) if record_history else None
     for sel, o in outs:
         if hist is not None and o.history is not None:
             hist[:, sel] = o.history
-    _, p_end, r_end = forward_kinematics(chain, frames, lr)
+    if f > 4:
+        p_end, r_end, ang = _end_pose(c, base, pre, lr, tr, np.asarray(chain.end_offset, dtype=np.float64))
+    else:
+        _, p_end, r_end = forward_kinematics(chain, frames, lr)
+        ang = np.zeros(f) if tr is None else np.linalg.norm(_orientation_error(tr, r_end), axis=-1)
     perr = np.linalg.norm(tp - p_end, axis=-1)
-    ang = np.zeros(f) if tr is None else np.linalg.norm(_orientation_error(tr, r_end), axis=-1)
     warnings = []
     if not conv.all():
         bad = np.flatnonzero(~conv)
