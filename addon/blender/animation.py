@@ -30,6 +30,9 @@ __all__ = ["SLOT_NAME", "uses_slots", "new_action_for", "action_slot_for", "writ
 #: actions imported for one character can be swapped while slot auto-assignment keeps working.
 SLOT_NAME = "Slot"
 
+#: numpy dtype of ``BezTriple.ipo`` (speed only, see write_curves).
+_IPO_DTYPE = np.int8 if bpy.app.version < (4, 0, 0) else np.uint8
+
 
 def uses_slots(action: bpy.types.Action) -> bool:
     """True for slotted (layered) actions: Blender 4.4 and later."""
@@ -183,8 +186,10 @@ def write_curves(obj: bpy.types.Object, action: bpy.types.Action, curves: Sequen
     co = np.empty((n, 2), dtype=np.float32)
     co[:, 0] = frames
     linear = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items["LINEAR"].value
-    # uint8 matches BezTriple.ipo, so foreach_set copies raw memory (any other dtype is ~10x slower).
-    interpolation = np.full(n, linear, dtype=np.uint8)
+    # A dtype matching BezTriple.ipo makes foreach_set copy raw memory (any other dtype is ~4x slower,
+    # with the same result): uint8 on 4.x and 5.x (uint8_t), int8 on 3.x (char). Measured on 4.2,
+    # 4.5, 5.0 and 3.4; a Blender where the guess is wrong is only slower.
+    interpolation = np.full(n, linear, dtype=_IPO_DTYPE)
     out = []
     for k, (data_path, index, group_name) in enumerate(curves):
         fc = factory.new(data_path, index, group_name)
