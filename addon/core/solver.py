@@ -1231,15 +1231,26 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
                                                          max_step, hist)
     lr = np.empty((f, len(c.types), 3, 3))
     q = np.empty((f, c.n_dof))
+    qb = _ball_rotvecs(out_ball) if f > 4 and c.ball_joints else None
     for i, k in enumerate(c.ball_joints):
         lr[:, k] = out_ball[:, i]
         o = c.dof_offsets[k]
-        q[:, o:o + 3] = _rotvec_one(out_ball[0, i]) if f == 1 else rotation_log(out_ball[:, i])
+        q[:, o:o + 3] = _rotvec_one(out_ball[0, i]) if f == 1 else (rotation_log(out_ball[:, i]) if qb is None
+                                                                     else qb[:, i])
     if c.hinge_joints:
         th = out_theta[:, :, None, None]
         lr[:, list(c.hinge_joints)] = pb.h0 + np.sin(th) * pb.h1 + (1.0 - np.cos(th)) * pb.h2
     q[:, hcols] = out_theta
     return _Out(q, lr, conv, iters, hist)
+
+
+def _ball_rotvecs(ball: np.ndarray) -> np.ndarray:
+    """Rotation vectors ``(A, nb, 3)`` of rotations ``(A, nb, 3, 3)`` (atan2; :func:`rotation_log` past 90 deg)."""
+    out = np.moveaxis(_rotvec_t(_t(ball)), -1, 0)
+    far = (ball[..., 0, 0] + ball[..., 1, 1] + ball[..., 2, 2]) < 1.0
+    if far.any():
+        out[far] = rotation_log(ball[far])
+    return out
 
 
 def _pose_deviation(lr: np.ndarray, ref_lr: np.ndarray) -> np.ndarray:
@@ -1396,25 +1407,27 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
             return o
         plan = ((0.5, None), (0.01, None), (0.25, None), (0.5, (0.0, 0.0, 1.5)), (0.5, (1.5, 0.0, 0.0)))
         plan = plan[:max(0, int(restarts))]
-        bad0 = np.flatnonzero(~o.converged)
-        tries: list[_Out] | None = None
-        if plan and 0 < len(bad0) * len(plan) <= _SPECULATIVE_RESTARTS:
-            # Few failures: solve every restart of every failed frame in one batch (each frame's
-            # solve does not depend on the others in its batch), then keep them in plan order
-            # exactly as the one-restart-at-a-time loop below would.
-            m = len(bad0)
-            both = run(np.tile(sel[bad0], len(plan)), np.concatenate([restart_start(q0[bad0], fr, tu)
-                                                                      for fr, tu in plan]))
-            tries = [_Out(*(a[r * m:(r + 1) * m] for a in both[:4]), None) for r in range(len(plan))]
+        tries: dict[int, tuple[np.ndarray, _Out]] = {}
         for r, (frac, turn) in enumerate(plan):
             bad = np.flatnonzero(~o.converged)
             if not len(bad):
                 break
-            if tries is None:
-                o2 = run(sel[bad], restart_start(q0[bad], frac, turn))
+            if r not in tries and 0 < len(bad) * min(3, len(plan) - r) <= _SPECULATIVE_RESTARTS:
+                # Few failures: solve this and the next restarts of every failed frame in one batch
+                # (a frame's solve does not depend on the others in its batch); they are then kept
+                # in plan order exactly as one restart at a time.
+                wave = range(r, min(r + 3, len(plan)))
+                m = len(bad)
+                both = run(np.tile(sel[bad], len(wave)), np.concatenate([restart_start(q0[bad], *plan[w])
+                                                                         for w in wave]))
+                for j, w in enumerate(wave):
+                    tries[w] = (bad, _Out(*(a_[j * m:(j + 1) * m] for a_ in both[:4]), None))
+            if r in tries:
+                ids, tr_ = tries[r]
+                pos = np.searchsorted(ids, bad)
+                o2 = _Out(*(a_[pos] for a_ in tr_[:4]), None)
             else:
-                pos = np.searchsorted(bad0, bad)
-                o2 = _Out(*(a[pos] for a in tries[r][:4]), None)
+                o2 = run(sel[bad], restart_start(q0[bad], frac, turn))
             e_old = _residual(chain, frames, sel[bad], o.local[bad], tp, tr, ow, scale)
             e_new = _residual(chain, frames, sel[bad], o2.local, tp, tr, ow, scale)
             better = o2.converged | ((~o.converged[bad]) & (e_new < e_old))
