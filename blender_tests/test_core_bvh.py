@@ -538,3 +538,41 @@ def test_samples_match_the_generator(samples: dict[str, BvhData]) -> None:
     for name, kind in GENERATED:
         data = samples[name]
         assert (SAMPLES / name).read_text(encoding="utf-8") == make_clip(data.motion.frame_count, kind)
+
+
+def test_fast_number_path_gives_the_same_doubles_as_float():
+    """The vectorised MOTION reader must agree bit for bit with float() on plain decimals."""
+    from addon.core.bvh import _plain_values
+
+    rng = np.random.default_rng(7)
+    accepted = 0
+    for trial in range(200):
+        width = int(rng.integers(1, 12))
+        rows = int(rng.integers(1, 30))
+        tokens = []
+        for _ in range(rows * width):
+            digits = int(rng.integers(1, 15))
+            decimals = int(rng.integers(0, digits + 1))
+            mant = "".join(str(d) for d in rng.integers(0, 10, digits))
+            tok = (mant[:digits - decimals] or "") + ("." + mant[digits - decimals:] if decimals else "")
+            if tok.startswith("."):
+                tok = ("0" if rng.random() < 0.5 else "") + tok
+            tokens.append(("-" if rng.random() < 0.4 else "") + tok)
+        lines = [" ".join(tokens[r * width:(r + 1) * width]) for r in range(rows)]
+        text = ("\n".join(lines) + "\n").encode("ascii")
+        out = np.empty(rows * width)
+        if _plain_values(np.frombuffer(text, dtype=np.uint8), width, out):  # when it takes the text, it is exact
+            accepted += 1
+            expected = np.array([float(t) for t in tokens])
+            assert np.array_equal(out, expected) and np.array_equal(np.signbit(out), np.signbit(expected)), trial
+    assert accepted > 0
+    # Typical exporter output (up to 4 integer digits, up to 8 decimals) always takes the fast path, exactly.
+    for decimals in range(0, 9):
+        values = rng.uniform(-5000, 5000, (40, 9))
+        text = "".join(" ".join(f"{v:.{decimals}f}" for v in row) + "\n" for row in values).encode("ascii")
+        out = np.empty(values.size)
+        assert _plain_values(np.frombuffer(text, dtype=np.uint8), 9, out), decimals
+        np.testing.assert_array_equal(out, [float(f"{v:.{decimals}f}") for v in values.ravel()])
+    # Anything unusual falls back to the general path (which reports errors with line numbers).
+    for bad in (b"1e5 2\n", b"nan 1\n", b"1 2 3\n", b"1.2.3 4\n", b"- 1\n"):
+        assert not _plain_values(np.frombuffer(bad, dtype=np.uint8), 2, np.empty(2)), bad
