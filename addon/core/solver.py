@@ -1378,13 +1378,15 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     ow = float(orientation_weight)
 
     def run(sel: np.ndarray, q0: np.ndarray) -> _Out:
-        sub = _take(pb, sel)
+        whole = len(sel) == f and bool(np.array_equal(sel, np.arange(f)))  # no copies (the cores only read)
+        sub = pb if whole else _take(pb, sel)
         if mode == "seed":
             return _seed_core(c, sub, q0, float(damping), int(max_iterations), ow, float(seed_threshold),
                               record_history)
         ball0 = np.stack([_exp_so3(q0[:, c.dof_offsets[k]:c.dof_offsets[k] + 3]) for k in c.ball_joints], axis=1) \
             if c.ball_joints else np.zeros((len(sel), 0, 3, 3))
-        return _robust_core(c, sub, ball0, q0[:, hcols], ref_ball[sel], ref[sel][:, hcols], lim, float(damping),
+        return _robust_core(c, sub, ball0, q0[:, hcols], ref_ball if whole else ref_ball[sel], ref[sel][:, hcols],
+                            lim, float(damping),
                             int(max_iterations), float(tolerance), float(angle_tolerance), ow,
                             float(null_space_gain), float(null_space_tolerance), float(max_step), record_history)
 
