@@ -1266,10 +1266,11 @@ def _end_pose(c: _Consts, base: np.ndarray, pre: np.ndarray, lr: np.ndarray, tr:
               end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`forward_kinematics`' end position and rotation (chain units) and the angle error, frames-last inside."""
     r, p = _t(base[:, :3, :3]), _t(base[:, :3, 3])
-    pre_r, pre_t, loc = _t(pre[..., :3, :3]), _t(pre[..., :3, 3]), _t(lr)
+    pre_r = None if c.pre_identity else _t(pre[..., :3, :3])
+    pre_t, loc = _t(pre[..., :3, 3]), _t(lr)
     for k in range(len(c.types)):
         p = p + _mv_t(r, pre_t[k])
-        r = _mm_t(_mm_t(r, pre_r[k]), loc[k])
+        r = _mm_t(r if pre_r is None else _mm_t(r, pre_r[k]), loc[k])
     p = p + _mc_t(r, end)
     if tr is None:
         ang = np.zeros(p.shape[-1])
