@@ -36,7 +36,12 @@ Two modes:
     ``|e_p| <= tolerance`` (metres) and the angle error ``<= angle_tolerance`` (radians), when
     ``E`` stagnates, or at ``max_iterations``.
 
-Frames that have stopped are dropped from the working arrays (active-set compression).
+Frames that have stopped are frozen and dropped from the working arrays once they are a
+quarter of them (active-set compression). The batched robust loop (:func:`_robust_batch`) holds
+every per-frame quantity frames-last (``(..., A)``: each numpy call runs over contiguous frames),
+keeps the Jacobian factored (ball rotation and lever, hinge columns) with a ball's share of
+``J J^T`` in closed form, and solves the damped systems with a column-vectorised Cholesky, in
+blocks of ``_BLOCK`` frames; single frames use :func:`_robust_single` (Python floats).
 """
 
 from __future__ import annotations
