@@ -18,9 +18,10 @@ from typing import NamedTuple
 import bpy
 import numpy as np
 
-from ..core.chain import BALL, HINGE, ArmChain, ChainFrames, make_chain_frames
+from ..core.chain import BALL, HINGE, ArmChain, ChainFrames, axis_angle_matrix, make_chain_frames
 from ..core.errors import MocapIKError
 from ..core.solver import IKResult, solve_sequence
+from ..core.transforms import matrix_to_quaternion
 from . import animation, convert, sampling
 from .rig import RigChain, check_target, resolve_chain
 
@@ -152,6 +153,78 @@ def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pos
     return ChainInputs(rig, chain, frames, target)
 
 
+def _build_one(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pose: np.ndarray | None,
+               path_basis: np.ndarray, target: np.ndarray, axes: dict[str, np.ndarray] | None) -> ChainInputs | None:
+    """:func:`_build` for one frame (``(4, 4)`` / ``(P, 4, 4)`` inputs) with stored axes and limits, or None.
+
+    The same math as ``_build`` + ``make_chain_frames`` on their "axes and limits given" path
+    (nothing to derive), with every bone of the path in one array op instead of F=1 broadcasts.
+    None (use ``_build``) when the axes or limits are not all stored, or an input is not finite
+    (``make_chain_frames`` then raises its error).
+    """
+    if axes is None or "elbow_limits" not in axes or "wrist_limits" not in axes:
+        return None
+    bones = obj.data.bones
+    path = rig.path
+    n = len(rig.ik_bones)
+    ik = [p for p, name in enumerate(path) if name in rig.ik_bones]
+    if len(ik) != n or n < 2:
+        return None
+    base_world = arm_world if base_pose is None else arm_world @ base_pose
+    rest = np.array([bones[name].matrix_local for name in path], dtype=np.float64)  # (P, 4, 4)
+    prev = np.empty_like(rest)
+    prev[0] = np.array(bones[rig.base].matrix_local) if rig.base else np.eye(4)
+    prev[1:] = rest[:-1]
+    prev_rt = np.swapaxes(prev[:, :3, :3], -1, -2)
+    rel = np.zeros_like(rest)  # rigid_inverse(prev) @ rest
+    rel[:, :3, :3] = prev_rt @ rest[:, :3, :3]
+    rel[:, :3, 3] = (prev_rt @ (rest[:, :3, 3] - prev[:, :3, 3])[..., None])[..., 0]
+    rel[:, 3, 3] = 1.0
+    y = path_basis.copy()
+    y[ik, :3, :3] = np.eye(3)  # an IK bone's pre keeps its basis location only; fixed bones fold in whole
+    x = rel @ y
+    pre = np.empty((n, 4, 4))
+    acc = None
+    k = 0
+    for p in range(len(path)):
+        m = x[p] if acc is None else acc @ x[p]
+        if p in ik:
+            pre[k] = m
+            acc = None
+            k += 1
+        else:
+            acc = m
+    anim = path_basis[ik, :3, :3]
+    anim = anim / np.linalg.norm(anim, axis=-2, keepdims=True)
+    if not (np.isfinite(base_world).all() and np.isfinite(pre).all() and np.isfinite(anim).all()):
+        return None
+    nb = n - 2
+    quat = matrix_to_quaternion(anim)  # (n, 4)
+    # balls: rotation vectors (chain._rotation_vectors)
+    qv = quat[:nb, 1:]
+    sn = np.linalg.norm(qv, axis=-1)
+    ang = 2.0 * np.arctan2(sn, quat[:nb, 0])
+    rv = qv * np.where(sn > 1e-12, ang / np.maximum(sn, 1e-300), 2.0)[:, None]
+    # hinges: swing-twist about the stored axes (chain.swing_twist)
+    ax = np.stack([axes["elbow"], axes["wrist"]])
+    ax = ax / np.linalg.norm(ax, axis=-1, keepdims=True)
+    theta = 2.0 * np.arctan2(np.sum(quat[nb:, 1:] * ax, axis=-1), quat[nb:, 0])
+    swing = anim[nb:] @ np.swapaxes(axis_angle_matrix(ax, theta), -1, -2)
+    fixed = np.empty((n, 3, 3))
+    fixed[:nb] = np.eye(3)
+    fixed[nb:] = swing
+    q_anim = np.concatenate([rv.reshape(-1), theta])
+    hinge_axes = np.zeros((n, 3))
+    hinge_axes[nb:] = ax
+    lim = np.full((3 * nb + 2, 2), [-np.inf, np.inf])
+    lim[-2] = axes["elbow_limits"]
+    lim[-1] = axes["wrist_limits"]
+    chain = ArmChain(tuple(rig.ik_bones), (BALL,) * nb + (HINGE, HINGE), hinge_axes, lim,
+                     np.array([0.0, bones[rig.hand].length, 0.0]), ("",) * nb + ("explicit", "explicit"))
+    frames = ChainFrames(base_world[None], pre[None], anim[None], fixed[None], q_anim[None])
+    return ChainInputs(rig, chain, frames, target[None])
+
+
 def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarray, *,
                  axes: dict[str, np.ndarray] | None = None, progress: Callable[[int], None] | None = None
                  ) -> ChainInputs:
@@ -179,10 +252,16 @@ def current_inputs(obj: bpy.types.Object, *, axes: dict[str, np.ndarray] | None 
     """The chain's inputs on the current, already evaluated frame (no frame change: fast)."""
     rig = resolve_chain(obj)
     target = check_target(obj)
-    arm_world = np.array(obj.matrix_world)[None]
-    base_pose = np.array(obj.pose.bones[rig.base].matrix)[None] if rig.base else None
-    path_basis = np.array([np.array(obj.pose.bones[n].matrix_basis) for n in rig.path])[None]
-    return _build(obj, rig, arm_world, base_pose, path_basis, np.array(target.matrix_world)[None], axes)
+    pose = obj.pose.bones
+    arm_world = np.array(obj.matrix_world, dtype=np.float64)
+    base_pose = np.array(pose[rig.base].matrix, dtype=np.float64) if rig.base else None
+    path_basis = np.array([pose[n].matrix_basis for n in rig.path], dtype=np.float64)
+    tgt = np.array(target.matrix_world, dtype=np.float64)
+    one = _build_one(obj, rig, arm_world, base_pose, path_basis, tgt, axes)
+    if one is not None:
+        return one
+    return _build(obj, rig, arm_world[None], None if base_pose is None else base_pose[None], path_basis[None],
+                  tgt[None], axes)
 
 
 def solver_options(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict:

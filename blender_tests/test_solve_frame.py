@@ -1,0 +1,44 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The single-frame solve (solve_frame, used by the operator and live follow) poses the chain exactly as the
+batched bake path does on the same frame: same hinge axes and limits, same inputs, same solution."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import requires_bpy
+from test_bake import _setup
+
+pytestmark = requires_bpy
+
+
+@pytest.mark.parametrize("chain,use_orientation", [("THORAX", True), ("LEFT_ARM", False), ("THORAX", False)])
+def test_solve_frame_matches_batched_path(chain, use_orientation):
+    import bpy
+
+    from addon.blender import solve
+    from addon.core.solver import solve_sequence
+
+    obj, target, frames, hand = _setup(chain, use_orientation)
+    scene = bpy.context.scene
+    axes = solve.ensure_hinge_axes(scene, obj)
+    batch = solve.chain_inputs(scene, obj, frames, axes=axes)  # the bake's sampling, chain build and solve
+    pos, rot = solve._targets(batch, use_orientation)
+    result = solve_sequence(batch.chain, batch.frames, pos, rot, **solve.solver_options(scene, obj))
+    rig = batch.rig
+    checked = 0
+    for i in np.linspace(0, len(frames) - 1, 7).astype(int):
+        scene.frame_set(int(frames[i]))
+        one = solve.current_inputs(obj, axes=axes)
+        np.testing.assert_allclose(one.chain.hinge_axes, batch.chain.hinge_axes, atol=1e-12)
+        np.testing.assert_array_equal(one.chain.limits, batch.chain.limits)
+        res = solve.solve_frame(scene, obj)
+        assert res.converged == bool(result.converged[i])
+        bpy.context.view_layer.update()
+        for k, name in enumerate(rig.ik_bones):
+            got = np.array(obj.pose.bones[name].matrix_basis.to_3x3(), dtype=np.float64)
+            np.testing.assert_allclose(got, result.local_rotations[i, k], atol=1e-6, err_msg=f"frame {i} {name}")
+        tail = np.array(obj.matrix_world @ obj.pose.bones[hand].tail, dtype=np.float64)
+        np.testing.assert_allclose(tail, result.end_position[i], atol=1e-6, err_msg=f"frame {i} hand")
+        checked += 1
+    assert checked == 7
