@@ -907,7 +907,7 @@ def _spd_solve_t(s: np.ndarray) -> np.ndarray:
     for j in range(k):
         if j:
             lj = low[j, :j]
-            d = s[j, j] - np.sum(lj * lj, axis=0)
+            d = s[j, j] - np.add.reduce(lj * lj, axis=0)
             np.maximum(d, 1e-300, out=d)
         else:
             d = np.maximum(s[0, 0], 1e-300)
@@ -915,7 +915,7 @@ def _spd_solve_t(s: np.ndarray) -> np.ndarray:
         np.divide(1.0, d, out=inv[j])
         col = low[j + 1:, j]
         if j:
-            np.subtract(s[j + 1:, j], np.sum(low[j + 1:, :j] * lj, axis=1), out=col)
+            np.subtract(s[j + 1:, j], np.add.reduce(low[j + 1:, :j] * lj, axis=1), out=col)
             col *= inv[j]
         else:
             np.multiply(s[1:, 0], inv[0], out=col)
@@ -923,7 +923,7 @@ def _spd_solve_t(s: np.ndarray) -> np.ndarray:
     x = np.empty((k, a))
     np.multiply(y[k - 1], inv[k - 1], out=x[k - 1])
     for j in range(k - 2, -1, -1):
-        np.subtract(y[j], np.sum(low[j + 1:k, j] * x[j + 1:], axis=0), out=x[j])
+        np.subtract(y[j], np.add.reduce(low[j + 1:k, j] * x[j + 1:], axis=0), out=x[j])
         x[j] *= inv[j]
     return x
 
@@ -1059,7 +1059,7 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
     task_ok = (perr <= tol) & (ang <= ang_tol)
     live = ~task_ok
     if redundant:
-        z0 = np.sum(zr * zr, axis=(0, 1)) + np.sum((d["rt"] - theta) ** 2, axis=0)
+        z0 = np.add.reduce(zr * zr, axis=(0, 1)) + np.add.reduce((d["rt"] - theta) ** 2, axis=0)
         live |= np.sqrt(z0) * null_gain >= null_tol
     st = {"e": e, "big_e": big_e, "rw": rw, "db": db, "jh": jh, "zr": zr, "lam": lam, "nscale": np.ones(f),
           "slow": np.zeros(f, dtype=np.int64), "task_ok": task_ok, "live": live,
@@ -1069,10 +1069,11 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
 
     def flush(sel: np.ndarray) -> None:
         """Write the results of the working frames ``sel`` (boolean)."""
-        g_ = st["idx"][sel]
-        iters[g_], conv[g_] = st["stop_it"][sel], st["task_ok"][sel]
-        out_ball[g_] = np.moveaxis(d["ball"][..., sel], -1, 0)
-        out_theta[g_] = d["theta"][:, sel].T
+        ix = np.flatnonzero(sel)
+        g_ = st["idx"][ix]
+        iters[g_], conv[g_] = st["stop_it"][ix], st["task_ok"][ix]
+        out_ball[g_] = np.moveaxis(np.take(d["ball"], ix, axis=-1), -1, 0)
+        out_theta[g_] = np.take(d["theta"], ix, axis=-1).T
 
     diag = np.arange(rows if structured else n)
 
@@ -1086,7 +1087,7 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         # hinges held at a limit while the error pushes them outward leave the Jacobian
         blocked = None
         if nh:
-            g = np.sum(jh * e, axis=1)  # (nh, A)
+            g = np.add.reduce(jh * e, axis=1)  # (nh, A)
             blocked = ((theta <= lo_b) & (g < 0.0)) | ((theta >= hi_b) & (g > 0.0))
             if blocked.any():
                 jh = jh * (~blocked)[:, None, :]
@@ -1100,11 +1101,11 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
             if blocked is not None:
                 zh *= ~blocked
             # rhs = e - J z
-            rhs = e - np.sum(jh * zh[:, None, :], axis=0)
+            rhs = e - np.add.reduce(jh * zh[:, None, :], axis=0)
             v = _mv_t(rw, zb)  # (nb, 3, A): R z_b
-            rhs[:3] -= np.sum(_cross_t(v, db), axis=0)
+            rhs[:3] -= np.add.reduce(_cross_t(v, db), axis=0)
             if rows == 6:
-                rhs[3:] -= np.sum(v, axis=0) * ow
+                rhs[3:] -= np.add.reduce(v, axis=0) * ow
         else:
             rhs = e
         lam2 = lam * lam
@@ -1112,18 +1113,18 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
             s = np.empty((rows + 1, rows + 1, a))
             s[rows, :rows] = rhs
             for r_ in range(rows):
-                np.sum(jh[:, r_, None, :] * jh[:, :r_ + 1], axis=0, out=s[r_, :r_ + 1])
-            sq = np.sum(db * db, axis=0)  # (3, A)
+                np.add.reduce(jh[:, r_, None, :] * jh[:, :r_ + 1], axis=0, out=s[r_, :r_ + 1])
+            sq = np.add.reduce(db * db, axis=0)  # (3, A)
             tot = sq[0] + sq[1]
             tot += sq[2]
             for i in range(3):
                 s[i, i] += tot
                 s[i, i] -= sq[i]
-            s[1, 0] -= np.sum(db[:, 0] * db[:, 1], axis=0)
-            s[2, 0] -= np.sum(db[:, 0] * db[:, 2], axis=0)
-            s[2, 1] -= np.sum(db[:, 1] * db[:, 2], axis=0)
+            s[1, 0] -= np.add.reduce(db[:, 0] * db[:, 1], axis=0)
+            s[2, 0] -= np.add.reduce(db[:, 0] * db[:, 2], axis=0)
+            s[2, 1] -= np.add.reduce(db[:, 1] * db[:, 2], axis=0)
             if rows == 6:
-                dsum = np.sum(db, axis=0) * ow  # (3, A)
+                dsum = np.add.reduce(db, axis=0) * ow  # (3, A)
                 s[3, 1] -= dsum[2]
                 s[3, 2] += dsum[1]
                 s[4, 0] += dsum[2]
@@ -1138,20 +1139,20 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
             if rows == 6:
                 u += y[None, 3:] * ow
             dqb = _mtv_t(rw, u)
-            dqh = np.sum(jh * y, axis=1)
+            dqh = np.add.reduce(jh * y, axis=1)
         else:
             jt = explicit(rw, db, jh)
             s = np.empty((n + 1, n + 1, a))
             for i in range(n):
-                np.sum(jt[i:] * jt[i], axis=1, out=s[i:n, i])
-            np.sum(jt * rhs, axis=1, out=s[n, :n])
+                np.add.reduce(jt[i:] * jt[i], axis=1, out=s[i:n, i])
+            np.add.reduce(jt * rhs, axis=1, out=s[n, :n])
             s[diag, diag] += lam2
             dq_ = _spd_solve_t(s)
             dqb, dqh = dq_[:3 * nb].reshape(nb, 3, a), dq_[3 * nb:]
         if redundant:
             dqb += zb
             dqh += zh
-        norm = np.sum(dqb * dqb, axis=(0, 1)) + np.sum(dqh * dqh, axis=0)
+        norm = np.add.reduce(dqb * dqb, axis=(0, 1)) + np.add.reduce(dqh * dqh, axis=0)
         np.sqrt(norm, out=norm)
         fac = np.minimum(1.0, max_step / np.maximum(norm, 1e-300))
         dqb *= fac
@@ -1168,7 +1169,7 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
                          (db, db2), (st["jh"], jh2), (st.get("zr"), zr2)):
             if cur is not None:
                 np.copyto(cur, new, where=ok)
-        st["lam"][...] = np.clip(np.where(ok, lam / 3.0, lam * 4.0), lam_min, lam_max)
+        st["lam"][...] = np.minimum(np.maximum(np.where(ok, lam / 3.0, lam * 4.0), lam_min), lam_max)
         st["nscale"][...] = np.where(ok, np.minimum(1.0, nscale * 2.0), nscale * 0.25)
         if hist is not None:
             hist[it, st["idx"][live]] = big_e[live]
@@ -1188,10 +1189,11 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
             break
         if n_live <= 0.75 * len(live):
             flush(~live)
+            keep = np.flatnonzero(live)
             for key in d:
-                d[key] = d[key][..., live]
+                d[key] = np.take(d[key], keep, axis=-1)
             for key in st:
-                st[key] = st[key][..., live]
+                st[key] = np.take(st[key], keep, axis=-1)
             live = st["live"]
         a_all = len(live)
         nblk = -(-a_all // _BLOCK)
