@@ -11,17 +11,19 @@ are replaced, and the copy is assigned; the original stays untouched and can be 
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable
+from operator import mul
 from typing import NamedTuple
 
 import bpy
 import numpy as np
 
-from ..core.chain import BALL, HINGE, ArmChain, ChainFrames, axis_angle_matrix, make_chain_frames
+from ..core.chain import BALL, HINGE, ArmChain, ChainFrames, make_chain_frames
 from ..core.errors import MocapIKError
 from ..core.solver import IKResult, solve_sequence
-from ..core.transforms import matrix_to_quaternion
+from ..core.transforms import rotation_log
 from . import animation, convert, sampling
 from .rig import RigChain, check_target, resolve_chain
 
@@ -153,12 +155,64 @@ def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pos
     return ChainInputs(rig, chain, frames, target)
 
 
+def _quat9(m: tuple[float, ...]) -> tuple[float, float, float, float]:
+    """``core.transforms.matrix_to_quaternion`` of one rotation (Shepperd, w >= 0) on Python floats."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    t0, t1 = 1.0 + m00 + m11 + m22, 1.0 + m00 - m11 - m22
+    t2, t3 = 1.0 - m00 + m11 - m22, 1.0 - m00 - m11 + m22
+    a, b, c = m21 - m12, m02 - m20, m10 - m01
+    d, e, g = m01 + m10, m02 + m20, m12 + m21
+    rows = ((t0, a, b, c), (a, t1, d, e), (b, d, t2, g), (c, e, g, t3))
+    diag = (t0, t1, t2, t3)
+    q = rows[diag.index(max(diag))]
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
+    return (-w, -x, -y, -z) if w < 0.0 else (w, x, y, z)
+
+
+def _axis_angle9(a: tuple[float, float, float], t: float) -> tuple[float, ...]:
+    """``core.chain.axis_angle_matrix`` of one unit axis and angle."""
+    x, y, z = a
+    s, c = math.sin(t), 1.0 - math.cos(t)
+    return (1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y,
+            c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x,
+            c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y))
+
+
+def _affine(m: list[float]) -> tuple[tuple[float, ...], tuple[float, float, float]]:
+    """A row-major 4x4 (last row 0 0 0 1) as ``(3x3 9-tuple, translation)``."""
+    return (m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]), (m[3], m[7], m[11])
+
+
+def _compose(a: tuple, b: tuple) -> tuple[tuple[float, ...], tuple[float, float, float]]:
+    """``A @ B`` of two affine ``(R, t)``."""
+    ra, ta = a
+    rb, tb = b
+    v = _mv9(ra, tb)
+    return _mm9(ra, rb), (v[0] + ta[0], v[1] + ta[1], v[2] + ta[2])
+
+
+class _OneFrame(NamedTuple):
+    """One frame's chain inputs on Python floats (rotations row-major 9-tuples, affines ``(R, t)``)."""
+
+    rig: RigChain
+    base: tuple  # (R, t) chain base to world
+    pre: list  # n (R, t)
+    anim: list  # n animated local rotations
+    fixed: list  # n kept rotations (identity for balls, the swing for hinges)
+    q_anim: list  # n_dof animated pose (ball rotation vectors, hinge angles)
+    hinge_axes: list  # n unit axes (zero for balls)
+    limits: list  # (lower, upper) of the two hinges
+    end: tuple  # end offset in the hand's frame
+    target: np.ndarray  # (4, 4) target world matrix
+
+
 def _build_one(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pose: np.ndarray | None,
-               path_basis: np.ndarray, target: np.ndarray, axes: dict[str, np.ndarray] | None) -> ChainInputs | None:
+               path_basis: np.ndarray, target: np.ndarray, axes: dict[str, np.ndarray] | None) -> _OneFrame | None:
     """:func:`_build` for one frame (``(4, 4)`` / ``(P, 4, 4)`` inputs) with stored axes and limits, or None.
 
     The same math as ``_build`` + ``make_chain_frames`` on their "axes and limits given" path
-    (nothing to derive), with every bone of the path in one array op instead of F=1 broadcasts.
+    (nothing to derive), on Python floats (numpy's per-call cost dominates on one frame).
     None (use ``_build``) when the axes or limits are not all stored, or an input is not finite
     (``make_chain_frames`` then raises its error).
     """
@@ -167,62 +221,85 @@ def _build_one(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base
     bones = obj.data.bones
     path = rig.path
     n = len(rig.ik_bones)
-    ik = [p for p, name in enumerate(path) if name in rig.ik_bones]
-    if len(ik) != n or n < 2:
+    ik = [name in rig.ik_bones for name in path]
+    if sum(ik) != n or n < 2:
         return None
-    base_world = arm_world if base_pose is None else arm_world @ base_pose
-    rest = np.array([bones[name].matrix_local for name in path], dtype=np.float64)  # (P, 4, 4)
-    prev = np.empty_like(rest)
-    prev[0] = np.array(bones[rig.base].matrix_local) if rig.base else np.eye(4)
-    prev[1:] = rest[:-1]
-    prev_rt = np.swapaxes(prev[:, :3, :3], -1, -2)
-    rel = np.zeros_like(rest)  # rigid_inverse(prev) @ rest
-    rel[:, :3, :3] = prev_rt @ rest[:, :3, :3]
-    rel[:, :3, 3] = (prev_rt @ (rest[:, :3, 3] - prev[:, :3, 3])[..., None])[..., 0]
-    rel[:, 3, 3] = 1.0
-    y = path_basis.copy()
-    y[ik, :3, :3] = np.eye(3)  # an IK bone's pre keeps its basis location only; fixed bones fold in whole
-    x = rel @ y
-    pre = np.empty((n, 4, 4))
+    mats = [bones[name].matrix_local for name in path] + [bones[rig.base].matrix_local] if rig.base else \
+        [bones[name].matrix_local for name in path]
+    flat = np.array(mats, dtype=np.float64).reshape(len(mats), 16).tolist()
+    rests = [_affine(m) for m in flat[:len(path)]]
+    prev = _affine(flat[-1]) if rig.base else ((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
+    basis = [_affine(m) for m in path_basis.reshape(len(path), 16).tolist()]
+    world = _affine(arm_world.reshape(16).tolist())
+    base_world = world if base_pose is None else _compose(world, _affine(base_pose.reshape(16).tolist()))
+    pre = []
+    anim = []
     acc = None
-    k = 0
     for p in range(len(path)):
-        m = x[p] if acc is None else acc @ x[p]
-        if p in ik:
-            pre[k] = m
+        (pr, pt), (rr, rt) = prev, rests[p]
+        rel_r = _mtm9(pr, rr)  # rigid_inverse(prev) @ rest
+        d = (rt[0] - pt[0], rt[1] - pt[1], rt[2] - pt[2])
+        rel = (rel_r, (pr[0] * d[0] + pr[3] * d[1] + pr[6] * d[2], pr[1] * d[0] + pr[4] * d[1] + pr[7] * d[2],
+                       pr[2] * d[0] + pr[5] * d[1] + pr[8] * d[2]))
+        br, bt = basis[p]
+        if ik[p]:  # an IK bone's pre keeps its basis location; its rotation is the joint's
+            v = _mv9(rel_r, bt)
+            m = (rel_r, (v[0] + rel[1][0], v[1] + rel[1][1], v[2] + rel[1][2]))
+            pre.append(m if acc is None else _compose(acc, m))
             acc = None
-            k += 1
-        else:
-            acc = m
-    anim = path_basis[ik, :3, :3]
-    anim = anim / np.linalg.norm(anim, axis=-2, keepdims=True)
-    if not (np.isfinite(base_world).all() and np.isfinite(pre).all() and np.isfinite(anim).all()):
-        return None
+            cn = [math.sqrt(br[j] * br[j] + br[3 + j] * br[3 + j] + br[6 + j] * br[6 + j]) for j in range(3)]
+            anim.append(tuple(br[i] / cn[i % 3] for i in range(9)))
+        else:  # a fixed bone between IK joints (the clavicle): fold its animated pose into the next pre
+            m = _compose(rel, basis[p])
+            acc = m if acc is None else _compose(acc, m)
+        prev = rests[p]
     nb = n - 2
-    quat = matrix_to_quaternion(anim)  # (n, 4)
-    # balls: rotation vectors (chain._rotation_vectors)
-    qv = quat[:nb, 1:]
-    sn = np.linalg.norm(qv, axis=-1)
-    ang = 2.0 * np.arctan2(sn, quat[:nb, 0])
-    rv = qv * np.where(sn > 1e-12, ang / np.maximum(sn, 1e-300), 2.0)[:, None]
-    # hinges: swing-twist about the stored axes (chain.swing_twist)
-    ax = np.stack([axes["elbow"], axes["wrist"]])
-    ax = ax / np.linalg.norm(ax, axis=-1, keepdims=True)
-    theta = 2.0 * np.arctan2(np.sum(quat[nb:, 1:] * ax, axis=-1), quat[nb:, 0])
-    swing = anim[nb:] @ np.swapaxes(axis_angle_matrix(ax, theta), -1, -2)
-    fixed = np.empty((n, 3, 3))
-    fixed[:nb] = np.eye(3)
-    fixed[nb:] = swing
-    q_anim = np.concatenate([rv.reshape(-1), theta])
-    hinge_axes = np.zeros((n, 3))
-    hinge_axes[nb:] = ax
+    q_anim: list[float] = []
+    for k in range(nb):  # balls: rotation vectors (chain._rotation_vectors)
+        w, x, y, z = _quat9(anim[k])
+        sn = math.sqrt(x * x + y * y + z * z)
+        f = 2.0 * math.atan2(sn, w) / max(sn, 1e-300) if sn > 1e-12 else 2.0
+        q_anim += [x * f, y * f, z * f]
+    fixed = [(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)] * nb
+    hinge_axes = [(0.0, 0.0, 0.0)] * nb
+    for k, role in ((nb, "elbow"), (nb + 1, "wrist")):  # hinges: swing-twist about the stored axis
+        ax = axes[role].tolist()
+        na = math.sqrt(ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2])
+        a = (ax[0] / na, ax[1] / na, ax[2] / na)
+        w, x, y, z = _quat9(anim[k])
+        theta = 2.0 * math.atan2(x * a[0] + y * a[1] + z * a[2], w)
+        fixed.append(_mmt9(anim[k], _axis_angle9(a, theta)))
+        hinge_axes.append(a)
+        q_anim.append(theta)
+    values = [*base_world[0], *base_world[1], *(v for m in pre for v in (*m[0], *m[1])),
+              *(v for m in anim for v in m)]
+    if not math.isfinite(math.fsum(values)):  # (a sum is finite only when every term is)
+        return None
+    limits = [tuple(axes["elbow_limits"].tolist()), tuple(axes["wrist_limits"].tolist())]
+    return _OneFrame(rig, base_world, pre, anim, fixed, q_anim, hinge_axes, limits,
+                     (0.0, bones[rig.hand].length, 0.0), target)
+
+
+def _one_inputs(one: _OneFrame) -> ChainInputs:
+    """The :class:`ChainInputs` (one frame) of a :func:`_build_one` result."""
+    rig = one.rig
+    n = len(one.anim)
+    nb = n - 2
+    pre = np.zeros((1, n, 4, 4))
+    pre[0, :, :3, :3] = np.array([m[0] for m in one.pre]).reshape(n, 3, 3)
+    pre[0, :, :3, 3] = [m[1] for m in one.pre]
+    pre[0, :, 3, 3] = 1.0
+    base = np.zeros((1, 4, 4))
+    base[0, :3, :3] = np.array(one.base[0]).reshape(3, 3)
+    base[0, :3, 3] = one.base[1]
+    base[0, 3, 3] = 1.0
     lim = np.full((3 * nb + 2, 2), [-np.inf, np.inf])
-    lim[-2] = axes["elbow_limits"]
-    lim[-1] = axes["wrist_limits"]
-    chain = ArmChain(tuple(rig.ik_bones), (BALL,) * nb + (HINGE, HINGE), hinge_axes, lim,
-                     np.array([0.0, bones[rig.hand].length, 0.0]), ("",) * nb + ("explicit", "explicit"))
-    frames = ChainFrames(base_world[None], pre[None], anim[None], fixed[None], q_anim[None])
-    return ChainInputs(rig, chain, frames, target[None])
+    lim[-2:] = one.limits
+    chain = ArmChain(tuple(rig.ik_bones), (BALL,) * nb + (HINGE, HINGE), np.array(one.hinge_axes), lim,
+                     np.array(one.end), ("",) * nb + ("explicit", "explicit"))
+    frames = ChainFrames(base, pre, np.array(one.anim).reshape(1, n, 3, 3), np.array(one.fixed).reshape(1, n, 3, 3),
+                         np.array([one.q_anim]))
+    return ChainInputs(rig, chain, frames, one.target[None])
 
 
 def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarray, *,
@@ -250,6 +327,14 @@ def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarr
 
 def current_inputs(obj: bpy.types.Object, *, axes: dict[str, np.ndarray] | None = None) -> ChainInputs:
     """The chain's inputs on the current, already evaluated frame (no frame change: fast)."""
+    one, raw = _current_one(obj, axes)
+    if one is not None:
+        return _one_inputs(one)
+    return _build(*raw)
+
+
+def _current_one(obj: bpy.types.Object, axes: dict[str, np.ndarray] | None) -> tuple[_OneFrame | None, tuple]:
+    """The current frame's inputs on Python floats (None when ``_build`` must do it) and ``_build``'s arguments."""
     rig = resolve_chain(obj)
     target = check_target(obj)
     pose = obj.pose.bones
@@ -258,10 +343,9 @@ def current_inputs(obj: bpy.types.Object, *, axes: dict[str, np.ndarray] | None 
     path_basis = np.array([pose[n].matrix_basis for n in rig.path], dtype=np.float64)
     tgt = np.array(target.matrix_world, dtype=np.float64)
     one = _build_one(obj, rig, arm_world, base_pose, path_basis, tgt, axes)
-    if one is not None:
-        return one
-    return _build(obj, rig, arm_world[None], None if base_pose is None else base_pose[None], path_basis[None],
-                  tgt[None], axes)
+    raw = (obj, rig, arm_world[None], None if base_pose is None else base_pose[None], path_basis[None], tgt[None],
+           axes)
+    return one, raw
 
 
 def solver_options(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict:
@@ -331,7 +415,8 @@ def ensure_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict[str
 
 
 def _write_pose(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray) -> None:
-    """Set the IK bones' rotation channels (current frame, no keys) from ``(n, 3, 3)`` basis rotations.
+    """Set the IK bones' rotation channels (current frame, no keys) from ``(n, 3, 3)`` basis rotations
+    (or n row-major 9-sequences).
 
     mathutils does the per-bone conversion here: for three bones it is much cheaper than numpy,
     and ``to_euler(order, compat)`` / ``make_compatible`` keep the values next to the current ones,
@@ -341,7 +426,7 @@ def _write_pose(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray) -> 
 
     for name, rot in zip(rig.ik_bones, rotations):
         pb = obj.pose.bones[name]
-        m = Matrix(rot.tolist())
+        m = Matrix(rot.tolist()) if isinstance(rot, np.ndarray) else Matrix((rot[0:3], rot[3:6], rot[6:9]))
         if pb.rotation_mode == 'QUATERNION':
             q = m.to_quaternion()
             q.make_compatible(pb.rotation_quaternion)
@@ -351,6 +436,349 @@ def _write_pose(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray) -> 
             pb.rotation_axis_angle = (angle, *axis)
         else:
             pb.rotation_euler = m.to_euler(pb.rotation_mode, pb.rotation_euler)
+
+
+# ----------------------------------------------------------------------------- one frame on Python floats
+# A drag step solves one frame a few iterations deep; on (3, 3) arrays numpy's per-call cost is most of the
+# time. These helpers are the solver's one-frame path (core.solver._robust_single) on Python floats, step for
+# step; rotations are row-major 9-tuples. Anything unusual (seed mode, an invalid option, a frame that does
+# not converge, so restarts would run) goes to core.solve_sequence instead.
+
+
+def _t9(m: np.ndarray) -> tuple[float, ...]:
+    return tuple(m.reshape(9).tolist())
+
+
+def _mm9(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
+            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
+            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8)
+
+
+def _mtm9(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
+    """``a^T @ b``."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (a0 * b0 + a3 * b3 + a6 * b6, a0 * b1 + a3 * b4 + a6 * b7, a0 * b2 + a3 * b5 + a6 * b8,
+            a1 * b0 + a4 * b3 + a7 * b6, a1 * b1 + a4 * b4 + a7 * b7, a1 * b2 + a4 * b5 + a7 * b8,
+            a2 * b0 + a5 * b3 + a8 * b6, a2 * b1 + a5 * b4 + a8 * b7, a2 * b2 + a5 * b5 + a8 * b8)
+
+
+def _mmt9(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
+    """``a @ b^T``."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (a0 * b0 + a1 * b1 + a2 * b2, a0 * b3 + a1 * b4 + a2 * b5, a0 * b6 + a1 * b7 + a2 * b8,
+            a3 * b0 + a4 * b1 + a5 * b2, a3 * b3 + a4 * b4 + a5 * b5, a3 * b6 + a4 * b7 + a5 * b8,
+            a6 * b0 + a7 * b1 + a8 * b2, a6 * b3 + a7 * b4 + a8 * b5, a6 * b6 + a7 * b7 + a8 * b8)
+
+
+def _mv9(a: tuple[float, ...], v: tuple[float, ...]) -> tuple[float, float, float]:
+    x, y, z = v
+    return (a[0] * x + a[1] * y + a[2] * z, a[3] * x + a[4] * y + a[5] * z, a[6] * x + a[7] * y + a[8] * z)
+
+
+def _rotvec9(m: tuple[float, ...]) -> tuple[float, float, float]:
+    """Rotation vector (the solver's ``_rotvec_one``)."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    vx, vy, vz = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
+    s = math.sqrt(vx * vx + vy * vy + vz * vz)
+    c = 0.5 * (m00 + m11 + m22 - 1.0)
+    if s > 1e-7:
+        f = math.atan2(s, c) / s
+        return (vx * f, vy * f, vz * f)
+    if c < 0.0:
+        return tuple(rotation_log(np.array(m).reshape(1, 3, 3))[0].tolist())
+    return (vx, vy, vz)
+
+
+def _exp9(x: float, y: float, z: float) -> tuple[float, ...]:
+    """``exp([v]x)`` (the solver's ``_exp_so3_one``)."""
+    t2 = x * x + y * y + z * z
+    t = math.sqrt(t2)
+    if t < 1e-6:
+        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / (t * t)
+    return (1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y,
+            b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x,
+            b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y))
+
+
+def _spd_solve_py(s: list[list[float]], b: list[float]) -> list[float]:
+    """Cholesky solve of ``S x = b`` (the solver's ``_spd_solve_one``, same operation order)."""
+    k = len(b)
+    low = [[0.0] * k for _ in range(k)]
+    for j in range(k):
+        lj = low[j]
+        acc = s[j][j]
+        for i in range(j):
+            acc -= lj[i] * lj[i]
+        d = math.sqrt(max(acc, 1e-300))
+        lj[j] = d
+        for r in range(j + 1, k):
+            lr = low[r]
+            acc = s[r][j]
+            for i in range(j):
+                acc -= lr[i] * lj[i]
+            lr[j] = acc / d
+    y = [0.0] * k
+    for j in range(k):
+        acc = b[j]
+        lj = low[j]
+        for i in range(j):
+            acc -= lj[i] * y[i]
+        y[j] = acc / lj[j]
+    x = [0.0] * k
+    for j in range(k - 1, -1, -1):
+        acc = y[j]
+        for i in range(j + 1, k):
+            acc -= low[i][j] * x[i]
+        x[j] = acc / low[j][j]
+    return x
+
+
+def _valid_options(opts: dict) -> bool:
+    """The options ``core.solve_sequence`` would accept (else it runs and raises its own error)."""
+    try:
+        positive = [float(opts[k]) for k in ("damping", "tolerance", "angle_tolerance", "units_to_metres")]
+        ow = float(opts["orientation_weight"])
+        it = opts["max_iterations"]
+    except (KeyError, TypeError, ValueError):
+        return False
+    return (all(math.isfinite(v) and v > 0.0 for v in positive) and math.isfinite(ow) and ow >= 0.0
+            and not isinstance(it, bool) and int(it) == it and it >= 1)
+
+
+def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bool
+               ) -> tuple[list, float, float, int] | None:
+    """Robust solve of one frame as ``core.solve_sequence`` does it (default start, reference, null-space
+    and step options), on Python floats.
+
+    Returns ``(local rotations (n 9-tuples), position error (chain units), angle error (rad), iterations)``
+    of a converged frame, or None: then ``solve_sequence`` must run (seed mode, invalid options,
+    non-finite target, or an unconverged frame, which gets restarts there).
+    """
+    if opts.get("mode") != "robust" or not _valid_options(opts):
+        return None
+    kw = solve_sequence.__kwdefaults__ or {}
+    if kw.get("start") != "animated" or kw.get("reference") is not None:
+        return None
+    target = one.target.reshape(16).tolist()
+    if not math.isfinite(math.fsum(target)):
+        return None
+    nj = len(one.anim)
+    nb = nj - 2
+    is_ball = [True] * nb + [False, False]
+    offs = [3 * k for k in range(nb)] + [3 * nb, 3 * nb + 1]
+    n = 3 * nb + 2
+    balls = list(range(nb))
+    hinges = [nb, nb + 1]
+    hcols = [offs[k] for k in hinges]
+    nh = len(hcols)
+    if use_limits:
+        lo = [float(v[0]) for v in one.limits]
+        hi = [float(v[1]) for v in one.limits]
+        if any(math.isnan(a) or math.isnan(b) or a > b for a, b in zip(lo, hi)):
+            return None
+    else:
+        lo, hi = [-math.inf] * nh, [math.inf] * nh
+    scale = float(opts["units_to_metres"])
+    damping, max_iter = float(opts["damping"]), int(opts["max_iterations"])
+    tol, ang_tol, ow = float(opts["tolerance"]), float(opts["angle_tolerance"]), float(opts["orientation_weight"])
+    null_gain, null_tol = float(kw["null_space_gain"]), float(kw["null_space_tolerance"])
+    max_step = float(kw["max_step"])
+    base_r, base_p0 = one.base
+    base_p = (base_p0[0] * scale, base_p0[1] * scale, base_p0[2] * scale)
+    pre_r = [m[0] for m in one.pre]
+    pre_t0 = [m[1] for m in one.pre]
+    pre_t = [(t[0] * scale, t[1] * scale, t[2] * scale) for t in pre_t0]
+    end0 = one.end
+    end = (end0[0] * scale, end0[1] * scale, end0[2] * scale)
+    hax = one.hinge_axes
+    hparts = {}
+    for k in hinges:
+        x, y, z = hax[k]
+        kx = (0.0, -z, y, z, 0.0, -x, -y, x, 0.0)
+        h0 = one.fixed[k]
+        hparts[k] = (h0, _mm9(h0, kx), _mm9(h0, _mm9(kx, kx)))
+    tp = (target[3] * scale, target[7] * scale, target[11] * scale)
+    tr = None
+    if use_orientation:  # _rotation_only: scale divided out of each column
+        m3 = (target[0], target[1], target[2], target[4], target[5], target[6], target[8], target[9], target[10])
+        cn = [math.sqrt(m3[j] * m3[j] + m3[3 + j] * m3[3 + j] + m3[6 + j] * m3[6 + j]) for j in range(3)]
+        tr = tuple(m3[i] / cn[i % 3] for i in range(9))
+    rows = 6 if tr is not None else 3
+    redundant = rows < n and null_gain > 0.0
+    qa = one.q_anim
+    rb = [_exp9(*qa[offs[k]:offs[k] + 3]) for k in balls]  # reference = start = the animated pose
+    rt = [qa[c] for c in hcols]
+
+    def hinge_local(k: int, t: float) -> list[float]:
+        h0, h1, h2 = hparts[k]
+        s_, c_ = math.sin(t), 1.0 - math.cos(t)
+        return [a + s_ * b + c_ * c for a, b, c in zip(h0, h1, h2)]
+
+    def evaluate(ball: list, theta: list):
+        r, p = base_r, base_p
+        w: list = [None] * n
+        pos: list = [None] * n
+        bi = hj = 0
+        for k in range(nj):
+            rp = _mv9(r, pre_t[k])
+            p = (p[0] + rp[0], p[1] + rp[1], p[2] + rp[2])
+            cr = _mm9(r, pre_r[k])
+            o = offs[k]
+            if is_ball[k]:
+                r = _mm9(cr, ball[bi])
+                bi += 1
+                w[o], w[o + 1], w[o + 2] = (r[0], r[3], r[6]), (r[1], r[4], r[7]), (r[2], r[5], r[8])
+                pos[o] = pos[o + 1] = pos[o + 2] = p
+            else:
+                r = _mm9(cr, hinge_local(k, theta[hj]))
+                hj += 1
+                w[o] = _mv9(r, hax[k])
+                pos[o] = p
+        re = _mv9(r, end)
+        px, py, pz = p[0] + re[0], p[1] + re[1], p[2] + re[2]
+        e = [tp[0] - px, tp[1] - py, tp[2] - pz]
+        pe2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+        ang = 0.0
+        if rows == 6:
+            ex, ey, ez = _rotvec9(_mmt9(tr, r))
+            e += [ow * ex, ow * ey, ow * ez]
+            ang = math.sqrt(ex * ex + ey * ey + ez * ez)
+        big_e = sum(v * v for v in e)
+        jt = []
+        for i in range(n):
+            wx, wy, wz = w[i]
+            q = pos[i]
+            dx, dy, dz = px - q[0], py - q[1], pz - q[2]
+            row = [wy * dz - wz * dy, wz * dx - wx * dz, wx * dy - wy * dx]
+            if rows == 6:
+                row += [ow * wx, ow * wy, ow * wz]
+            jt.append(row)
+        return e, big_e, math.sqrt(pe2), ang, jt
+
+    def pull(ball: list, theta: list) -> list[float]:
+        z = [0.0] * n
+        for i, k in enumerate(balls):
+            o = offs[k]
+            z[o], z[o + 1], z[o + 2] = _rotvec9(_mtm9(ball[i], rb[i]))
+        for j, c in enumerate(hcols):
+            z[c] = rt[j] - theta[j]
+        return z
+
+    rr = range(rows)
+
+    def dls(jt: list, e: list[float], lam2: float, cols: list | None = None) -> list[float]:
+        # (only the lower triangle of S is read by the Cholesky solve)
+        if n <= rows:
+            s = [[sum(map(mul, jt[i], jt[j])) for j in range(i + 1)] for i in range(n)]
+            for i in range(n):
+                s[i][i] += lam2
+            return _spd_solve_py(s, [sum(map(mul, jt[i], e)) for i in range(n)])
+        cols = list(zip(*jt)) if cols is None else cols
+        s = [[sum(map(mul, cols[a], cols[b])) for b in range(a + 1)] for a in rr]
+        for a in rr:
+            s[a][a] += lam2
+        y = _spd_solve_py(s, e)
+        return [sum(map(mul, jt[i], y)) for i in range(n)]
+
+    ball = [_exp9(*qa[offs[k]:offs[k] + 3]) for k in balls]
+    theta = [min(max(qa[c], lo[j]), hi[j]) for j, c in enumerate(hcols)]
+    if not all(math.isfinite(v) for m in ball for v in m):
+        return None
+    e, big_e, perr, ang, jt = evaluate(ball, theta)
+    lam = damping
+    lam_min, lam_max = damping * 1e-6, damping * 1e6
+    nscale = 1.0
+    slow = 0
+    band = (0.25 * tol) ** 2 if redundant else 0.0
+    task_ok = perr <= tol and ang <= ang_tol
+    done = task_ok
+    if redundant and done:
+        z0 = pull(ball, theta)
+        done = math.sqrt(sum(v * v for v in z0)) * null_gain < null_tol
+    it_done = 0
+    lo_b, hi_b = [v + 1e-12 for v in lo], [v - 1e-12 for v in hi]
+    for it in range(1, max_iter + 1):
+        if done:
+            break
+        jt_s = jt
+        blocked = [False] * nh
+        for j, c in enumerate(hcols):
+            g = sum(map(mul, jt[c], e))
+            blocked[j] = (theta[j] <= lo_b[j] and g < 0.0) or (theta[j] >= hi_b[j] and g > 0.0)
+        if any(blocked):
+            jt_s = list(jt)
+            for j, c in enumerate(hcols):
+                if blocked[j]:
+                    jt_s[c] = [0.0] * rows
+        if redundant:
+            z = pull(ball, theta)
+            gain_z = null_gain * nscale
+            z = [v * gain_z for v in z]
+            for j, c in enumerate(hcols):
+                if blocked[j]:
+                    z[c] = 0.0
+            cols = list(zip(*jt_s))
+            ez = [e[r] - sum(map(mul, z, cols[r])) for r in rr]
+            step = dls(jt_s, ez, lam * lam, cols)
+            dq = [z[i] + step[i] for i in range(n)]
+        else:
+            dq = dls(jt_s, e, lam * lam)
+        norm = math.sqrt(sum(v * v for v in dq))
+        finite = math.isfinite(norm)
+        if not finite:  # numerically singular system: reject the step
+            dq = [0.0] * n
+        elif norm > 0.0:
+            f_ = min(1.0, max_step / max(norm, 1e-300))
+            dq = [v * f_ for v in dq]
+        new_ball = [_mm9(ball[i], _exp9(*dq[offs[k]:offs[k] + 3])) for i, k in enumerate(balls)]
+        new_theta = [min(max(theta[j] + dq[c], lo[j]), hi[j]) for j, c in enumerate(hcols)]
+        e2, big_e2, perr2, ang2, jt2 = evaluate(new_ball, new_theta)
+        ok = finite and big_e2 <= max(big_e, band) * (1.0 + 1e-12) + 1e-30
+        gain = big_e - big_e2
+        if ok:
+            slow = slow + 1 if (gain <= 1e-9 * big_e and not task_ok) else 0
+            ball, theta, e, big_e, jt = new_ball, new_theta, e2, big_e2, jt2
+        lam = min(max(lam / 3.0 if ok else lam * 4.0, lam_min), lam_max)
+        nscale = min(1.0, nscale * 2.0) if ok else nscale * 0.25
+        it_done = it
+        if ok:
+            task_ok = perr2 <= tol and ang2 <= ang_tol
+        settled = (task_ok and ok and norm < null_tol) if redundant else task_ok
+        stagnated = slow >= 3 or ((not ok) and lam >= lam_max)
+        done = settled or stagnated
+    if not task_ok:
+        return None  # solve_sequence restarts it from other starts
+    local = []
+    bi = hj = 0
+    for k in range(nj):
+        if is_ball[k]:
+            local.append(ball[bi])
+            bi += 1
+        else:
+            local.append(hinge_local(k, theta[hj]))
+            hj += 1
+    # forward kinematics in chain units (core.solver.forward_kinematics), for the reported errors
+    r, p = base_r, base_p0
+    for k in range(nj):
+        rp = _mv9(r, pre_t0[k])
+        p = (p[0] + rp[0], p[1] + rp[1], p[2] + rp[2])
+        r = _mm9(_mm9(r, pre_r[k]), local[k])
+    re = _mv9(r, end0)
+    tp0 = (target[3], target[7], target[11])
+    d = [tp0[i] - (p[i] + re[i]) for i in range(3)]
+    perr0 = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    ang0 = 0.0
+    if tr is not None:
+        ex, ey, ez = _rotvec9(_mmt9(tr, r))
+        ang0 = math.sqrt(ex * ex + ey * ey + ez * ez)
+    return local, perr0, ang0, it_done
 
 
 class FrameResult(NamedTuple):
@@ -365,12 +793,20 @@ class FrameResult(NamedTuple):
 def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
     """Solve the current frame and pose the chain's bones (no keys)."""
     axes = ensure_hinge_axes(scene, obj)
-    inputs = current_inputs(obj, axes=axes)
-    pos, rot = _targets(inputs, _uses_orientation(obj))
-    result = solve_sequence(inputs.chain, inputs.frames, pos, rot, **solver_options(scene, obj),
-                            **_limit_options(obj, inputs.chain))
-    _write_pose(obj, inputs.rig, result.local_rotations[0])
+    one, raw = _current_one(obj, axes)
+    use_orientation = _uses_orientation(obj)
+    opts = solver_options(scene, obj)
     metres = scene.unit_settings.scale_length or 1.0
+    solved = None if one is None else _solve_one(one, use_orientation, opts, obj.mocap_ik.use_joint_limits)
+    if solved is not None:  # the usual case (a converged drag step): no array machinery
+        local, perr, ang, iterations = solved
+        _write_pose(obj, one.rig, local)
+        return FrameResult(perr * metres * 1000.0, math.degrees(ang), True, iterations)
+    inputs = _one_inputs(one) if one is not None else _build(*raw)
+    limit_opts = _limit_options(obj, inputs.chain)
+    pos, rot = _targets(inputs, use_orientation)
+    result = solve_sequence(inputs.chain, inputs.frames, pos, rot, **opts, **limit_opts)
+    _write_pose(obj, inputs.rig, result.local_rotations[0])
     return FrameResult(float(result.position_error[0] * metres * 1000.0), float(np.degrees(result.angle_error[0])),
                        bool(result.converged[0]), int(result.iterations[0]))
 
