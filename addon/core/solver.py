@@ -808,7 +808,7 @@ def _mc_t(a: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def _cross_t(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``u x v`` per frame for ``(..., 3, A)`` vectors."""
-    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    out = np.empty(u.shape if u.shape == v.shape else np.broadcast_shapes(u.shape, v.shape))
     tmp = np.empty(out.shape[:-2] + out.shape[-1:])
     np.multiply(u[..., 1, :], v[..., 2, :], out=out[..., 0, :])
     np.multiply(u[..., 2, :], v[..., 1, :], out=tmp)
@@ -1075,7 +1075,6 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         out_ball[g_] = np.moveaxis(np.take(d["ball"], ix, axis=-1), -1, 0)
         out_theta[g_] = np.take(d["theta"], ix, axis=-1).T
 
-    diag = np.arange(rows if structured else n)
 
     def step(it: int, d: dict[str, np.ndarray], st: dict[str, np.ndarray]) -> None:
         """One LM iteration on a block of working frames (views; state updated in place)."""
@@ -1133,7 +1132,8 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
                 s[5, 1] += dsum[0]
                 for i in range(3, 6):
                     s[i, i] += nb * ow2
-            s[diag, diag] += lam2
+            for i in range(rows):
+                s[i, i] += lam2
             y = _spd_solve_t(s)
             u = _cross_t(db, y[None, :3])  # (nb, 3, A)
             if rows == 6:
@@ -1146,7 +1146,8 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
             for i in range(n):
                 np.add.reduce(jt[i:] * jt[i], axis=1, out=s[i:n, i])
             np.add.reduce(jt * rhs, axis=1, out=s[n, :n])
-            s[diag, diag] += lam2
+            for i in range(n):
+                s[i, i] += lam2
             dq_ = _spd_solve_t(s)
             dqb, dqh = dq_[:3 * nb].reshape(nb, 3, a), dq_[3 * nb:]
         if redundant:
