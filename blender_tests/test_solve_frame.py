@@ -12,19 +12,23 @@ from test_bake import _setup
 pytestmark = requires_bpy
 
 
-@pytest.mark.parametrize("chain,use_orientation", [("THORAX", True), ("LEFT_ARM", False), ("THORAX", False)])
-def test_solve_frame_matches_batched_path(chain, use_orientation):
+@pytest.mark.parametrize("chain,use_orientation,use_joint_limits", [
+    ("THORAX", True, True), ("LEFT_ARM", False, True), ("THORAX", False, True), ("THORAX", True, False),
+    ("LEFT_ARM", True, True)])  # (5 DOF cannot match position and rotation: unconverged, restarts)
+def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limits):
     import bpy
 
     from addon.blender import solve
     from addon.core.solver import solve_sequence
 
     obj, target, frames, hand = _setup(chain, use_orientation)
+    obj.mocap_ik.use_joint_limits = use_joint_limits
     scene = bpy.context.scene
     axes = solve.ensure_hinge_axes(scene, obj)
     batch = solve.chain_inputs(scene, obj, frames, axes=axes)  # the bake's sampling, chain build and solve
     pos, rot = solve._targets(batch, use_orientation)
-    result = solve_sequence(batch.chain, batch.frames, pos, rot, **solve.solver_options(scene, obj))
+    result = solve_sequence(batch.chain, batch.frames, pos, rot, **solve.solver_options(scene, obj),
+                            **solve._limit_options(obj, batch.chain))
     rig = batch.rig
     checked = 0
     for i in np.linspace(0, len(frames) - 1, 7).astype(int):

@@ -247,8 +247,11 @@ def _build_one(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base
             m = (rel_r, (v[0] + rel[1][0], v[1] + rel[1][1], v[2] + rel[1][2]))
             pre.append(m if acc is None else _compose(acc, m))
             acc = None
-            cn = [math.sqrt(br[j] * br[j] + br[3 + j] * br[3 + j] + br[6 + j] * br[6 + j]) for j in range(3)]
-            anim.append(tuple(br[i] / cn[i % 3] for i in range(9)))
+            c0 = math.sqrt(br[0] * br[0] + br[3] * br[3] + br[6] * br[6])  # _rotation_only: unit columns
+            c1 = math.sqrt(br[1] * br[1] + br[4] * br[4] + br[7] * br[7])
+            c2 = math.sqrt(br[2] * br[2] + br[5] * br[5] + br[8] * br[8])
+            anim.append((br[0] / c0, br[1] / c1, br[2] / c2, br[3] / c0, br[4] / c1, br[5] / c2,
+                         br[6] / c0, br[7] / c1, br[8] / c2))
         else:  # a fixed bone between IK joints (the clavicle): fold its animated pose into the next pre
             m = _compose(rel, basis[p])
             acc = m if acc is None else _compose(acc, m)
@@ -271,9 +274,9 @@ def _build_one(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base
         fixed.append(_mmt9(anim[k], _axis_angle9(a, theta)))
         hinge_axes.append(a)
         q_anim.append(theta)
-    values = [*base_world[0], *base_world[1], *(v for m in pre for v in (*m[0], *m[1])),
-              *(v for m in anim for v in m)]
-    if not math.isfinite(math.fsum(values)):  # (a sum is finite only when every term is)
+    total = sum(base_world[0]) + sum(base_world[1]) + sum(map(sum, anim)) + \
+        sum([sum(m[0]) + sum(m[1]) for m in pre])
+    if not math.isfinite(total):  # a NaN or inf anywhere (or an overflow): _build checks and raises
         return None
     limits = [tuple(axes["elbow_limits"].tolist()), tuple(axes["wrist_limits"].tolist())]
     return _OneFrame(rig, base_world, pre, anim, fixed, q_anim, hinge_axes, limits,
@@ -567,7 +570,7 @@ def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bo
     if kw.get("start") != "animated" or kw.get("reference") is not None:
         return None
     target = one.target.reshape(16).tolist()
-    if not math.isfinite(math.fsum(target)):
+    if not math.isfinite(sum(target)):
         return None
     nj = len(one.anim)
     nb = nj - 2
@@ -621,45 +624,52 @@ def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bo
         s_, c_ = math.sin(t), 1.0 - math.cos(t)
         return [a + s_ * b + c_ * c for a, b, c in zip(h0, h1, h2)]
 
+    # the first joint's position and pre-rotation frame do not depend on the pose
+    rp0 = _mv9(base_r, pre_t[0])
+    p_first = (base_p[0] + rp0[0], base_p[1] + rp0[1], base_p[2] + rp0[2])
+    cr_first = _mm9(base_r, pre_r[0])
+    sin, cos, sqrt = math.sin, math.cos, math.sqrt
+
     def evaluate(ball: list, theta: list):
-        r, p = base_r, base_p
-        w: list = [None] * n
-        pos: list = [None] * n
-        bi = hj = 0
+        joints = []  # per joint: its position and the world axes of its DOF
+        r = base_r
+        p = p_first
         for k in range(nj):
-            rp = _mv9(r, pre_t[k])
-            p = (p[0] + rp[0], p[1] + rp[1], p[2] + rp[2])
-            cr = _mm9(r, pre_r[k])
-            o = offs[k]
-            if is_ball[k]:
-                r = _mm9(cr, ball[bi])
-                bi += 1
-                w[o], w[o + 1], w[o + 2] = (r[0], r[3], r[6]), (r[1], r[4], r[7]), (r[2], r[5], r[8])
-                pos[o] = pos[o + 1] = pos[o + 2] = p
+            if k:
+                rp = _mv9(r, pre_t[k])
+                p = (p[0] + rp[0], p[1] + rp[1], p[2] + rp[2])
+                cr = _mm9(r, pre_r[k])
             else:
-                r = _mm9(cr, hinge_local(k, theta[hj]))
-                hj += 1
-                w[o] = _mv9(r, hax[k])
-                pos[o] = p
+                cr = cr_first
+            if k < nb:
+                r = _mm9(cr, ball[k])
+                joints.append((p, ((r[0], r[3], r[6]), (r[1], r[4], r[7]), (r[2], r[5], r[8]))))
+            else:
+                h0, h1, h2 = hparts[k]
+                t = theta[k - nb]
+                s_, c_ = sin(t), 1.0 - cos(t)
+                r = _mm9(cr, [a + s_ * b + c_ * c for a, b, c in zip(h0, h1, h2)])
+                joints.append((p, (_mv9(r, hax[k]),)))
         re = _mv9(r, end)
         px, py, pz = p[0] + re[0], p[1] + re[1], p[2] + re[2]
         e = [tp[0] - px, tp[1] - py, tp[2] - pz]
         pe2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
         ang = 0.0
+        jt = []
         if rows == 6:
             ex, ey, ez = _rotvec9(_mmt9(tr, r))
             e += [ow * ex, ow * ey, ow * ez]
-            ang = math.sqrt(ex * ex + ey * ey + ez * ez)
-        big_e = sum(v * v for v in e)
-        jt = []
-        for i in range(n):
-            wx, wy, wz = w[i]
-            q = pos[i]
-            dx, dy, dz = px - q[0], py - q[1], pz - q[2]
-            row = [wy * dz - wz * dy, wz * dx - wx * dz, wx * dy - wy * dx]
-            if rows == 6:
-                row += [ow * wx, ow * wy, ow * wz]
-            jt.append(row)
+            ang = sqrt(ex * ex + ey * ey + ez * ez)
+            for q, ws in joints:
+                dx, dy, dz = px - q[0], py - q[1], pz - q[2]
+                for wx, wy, wz in ws:
+                    jt.append([wy * dz - wz * dy, wz * dx - wx * dz, wx * dy - wy * dx, ow * wx, ow * wy, ow * wz])
+        else:
+            for q, ws in joints:
+                dx, dy, dz = px - q[0], py - q[1], pz - q[2]
+                for wx, wy, wz in ws:
+                    jt.append([wy * dz - wz * dy, wz * dx - wx * dz, wx * dy - wy * dx])
+        big_e = sum(map(mul, e, e))
         return e, big_e, math.sqrt(pe2), ang, jt
 
     def pull(ball: list, theta: list) -> list[float]:
@@ -673,6 +683,8 @@ def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bo
 
     rr = range(rows)
 
+    diag = np.diag_indices(rows)
+
     def dls(jt: list, e: list[float], lam2: float, cols: list | None = None) -> list[float]:
         # (only the lower triangle of S is read by the Cholesky solve)
         if n <= rows:
@@ -680,16 +692,21 @@ def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bo
             for i in range(n):
                 s[i][i] += lam2
             return _spd_solve_py(s, [sum(map(mul, jt[i], e)) for i in range(n)])
+        if rows > 3:  # the 6x6 system in numpy: a few array calls are cheaper than the Python loops
+            j = np.array(jt)
+            s = j.T @ j
+            s[diag] += lam2
+            return (j @ np.linalg.solve(s, e)).tolist()
         cols = list(zip(*jt)) if cols is None else cols
-        s = [[sum(map(mul, cols[a], cols[b])) for b in range(a + 1)] for a in rr]
+        s = [[sum(map(mul, ca, cb)) for cb in cols[:a + 1]] for a, ca in enumerate(cols)]
         for a in rr:
             s[a][a] += lam2
         y = _spd_solve_py(s, e)
-        return [sum(map(mul, jt[i], y)) for i in range(n)]
+        return [sum(map(mul, row, y)) for row in jt]
 
     ball = [_exp9(*qa[offs[k]:offs[k] + 3]) for k in balls]
     theta = [min(max(qa[c], lo[j]), hi[j]) for j, c in enumerate(hcols)]
-    if not all(math.isfinite(v) for m in ball for v in m):
+    if not math.isfinite(sum(map(sum, ball))):
         return None
     e, big_e, perr, ang, jt = evaluate(ball, theta)
     lam = damping
@@ -724,13 +741,19 @@ def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bo
             for j, c in enumerate(hcols):
                 if blocked[j]:
                     z[c] = 0.0
-            cols = list(zip(*jt_s))
-            ez = [e[r] - sum(map(mul, z, cols[r])) for r in rr]
-            step = dls(jt_s, ez, lam * lam, cols)
-            dq = [z[i] + step[i] for i in range(n)]
+            if rows > 3:  # dq = z + J^T (J J^T + lam^2 I)^-1 (e - J z), the 6x6 system in numpy
+                jm, zm = np.array(jt_s), np.array(z)
+                s6 = jm.T @ jm
+                s6[diag] += lam * lam
+                dq = (zm + jm @ np.linalg.solve(s6, np.array(e) - zm @ jm)).tolist()
+            else:
+                cols = list(zip(*jt_s))
+                ez = [e[r] - sum(map(mul, z, cols[r])) for r in rr]
+                step = dls(jt_s, ez, lam * lam, cols)
+                dq = [z[i] + step[i] for i in range(n)]
         else:
             dq = dls(jt_s, e, lam * lam)
-        norm = math.sqrt(sum(v * v for v in dq))
+        norm = math.sqrt(sum(map(mul, dq, dq)))
         finite = math.isfinite(norm)
         if not finite:  # numerically singular system: reject the step
             dq = [0.0] * n
@@ -744,7 +767,7 @@ def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bo
         gain = big_e - big_e2
         if ok:
             slow = slow + 1 if (gain <= 1e-9 * big_e and not task_ok) else 0
-            ball, theta, e, big_e, jt = new_ball, new_theta, e2, big_e2, jt2
+            ball, theta, e, big_e, jt, perr, ang = new_ball, new_theta, e2, big_e2, jt2, perr2, ang2
         lam = min(max(lam / 3.0 if ok else lam * 4.0, lam_min), lam_max)
         nscale = min(1.0, nscale * 2.0) if ok else nscale * 0.25
         it_done = it
@@ -764,21 +787,8 @@ def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bo
         else:
             local.append(hinge_local(k, theta[hj]))
             hj += 1
-    # forward kinematics in chain units (core.solver.forward_kinematics), for the reported errors
-    r, p = base_r, base_p0
-    for k in range(nj):
-        rp = _mv9(r, pre_t0[k])
-        p = (p[0] + rp[0], p[1] + rp[1], p[2] + rp[2])
-        r = _mm9(_mm9(r, pre_r[k]), local[k])
-    re = _mv9(r, end0)
-    tp0 = (target[3], target[7], target[11])
-    d = [tp0[i] - (p[i] + re[i]) for i in range(3)]
-    perr0 = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-    ang0 = 0.0
-    if tr is not None:
-        ex, ey, ez = _rotvec9(_mmt9(tr, r))
-        ang0 = math.sqrt(ex * ex + ey * ey + ez * ez)
-    return local, perr0, ang0, it_done
+    # the errors of the accepted pose (the same products as forward_kinematics), back in chain units
+    return local, perr / scale, ang, it_done
 
 
 class FrameResult(NamedTuple):
