@@ -448,10 +448,6 @@ def _write_pose(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray) -> 
 # not converge, so restarts would run) goes to core.solve_sequence instead.
 
 
-def _t9(m: np.ndarray) -> tuple[float, ...]:
-    return tuple(m.reshape(9).tolist())
-
-
 def _mm9(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
     a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
     b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
