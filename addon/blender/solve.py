@@ -539,6 +539,56 @@ def _spd_solve_py(s: list[list[float]], b: list[float]) -> list[float]:
     return x
 
 
+def _spd_solve6(s, b):
+    """:func:`_spd_solve_py` for a 6x6 system, unrolled (same operation order; generated, not hand-written)."""
+    s0 = s[0]
+    s1 = s[1]
+    s2 = s[2]
+    s3 = s[3]
+    s4 = s[4]
+    s5 = s[5]
+    d0 = math.sqrt(max(s0[0], 1e-300))
+    l00 = d0
+    l10 = (s1[0]) / d0
+    l20 = (s2[0]) / d0
+    l30 = (s3[0]) / d0
+    l40 = (s4[0]) / d0
+    l50 = (s5[0]) / d0
+    d1 = math.sqrt(max(s1[1] - l10 * l10, 1e-300))
+    l11 = d1
+    l21 = (s2[1] - l20 * l10) / d1
+    l31 = (s3[1] - l30 * l10) / d1
+    l41 = (s4[1] - l40 * l10) / d1
+    l51 = (s5[1] - l50 * l10) / d1
+    d2 = math.sqrt(max(s2[2] - l20 * l20 - l21 * l21, 1e-300))
+    l22 = d2
+    l32 = (s3[2] - l30 * l20 - l31 * l21) / d2
+    l42 = (s4[2] - l40 * l20 - l41 * l21) / d2
+    l52 = (s5[2] - l50 * l20 - l51 * l21) / d2
+    d3 = math.sqrt(max(s3[3] - l30 * l30 - l31 * l31 - l32 * l32, 1e-300))
+    l33 = d3
+    l43 = (s4[3] - l40 * l30 - l41 * l31 - l42 * l32) / d3
+    l53 = (s5[3] - l50 * l30 - l51 * l31 - l52 * l32) / d3
+    d4 = math.sqrt(max(s4[4] - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43, 1e-300))
+    l44 = d4
+    l54 = (s5[4] - l50 * l40 - l51 * l41 - l52 * l42 - l53 * l43) / d4
+    d5 = math.sqrt(max(s5[5] - l50 * l50 - l51 * l51 - l52 * l52 - l53 * l53 - l54 * l54, 1e-300))
+    l55 = d5
+    y0 = (b[0]) / l00
+    y1 = (b[1] - l10 * y0) / l11
+    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
+    y3 = (b[3] - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    y4 = (b[4] - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3) / l44
+    y5 = (b[5] - l50 * y0 - l51 * y1 - l52 * y2 - l53 * y3 - l54 * y4) / l55
+    x5 = (y5) / l55
+    x4 = (y4 - l54 * x5) / l44
+    x3 = (y3 - l43 * x4 - l53 * x5) / l33
+    x2 = (y2 - l32 * x3 - l42 * x4 - l52 * x5) / l22
+    x1 = (y1 - l21 * x2 - l31 * x3 - l41 * x4 - l51 * x5) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4 - l50 * x5) / l00
+    return [x0, x1, x2, x3, x4, x5]
+
+
 def _valid_options(opts: dict) -> bool:
     """The options ``core.solve_sequence`` would accept (else it runs and raises its own error)."""
     try:
@@ -739,9 +789,11 @@ def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bo
                     z[c] = 0.0
             if rows > 3:  # dq = z + J^T (J J^T + lam^2 I)^-1 (e - J z), the 6x6 system in numpy
                 jm, zm = np.array(jt_s), np.array(z)
-                s6 = jm.T @ jm
-                s6[diag] += lam * lam
-                dq = (zm + jm @ np.linalg.solve(s6, np.array(e) - zm @ jm)).tolist()
+                s6 = (jm.T @ jm).tolist()
+                lam2 = lam * lam
+                for a in rr:
+                    s6[a][a] += lam2
+                dq = (zm + jm @ _spd_solve6(s6, (np.array(e) - zm @ jm).tolist())).tolist()
             else:
                 cols = list(zip(*jt_s))
                 ez = [e[r] - sum(map(mul, z, cols[r])) for r in rr]
