@@ -729,8 +729,6 @@ def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bo
 
     rr = range(rows)
 
-    diag = np.diag_indices(rows)
-
     def dls(jt: list, e: list[float], lam2: float, cols: list | None = None) -> list[float]:
         # (only the lower triangle of S is read by the Cholesky solve)
         if n <= rows:
@@ -738,11 +736,12 @@ def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bo
             for i in range(n):
                 s[i][i] += lam2
             return _spd_solve_py(s, [sum(map(mul, jt[i], e)) for i in range(n)])
-        if rows > 3:  # the 6x6 system in numpy: a few array calls are cheaper than the Python loops
+        if rows > 3:  # 6x6: the products in numpy (cheaper than Python loops here), the unrolled Cholesky
             j = np.array(jt)
-            s = j.T @ j
-            s[diag] += lam2
-            return (j @ np.linalg.solve(s, e)).tolist()
+            s = (j.T @ j).tolist()
+            for a in rr:
+                s[a][a] += lam2
+            return (j @ _spd_solve6(s, e)).tolist()
         cols = list(zip(*jt)) if cols is None else cols
         s = [[sum(map(mul, ca, cb)) for cb in cols[:a + 1]] for a, ca in enumerate(cols)]
         for a in rr:
