@@ -14,7 +14,6 @@ import json
 import math
 import time
 from collections.abc import Callable
-from operator import mul
 from typing import NamedTuple
 
 import bpy
@@ -22,8 +21,8 @@ import numpy as np
 
 from ..core.chain import BALL, HINGE, ArmChain, ChainFrames, make_chain_frames
 from ..core.errors import MocapIKError
+from ..core.single_frame import OneFrameChain, one_frame_arrays, one_frame_chain, solve_one_frame
 from ..core.solver import IKResult, solve_sequence
-from ..core.transforms import rotation_log
 from . import animation, convert, sampling
 from .rig import RigChain, check_target, resolve_chain
 
@@ -155,154 +154,27 @@ def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pos
     return ChainInputs(rig, chain, frames, target)
 
 
-def _quat9(m: tuple[float, ...]) -> tuple[float, float, float, float]:
-    """``core.transforms.matrix_to_quaternion`` of one rotation (Shepperd, w >= 0) on Python floats."""
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
-    t0, t1 = 1.0 + m00 + m11 + m22, 1.0 + m00 - m11 - m22
-    t2, t3 = 1.0 - m00 + m11 - m22, 1.0 - m00 - m11 + m22
-    a, b, c = m21 - m12, m02 - m20, m10 - m01
-    d, e, g = m01 + m10, m02 + m20, m12 + m21
-    rows = ((t0, a, b, c), (a, t1, d, e), (b, d, t2, g), (c, e, g, t3))
-    diag = (t0, t1, t2, t3)
-    q = rows[diag.index(max(diag))]
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
-    return (-w, -x, -y, -z) if w < 0.0 else (w, x, y, z)
+def _one_frame(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pose: np.ndarray | None,
+               path_basis: np.ndarray, axes: dict[str, np.ndarray] | None) -> OneFrameChain | None:
+    """:func:`_build` for one frame (``(4, 4)`` / ``(P, 4, 4)`` inputs) on Python floats, or None.
 
-
-def _axis_angle9(a: tuple[float, float, float], t: float) -> tuple[float, ...]:
-    """``core.chain.axis_angle_matrix`` of one unit axis and angle."""
-    x, y, z = a
-    s, c = math.sin(t), 1.0 - math.cos(t)
-    return (1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y,
-            c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x,
-            c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y))
-
-
-def _affine(m: list[float]) -> tuple[tuple[float, ...], tuple[float, float, float]]:
-    """A row-major 4x4 (last row 0 0 0 1) as ``(3x3 9-tuple, translation)``."""
-    return (m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]), (m[3], m[7], m[11])
-
-
-def _compose(a: tuple, b: tuple) -> tuple[tuple[float, ...], tuple[float, float, float]]:
-    """``A @ B`` of two affine ``(R, t)``."""
-    ra, ta = a
-    rb, tb = b
-    v = _mv9(ra, tb)
-    return _mm9(ra, rb), (v[0] + ta[0], v[1] + ta[1], v[2] + ta[2])
-
-
-class _OneFrame(NamedTuple):
-    """One frame's chain inputs on Python floats (rotations row-major 9-tuples, affines ``(R, t)``)."""
-
-    rig: RigChain
-    base: tuple  # (R, t) chain base to world
-    pre: list  # n (R, t)
-    anim: list  # n animated local rotations
-    fixed: list  # n kept rotations (identity for balls, the swing for hinges)
-    q_anim: list  # n_dof animated pose (ball rotation vectors, hinge angles)
-    hinge_axes: list  # n unit axes (zero for balls)
-    limits: list  # (lower, upper) of the two hinges
-    end: tuple  # end offset in the hand's frame
-    target: np.ndarray  # (4, 4) target world matrix
-
-
-def _build_one(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pose: np.ndarray | None,
-               path_basis: np.ndarray, target: np.ndarray, axes: dict[str, np.ndarray] | None) -> _OneFrame | None:
-    """:func:`_build` for one frame (``(4, 4)`` / ``(P, 4, 4)`` inputs) with stored axes and limits, or None.
-
-    The same math as ``_build`` + ``make_chain_frames`` on their "axes and limits given" path
-    (nothing to derive), on Python floats (numpy's per-call cost dominates on one frame).
-    None (use ``_build``) when the axes or limits are not all stored, or an input is not finite
-    (``make_chain_frames`` then raises its error).
+    None (use ``_build``) when the axes or limits are not all stored (they must be derived from the
+    motion), or ``core.one_frame_chain`` declines (an input is not finite: ``_build`` raises the error).
     """
     if axes is None or "elbow_limits" not in axes or "wrist_limits" not in axes:
         return None
+    if sum(name in rig.ik_bones for name in rig.path) != len(rig.ik_bones):
+        return None
     bones = obj.data.bones
-    path = rig.path
-    n = len(rig.ik_bones)
-    ik = [name in rig.ik_bones for name in path]
-    if sum(ik) != n or n < 2:
-        return None
-    mats = [bones[name].matrix_local for name in path] + [bones[rig.base].matrix_local] if rig.base else \
-        [bones[name].matrix_local for name in path]
-    flat = np.array(mats, dtype=np.float64).reshape(len(mats), 16).tolist()
-    rests = [_affine(m) for m in flat[:len(path)]]
-    prev = _affine(flat[-1]) if rig.base else ((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
-    basis = [_affine(m) for m in path_basis.reshape(len(path), 16).tolist()]
-    world = _affine(arm_world.reshape(16).tolist())
-    base_world = world if base_pose is None else _compose(world, _affine(base_pose.reshape(16).tolist()))
-    pre = []
-    anim = []
-    acc = None
-    for p in range(len(path)):
-        (pr, pt), (rr, rt) = prev, rests[p]
-        rel_r = _mtm9(pr, rr)  # rigid_inverse(prev) @ rest
-        d = (rt[0] - pt[0], rt[1] - pt[1], rt[2] - pt[2])
-        rel = (rel_r, (pr[0] * d[0] + pr[3] * d[1] + pr[6] * d[2], pr[1] * d[0] + pr[4] * d[1] + pr[7] * d[2],
-                       pr[2] * d[0] + pr[5] * d[1] + pr[8] * d[2]))
-        br, bt = basis[p]
-        if ik[p]:  # an IK bone's pre keeps its basis location; its rotation is the joint's
-            v = _mv9(rel_r, bt)
-            m = (rel_r, (v[0] + rel[1][0], v[1] + rel[1][1], v[2] + rel[1][2]))
-            pre.append(m if acc is None else _compose(acc, m))
-            acc = None
-            c0 = math.sqrt(br[0] * br[0] + br[3] * br[3] + br[6] * br[6])  # _rotation_only: unit columns
-            c1 = math.sqrt(br[1] * br[1] + br[4] * br[4] + br[7] * br[7])
-            c2 = math.sqrt(br[2] * br[2] + br[5] * br[5] + br[8] * br[8])
-            anim.append((br[0] / c0, br[1] / c1, br[2] / c2, br[3] / c0, br[4] / c1, br[5] / c2,
-                         br[6] / c0, br[7] / c1, br[8] / c2))
-        else:  # a fixed bone between IK joints (the clavicle): fold its animated pose into the next pre
-            m = _compose(rel, basis[p])
-            acc = m if acc is None else _compose(acc, m)
-        prev = rests[p]
-    nb = n - 2
-    q_anim: list[float] = []
-    for k in range(nb):  # balls: rotation vectors (chain._rotation_vectors)
-        w, x, y, z = _quat9(anim[k])
-        sn = math.sqrt(x * x + y * y + z * z)
-        f = 2.0 * math.atan2(sn, w) / max(sn, 1e-300) if sn > 1e-12 else 2.0
-        q_anim += [x * f, y * f, z * f]
-    fixed = [(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)] * nb
-    hinge_axes = [(0.0, 0.0, 0.0)] * nb
-    for k, role in ((nb, "elbow"), (nb + 1, "wrist")):  # hinges: swing-twist about the stored axis
-        ax = axes[role].tolist()
-        na = math.sqrt(ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2])
-        a = (ax[0] / na, ax[1] / na, ax[2] / na)
-        w, x, y, z = _quat9(anim[k])
-        theta = 2.0 * math.atan2(x * a[0] + y * a[1] + z * a[2], w)
-        fixed.append(_mmt9(anim[k], _axis_angle9(a, theta)))
-        hinge_axes.append(a)
-        q_anim.append(theta)
-    total = sum(base_world[0]) + sum(base_world[1]) + sum(map(sum, anim)) + \
-        sum([sum(m[0]) + sum(m[1]) for m in pre])
-    if not math.isfinite(total):  # a NaN or inf anywhere (or an overflow): _build checks and raises
-        return None
-    limits = [tuple(axes["elbow_limits"].tolist()), tuple(axes["wrist_limits"].tolist())]
-    return _OneFrame(rig, base_world, pre, anim, fixed, q_anim, hinge_axes, limits,
-                     (0.0, bones[rig.hand].length, 0.0), target)
-
-
-def _one_inputs(one: _OneFrame) -> ChainInputs:
-    """The :class:`ChainInputs` (one frame) of a :func:`_build_one` result."""
-    rig = one.rig
-    n = len(one.anim)
-    nb = n - 2
-    pre = np.zeros((1, n, 4, 4))
-    pre[0, :, :3, :3] = np.array([m[0] for m in one.pre]).reshape(n, 3, 3)
-    pre[0, :, :3, 3] = [m[1] for m in one.pre]
-    pre[0, :, 3, 3] = 1.0
-    base = np.zeros((1, 4, 4))
-    base[0, :3, :3] = np.array(one.base[0]).reshape(3, 3)
-    base[0, :3, 3] = one.base[1]
-    base[0, 3, 3] = 1.0
-    lim = np.full((3 * nb + 2, 2), [-np.inf, np.inf])
-    lim[-2:] = one.limits
-    chain = ArmChain(tuple(rig.ik_bones), (BALL,) * nb + (HINGE, HINGE), np.array(one.hinge_axes), lim,
-                     np.array(one.end), ("",) * nb + ("explicit", "explicit"))
-    frames = ChainFrames(base, pre, np.array(one.anim).reshape(1, n, 3, 3), np.array(one.fixed).reshape(1, n, 3, 3),
-                         np.array([one.q_anim]))
-    return ChainInputs(rig, chain, frames, one.target[None])
+    names = list(rig.path) + ([rig.base] if rig.base else [])
+    rests = np.array([bones[name].matrix_local for name in names], dtype=np.float64).reshape(len(names), 16).tolist()
+    base = None if base_pose is None else base_pose.reshape(16).tolist()
+    return one_frame_chain(arm_world.reshape(16).tolist(), base,
+                           rests[:len(rig.path)], rests[-1] if rig.base else None,
+                           path_basis.reshape(len(rig.path), 16).tolist(), [name in rig.ik_bones for name in rig.path],
+                           (axes["elbow"].tolist(), axes["wrist"].tolist()),
+                           (axes["elbow_limits"].tolist(), axes["wrist_limits"].tolist()),
+                           (0.0, bones[rig.hand].length, 0.0))
 
 
 def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarray, *,
@@ -330,14 +202,20 @@ def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarr
 
 def current_inputs(obj: bpy.types.Object, *, axes: dict[str, np.ndarray] | None = None) -> ChainInputs:
     """The chain's inputs on the current, already evaluated frame (no frame change: fast)."""
-    one, raw = _current_one(obj, axes)
+    return _frame_inputs(*_current_one(obj, axes))
+
+
+def _frame_inputs(rig: RigChain, one: OneFrameChain | None, tgt: np.ndarray, raw: tuple) -> ChainInputs:
+    """The :class:`ChainInputs` of a :func:`_current_one` result."""
     if one is not None:
-        return _one_inputs(one)
+        return ChainInputs(rig, *one_frame_arrays(one, rig.ik_bones), tgt[None])
     return _build(*raw)
 
 
-def _current_one(obj: bpy.types.Object, axes: dict[str, np.ndarray] | None) -> tuple[_OneFrame | None, tuple]:
-    """The current frame's inputs on Python floats (None when ``_build`` must do it) and ``_build``'s arguments."""
+def _current_one(obj: bpy.types.Object, axes: dict[str, np.ndarray] | None
+                 ) -> tuple[RigChain, OneFrameChain | None, np.ndarray, tuple]:
+    """The current frame's chain on Python floats (None when ``_build`` must do it), the target's
+    ``(4, 4)`` world matrix and ``_build``'s arguments."""
     rig = resolve_chain(obj)
     target = check_target(obj)
     pose = obj.pose.bones
@@ -345,10 +223,10 @@ def _current_one(obj: bpy.types.Object, axes: dict[str, np.ndarray] | None) -> t
     base_pose = np.array(pose[rig.base].matrix, dtype=np.float64) if rig.base else None
     path_basis = np.array([pose[n].matrix_basis for n in rig.path], dtype=np.float64)
     tgt = np.array(target.matrix_world, dtype=np.float64)
-    one = _build_one(obj, rig, arm_world, base_pose, path_basis, tgt, axes)
+    one = _one_frame(obj, rig, arm_world, base_pose, path_basis, axes)
     raw = (obj, rig, arm_world[None], None if base_pose is None else base_pose[None], path_basis[None], tgt[None],
            axes)
-    return one, raw
+    return rig, one, tgt, raw
 
 
 def solver_options(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict:
@@ -441,403 +319,6 @@ def _write_pose(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray) -> 
             pb.rotation_euler = m.to_euler(pb.rotation_mode, pb.rotation_euler)
 
 
-# ----------------------------------------------------------------------------- one frame on Python floats
-# A drag step solves one frame a few iterations deep; on (3, 3) arrays numpy's per-call cost is most of the
-# time. These helpers are the solver's one-frame path (core.solver._robust_single) on Python floats, step for
-# step; rotations are row-major 9-tuples. Anything unusual (seed mode, an invalid option, a frame that does
-# not converge, so restarts would run) goes to core.solve_sequence instead.
-
-
-def _mm9(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
-    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
-    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
-    return (a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
-            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
-            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8)
-
-
-def _mtm9(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
-    """``a^T @ b``."""
-    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
-    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
-    return (a0 * b0 + a3 * b3 + a6 * b6, a0 * b1 + a3 * b4 + a6 * b7, a0 * b2 + a3 * b5 + a6 * b8,
-            a1 * b0 + a4 * b3 + a7 * b6, a1 * b1 + a4 * b4 + a7 * b7, a1 * b2 + a4 * b5 + a7 * b8,
-            a2 * b0 + a5 * b3 + a8 * b6, a2 * b1 + a5 * b4 + a8 * b7, a2 * b2 + a5 * b5 + a8 * b8)
-
-
-def _mmt9(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
-    """``a @ b^T``."""
-    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
-    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
-    return (a0 * b0 + a1 * b1 + a2 * b2, a0 * b3 + a1 * b4 + a2 * b5, a0 * b6 + a1 * b7 + a2 * b8,
-            a3 * b0 + a4 * b1 + a5 * b2, a3 * b3 + a4 * b4 + a5 * b5, a3 * b6 + a4 * b7 + a5 * b8,
-            a6 * b0 + a7 * b1 + a8 * b2, a6 * b3 + a7 * b4 + a8 * b5, a6 * b6 + a7 * b7 + a8 * b8)
-
-
-def _mv9(a: tuple[float, ...], v: tuple[float, ...]) -> tuple[float, float, float]:
-    x, y, z = v
-    return (a[0] * x + a[1] * y + a[2] * z, a[3] * x + a[4] * y + a[5] * z, a[6] * x + a[7] * y + a[8] * z)
-
-
-def _rotvec9(m: tuple[float, ...]) -> tuple[float, float, float]:
-    """Rotation vector (the solver's ``_rotvec_one``)."""
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
-    vx, vy, vz = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
-    s = math.sqrt(vx * vx + vy * vy + vz * vz)
-    c = 0.5 * (m00 + m11 + m22 - 1.0)
-    if s > 1e-7:
-        f = math.atan2(s, c) / s
-        return (vx * f, vy * f, vz * f)
-    if c < 0.0:
-        return tuple(rotation_log(np.array(m).reshape(1, 3, 3))[0].tolist())
-    return (vx, vy, vz)
-
-
-def _exp9(x: float, y: float, z: float) -> tuple[float, ...]:
-    """``exp([v]x)`` (the solver's ``_exp_so3_one``)."""
-    t2 = x * x + y * y + z * z
-    t = math.sqrt(t2)
-    if t < 1e-6:
-        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
-    else:
-        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / (t * t)
-    return (1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y,
-            b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x,
-            b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y))
-
-
-def _spd_solve_py(s: list[list[float]], b: list[float]) -> list[float]:
-    """Cholesky solve of ``S x = b`` (the solver's ``_spd_solve_one``, same operation order)."""
-    k = len(b)
-    low = [[0.0] * k for _ in range(k)]
-    for j in range(k):
-        lj = low[j]
-        acc = s[j][j]
-        for i in range(j):
-            acc -= lj[i] * lj[i]
-        d = math.sqrt(max(acc, 1e-300))
-        lj[j] = d
-        for r in range(j + 1, k):
-            lr = low[r]
-            acc = s[r][j]
-            for i in range(j):
-                acc -= lr[i] * lj[i]
-            lr[j] = acc / d
-    y = [0.0] * k
-    for j in range(k):
-        acc = b[j]
-        lj = low[j]
-        for i in range(j):
-            acc -= lj[i] * y[i]
-        y[j] = acc / lj[j]
-    x = [0.0] * k
-    for j in range(k - 1, -1, -1):
-        acc = y[j]
-        for i in range(j + 1, k):
-            acc -= low[i][j] * x[i]
-        x[j] = acc / low[j][j]
-    return x
-
-
-def _spd_solve6(s, b):
-    """:func:`_spd_solve_py` for a 6x6 system, unrolled (same operation order; generated, not hand-written)."""
-    s0 = s[0]
-    s1 = s[1]
-    s2 = s[2]
-    s3 = s[3]
-    s4 = s[4]
-    s5 = s[5]
-    d0 = math.sqrt(max(s0[0], 1e-300))
-    l00 = d0
-    l10 = (s1[0]) / d0
-    l20 = (s2[0]) / d0
-    l30 = (s3[0]) / d0
-    l40 = (s4[0]) / d0
-    l50 = (s5[0]) / d0
-    d1 = math.sqrt(max(s1[1] - l10 * l10, 1e-300))
-    l11 = d1
-    l21 = (s2[1] - l20 * l10) / d1
-    l31 = (s3[1] - l30 * l10) / d1
-    l41 = (s4[1] - l40 * l10) / d1
-    l51 = (s5[1] - l50 * l10) / d1
-    d2 = math.sqrt(max(s2[2] - l20 * l20 - l21 * l21, 1e-300))
-    l22 = d2
-    l32 = (s3[2] - l30 * l20 - l31 * l21) / d2
-    l42 = (s4[2] - l40 * l20 - l41 * l21) / d2
-    l52 = (s5[2] - l50 * l20 - l51 * l21) / d2
-    d3 = math.sqrt(max(s3[3] - l30 * l30 - l31 * l31 - l32 * l32, 1e-300))
-    l33 = d3
-    l43 = (s4[3] - l40 * l30 - l41 * l31 - l42 * l32) / d3
-    l53 = (s5[3] - l50 * l30 - l51 * l31 - l52 * l32) / d3
-    d4 = math.sqrt(max(s4[4] - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43, 1e-300))
-    l44 = d4
-    l54 = (s5[4] - l50 * l40 - l51 * l41 - l52 * l42 - l53 * l43) / d4
-    d5 = math.sqrt(max(s5[5] - l50 * l50 - l51 * l51 - l52 * l52 - l53 * l53 - l54 * l54, 1e-300))
-    l55 = d5
-    y0 = (b[0]) / l00
-    y1 = (b[1] - l10 * y0) / l11
-    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
-    y3 = (b[3] - l30 * y0 - l31 * y1 - l32 * y2) / l33
-    y4 = (b[4] - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3) / l44
-    y5 = (b[5] - l50 * y0 - l51 * y1 - l52 * y2 - l53 * y3 - l54 * y4) / l55
-    x5 = (y5) / l55
-    x4 = (y4 - l54 * x5) / l44
-    x3 = (y3 - l43 * x4 - l53 * x5) / l33
-    x2 = (y2 - l32 * x3 - l42 * x4 - l52 * x5) / l22
-    x1 = (y1 - l21 * x2 - l31 * x3 - l41 * x4 - l51 * x5) / l11
-    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4 - l50 * x5) / l00
-    return [x0, x1, x2, x3, x4, x5]
-
-
-def _valid_options(opts: dict) -> bool:
-    """The options ``core.solve_sequence`` would accept (else it runs and raises its own error)."""
-    try:
-        positive = [float(opts[k]) for k in ("damping", "tolerance", "angle_tolerance", "units_to_metres")]
-        ow = float(opts["orientation_weight"])
-        it = opts["max_iterations"]
-    except (KeyError, TypeError, ValueError):
-        return False
-    return (all(math.isfinite(v) and v > 0.0 for v in positive) and math.isfinite(ow) and ow >= 0.0
-            and not isinstance(it, bool) and int(it) == it and it >= 1)
-
-
-def _solve_one(one: _OneFrame, use_orientation: bool, opts: dict, use_limits: bool
-               ) -> tuple[list, float, float, int] | None:
-    """Robust solve of one frame as ``core.solve_sequence`` does it (default start, reference, null-space
-    and step options), on Python floats.
-
-    Returns ``(local rotations (n 9-tuples), position error (chain units), angle error (rad), iterations)``
-    of a converged frame, or None: then ``solve_sequence`` must run (seed mode, invalid options,
-    non-finite target, or an unconverged frame, which gets restarts there).
-    """
-    if opts.get("mode") != "robust" or not _valid_options(opts):
-        return None
-    kw = solve_sequence.__kwdefaults__ or {}
-    if kw.get("start") != "animated" or kw.get("reference") is not None:
-        return None
-    target = one.target.reshape(16).tolist()
-    if not math.isfinite(sum(target)):
-        return None
-    nj = len(one.anim)
-    nb = nj - 2
-    is_ball = [True] * nb + [False, False]
-    offs = [3 * k for k in range(nb)] + [3 * nb, 3 * nb + 1]
-    n = 3 * nb + 2
-    balls = list(range(nb))
-    hinges = [nb, nb + 1]
-    hcols = [offs[k] for k in hinges]
-    nh = len(hcols)
-    if use_limits:
-        lo = [float(v[0]) for v in one.limits]
-        hi = [float(v[1]) for v in one.limits]
-        if any(math.isnan(a) or math.isnan(b) or a > b for a, b in zip(lo, hi)):
-            return None
-    else:
-        lo, hi = [-math.inf] * nh, [math.inf] * nh
-    scale = float(opts["units_to_metres"])
-    damping, max_iter = float(opts["damping"]), int(opts["max_iterations"])
-    tol, ang_tol, ow = float(opts["tolerance"]), float(opts["angle_tolerance"]), float(opts["orientation_weight"])
-    null_gain, null_tol = float(kw["null_space_gain"]), float(kw["null_space_tolerance"])
-    max_step = float(kw["max_step"])
-    base_r, base_p0 = one.base
-    base_p = (base_p0[0] * scale, base_p0[1] * scale, base_p0[2] * scale)
-    pre_r = [m[0] for m in one.pre]
-    pre_t0 = [m[1] for m in one.pre]
-    pre_t = [(t[0] * scale, t[1] * scale, t[2] * scale) for t in pre_t0]
-    end0 = one.end
-    end = (end0[0] * scale, end0[1] * scale, end0[2] * scale)
-    hax = one.hinge_axes
-    hparts = {}
-    for k in hinges:
-        x, y, z = hax[k]
-        kx = (0.0, -z, y, z, 0.0, -x, -y, x, 0.0)
-        h0 = one.fixed[k]
-        hparts[k] = (h0, _mm9(h0, kx), _mm9(h0, _mm9(kx, kx)))
-    tp = (target[3] * scale, target[7] * scale, target[11] * scale)
-    tr = None
-    if use_orientation:  # _rotation_only: scale divided out of each column
-        m3 = (target[0], target[1], target[2], target[4], target[5], target[6], target[8], target[9], target[10])
-        cn = [math.sqrt(m3[j] * m3[j] + m3[3 + j] * m3[3 + j] + m3[6 + j] * m3[6 + j]) for j in range(3)]
-        tr = tuple(m3[i] / cn[i % 3] for i in range(9))
-    rows = 6 if tr is not None else 3
-    redundant = rows < n and null_gain > 0.0
-    qa = one.q_anim
-    rb = [_exp9(*qa[offs[k]:offs[k] + 3]) for k in balls]  # reference = start = the animated pose
-    rt = [qa[c] for c in hcols]
-
-    def hinge_local(k: int, t: float) -> list[float]:
-        h0, h1, h2 = hparts[k]
-        s_, c_ = math.sin(t), 1.0 - math.cos(t)
-        return [a + s_ * b + c_ * c for a, b, c in zip(h0, h1, h2)]
-
-    # the first joint's position and pre-rotation frame do not depend on the pose
-    rp0 = _mv9(base_r, pre_t[0])
-    p_first = (base_p[0] + rp0[0], base_p[1] + rp0[1], base_p[2] + rp0[2])
-    cr_first = _mm9(base_r, pre_r[0])
-    sin, cos, sqrt = math.sin, math.cos, math.sqrt
-
-    def evaluate(ball: list, theta: list):
-        joints = []  # per joint: its position and the world axes of its DOF
-        r = base_r
-        p = p_first
-        for k in range(nj):
-            if k:
-                rp = _mv9(r, pre_t[k])
-                p = (p[0] + rp[0], p[1] + rp[1], p[2] + rp[2])
-                cr = _mm9(r, pre_r[k])
-            else:
-                cr = cr_first
-            if k < nb:
-                r = _mm9(cr, ball[k])
-                joints.append((p, ((r[0], r[3], r[6]), (r[1], r[4], r[7]), (r[2], r[5], r[8]))))
-            else:
-                h0, h1, h2 = hparts[k]
-                t = theta[k - nb]
-                s_, c_ = sin(t), 1.0 - cos(t)
-                r = _mm9(cr, [a + s_ * b + c_ * c for a, b, c in zip(h0, h1, h2)])
-                joints.append((p, (_mv9(r, hax[k]),)))
-        re = _mv9(r, end)
-        px, py, pz = p[0] + re[0], p[1] + re[1], p[2] + re[2]
-        e = [tp[0] - px, tp[1] - py, tp[2] - pz]
-        pe2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
-        ang = 0.0
-        jt = []
-        if rows == 6:
-            ex, ey, ez = _rotvec9(_mmt9(tr, r))
-            e += [ow * ex, ow * ey, ow * ez]
-            ang = sqrt(ex * ex + ey * ey + ez * ez)
-            for q, ws in joints:
-                dx, dy, dz = px - q[0], py - q[1], pz - q[2]
-                for wx, wy, wz in ws:
-                    jt.append([wy * dz - wz * dy, wz * dx - wx * dz, wx * dy - wy * dx, ow * wx, ow * wy, ow * wz])
-        else:
-            for q, ws in joints:
-                dx, dy, dz = px - q[0], py - q[1], pz - q[2]
-                for wx, wy, wz in ws:
-                    jt.append([wy * dz - wz * dy, wz * dx - wx * dz, wx * dy - wy * dx])
-        big_e = sum(map(mul, e, e))
-        return e, big_e, math.sqrt(pe2), ang, jt
-
-    def pull(ball: list, theta: list) -> list[float]:
-        z = [0.0] * n
-        for i, k in enumerate(balls):
-            o = offs[k]
-            z[o], z[o + 1], z[o + 2] = _rotvec9(_mtm9(ball[i], rb[i]))
-        for j, c in enumerate(hcols):
-            z[c] = rt[j] - theta[j]
-        return z
-
-    rr = range(rows)
-
-    def dls(jt: list, e: list[float], lam2: float, cols: list | None = None) -> list[float]:
-        # (only the lower triangle of S is read by the Cholesky solve)
-        if n <= rows:
-            s = [[sum(map(mul, jt[i], jt[j])) for j in range(i + 1)] for i in range(n)]
-            for i in range(n):
-                s[i][i] += lam2
-            return _spd_solve_py(s, [sum(map(mul, jt[i], e)) for i in range(n)])
-        if rows > 3:  # 6x6: the products in numpy (cheaper than Python loops here), the unrolled Cholesky
-            j = np.array(jt)
-            s = (j.T @ j).tolist()
-            for a in rr:
-                s[a][a] += lam2
-            return (j @ _spd_solve6(s, e)).tolist()
-        cols = list(zip(*jt)) if cols is None else cols
-        s = [[sum(map(mul, ca, cb)) for cb in cols[:a + 1]] for a, ca in enumerate(cols)]
-        for a in rr:
-            s[a][a] += lam2
-        y = _spd_solve_py(s, e)
-        return [sum(map(mul, row, y)) for row in jt]
-
-    ball = [_exp9(*qa[offs[k]:offs[k] + 3]) for k in balls]
-    theta = [min(max(qa[c], lo[j]), hi[j]) for j, c in enumerate(hcols)]
-    if not math.isfinite(sum(map(sum, ball))):
-        return None
-    e, big_e, perr, ang, jt = evaluate(ball, theta)
-    lam = damping
-    lam_min, lam_max = damping * 1e-6, damping * 1e6
-    nscale = 1.0
-    slow = 0
-    band = (0.25 * tol) ** 2 if redundant else 0.0
-    task_ok = perr <= tol and ang <= ang_tol
-    done = task_ok
-    if redundant and done:
-        z0 = pull(ball, theta)
-        done = math.sqrt(sum(v * v for v in z0)) * null_gain < null_tol
-    it_done = 0
-    lo_b, hi_b = [v + 1e-12 for v in lo], [v - 1e-12 for v in hi]
-    for it in range(1, max_iter + 1):
-        if done:
-            break
-        jt_s = jt
-        blocked = [False] * nh
-        for j, c in enumerate(hcols):
-            g = sum(map(mul, jt[c], e))
-            blocked[j] = (theta[j] <= lo_b[j] and g < 0.0) or (theta[j] >= hi_b[j] and g > 0.0)
-        if any(blocked):
-            jt_s = list(jt)
-            for j, c in enumerate(hcols):
-                if blocked[j]:
-                    jt_s[c] = [0.0] * rows
-        if redundant:
-            z = pull(ball, theta)
-            gain_z = null_gain * nscale
-            z = [v * gain_z for v in z]
-            for j, c in enumerate(hcols):
-                if blocked[j]:
-                    z[c] = 0.0
-            if rows > 3:  # dq = z + J^T (J J^T + lam^2 I)^-1 (e - J z), the 6x6 system in numpy
-                jm, zm = np.array(jt_s), np.array(z)
-                s6 = (jm.T @ jm).tolist()
-                lam2 = lam * lam
-                for a in rr:
-                    s6[a][a] += lam2
-                dq = (zm + jm @ _spd_solve6(s6, (np.array(e) - zm @ jm).tolist())).tolist()
-            else:
-                cols = list(zip(*jt_s))
-                ez = [e[r] - sum(map(mul, z, cols[r])) for r in rr]
-                step = dls(jt_s, ez, lam * lam, cols)
-                dq = [z[i] + step[i] for i in range(n)]
-        else:
-            dq = dls(jt_s, e, lam * lam)
-        norm = math.sqrt(sum(map(mul, dq, dq)))
-        finite = math.isfinite(norm)
-        if not finite:  # numerically singular system: reject the step
-            dq = [0.0] * n
-        elif norm > 0.0:
-            f_ = min(1.0, max_step / max(norm, 1e-300))
-            dq = [v * f_ for v in dq]
-        new_ball = [_mm9(ball[i], _exp9(*dq[offs[k]:offs[k] + 3])) for i, k in enumerate(balls)]
-        new_theta = [min(max(theta[j] + dq[c], lo[j]), hi[j]) for j, c in enumerate(hcols)]
-        e2, big_e2, perr2, ang2, jt2 = evaluate(new_ball, new_theta)
-        ok = finite and big_e2 <= max(big_e, band) * (1.0 + 1e-12) + 1e-30
-        gain = big_e - big_e2
-        if ok:
-            slow = slow + 1 if (gain <= 1e-9 * big_e and not task_ok) else 0
-            ball, theta, e, big_e, jt, perr, ang = new_ball, new_theta, e2, big_e2, jt2, perr2, ang2
-        lam = min(max(lam / 3.0 if ok else lam * 4.0, lam_min), lam_max)
-        nscale = min(1.0, nscale * 2.0) if ok else nscale * 0.25
-        it_done = it
-        if ok:
-            task_ok = perr2 <= tol and ang2 <= ang_tol
-        settled = (task_ok and ok and norm < null_tol) if redundant else task_ok
-        stagnated = slow >= 3 or ((not ok) and lam >= lam_max)
-        done = settled or stagnated
-    if not task_ok:
-        return None  # solve_sequence restarts it from other starts
-    local = []
-    bi = hj = 0
-    for k in range(nj):
-        if is_ball[k]:
-            local.append(ball[bi])
-            bi += 1
-        else:
-            local.append(hinge_local(k, theta[hj]))
-            hj += 1
-    # the errors of the accepted pose (the same products as forward_kinematics), back in chain units
-    return local, perr / scale, ang, it_done
-
-
 class FrameResult(NamedTuple):
     """Result of :func:`solve_frame`."""
 
@@ -847,19 +328,40 @@ class FrameResult(NamedTuple):
     iterations: int
 
 
+def _one_frame_options(opts: dict) -> dict | None:
+    """``opts`` plus ``solve_sequence``'s own defaults of the options the add-on does not set, or None.
+
+    The float solve stands for ``solve_sequence``'s first attempt from the animated pose, so it takes
+    those defaults from ``solve_sequence`` itself; None (let ``solve_sequence`` run) when it exposes
+    no such defaults (a wrapper, or a test's spy).
+    """
+    kw = solve_sequence.__kwdefaults__ or {}
+    if kw.get("start") != "animated" or kw.get("reference") is not None:
+        return None
+    return {**opts, **{k: kw[k] for k in ("null_space_gain", "null_space_tolerance", "max_step") if k in kw}}
+
+
 def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
-    """Solve the current frame and pose the chain's bones (no keys)."""
+    """Solve the current frame and pose the chain's bones (no keys).
+
+    The usual case (a converged drag step) runs ``core.solve_one_frame`` on Python floats;
+    anything else (seed mode, an invalid option, a frame that needs restarts) goes to
+    ``core.solve_sequence``.
+    """
     axes = ensure_hinge_axes(scene, obj)
-    one, raw = _current_one(obj, axes)
+    rig, one, tgt, raw = _current_one(obj, axes)
     use_orientation = _uses_orientation(obj)
     opts = solver_options(scene, obj)
     metres = scene.unit_settings.scale_length or 1.0
-    solved = None if one is None else _solve_one(one, use_orientation, opts, obj.mocap_ik.use_joint_limits)
-    if solved is not None:  # the usual case (a converged drag step): no array machinery
-        local, perr, ang, iterations = solved
-        _write_pose(obj, one.rig, local)
-        return FrameResult(perr * metres * 1000.0, math.degrees(ang), True, iterations)
-    inputs = _one_inputs(one) if one is not None else _build(*raw)
+    fast = _one_frame_options(opts)
+    solved = None if one is None or fast is None else solve_one_frame(
+        one, tgt.reshape(16).tolist(), use_orientation=use_orientation, use_limits=obj.mocap_ik.use_joint_limits,
+        **fast)
+    if solved is not None:
+        _write_pose(obj, rig, solved.local_rotations)
+        return FrameResult(solved.position_error * metres * 1000.0, math.degrees(solved.angle_error), True,
+                           solved.iterations)
+    inputs = _frame_inputs(rig, one, tgt, raw)
     limit_opts = _limit_options(obj, inputs.chain)
     pos, rot = _targets(inputs, use_orientation)
     result = solve_sequence(inputs.chain, inputs.frames, pos, rot, **opts, **limit_opts)

@@ -18,6 +18,7 @@ from .bvh import BvhData, format_bvh, load_bvh, parse_bvh
 from .chain import ArmChain, ChainFrames, ChainModel, chain_frames_from_motion, make_chain_frames
 from .errors import BvhParseError, ChainError, MocapIKError, SolverError
 from .naming import ChainJoints, find_chain
+from .single_frame import OneFrameChain, OneFrameResult, one_frame_arrays, one_frame_chain, solve_one_frame
 from .skeleton import Joint, Motion, Skeleton, guess_unit, joint_positions, world_transforms
 from .solver import IKResult, forward_kinematics, jacobian, solve_dls, solve_sequence
 
@@ -27,4 +28,5 @@ __all__ = [
     "BvhData", "parse_bvh", "load_bvh", "format_bvh",
     "ChainJoints", "find_chain", "ArmChain", "ChainFrames", "ChainModel", "chain_frames_from_motion",
     "make_chain_frames", "IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinematics",
+    "OneFrameChain", "OneFrameResult", "one_frame_chain", "one_frame_arrays", "solve_one_frame",
 ]

@@ -41,18 +41,18 @@ quarter of them (active-set compression). The batched robust loop (:func:`_robus
 every per-frame quantity frames-last (``(..., A)``: each numpy call runs over contiguous frames),
 keeps the Jacobian factored (ball rotation and lever, hinge columns) with a ball's share of
 ``J J^T`` in closed form, and solves the damped systems with a column-vectorised Cholesky, in
-blocks of ``_BLOCK`` frames; single frames use :func:`_robust_single` (Python floats).
+blocks of ``_BLOCK`` frames; single frames use :func:`addon.core.single_frame.robust_loop` (Python floats).
 """
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
 
 from .chain import BALL, ArmChain, ChainFrames, axis_angle_matrix
 from .errors import SolverError
+from .single_frame import LoopResult, exp9, robust_loop, rotvec9, spd_solve
 from .transforms import euler_to_matrix, matrix_to_euler, rotation_log
 
 __all__ = ["IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinematics", "local_rotations_from_q",
@@ -64,6 +64,7 @@ _BLOCK = 4096
 #: up to this many (failed frame, restart) pairs are solved in one batch (lower latency than one restart at a time)
 _SPECULATIVE_RESTARTS = 1024
 STARTS = ("animated", "rest", "previous")
+_EYE9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
 class IKResult(NamedTuple):
@@ -159,7 +160,7 @@ def _spd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     a, k = s.shape[0], s.shape[-1]
     if a <= 4:  # a few systems (single-frame solves, tails): plain Python floats, same results
-        return np.array([_spd_solve_one(si, bi) for si, bi in zip(s.tolist(), b.tolist())]).reshape(a, k)
+        return np.array([spd_solve(si, bi) for si, bi in zip(s.tolist(), b.tolist())]).reshape(a, k)
     st = np.moveaxis(s, 0, -1).copy()  # (k, k, A)
     bt = b.T.copy()  # (k, A)
     low: list[list[np.ndarray]] = [[None] * k for _ in range(k)]  # type: ignore[list-item]
@@ -192,39 +193,6 @@ def _spd_solve(s: np.ndarray, b: np.ndarray) -> np.ndarray:
             acc -= low[i][j] * x[i]
         acc /= low[j][j]
     return x.T
-
-
-def _spd_solve_one(s: list[list[float]], b: list[float]) -> list[float]:
-    """:func:`_spd_solve` for one system, on Python floats (same operation order)."""
-    k = len(b)
-    low = [[0.0] * k for _ in range(k)]
-    for j in range(k):
-        lj = low[j]
-        acc = s[j][j]
-        for i in range(j):
-            acc -= lj[i] * lj[i]
-        d = math.sqrt(max(acc, 1e-300))
-        lj[j] = d
-        for r in range(j + 1, k):
-            lr = low[r]
-            acc = s[r][j]
-            for i in range(j):
-                acc -= lr[i] * lj[i]
-            lr[j] = acc / d
-    y = [0.0] * k
-    for j in range(k):
-        acc = b[j]
-        lj = low[j]
-        for i in range(j):
-            acc -= lj[i] * y[i]
-        y[j] = acc / lj[j]
-    x = [0.0] * k
-    for j in range(k - 1, -1, -1):
-        acc = y[j]
-        for i in range(j + 1, k):
-            acc -= low[i][j] * x[i]
-        x[j] = acc / low[j][j]
-    return x
 
 
 class _Consts(NamedTuple):
@@ -563,181 +531,12 @@ def _seed_core(c: _Consts, pb: _Problem, q0: np.ndarray, damping: float, max_ite
 
 def _rotvec_one(m: np.ndarray) -> np.ndarray:
     """:func:`_rotvec` of one rotation ``(3, 3)`` (Python floats)."""
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m.tolist()
-    vx, vy, vz = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
-    s = math.sqrt(vx * vx + vy * vy + vz * vz)
-    c = 0.5 * (m00 + m11 + m22 - 1.0)
-    if s > 1e-7:
-        f = math.atan2(s, c) / s
-        return np.array([vx * f, vy * f, vz * f])
-    if c < 0.0:
-        return rotation_log(m[None])[0]
-    return np.array([vx, vy, vz])
+    return np.array(rotvec9(m.reshape(9).tolist()))
 
 
 def _exp_so3_one(v: np.ndarray) -> np.ndarray:
     """:func:`_exp_so3` of one rotation vector ``(3,)`` (Python floats)."""
-    x, y, z = v.tolist()
-    t2 = x * x + y * y + z * z
-    t = math.sqrt(t2)
-    if t < 1e-6:
-        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
-    else:
-        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / (t * t)
-    return np.array([[1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
-                     [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
-                     [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)]])
-
-
-def _robust_single(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
-                   ref_theta: np.ndarray, lim: np.ndarray, damping: float, max_iter: int, tol: float,
-                   ang_tol: float, ow: float, null_gain: float, null_tol: float, max_step: float, record: bool
-                   ) -> tuple[np.ndarray, np.ndarray, bool, int, np.ndarray | None]:
-    """:func:`_robust_core` for one frame without the batch machinery (the same steps, small arrays).
-
-    Returns ``(ball (nb, 3, 3), theta (nh,), converged, iterations, history (max_iter + 1,) or None)``.
-    """
-    nb = len(c.ball_joints)
-    nj = len(c.types)
-    rows = 6 if pb.tr is not None else 3
-    n = c.n_dof
-    redundant = rows < n and null_gain > 0.0
-    hcols = c.hinge_cols
-    lo, hi = lim[hcols, 0], lim[hcols, 1]
-    hist = np.full(max_iter + 1, np.nan) if record else None
-    base_r, base_p, pre_t = pb.base_r[0], pb.base_p[0], pb.pre_t[0]
-    pre_r = None if pb.pre_r is None else pb.pre_r[0]
-    tp = pb.tp[0]
-    tr = None if pb.tr is None else pb.tr[0]
-    h0, h1, h2 = (None, None, None) if pb.h0 is None else (pb.h0[0], pb.h1[0], pb.h2[0])
-    ball_pos = {k: i for i, k in enumerate(c.ball_joints)}
-    hinge_pos = {k: i for i, k in enumerate(c.hinge_joints)}
-    end = c.end
-    rb = ref_ball[0]
-    rt = ref_theta[0]
-
-    def evaluate(ball: np.ndarray, theta: np.ndarray):
-        hl = None
-        if h0 is not None:
-            hl = h0 + np.sin(theta)[:, None, None] * h1 + (1.0 - np.cos(theta))[:, None, None] * h2
-        r, p = base_r, base_p
-        w = np.empty((n, 3))
-        pos = np.empty((n, 3))
-        for k in range(nj):
-            p = p + r @ pre_t[k]
-            cr = r if pre_r is None else r @ pre_r[k]
-            o = c.dof_offsets[k]
-            if k in ball_pos:
-                r = cr @ ball[ball_pos[k]]
-                w[o:o + 3] = r.T
-                pos[o:o + 3] = p
-            else:
-                r = cr @ hl[hinge_pos[k]]
-                w[o] = r @ c.axes[k]
-                pos[o] = p
-        p_end = p + r @ end
-        e = np.empty(rows)
-        e[:3] = tp - p_end
-        pe2 = float(e[:3] @ e[:3])
-        ang = 0.0
-        if rows == 6:
-            eq = _rotvec_one(tr @ r.T)
-            e[3:] = ow * eq
-            ang = math.sqrt(float(eq @ eq))
-        big_e = float(e @ e)
-        d = p_end - pos
-        jt = np.empty((n, rows))
-        wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
-        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-        jt[:, 0] = wy * dz - wz * dy
-        jt[:, 1] = wz * dx - wx * dz
-        jt[:, 2] = wx * dy - wy * dx
-        if rows == 6:
-            jt[:, 3:] = ow * w
-        return e, big_e, math.sqrt(pe2), ang, jt
-
-    def pull(ball: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        z = np.empty(n)
-        for i, k in enumerate(c.ball_joints):
-            o = c.dof_offsets[k]
-            z[o:o + 3] = _rotvec_one(ball[i].T @ rb[i])
-        z[hcols] = rt - theta
-        return z
-
-    def dls(jt: np.ndarray, e: np.ndarray, lam2: float) -> np.ndarray:
-        if n <= rows:
-            s = jt @ jt.T
-            s[np.diag_indices(n)] += lam2
-            return np.array(_spd_solve_one(s.tolist(), (jt @ e).tolist()))
-        s = jt.T @ jt
-        s[np.diag_indices(rows)] += lam2
-        return jt @ np.array(_spd_solve_one(s.tolist(), e.tolist()))
-
-    ball, theta = ball0[0].copy(), np.clip(theta0[0], lo, hi)
-    e, big_e, perr, ang, jt = evaluate(ball, theta)
-    lam = damping
-    lam_min, lam_max = damping * 1e-6, damping * 1e6
-    nscale = 1.0
-    slow = 0
-    band = (0.25 * tol) ** 2 if redundant else 0.0
-    if hist is not None:
-        hist[0] = big_e
-    task_ok = perr <= tol and ang <= ang_tol
-    done = task_ok
-    if redundant and done:
-        z0 = pull(ball, theta)
-        done = math.sqrt(float(z0 @ z0)) * null_gain < null_tol
-    it_done = 0
-    nh = len(hcols)
-    lo_b, hi_b = lo + 1e-12, hi - 1e-12
-    for it in range(1, max_iter + 1):
-        if done:
-            break
-        jt_s = jt
-        if nh:
-            g = jt[hcols] @ e
-            blocked = ((theta <= lo_b) & (g < 0.0)) | ((theta >= hi_b) & (g > 0.0))
-            if blocked.any():
-                jt_s = jt.copy()
-                jt_s[hcols[blocked]] = 0.0
-        else:
-            blocked = np.zeros(0, dtype=bool)
-        if redundant:
-            z = pull(ball, theta)
-            z *= null_gain * nscale
-            z[hcols[blocked]] = 0.0
-            dq = z + dls(jt_s, e - z @ jt_s, lam * lam)
-        else:
-            dq = dls(jt_s, e, lam * lam)
-        norm = math.sqrt(float(dq @ dq))
-        finite = math.isfinite(norm)
-        if not finite:  # numerically singular system (damping at its floor): reject the step, as the batch does
-            dq = np.zeros(n)
-        elif norm > 0.0:
-            dq *= min(1.0, max_step / max(norm, 1e-300))
-        if nb:
-            new_ball = np.stack([ball[i] @ _exp_so3_one(dq[c.dof_offsets[k]:c.dof_offsets[k] + 3])
-                                 for i, k in enumerate(c.ball_joints)])
-        else:
-            new_ball = ball
-        new_theta = np.minimum(np.maximum(theta + dq[hcols], lo), hi)  # np.clip, without its dispatch cost
-        e2, big_e2, perr2, ang2, jt2 = evaluate(new_ball, new_theta)
-        ok = finite and big_e2 <= max(big_e, band) * (1.0 + 1e-12) + 1e-30
-        gain = big_e - big_e2
-        if ok:
-            slow = slow + 1 if (gain <= 1e-9 * big_e and not task_ok) else 0
-            ball, theta, e, big_e, jt = new_ball, new_theta, e2, big_e2, jt2
-        lam = min(max(lam / 3.0 if ok else lam * 4.0, lam_min), lam_max)
-        nscale = min(1.0, nscale * 2.0) if ok else nscale * 0.25
-        it_done = it
-        if hist is not None:
-            hist[it] = big_e
-        if ok:
-            task_ok = perr2 <= tol and ang2 <= ang_tol
-        settled = (task_ok and ok and norm < null_tol) if redundant else task_ok
-        stagnated = slow >= 3 or ((not ok) and lam >= lam_max)
-        done = settled or stagnated
-    return ball, theta, bool(task_ok), it_done, hist
+    return np.array(exp9(*v.tolist())).reshape(3, 3)
 
 
 # ----------------------------------------------------------------------------- frames-last batch kernels
@@ -932,7 +731,7 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
                   ref_theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, damping: float, max_iter: int, tol: float,
                   ang_tol: float, ow: float, null_gain: float, null_tol: float, max_step: float,
                   hist: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The batched :func:`_robust_core` loop on frames-last arrays (the steps of :func:`_robust_single`).
+    """The batched :func:`_robust_core` loop on frames-last arrays (the steps of :func:`.single_frame.robust_loop`).
 
     The Jacobian is kept in factored form: per ball its world rotation ``R`` and lever
     ``d = p_end - p`` (columns ``[-[d]x R ; ow R]``), per hinge its explicit column. When the
@@ -1207,6 +1006,24 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
     return out_ball, out_theta, conv, iters
 
 
+def _robust_one(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
+                ref_theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, damping: float, max_iter: int, tol: float,
+                ang_tol: float, ow: float, null_gain: float, null_tol: float, max_step: float, record: bool
+                ) -> LoopResult:
+    """One frame of :func:`_robust_core` (frame 0 of ``pb``): :func:`~addon.core.single_frame.robust_loop`
+    on Python floats, without the batch machinery."""
+    nj = len(c.types)
+    pre_r = [_EYE9] * nj if pb.pre_r is None else pb.pre_r[0].reshape(nj, 9).tolist()
+    tr = None if pb.tr is None else pb.tr[0].reshape(9).tolist()
+    return robust_loop([t == BALL for t in c.types], c.axes.tolist(), pb.fixed[0].reshape(nj, 9).tolist(),
+                       tuple(c.end.tolist()), (pb.base_r[0].reshape(9).tolist(), pb.base_p[0].tolist()),
+                       list(zip(pre_r, pb.pre_t[0].tolist())), pb.tp[0].tolist(), tr,
+                       ball0.reshape(-1, 9).tolist(), theta0.tolist(), ref_ball.reshape(-1, 9).tolist(),
+                       ref_theta.tolist(), lo.tolist(), hi.tolist(), damping=damping, max_iterations=max_iter,
+                       tolerance=tol, angle_tolerance=ang_tol, orientation_weight=ow, null_space_gain=null_gain,
+                       null_space_tolerance=null_tol, max_step=max_step, record_history=record)
+
+
 def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
                  ref_theta: np.ndarray, lim: np.ndarray, damping: float, max_iter: int, tol: float, ang_tol: float,
                  ow: float, null_gain: float, null_tol: float, max_step: float, record: bool) -> _Out:
@@ -1228,11 +1045,12 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
         h0 = pb.fixed[:, list(c.hinge_joints)]
         pb = pb._replace(h0=h0, h1=h0 @ kx1, h2=h0 @ (kx1 @ kx1))
     if f == 1:  # single-frame solves (solve_dls during drags): no batch machinery
-        b1, t1, cv, n_it, h1_ = _robust_single(c, pb, ball0, theta0, ref_ball, ref_theta, lim, damping, max_iter,
-                                               tol, ang_tol, ow, null_gain, null_tol, max_step, record)
-        out_ball[0], out_theta[0], conv[0], iters[0] = b1, t1, cv, n_it
+        res = _robust_one(c, pb, ball0[0], theta0[0], ref_ball[0], ref_theta[0], lo, hi, damping, max_iter, tol,
+                          ang_tol, ow, null_gain, null_tol, max_step, record)
+        out_ball[0] = np.array(res.ball).reshape(-1, 3, 3)
+        out_theta[0], conv[0], iters[0] = res.theta, res.converged, res.iterations
         if hist is not None:
-            hist[:, 0] = h1_
+            hist[:, 0] = res.history
     else:
         out_ball, out_theta, conv, iters = _robust_batch(c, pb, out_ball, out_theta, ref_ball, ref_theta, lo, hi,
                                                          damping, max_iter, tol, ang_tol, ow, null_gain, null_tol,
