@@ -74,3 +74,69 @@ def blender_import_bvh(**kwargs) -> set[str]:
             module.open = old
         else:
             del module.open
+
+
+# ----------------------------------------------------------------------------- windowed Blender under Xvfb
+
+
+def blender_binary() -> str:
+    """Path of the running Blender binary, or "" under the pip bpy module (or without bpy)."""
+    try:
+        import bpy
+    except ImportError:
+        return ""
+    return bpy.app.binary_path or ""
+
+
+def _requires_blender_and_xvfb():
+    import pytest
+
+    return pytest.mark.skipif(not (blender_binary() and shutil.which("xvfb-run")),
+                              reason="needs a Blender binary and xvfb-run")
+
+
+requires_blender_and_xvfb = _requires_blender_and_xvfb()
+
+
+def build_module():
+    """build.py loaded as a module (its zip builders are used by the install and windowed tests)."""
+    import importlib.util
+
+    from conftest import ROOT
+
+    spec = importlib.util.spec_from_file_location("mocap_ik_build", ROOT / "build.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def build_legacy_zip(out):
+    """Build the legacy add-on zip into ``out``; returns its path."""
+    return build_module().build_legacy_zip(out)
+
+
+def windowed_env(user) -> dict[str, str]:
+    """Throwaway user dir; no pyenv/venv Python on PATH (Debian's Blender takes its prefix from it)."""
+    import os
+
+    path = os.pathsep.join(p for p in os.environ.get("PATH", "").split(os.pathsep)
+                           if "/.pyenv/" not in p and "/venvs/" not in p)
+    return dict(os.environ, PATH=path or "/usr/bin:/bin", BLENDER_USER_RESOURCES=str(user))
+
+
+def run_windowed(cmd: list[str], env: dict[str, str], timeout: float, what: str) -> tuple[int, str, str]:
+    """Run in its own process group so a timeout kills Xvfb and Blender too; never leaves a test hanging."""
+    import os
+    import signal
+
+    import pytest
+
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        pytest.fail(f"{what} did not finish in {timeout} s\n{out[-2000:]}\n{err[-3000:]}")
+    return proc.returncode, out, err

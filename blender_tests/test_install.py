@@ -3,28 +3,20 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import zipfile
 from pathlib import Path
 
-from conftest import ROOT, requires_bpy
-from helpers import blender_subprocess_command
-
-
-def _build_module():
-    spec = importlib.util.spec_from_file_location("mocap_ik_build", ROOT / "build.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from conftest import requires_bpy
+from helpers import blender_subprocess_command, build_module
 
 
 def _built_zip(out: Path) -> tuple[Path, bool]:
     """Build the zip this Blender installs: the extension on 4.2+, the legacy add-on before."""
     import bpy
 
-    build = _build_module()
+    build = build_module()
     if bpy.app.version >= (4, 2, 0):
         cli = Path(bpy.utils.system_resource('SCRIPTS')) / "addons_core" / "bl_pkg" / "cli" / "blender_ext.py"
         return build.build_extension_zip(out, cli=cli), True

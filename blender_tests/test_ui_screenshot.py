@@ -7,60 +7,16 @@ on PATH; tools/ui_screenshot.py does the work in the child Blender and writes a 
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import os
 import re
-import shutil
-import signal
-import subprocess
 from pathlib import Path
 
-import pytest
-from conftest import HAS_BPY, ROOT
+from conftest import ROOT
+from helpers import blender_binary, build_legacy_zip, requires_blender_and_xvfb, run_windowed, windowed_env
 
 PANELS = ("VIEW3D_PT_mocap_ik", "VIEW3D_PT_mocap_ik_solver", "VIEW3D_PT_mocap_ik_solve")
 TIMEOUT = 150  # seconds for the whole child run; the script itself gives up after --timeout
 SCREEN = "1280x1024x24"
-
-
-def _blender_binary() -> str:
-    if not HAS_BPY:
-        return ""
-    import bpy
-
-    return bpy.app.binary_path or ""
-
-
-requires_blender_and_xvfb = pytest.mark.skipif(
-    not (_blender_binary() and shutil.which("xvfb-run")), reason="needs a Blender binary and xvfb-run")
-
-
-def _build_legacy_zip(out: Path) -> Path:
-    spec = importlib.util.spec_from_file_location("mocap_ik_build", ROOT / "build.py")
-    build = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build)
-    return build.build_legacy_zip(out)
-
-
-def _clean_env(user: Path) -> dict[str, str]:
-    """Throwaway user dir; no pyenv/venv Python on PATH (Debian's Blender takes its prefix from it)."""
-    path = os.pathsep.join(p for p in os.environ.get("PATH", "").split(os.pathsep)
-                           if "/.pyenv/" not in p and "/venvs/" not in p)
-    return dict(os.environ, PATH=path or "/usr/bin:/bin", BLENDER_USER_RESOURCES=str(user))
-
-
-def _run(cmd: list[str], env: dict[str, str], timeout: float) -> tuple[int, str, str]:
-    """Run in its own process group so a timeout kills Xvfb and Blender too, never leaving the test hanging."""
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        pytest.fail(f"ui_screenshot did not finish in {timeout} s\n{out[-2000:]}\n{err[-3000:]}")
-    return proc.returncode, out, err
 
 
 def _ui_errors(stderr: str) -> list[str]:
@@ -95,16 +51,16 @@ def _check_png(path: Path) -> tuple[int, int]:
 
 @requires_blender_and_xvfb
 def test_sidebar_panel_draws_and_screenshots(tmp_path):
-    zpath = _build_legacy_zip(tmp_path / "dist")
+    zpath = build_legacy_zip(tmp_path / "dist")
     user = tmp_path / "user"
     user.mkdir()
     png = tmp_path / "shot" / "ui_panel.png"
     cmd = ["xvfb-run", "-a", "-f", str(tmp_path / "Xauthority"), "-s", f"-screen 0 {SCREEN}",
-           _blender_binary(), "--factory-startup", "--enable-event-simulate", "--python-exit-code", "1",
+           blender_binary(), "--factory-startup", "--enable-event-simulate", "--python-exit-code", "1",
            "--python", str(ROOT / "tools" / "ui_screenshot.py"), "--",
            "--zip", str(zpath), "--out", str(png), "--bvh", str(ROOT / "sample_bvh" / "trial001_like_reach.bvh"),
            "--bake", "--ui-scale", "1.0", "--timeout", str(TIMEOUT - 30)]
-    code, out, err = _run(cmd, _clean_env(user), TIMEOUT)
+    code, out, err = run_windowed(cmd, windowed_env(user), TIMEOUT, "ui_screenshot")
     report_path = png.with_suffix(".json")
     assert report_path.exists(), f"no report (exit {code})\n{out[-2000:]}\n{err[-3000:]}"
     report = json.loads(report_path.read_text())

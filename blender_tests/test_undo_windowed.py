@@ -8,13 +8,9 @@ test_ui_screenshot.py; tools/undo_check.py does the work in the child Blender an
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
 
-import pytest
 from conftest import ROOT
-from test_ui_screenshot import _blender_binary, _build_legacy_zip, _clean_env, requires_blender_and_xvfb
+from helpers import blender_binary, build_legacy_zip, requires_blender_and_xvfb, run_windowed, windowed_env
 
 TIMEOUT = 120  # seconds for the whole child run; the script itself gives up after --timeout
 EXPECTED = (
@@ -29,31 +25,18 @@ EXPECTED = (
 )
 
 
-def _run(cmd: list[str], env: dict[str, str], timeout: float) -> tuple[int, str, str]:
-    """Run in its own process group so a timeout kills Xvfb and Blender too; never hangs the test."""
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        pytest.fail(f"undo_check did not finish in {timeout} s\n{out[-2000:]}\n{err[-3000:]}")
-    return proc.returncode, out, err
-
-
 @requires_blender_and_xvfb
 def test_undo_and_redo_around_import_and_bake(tmp_path):
-    zpath = _build_legacy_zip(tmp_path / "dist")
+    zpath = build_legacy_zip(tmp_path / "dist")
     user = tmp_path / "user"
     user.mkdir()
     out = tmp_path / "undo_report.json"
     cmd = ["xvfb-run", "-a", "-f", str(tmp_path / "Xauthority"), "-s", "-screen 0 1280x1024x24",
-           _blender_binary(), "--factory-startup", "--python-exit-code", "1",
+           blender_binary(), "--factory-startup", "--python-exit-code", "1",
            "--python", str(ROOT / "tools" / "undo_check.py"), "--",
            "--zip", str(zpath), "--bvh", str(ROOT / "sample_bvh" / "trial001_like_reach.bvh"),
            "--out", str(out), "--timeout", str(TIMEOUT - 30)]
-    code, stdout, stderr = _run(cmd, _clean_env(user), TIMEOUT)
+    code, stdout, stderr = run_windowed(cmd, windowed_env(user), TIMEOUT, "undo_check")
     assert out.exists(), f"no report (exit {code})\n{stdout[-2000:]}\n{stderr[-3000:]}"
     report = json.loads(out.read_text())
     detail = json.dumps(report, indent=1)[-4000:] + "\n--- stderr ---\n" + stderr[-3000:]
