@@ -1212,10 +1212,14 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                               record_history)
         ball0 = np.stack([_exp_so3(q0[:, c.dof_offsets[k]:c.dof_offsets[k] + 3]) for k in c.ball_joints], axis=1) \
             if c.ball_joints else np.zeros((len(sel), 0, 3, 3))
-        return _robust_core(c, sub, ball0, q0[:, hcols], ref_ball if whole else ref_ball[sel], ref[sel][:, hcols],
-                            lim, float(damping),
-                            int(max_iterations), float(tolerance), float(angle_tolerance), ow,
-                            float(null_space_gain), float(null_space_tolerance), float(max_step), record_history)
+        # A near-singular system with a tiny damping can overflow in the solve; such a step is
+        # non-finite, fails the acceptance test and only raises the damping, so the overflow itself
+        # is expected here and must not surface as a numpy warning.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return _robust_core(c, sub, ball0, q0[:, hcols], ref_ball if whole else ref_ball[sel],
+                                ref[sel][:, hcols], lim, float(damping), int(max_iterations), float(tolerance),
+                                float(angle_tolerance), ow, float(null_space_gain), float(null_space_tolerance),
+                                float(max_step), record_history)
 
     lo_h, hi_h = lim[hcols, 0], lim[hcols, 1]
     span = np.where(np.isfinite(hi_h - lo_h), hi_h - lo_h, 2.0 * np.pi)
