@@ -291,15 +291,20 @@ def test_non_armature_cannot_bake():
     _assert_unchanged(obj, snap)
 
 
-def test_failure_during_bake_leaves_the_original_untouched():
+def test_failure_during_bake_leaves_the_original_untouched(monkeypatch):
     import bpy
 
     from addon.blender import solve
 
     obj, _target, _frames, _hand = _setup("THORAX", True)
     snap = _snapshot(obj)
+
+    def broken(*_args, **_kwargs):
+        raise RuntimeError("injected failure after solving")
+
+    monkeypatch.setattr(solve, "_bone_curves", broken)  # after the solve, before any key is written
     with pytest.raises(RuntimeError, match="injected"):
-        solve.bake(bpy.context.scene, obj, 1, 100, fail_after_solve=True)
+        solve.bake(bpy.context.scene, obj, 1, 100)
     _assert_unchanged(obj, snap)
     assert obj.mocap_ik.baked_action is None
 

@@ -447,7 +447,7 @@ def _slot_identifier(obj: bpy.types.Object) -> str | None:
 
 
 def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_end: int, *,
-         progress: Callable[[float], None] | None = None, fail_after_solve: bool = False) -> dict:
+         progress: Callable[[float], None] | None = None) -> dict:
     """Solve every frame of ``[frame_start, frame_end]`` and key the chain into a new action.
 
     The original action is kept (``obj.mocap_ik.original_action``); a previous bake's action is
@@ -455,7 +455,6 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
 
     Args:
         progress: called with a fraction in [0, 1].
-        fail_after_solve: testing hook: raise after solving, before assigning (checks atomicity).
 
     Returns:
         The bake report (also stored as JSON in ``obj.mocap_ik.report_json``).
@@ -500,8 +499,6 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
             converged[sl] = result.converged
             if progress is not None:
                 progress(min(1.0, (start + len(chunk)) / total))
-        if fail_after_solve:
-            raise RuntimeError("injected failure after solving (test hook)")
         curves, columns, warn = _bone_curves(obj, rig, rotations)
         warnings += warn
         metres = scene.unit_settings.scale_length or 1.0
