@@ -214,23 +214,19 @@ def test_position_channels_keyed_as_location(tmp_path):
     assert len(by_bone["Arm"]["location"]) == 3
 
 
-def test_convert_round_trip_and_rules():
+def test_convert_rules():
     from addon.blender import convert
-    from addon.core.transforms import euler_to_matrix, make_euler_continuous, matrix_to_euler
+    from addon.core.transforms import euler_to_matrix
 
     rng = np.random.default_rng(3)
     rest = euler_to_matrix(rng.normal(size=(4, 3)), "ZXY")
     local = euler_to_matrix(rng.normal(size=(7, 4, 3)), "XYZ")
     basis = convert.local_to_basis_rotation(rest, local)
-    np.testing.assert_allclose(convert.basis_to_local_rotation(rest, basis), local, atol=1e-12)
     np.testing.assert_allclose(basis[:, 1], rest[1].T @ local[:, 1] @ rest[1], atol=1e-12)
     t, o = rng.normal(size=(7, 4, 3)), rng.normal(size=(4, 3))
     loc = convert.local_to_basis_location(rest, t, o)
     np.testing.assert_allclose(loc[2, 3], rest[3].T @ (t[2, 3] - o[3]), atol=1e-12)
-    np.testing.assert_allclose(convert.basis_to_local_location(rest, loc, o), t, atol=1e-12)
     walk = np.cumsum(rng.normal(scale=0.2, size=(500, 3)), axis=0)
-    raw = matrix_to_euler(euler_to_matrix(walk, "ZYX"), "ZYX")
-    np.testing.assert_allclose(convert.euler_continuous(raw), make_euler_continuous(raw, "ZYX"), atol=1e-12)
     e = convert.rotations_to_euler(euler_to_matrix(walk, "ZXY")[:, None], ["YXZ"])  # Blender YXZ == Rz Rx Ry
     np.testing.assert_allclose(euler_to_matrix(e[:, 0, [2, 0, 1]], "ZXY"), euler_to_matrix(walk, "ZXY"),
                                atol=1e-12)

@@ -119,7 +119,7 @@ def test_make_euler_continuous_removes_2pi_jumps(order: str) -> None:
     smooth = np.stack([6.0 * t, 0.4 * np.sin(6 * t), -5.0 * t + 0.3], axis=-1)  # leaves (-pi, pi]
     wrapped = matrix_to_euler(euler_to_matrix(smooth, order), order)
     assert np.abs(np.diff(wrapped, axis=0)).max() > np.pi  # the principal range jumps
-    out = make_euler_continuous(wrapped, order)
+    out = make_euler_continuous(wrapped)
     assert np.abs(np.diff(out, axis=0)).max() < 0.1
     np.testing.assert_allclose(euler_to_matrix(out, order), euler_to_matrix(smooth, order), atol=1e-9)
     np.testing.assert_allclose(out, smooth + 2 * np.pi * np.round((out[0] - smooth[0]) / (2 * np.pi)), atol=1e-9)
@@ -130,5 +130,30 @@ def test_make_euler_continuous_picks_the_flipped_solution() -> None:
     b = np.linspace(1.2, 1.9, 50)  # crosses pi/2, where matrix_to_euler folds the middle angle back
     smooth = np.stack([0.2 + 0 * b, b, -0.1 + 0 * b], axis=-1)
     wrapped = matrix_to_euler(euler_to_matrix(smooth, "ZXY"), "ZXY")
-    out = make_euler_continuous(wrapped, "ZXY", previous=smooth[0])
+    out = make_euler_continuous(wrapped, previous=smooth[0])
     np.testing.assert_allclose(out, smooth, atol=1e-8)
+
+
+def _euler_continuous_reference(angles: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
+    """Frame by frame: of the two equivalent triples, each shifted by 2 pi toward the previous frame, the nearer."""
+    out, prev = np.empty_like(angles), previous
+    for f, cur in enumerate(angles):
+        if prev is None:
+            out[f] = cur
+        else:
+            cands = [c - 2 * np.pi * np.round((c - prev) / (2 * np.pi))
+                     for c in (cur, np.array([cur[0] + np.pi, np.pi - cur[1], cur[2] + np.pi]))]
+            out[f] = min(cands, key=lambda c: float(np.sum((c - prev) ** 2)))
+        prev = out[f]
+    return out
+
+
+@pytest.mark.parametrize("order", ORDERS)
+def test_make_euler_continuous_equals_the_frame_by_frame_choice(order: str) -> None:
+    rng = np.random.default_rng(11)
+    walk = np.cumsum(rng.normal(scale=0.35, size=(400, 3)), axis=0)  # wanders through gimbal regions
+    raw = matrix_to_euler(euler_to_matrix(walk, order), order)
+    np.testing.assert_allclose(make_euler_continuous(raw), _euler_continuous_reference(raw), atol=1e-12)
+    prev = raw[0] + np.array([2 * np.pi, 0.0, -2 * np.pi])
+    np.testing.assert_allclose(make_euler_continuous(raw[1:], previous=prev),
+                               _euler_continuous_reference(raw[1:], previous=prev), atol=1e-12)

@@ -23,15 +23,19 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..core.transforms import AXES, make_quaternions_continuous, matrix_to_euler, matrix_to_quaternion
+from ..core.transforms import (
+    AXES,
+    euler_rows_continuous,
+    make_euler_continuous,
+    make_quaternions_continuous,
+    matrix_to_euler,
+    matrix_to_quaternion,
+)
 
-__all__ = ["local_to_basis_rotation", "local_to_basis_location", "basis_to_local_rotation",
-           "basis_to_local_location", "rotations_to_euler", "rotations_to_quaternion", "euler_continuous",
+__all__ = ["local_to_basis_rotation", "local_to_basis_location", "rotations_to_euler", "rotations_to_quaternion",
            "bvh_euler_to_basis_quaternions", "quaternion_rows_to_euler", "quaternion_rows_continuous",
            "basis_location_rows"]
 
-
-_TWO_PI = 2.0 * np.pi
 
 
 def _t(m: np.ndarray) -> np.ndarray:
@@ -52,12 +56,6 @@ def local_to_basis_rotation(rest: np.ndarray, local: np.ndarray) -> np.ndarray:
     return _t(rest) @ np.asarray(local, dtype=np.float64) @ rest
 
 
-def basis_to_local_rotation(rest: np.ndarray, basis: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`local_to_basis_rotation`: ``Rb @ B @ Rb^-1``, shapes as there."""
-    rest = np.asarray(rest, dtype=np.float64)
-    return rest @ np.asarray(basis, dtype=np.float64) @ _t(rest)
-
-
 def local_to_basis_location(rest: np.ndarray, translation: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """Pose-bone locations ``Rb^-1 @ (t - o)``.
 
@@ -71,96 +69,6 @@ def local_to_basis_location(rest: np.ndarray, translation: np.ndarray, offset: n
     """
     d = np.asarray(translation, dtype=np.float64) - np.asarray(offset, dtype=np.float64)
     return np.einsum("jba,fjb->fja", np.asarray(rest, dtype=np.float64), d)
-
-
-def basis_to_local_location(rest: np.ndarray, location: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`local_to_basis_location`: ``t = Rb @ loc + o``, shapes as there."""
-    t = np.einsum("jab,fjb->fja", np.asarray(rest, dtype=np.float64), np.asarray(location, dtype=np.float64))
-    return t + np.asarray(offset, dtype=np.float64)
-
-
-def _wrap(d: np.ndarray) -> np.ndarray:
-    """Angle differences brought into [-pi, pi] (nearest 2 pi shift)."""
-    return d - _TWO_PI * np.rint(d * (1.0 / _TWO_PI))
-
-
-def _continuous_general(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_continuous_last` without ``previous``, for ``(..., F)`` arrays with ``F >= 2``."""
-    da, dc = a[..., 1:] - a[..., :-1], c[..., 1:] - c[..., :-1]
-    same = _wrap(da) ** 2 + _wrap(b[..., 1:] - b[..., :-1]) ** 2 + _wrap(dc) ** 2
-    other = _wrap(da + np.pi) ** 2 + _wrap(np.pi - b[..., 1:] - b[..., :-1]) ** 2 + _wrap(dc + np.pi) ** 2
-    switch = other < same
-    if switch.any():
-        parity = np.zeros(a.shape, dtype=bool)
-        parity[..., 1:] = np.cumsum(switch, axis=-1) % 2 == 1
-        a, b, c = (np.where(parity, x + y, x) for x, y in ((a, np.pi), (b, np.pi - 2.0 * b), (c, np.pi)))
-    out = []
-    for x in (a, b, c):
-        y = np.empty_like(x)
-        y[..., :1] = x[..., :1]
-        y[..., 1:] = x[..., :1] + np.cumsum(_wrap(x[..., 1:] - x[..., :-1]), axis=-1)
-        out.append(y)
-    return out[0], out[1], out[2]
-
-
-#: Rows whose frame-to-frame steps all stay below this need no continuity work (see _continuous_last).
-_CALM_STEP = 0.25 * np.pi
-
-
-def _continuous_last(a: np.ndarray, b: np.ndarray, c: np.ndarray,
-                     previous: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Continuity of Euler triples given as three ``(..., F)`` arrays (frames last); see :func:`euler_continuous`.
-
-    ``previous`` (``(..., 3)``), when given, is the already continuous triple of the frame before the
-    first one: the result then continues from it (used to process a clip in chunks).
-
-    Rows (leading indices) whose steps ``|a_f - a_{f-1}|``, ``|b_f - b_{f-1}|``, ``|c_f - c_{f-1}|``
-    all stay below pi/4 are returned as they are: no 2 pi shift applies to a step below pi, and the
-    other solution ``(a + pi, pi - b, c + pi)`` is always further away (its a and c steps alone
-    exceed 3 pi/4 each, so its squared distance is over 9 pi^2/8, against under 3 pi^2/16). Only the
-    other rows go through the general computation.
-    """
-    if previous is not None:
-        p = np.asarray(previous, dtype=np.float64)
-        a, b, c = (np.concatenate([p[..., n, None], x], axis=-1) for n, x in enumerate((a, b, c)))
-    if a.shape[-1] < 2:
-        out3 = (a.copy(), b.copy(), c.copy())
-    else:
-        shape = a.shape
-        a2, b2, c2 = (np.asarray(x, dtype=np.float64).reshape(-1, shape[-1]) for x in (a, b, c))
-        step = np.abs(a2[:, 1:] - a2[:, :-1])
-        np.maximum(step, np.abs(b2[:, 1:] - b2[:, :-1]), out=step)
-        np.maximum(step, np.abs(c2[:, 1:] - c2[:, :-1]), out=step)
-        wild = np.flatnonzero(step.max(axis=-1) >= _CALM_STEP)
-        o3 = (a2.copy(), b2.copy(), c2.copy())
-        if wild.size:
-            for o, x in zip(o3, _continuous_general(a2[wild], b2[wild], c2[wild]), strict=True):
-                o[wild] = x
-        out3 = tuple(o.reshape(shape) for o in o3)
-    if previous is not None:
-        out3 = tuple(x[..., 1:] for x in out3)
-    return out3[0], out3[1], out3[2]
-
-
-def euler_continuous(angles: np.ndarray) -> np.ndarray:
-    """Make Euler triples continuous along axis 0, like Blender's ``to_euler(order, compat)``.
-
-    Vectorised form of :func:`addon.core.transforms.make_euler_continuous` (same result): every
-    frame has two solutions, ``A = (a, b, c)`` and ``B = (a + pi, pi - b, c + pi)``. The distance
-    (after the best 2 pi shift per angle) between ``A_f`` and ``A_{f-1}`` equals the one between
-    ``B_f`` and ``B_{f-1}``, and ``A_f``-``B_{f-1}`` equals ``B_f``-``A_{f-1}``, so whether frame f
-    switches solution does not depend on the solution chosen before: the choice is a cumulative
-    parity, and the 2 pi shifts are then a cumulative sum of wrapped differences.
-
-    Args:
-        angles: ``(F, ..., 3)`` radians in the order of the letters passed to ``matrix_to_euler``.
-
-    Returns:
-        ``(F, ..., 3)`` radians describing the same rotations.
-    """
-    a = np.moveaxis(np.asarray(angles, dtype=np.float64), 0, -1)  # (..., 3, F)
-    x, y, z = _continuous_last(a[..., 0, :], a[..., 1, :], a[..., 2, :])
-    return np.moveaxis(np.stack([x, y, z], axis=-2), -1, 0)
 
 
 def rotations_to_euler(matrices: np.ndarray, orders: Sequence[str]) -> np.ndarray:
@@ -181,7 +89,7 @@ def rotations_to_euler(matrices: np.ndarray, orders: Sequence[str]) -> np.ndarra
         by_order.setdefault(order.upper(), []).append(j)
     for order, idx in by_order.items():
         letters = order[::-1]  # multiplication order
-        e = euler_continuous(matrix_to_euler(m[:, idx], letters))
+        e = make_euler_continuous(matrix_to_euler(m[:, idx], letters))
         perm = [letters.index(c) for c in "XYZ"]  # letters -> x, y, z components
         out[:, idx] = e[..., perm]
     return out
@@ -302,7 +210,7 @@ def quaternion_rows_to_euler(q: np.ndarray, blender_order: str, previous: np.nda
     alpha = np.arctan2(-s * entry(j, k), entry(k, k))
     gamma = np.arctan2(-s * m_ij, m_ii)
     prev = None if previous is None else np.asarray(previous)[:, [AXES[c] for c in letters]]
-    angles = _continuous_last(alpha, beta, gamma, prev)
+    angles = euler_rows_continuous(alpha, beta, gamma, prev)
     out = np.empty((q.shape[0], 3, q.shape[2]))
     for n, letter in enumerate(letters):
         out[:, AXES[letter]] = angles[n]

@@ -12,7 +12,7 @@ import numpy as np
 from ..core.errors import ChainError, MocapIKError
 from ..core.naming import find_chain
 
-__all__ = ["RigChain", "resolve_chain", "add_target", "check_target", "bone_rest_matrices"]
+__all__ = ["RigChain", "resolve_chain", "add_target", "check_target"]
 
 _ROLE_LABELS = {"thorax": "Thorax", "clavicle": "Clavicle", "shoulder": "Shoulder", "elbow": "Elbow",
                 "wrist": "Wrist"}
@@ -159,8 +159,3 @@ def add_target(obj: bpy.types.Object, chain: RigChain, collection: bpy.types.Col
     empty.location = tail
     obj.mocap_ik.target = empty
     return empty
-
-
-def bone_rest_matrices(obj: bpy.types.Object, names: tuple[str, ...]) -> np.ndarray:
-    """``(B, 4, 4)`` armature-space rest matrices (``bone.matrix_local``) of the named bones."""
-    return np.array([np.array(obj.data.bones[n].matrix_local) for n in names], dtype=np.float64)

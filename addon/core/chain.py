@@ -32,9 +32,9 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import ChainError
-from .naming import CHAIN_KINDS, ChainJoints, find_chain
+from .naming import ChainJoints, find_chain
 from .skeleton import Skeleton, local_transforms, world_transforms
-from .transforms import matrix_to_quaternion
+from .transforms import matrix_to_quaternion, wrap_angle
 
 __all__ = [
     "BALL", "HINGE", "ArmChain", "ChainFrames", "ChainModel", "ChainJoints", "find_chain",
@@ -280,10 +280,6 @@ def _straight_angle(u_loc: np.ndarray, d: np.ndarray, axis: np.ndarray) -> np.nd
     return np.where(ok, np.arctan2(s, c), np.nan)
 
 
-def _wrap(x: np.ndarray) -> np.ndarray:
-    return (x + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def hinge_limits(theta_anim: np.ndarray, straight: np.ndarray | None, role: str,
                  ranges: Mapping[str, tuple[float, float]] = DEFAULT_HINGE_RANGES) -> tuple[float, np.ndarray, float]:
     """Flexion sign and limits of a hinge from the clip.
@@ -311,7 +307,7 @@ def hinge_limits(theta_anim: np.ndarray, straight: np.ndarray | None, role: str,
         theta0 = float(np.angle(np.median(np.cos(st)) + 1j * np.median(np.sin(st))))
     else:
         theta0 = float(np.angle(np.median(np.cos(theta)) + 1j * np.median(np.sin(theta))))
-    rel = _wrap(theta - theta0)
+    rel = wrap_angle(theta - theta0)
     sign = 1.0
     if role == "elbow" and straight is not None and len(rel):
         med = float(np.median(rel))
@@ -551,8 +547,3 @@ def chain_frames_from_motion(skeleton: Skeleton, values: np.ndarray, chain_joint
     chain, frames = make_chain_frames(base, pre, anim, end, types, names=names, hinge_roles=roles,
                                       hinge_axes=hinge_axes, limits=limits, hinge_ranges=hinge_ranges)
     return ChainModel(chain, frames, tuple(ids), chain_joints, tuple(warnings))
-
-
-def chain_kind_roles(kind: str) -> tuple[str, ...]:
-    """Role names of the IK joints of ``kind`` (base first)."""
-    return CHAIN_KINDS[str(kind).upper()]

@@ -25,6 +25,8 @@ __all__ = [
     "rotation_angle",
     "make_quaternions_continuous",
     "make_euler_continuous",
+    "euler_rows_continuous",
+    "wrap_angle",
     "rotation_log",
 ]
 
@@ -197,36 +199,87 @@ def make_quaternions_continuous(q: np.ndarray) -> np.ndarray:
     return q * sign[..., None]
 
 
-def make_euler_continuous(angles: np.ndarray, order: str, previous: np.ndarray | None = None) -> np.ndarray:
-    """Choose, frame by frame, the Euler triple closest to the previous one (like Blender's ``compat``).
+def wrap_angle(d: np.ndarray) -> np.ndarray:
+    """Angles (or angle differences) brought into [-pi, pi] by the nearest 2 pi shift."""
+    return d - (2.0 * np.pi) * np.rint(d * (1.0 / (2.0 * np.pi)))
 
-    Each frame has two equivalent Tait-Bryan solutions, each defined up to 2*pi per angle;
-    the one nearest to the previous frame is kept, so F-curves have no 360 degree jumps.
+
+def _euler_rows_general(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`euler_rows_continuous` without ``previous``, for ``(..., F)`` arrays with ``F >= 2``."""
+    da, dc = a[..., 1:] - a[..., :-1], c[..., 1:] - c[..., :-1]
+    same = wrap_angle(da) ** 2 + wrap_angle(b[..., 1:] - b[..., :-1]) ** 2 + wrap_angle(dc) ** 2
+    other = (wrap_angle(da + np.pi) ** 2 + wrap_angle(np.pi - b[..., 1:] - b[..., :-1]) ** 2
+             + wrap_angle(dc + np.pi) ** 2)
+    switch = other < same
+    if switch.any():
+        parity = np.zeros(a.shape, dtype=bool)
+        parity[..., 1:] = np.cumsum(switch, axis=-1) % 2 == 1
+        a, b, c = (np.where(parity, x + y, x) for x, y in ((a, np.pi), (b, np.pi - 2.0 * b), (c, np.pi)))
+    out = []
+    for x in (a, b, c):
+        y = np.empty_like(x)
+        y[..., :1] = x[..., :1]
+        y[..., 1:] = x[..., :1] + np.cumsum(wrap_angle(x[..., 1:] - x[..., :-1]), axis=-1)
+        out.append(y)
+    return out[0], out[1], out[2]
+
+
+#: Rows whose frame-to-frame steps all stay below this need no continuity work (see euler_rows_continuous).
+_CALM_STEP = 0.25 * np.pi
+
+
+def euler_rows_continuous(a: np.ndarray, b: np.ndarray, c: np.ndarray,
+                          previous: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Euler continuity for three ``(..., F)`` arrays, frames last (see :func:`make_euler_continuous`).
+
+    ``previous`` (``(..., 3)``), when given, is the already continuous triple of the frame before the
+    first one: the result then continues from it (used to process a clip in chunks).
+
+    Rows (leading indices) whose steps ``|a_f - a_{f-1}|``, ``|b_f - b_{f-1}|``, ``|c_f - c_{f-1}|``
+    all stay below pi/4 are returned as they are: no 2 pi shift applies to a step below pi, and the
+    other solution ``(a + pi, pi - b, c + pi)`` is always further away (its a and c steps alone
+    exceed 3 pi/4 each, so its squared distance is over 9 pi^2/8, against under 3 pi^2/16). Only the
+    other rows go through the general computation.
+    """
+    if previous is not None:
+        p = np.asarray(previous, dtype=np.float64)
+        a, b, c = (np.concatenate([p[..., n, None], x], axis=-1) for n, x in enumerate((a, b, c)))
+    if a.shape[-1] < 2:
+        out3 = (a.copy(), b.copy(), c.copy())
+    else:
+        shape = a.shape
+        a2, b2, c2 = (np.asarray(x, dtype=np.float64).reshape(-1, shape[-1]) for x in (a, b, c))
+        step = np.abs(a2[:, 1:] - a2[:, :-1])
+        np.maximum(step, np.abs(b2[:, 1:] - b2[:, :-1]), out=step)
+        np.maximum(step, np.abs(c2[:, 1:] - c2[:, :-1]), out=step)
+        wild = np.flatnonzero(step.max(axis=-1) >= _CALM_STEP)
+        o3 = (a2.copy(), b2.copy(), c2.copy())
+        if wild.size:
+            for o, x in zip(o3, _euler_rows_general(a2[wild], b2[wild], c2[wild]), strict=True):
+                o[wild] = x
+        out3 = tuple(o.reshape(shape) for o in o3)
+    if previous is not None:
+        out3 = tuple(x[..., 1:] for x in out3)
+    return out3[0], out3[1], out3[2]
+
+
+def make_euler_continuous(angles: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
+    """Make Euler triples continuous along axis 0, like Blender's ``to_euler(order, compat)``.
+
+    Every frame has two solutions, ``A = (a, b, c)`` and ``B = (a + pi, pi - b, c + pi)`` (for
+    any Tait-Bryan order), each defined up to 2 pi per angle. The distance between ``A_f`` and
+    ``A_{f-1}`` (after the best 2 pi shift per angle) equals the one between ``B_f`` and
+    ``B_{f-1}``, and ``A_f``-``B_{f-1}`` equals ``B_f``-``A_{f-1}``, so whether frame f switches
+    solution does not depend on the choice made before: the choice is a cumulative parity, and
+    the 2 pi shifts a cumulative sum of wrapped differences. Vectorised; no loop over frames.
 
     Args:
-        angles: ``(F, 3)`` radians as produced by :func:`matrix_to_euler` with ``order``.
-        order: the multiplication order used to produce them (only its length matters here).
-        previous: optional ``(3,)`` angles the first frame should stay close to.
+        angles: ``(F, ..., 3)`` radians as produced by :func:`matrix_to_euler`.
+        previous: optional ``(..., 3)`` already continuous angles of the frame before the first.
 
     Returns:
-        ``(F, 3)`` radians describing the same rotations.
+        ``(F, ..., 3)`` radians describing the same rotations, with no 360 degree jumps.
     """
-    del order  # the alternative solution (a + pi, pi - b, c + pi) is the same for every order
-    a = np.asarray(angles, dtype=np.float64)
-    out = np.empty_like(a)
-    prev = None if previous is None else np.asarray(previous, dtype=np.float64)
-    two_pi = 2.0 * np.pi
-    for f in range(len(a)):
-        cur = a[f]
-        if prev is None:
-            out[f] = cur
-        else:
-            alt = np.array([cur[0] + np.pi, np.pi - cur[1], cur[2] + np.pi])
-            best = None
-            for cand in (cur, alt):
-                cand = cand - two_pi * np.round((cand - prev) / two_pi)
-                if best is None or np.sum((cand - prev) ** 2) < np.sum((best - prev) ** 2):
-                    best = cand
-            out[f] = best
-        prev = out[f]
-    return out
+    a = np.moveaxis(np.asarray(angles, dtype=np.float64), 0, -1)  # (..., 3, F)
+    x, y, z = euler_rows_continuous(a[..., 0, :], a[..., 1, :], a[..., 2, :], previous)
+    return np.moveaxis(np.stack([x, y, z], axis=-2), -1, 0)
