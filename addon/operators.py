@@ -15,13 +15,13 @@ def _armature(context: bpy.types.Context) -> bpy.types.Object | None:
 def _poll_armature(cls, context: bpy.types.Context, *, need_target: bool) -> bool:
     obj = _armature(context)
     if obj is None:
-        cls.poll_message_set("Select an armature") if hasattr(cls, "poll_message_set") else None
+        cls.poll_message_set("Select an armature")
         return False
     if obj.mode == 'EDIT':
-        cls.poll_message_set("Leave Edit Mode first") if hasattr(cls, "poll_message_set") else None
+        cls.poll_message_set("Leave Edit Mode first")
         return False
     if need_target and obj.mocap_ik.target is None:
-        cls.poll_message_set("Pick a target or use Add Target") if hasattr(cls, "poll_message_set") else None
+        cls.poll_message_set("Pick a target or use Add Target")
         return False
     return True
 
@@ -149,7 +149,7 @@ class MOCAP_IK_OT_restore_original(bpy.types.Operator):
     def poll(cls, context: bpy.types.Context) -> bool:
         obj = _armature(context)
         if obj is None or obj.mocap_ik.baked_action is None:
-            cls.poll_message_set("Nothing baked to restore") if hasattr(cls, "poll_message_set") else None
+            cls.poll_message_set("Nothing baked to restore")
             return False
         return True
 
@@ -181,10 +181,10 @@ class MOCAP_IK_OT_detect_axes(bpy.types.Operator):
     def execute(self, context: bpy.types.Context) -> set[str]:
         from .blender import solve
         from .core.errors import MocapIKError
+        from .properties import forget_derived
 
         obj = _armature(context)
-        obj.mocap_ik.elbow_axis = obj.mocap_ik.wrist_axis = (0.0, 0.0, 0.0)
-        obj.mocap_ik.elbow_limits = obj.mocap_ik.wrist_limits = (0.0, 0.0)
+        forget_derived(obj.mocap_ik)
         try:
             axes = solve.ensure_hinge_axes(context.scene, obj)
         except MocapIKError as err:

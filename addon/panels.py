@@ -19,6 +19,14 @@ class _MocapIKPanel:
     bl_category = "Mocap IK"
 
 
+class _ArmaturePanel(_MocapIKPanel):
+    """Sub-panels that only make sense with an armature selected."""
+
+    @classmethod
+    def poll(cls, context: bpy.types.Context) -> bool:
+        return _armature(context) is not None
+
+
 class VIEW3D_PT_mocap_ik(_MocapIKPanel, bpy.types.Panel):
     """Import, armature and target."""
 
@@ -63,15 +71,11 @@ def _chain_names(obj: bpy.types.Object) -> tuple[list[tuple[str, str]], str]:
     return list(zip(chain.roles, chain.bones)), ""
 
 
-class VIEW3D_PT_mocap_ik_solver(_MocapIKPanel, bpy.types.Panel):
+class VIEW3D_PT_mocap_ik_solver(_ArmaturePanel, bpy.types.Panel):
     """Solver settings."""
 
     bl_label = "Solver"
     bl_parent_id = "VIEW3D_PT_mocap_ik"
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return _armature(context) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
@@ -90,16 +94,12 @@ class VIEW3D_PT_mocap_ik_solver(_MocapIKPanel, bpy.types.Panel):
         layout.prop(settings, "use_joint_limits")
 
 
-class VIEW3D_PT_mocap_ik_hinges(_MocapIKPanel, bpy.types.Panel):
+class VIEW3D_PT_mocap_ik_hinges(_ArmaturePanel, bpy.types.Panel):
     """Elbow and wrist hinge axes and limits (derived from the motion, editable)."""
 
     bl_label = "Hinges"
     bl_parent_id = "VIEW3D_PT_mocap_ik_solver"
     bl_options = {'DEFAULT_CLOSED'}
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return _armature(context) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
@@ -115,15 +115,11 @@ class VIEW3D_PT_mocap_ik_hinges(_MocapIKPanel, bpy.types.Panel):
         layout.operator("mocap_ik.detect_axes", icon='ORIENTATION_GIMBAL')
 
 
-class VIEW3D_PT_mocap_ik_solve(_MocapIKPanel, bpy.types.Panel):
+class VIEW3D_PT_mocap_ik_solve(_ArmaturePanel, bpy.types.Panel):
     """Solve the current frame, live follow, bake and restore."""
 
     bl_label = "Solve and Bake"
     bl_parent_id = "VIEW3D_PT_mocap_ik"
-
-    @classmethod
-    def poll(cls, context: bpy.types.Context) -> bool:
-        return _armature(context) is not None
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout

@@ -31,13 +31,18 @@ def _poll_target(_self: bpy.types.PropertyGroup, obj: bpy.types.Object) -> bool:
     return obj.type != 'ARMATURE'
 
 
+def forget_derived(settings: bpy.types.PropertyGroup) -> None:
+    """Clear what is derived from the chain (hinge axes and limits, resolved bones): found again on the next solve."""
+    settings.elbow_axis = (0.0, 0.0, 0.0)
+    settings.wrist_axis = (0.0, 0.0, 0.0)
+    settings.elbow_limits = (0.0, 0.0)
+    settings.wrist_limits = (0.0, 0.0)
+    settings.resolved_chain = ""
+
+
 def _reset_axes(self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:
-    # A different chain bends about different axes: derive them again on the next solve.
-    self.elbow_axis = (0.0, 0.0, 0.0)
-    self.wrist_axis = (0.0, 0.0, 0.0)
-    self.elbow_limits = (0.0, 0.0)
-    self.wrist_limits = (0.0, 0.0)
-    self.resolved_chain = ""
+    # A different chain bends about different axes.
+    forget_derived(self)
 
 
 def _update_live(_self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:

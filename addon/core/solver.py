@@ -465,6 +465,22 @@ class _Out(NamedTuple):
     history: np.ndarray | None
 
 
+def _with_hinge_products(c: _Consts, pb: _Problem) -> _Problem:
+    """Precompute ``R_fixed @ [a]x`` and ``R_fixed @ [a]x^2`` of every hinge (Rodrigues terms), once per solve.
+
+    A hinge's rotation is then ``h0 + sin(theta) h1 + (1 - cos(theta)) h2`` in every iteration.
+    """
+    if not c.hinge_joints:
+        return pb
+    kx = []
+    for k in c.hinge_joints:
+        x, y, z_ = c.axes[k]
+        kx.append(np.array([[0.0, -z_, y], [z_, 0.0, -x], [-y, x, 0.0]]))
+    kx1 = np.stack(kx)  # (nh, 3, 3)
+    h0 = pb.fixed[:, list(c.hinge_joints)]
+    return pb._replace(h0=h0, h1=h0 @ kx1, h2=h0 @ (kx1 @ kx1))
+
+
 def _seed_core(c: _Consts, pb: _Problem, q0: np.ndarray, damping: float, max_iter: int, ow: float,
                threshold: float, record: bool) -> _Out:
     f = q0.shape[0]
@@ -473,14 +489,7 @@ def _seed_core(c: _Consts, pb: _Problem, q0: np.ndarray, damping: float, max_ite
     iters = np.zeros(f, dtype=np.int64)
     hist = np.full((max_iter + 1, f), np.nan) if record else None
     rows = 6 if pb.tr is not None else 3
-    if c.hinge_joints:
-        kx = []
-        for k in c.hinge_joints:
-            x, y, z_ = c.axes[k]
-            kx.append(np.array([[0.0, -z_, y], [z_, 0.0, -x], [-y, x, 0.0]]))
-        kx1 = np.stack(kx)  # (nh, 3, 3)
-        h0 = pb.fixed[:, list(c.hinge_joints)]
-        pb = pb._replace(h0=h0, h1=h0 @ kx1, h2=h0 @ (kx1 @ kx1))
+    pb = _with_hinge_products(c, pb)
     idx = np.arange(f)
     p = pb
     q = q_all
@@ -1036,14 +1045,7 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
     conv = np.zeros(f, dtype=bool)
     iters = np.zeros(f, dtype=np.int64)
     hist = np.full((max_iter + 1, f), np.nan) if record else None
-    if c.hinge_joints:
-        kx = []
-        for k in c.hinge_joints:
-            x, y, z_ = c.axes[k]
-            kx.append(np.array([[0.0, -z_, y], [z_, 0.0, -x], [-y, x, 0.0]]))
-        kx1 = np.stack(kx)  # (nh, 3, 3)
-        h0 = pb.fixed[:, list(c.hinge_joints)]
-        pb = pb._replace(h0=h0, h1=h0 @ kx1, h2=h0 @ (kx1 @ kx1))
+    pb = _with_hinge_products(c, pb)
     if f == 1:  # single-frame solves (solve_dls during drags): no batch machinery
         res = _robust_one(c, pb, ball0[0], theta0[0], ref_ball[0], ref_theta[0], lo, hi, damping, max_iter, tol,
                           ang_tol, ow, null_gain, null_tol, max_step, record)
