@@ -19,10 +19,7 @@ strip until our main panel draws, and a drag of the sidebar's edge.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import threading
 import time
 import traceback
 from pathlib import Path
@@ -30,7 +27,9 @@ from typing import Any, Callable
 
 import bpy
 
-ADDON = "mocap_ik"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import windowed  # noqa: E402  (tools/windowed.py, shared with undo_check.py)
+
 CATEGORY = "Mocap IK"
 PANELS = ("VIEW3D_PT_mocap_ik", "VIEW3D_PT_mocap_ik_solver", "VIEW3D_PT_mocap_ik_solve")
 TICK = 0.25  # seconds between timer steps
@@ -81,17 +80,6 @@ class Recorder:
                 raise
 
         cls.draw = draw
-
-
-def install_addon(zip_path: Path) -> None:
-    """Install and enable the zip in the user dir given by BLENDER_USER_RESOURCES."""
-    user = os.environ.get("BLENDER_USER_RESOURCES")
-    if not user or not bpy.utils.resource_path('USER').startswith(user):
-        raise RuntimeError("set BLENDER_USER_RESOURCES to a throwaway folder: the zip is installed there")
-    bpy.ops.preferences.addon_install(filepath=str(zip_path), overwrite=True)
-    bpy.ops.preferences.addon_enable(module=ADDON)
-    if ADDON not in {a.module for a in bpy.context.preferences.addons}:
-        raise RuntimeError(f"add-on {ADDON!r} did not enable")
 
 
 def build_armature(context: bpy.types.Context) -> bpy.types.Object:
@@ -313,30 +301,12 @@ def save_screenshot(out: Path, crop: str, report: dict[str, Any]) -> None:
 
 
 def finish(out: Path, report: dict[str, Any], recorder: Recorder | None, code: int) -> None:
-    """Write the JSON report and leave Blender with ``code`` (os._exit: Blender ignores SystemExit here)."""
+    """Add the draw records to the report, write it next to the PNG and leave Blender with ``code``."""
     if recorder is not None:
         report["draw_calls"] = dict(recorder.calls)
         report["draw_errors"] = list(recorder.errors)
         report["draw_error_count"] = recorder.error_count
-    report["exit_code"] = code
-    report["seconds"] = round(time.monotonic() - report.pop("_start", time.monotonic()), 2)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(report, indent=2))
-    print(f"ui_screenshot: exit {code}, report {out.with_suffix('.json')}", flush=True)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
-
-
-def watchdog(out: Path, report: dict[str, Any], seconds: float) -> None:
-    """Last resort if the main loop itself hangs: a thread that writes the report and exits."""
-    def fire() -> None:
-        report["errors"].append(f"watchdog: Blender's main loop did not finish within {seconds:.0f} s")
-        finish(out, report, None, 2)
-
-    thread = threading.Timer(seconds, fire)
-    thread.daemon = True
-    thread.start()
+    windowed.exit_with_report(out.with_suffix(".json"), report, code, "ui_screenshot")
 
 
 def main() -> None:
@@ -345,12 +315,12 @@ def main() -> None:
     args.out = args.out.resolve()
     report: dict[str, Any] = {"_start": time.monotonic(), "blender": bpy.app.version_string,
                               "errors": [], "warnings": [], "steps": []}
-    watchdog(args.out, report, args.timeout + 10)
+    windowed.start_watchdog(args.timeout + 10, report, lambda code: finish(args.out, report, None, code))
     recorder = Recorder()
     try:
         if "event_simulate" not in bpy.types.Window.bl_rna.functions or not bpy.app.use_event_simulate:
             raise RuntimeError("run Blender with --enable-event-simulate (the sidebar tab is chosen by wheel events)")
-        install_addon(args.zip.resolve())
+        windowed.install_addon(args.zip.resolve())
         for name in PANELS:
             recorder.wrap(getattr(bpy.types, name))
         bpy.context.preferences.view.ui_scale = args.ui_scale

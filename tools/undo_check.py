@@ -22,10 +22,7 @@ Writes a JSON report (every check with ok/detail) and exits 0 when every check p
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import threading
 import time
 import traceback
 from pathlib import Path
@@ -33,7 +30,9 @@ from typing import Any, Callable
 
 import bpy
 
-ADDON = "mocap_ik"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import windowed  # noqa: E402  (tools/windowed.py, shared with ui_screenshot.py)
+
 TICK = 0.2  # seconds between steps: lets the event loop run (and push undo steps) in between
 BAKE_RANGE = (1, 60)
 ERROR_PROPERTY = "mocap_ik_error_mm"
@@ -47,17 +46,6 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--out", required=True, type=Path, help="JSON report to write")
     parser.add_argument("--timeout", type=float, default=90.0, help="seconds before giving up")
     return parser.parse_args(argv[argv.index("--") + 1:] if "--" in argv else [])
-
-
-def install_addon(zip_path: Path) -> None:
-    """Install and enable the zip in the throwaway user dir given by BLENDER_USER_RESOURCES."""
-    user = os.environ.get("BLENDER_USER_RESOURCES")
-    if not user or not bpy.utils.resource_path('USER').startswith(user):
-        raise RuntimeError("set BLENDER_USER_RESOURCES to a throwaway folder: the zip is installed there")
-    bpy.ops.preferences.addon_install(filepath=str(zip_path), overwrite=True)
-    bpy.ops.preferences.addon_enable(module=ADDON)
-    if ADDON not in {a.module for a in bpy.context.preferences.addons}:
-        raise RuntimeError(f"add-on {ADDON!r} did not enable")
 
 
 def override() -> dict[str, Any]:
@@ -78,7 +66,7 @@ def action_keys(obj: bpy.types.Object, action: bpy.types.Action | None) -> dict[
     """Every F-curve of ``action`` for ``obj`` as ``{"path[index]": [[frame, value], ...]}``."""
     if action is None:
         return {}
-    animation = sys.modules[f"{ADDON}.blender.animation"]
+    animation = sys.modules[f"{windowed.ADDON}.blender.animation"]
     return {f"{fc.data_path}[{fc.array_index}]": animation.read_curve(fc).tolist()
             for fc in animation.iter_fcurves(obj, action)}
 
@@ -236,26 +224,8 @@ class Checker:
 
 
 def finish(out: Path, report: dict[str, Any], code: int) -> None:
-    """Write the JSON report and leave Blender with ``code`` (os._exit: Blender ignores SystemExit here)."""
-    report["exit_code"] = code
-    report["seconds"] = round(time.monotonic() - report.pop("_start", time.monotonic()), 2)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
-    print(f"undo_check: exit {code}, report {out}", flush=True)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
-
-
-def watchdog(out: Path, report: dict[str, Any], seconds: float) -> None:
-    """Last resort if the main loop itself hangs: a thread that writes the report and exits."""
-    def fire() -> None:
-        report["errors"].append(f"watchdog: Blender's main loop did not finish within {seconds:.0f} s")
-        finish(out, report, 2)
-
-    thread = threading.Timer(seconds, fire)
-    thread.daemon = True
-    thread.start()
+    """Write the JSON report and leave Blender with ``code``."""
+    windowed.exit_with_report(out, report, code, "undo_check")
 
 
 def main() -> None:
@@ -265,11 +235,11 @@ def main() -> None:
     args.bvh = args.bvh.resolve()
     report: dict[str, Any] = {"_start": time.monotonic(), "blender": bpy.app.version_string,
                               "background": bpy.app.background, "checks": [], "errors": [], "steps": []}
-    watchdog(args.out, report, args.timeout + 10)
+    windowed.start_watchdog(args.timeout + 10, report, lambda code: finish(args.out, report, code))
     try:
         if bpy.app.background:
             raise RuntimeError("run Blender with a window (under xvfb-run): undo needs one")
-        install_addon(args.zip.resolve())
+        windowed.install_addon(args.zip.resolve())
         bpy.context.preferences.view.show_splash = False
     except Exception:
         report["errors"].append(traceback.format_exc())
