@@ -154,21 +154,12 @@ def _key_target(scene: bpy.types.Scene, obj: bpy.types.Object, hand: str, empty:
     scene.frame_set(int(frames[0]))
     offset = _forward(obj) * OFFSET_M / (scene.unit_settings.scale_length or 1.0)
     tail, rot, _p, _r = _sample_hand(scene, obj, hand, frames)
-    quats = np.array([Matrix(r.tolist()).to_quaternion() for r in rot])
-    # Quaternion continuity (q and -q are the same rotation; keep neighbours on the same side).
-    flips = np.einsum("ij,ij->i", quats[1:], quats[:-1]) < 0.0
-    signs = np.concatenate([[1.0], np.where(np.cumsum(flips) % 2 == 1, -1.0, 1.0)])
-    quats *= signs[:, None]
     empty.parent = None
     empty.constraints.clear()
-    empty.rotation_mode = 'QUATERNION'
     empty.scale = (1.0, 1.0, 1.0)
     if empty.animation_data is not None:
         empty.animation_data_clear()
-    action = animation.new_action_for(empty, f"{empty.name}_path")
-    curves = [("location", i, "Object Transforms") for i in range(3)]
-    curves += [("rotation_quaternion", i, "Object Transforms") for i in range(4)]
-    animation.write_curves(empty, action, curves, frames, np.concatenate([tail + offset, quats], axis=1))
+    animation.key_transform_path(empty, frames, tail + offset, rot)
     scene.frame_set(int(frames[0]))
     return offset
 

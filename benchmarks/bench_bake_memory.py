@@ -91,7 +91,6 @@ def setup(chain: str, orientation: bool) -> bpy.types.Object:
     """Import the sample, add a target keyed on the hand path + OFFSET; returns the armature."""
     from addon.blender import animation
     from addon.blender.rig import resolve_chain
-    from addon.core.transforms import make_quaternions_continuous, matrix_to_quaternion
 
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     with _quiet():
@@ -110,12 +109,7 @@ def setup(chain: str, orientation: bool) -> bpy.types.Object:
         pos.append(np.array(obj.matrix_world @ pb.tail))
         m = np.array((obj.matrix_world @ pb.matrix).to_3x3())
         rot.append(m / np.linalg.norm(m, axis=0))
-    target.rotation_mode = 'QUATERNION'
-    quat = make_quaternions_continuous(matrix_to_quaternion(np.array(rot)))
-    curves = [("location", i, "Object Transforms") for i in range(3)] + \
-             [("rotation_quaternion", i, "Object Transforms") for i in range(4)]
-    action = animation.new_action_for(target, "TargetPath")
-    animation.write_curves(target, action, curves, frames, np.concatenate([np.array(pos) + OFFSET, quat], axis=1))
+    animation.key_transform_path(target, frames, np.array(pos) + OFFSET, np.array(rot), name="TargetPath")
     scene.frame_set(1)
     return obj
 

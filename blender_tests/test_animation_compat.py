@@ -274,3 +274,27 @@ def test_fast_quaternion_path_matches_matrices_and_chunks():
         first = convert.quaternion_rows_continuous(q[..., :150])
         np.testing.assert_allclose(
             np.concatenate([first, convert.quaternion_rows_continuous(q[..., 150:], first[..., -1])], axis=-1), qc)
+
+
+def test_key_transform_path_reproduces_the_world_path():
+    import bpy
+
+    from addon.blender import animation
+    from addon.core.transforms import euler_to_matrix
+
+    empty = bpy.data.objects.new("Path", None)
+    bpy.context.scene.collection.objects.link(empty)
+    frames = np.arange(1, 41)
+    rng = np.random.default_rng(5)
+    loc = np.cumsum(rng.normal(scale=0.01, size=(40, 3)), axis=0)
+    rot = euler_to_matrix(np.cumsum(rng.normal(scale=0.3, size=(40, 3)), axis=0), "XYZ")
+    animation.key_transform_path(empty, frames, loc, rot, name="P")
+    assert empty.rotation_mode == 'QUATERNION' and empty.animation_data.action.name == "P"
+    keys = np.stack([animation.read_curve(animation.find_fcurve(empty, empty.animation_data.action,
+                                                                "rotation_quaternion", i))[:, 1] for i in range(4)], 1)
+    assert (np.sum(keys[1:] * keys[:-1], axis=1) > 0).all(), "quaternion keys change hemisphere"
+    for f in (1, 17, 40):
+        bpy.context.scene.frame_set(f)
+        m = np.array(empty.matrix_world)
+        np.testing.assert_allclose(m[:3, 3], loc[f - 1], atol=1e-6, err_msg=f"frame {f}")
+        np.testing.assert_allclose(m[:3, :3], rot[f - 1], atol=1e-5, err_msg=f"frame {f}")

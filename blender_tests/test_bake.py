@@ -40,7 +40,6 @@ def _setup(chain: str = "THORAX", use_orientation: bool = True, rotation_mode: s
 
     from addon.blender import animation
     from addon.blender.rig import resolve_chain
-    from addon.core.transforms import make_quaternions_continuous, matrix_to_quaternion
 
     assert bpy.ops.mocap_ik.import_bvh(filepath=str(SAMPLE), rotation_mode=rotation_mode) == {'FINISHED'}
     obj = bpy.context.object
@@ -52,12 +51,7 @@ def _setup(chain: str = "THORAX", use_orientation: bool = True, rotation_mode: s
     frames = np.arange(scene.frame_start, scene.frame_end + 1)
     hand = resolve_chain(obj).hand
     pos, rot = _hand_track(obj, hand, frames)
-    target.rotation_mode = 'QUATERNION'
-    quat = make_quaternions_continuous(matrix_to_quaternion(rot))
-    curves = [("location", i, "Object Transforms") for i in range(3)] + \
-             [("rotation_quaternion", i, "Object Transforms") for i in range(4)]
-    action = animation.new_action_for(target, "TargetPath")
-    animation.write_curves(target, action, curves, frames, np.concatenate([pos + OFFSET, quat], axis=1))
+    animation.key_transform_path(target, frames, pos + OFFSET, rot, name="TargetPath")
     return obj, target, frames, hand
 
 

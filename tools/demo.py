@@ -191,17 +191,6 @@ def _body_frame(scene, obj, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return forward, left
 
 
-def _quaternions(rots: np.ndarray) -> np.ndarray:
-    """``(F, 4)`` w-first unit quaternions of ``rots``, signs made continuous."""
-    from mathutils import Matrix
-
-    q = np.array([list(Matrix(r.tolist()).to_quaternion()) for r in rots])
-    for i in range(1, len(q)):
-        if q[i].dot(q[i - 1]) < 0.0:
-            q[i] = -q[i]
-    return q
-
-
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Per-frame angle (degrees) between rotation stacks ``a`` and ``b``."""
     rel = np.einsum("fji,fjk->fik", a, b)
@@ -269,14 +258,8 @@ def run(out: Path) -> dict:
             raise DemoError("mocap_ik.add_target failed")
         empty = empties[chain] = obj.mocap_ik.target
         empty.name = f"{obj.name}_target_{chain}"
-        empty.rotation_mode = 'QUATERNION'
-        action = animation.new_action_for(empty, f"Target_{chain}")
-        curves = [("location", i, "Object Transforms") for i in range(3)]
-        values = targets[chain]
-        if chain == "THORAX":
-            curves += [("rotation_quaternion", i, "Object Transforms") for i in range(4)]
-            values = np.hstack([values, _quaternions(orig_rot)])
-        animation.write_curves(empty, action, curves, frames, values)
+        animation.key_transform_path(empty, frames, targets[chain], orig_rot if chain == "THORAX" else None,
+                                     name=f"Target_{chain}")
 
     results = {}
     for chain, use_orientation in CHAINS:

@@ -23,7 +23,8 @@ from collections.abc import Iterable, Iterator, Sequence
 import bpy
 import numpy as np
 
-__all__ = ["SLOT_NAME", "uses_slots", "new_action_for", "action_slot_for", "write_curves", "iter_fcurves",
+__all__ = ["SLOT_NAME", "uses_slots", "new_action_for", "action_slot_for", "write_curves", "key_transform_path",
+           "iter_fcurves",
            "find_fcurve", "remove_fcurves", "read_curve"]
 
 #: Slot name of actions made here. Blender's own BVH importer uses one fixed name too, so that
@@ -202,6 +203,32 @@ def write_curves(obj: bpy.types.Object, action: bpy.types.Action, curves: Sequen
         # the Bezier handles are unused (as in anim_utils.bake_action).
         out.append(fc)
     return out
+
+
+def key_transform_path(obj: bpy.types.Object, frames: np.ndarray, locations: np.ndarray,
+                       rotations: np.ndarray | None = None, *, name: str = "") -> bpy.types.Action:
+    """Key ``obj`` (an Empty, say) along a path in one new action: location, and rotation as quaternions.
+
+    Args:
+        obj: an object without parent (the values are its world transform).
+        frames: ``(F,)`` frame numbers.
+        locations: ``(F, 3)`` positions.
+        rotations: ``(F, 3, 3)`` rotation matrices, or None to key location only. Keyed as
+            ``rotation_quaternion`` (``obj.rotation_mode`` is set to QUATERNION) with neighbouring
+            keys on the same hemisphere.
+        name: the action's name (default ``<obj>_path``).
+    """
+    from ..core.transforms import make_quaternions_continuous, matrix_to_quaternion
+
+    curves = [("location", i, "Object Transforms") for i in range(3)]
+    values = [np.asarray(locations, dtype=np.float64).reshape(-1, 3)]
+    if rotations is not None:
+        obj.rotation_mode = 'QUATERNION'
+        curves += [("rotation_quaternion", i, "Object Transforms") for i in range(4)]
+        values.append(make_quaternions_continuous(matrix_to_quaternion(np.asarray(rotations, dtype=np.float64))))
+    action = new_action_for(obj, name or f"{obj.name}_path")
+    write_curves(obj, action, curves, frames, np.concatenate(values, axis=1))
+    return action
 
 
 def read_curve(fcurve: bpy.types.FCurve) -> np.ndarray:
