@@ -32,13 +32,12 @@ bake or of ``solve_frame``. Timings are wall clock: on a busy machine they move 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import statistics
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -48,6 +47,9 @@ if str(ROOT) not in sys.path:
 
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/common.py, also under blender --python
+from common import quiet  # noqa: E402
 from mathutils import Matrix  # noqa: E402
 
 if TYPE_CHECKING:
@@ -68,22 +70,6 @@ def _args() -> argparse.Namespace:
     parser.add_argument("--operator-calls", type=int, default=100, help="timed calls of the solve_frame operator")
     parser.add_argument("--profile", action="store_true", help="always print a cProfile of one of our bakes")
     return parser.parse_args(argv)
-
-
-@contextlib.contextmanager
-def _quiet() -> Iterator[None]:
-    """Silence the C-level stdout (operator reports, progress lines) while timing."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
 
 
 def _timed(fn: Callable[[], object]) -> float:
@@ -233,7 +219,7 @@ def _blender_bake(scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain, 
             assert result == {'FINISHED'}, result
 
         previous = obj.animation_data.action
-        with _quiet():
+        with quiet():
             times.append(_timed(nla_bake))
         bpy.ops.object.mode_set(mode='OBJECT')
         assert not obj.pose.bones[rig.hand].constraints, "nla.bake left the IK constraint"
@@ -255,7 +241,7 @@ def _profile(label: str, fn: Callable[[], object], calls: int = 1) -> None:
     import pstats
 
     prof = cProfile.Profile()
-    with _quiet():
+    with quiet():
         prof.enable()
         for _ in range(calls):
             fn()
@@ -272,10 +258,10 @@ def _our_bakes(obj: bpy.types.Object, repeat: int) -> list[float]:
     times = []
     for run in range(repeat):
         if run:
-            with _quiet():
+            with quiet():
                 bpy.ops.mocap_ik.restore_original()
         _select_only(obj)
-        with _quiet():
+        with quiet():
             times.append(_timed(bpy.ops.mocap_ik.bake))
     return times
 
@@ -315,14 +301,14 @@ def main() -> None:
     addon.register()
     try:
         bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
-        with _quiet():
+        with quiet():
             bpy.ops.mocap_ik.import_bvh(filepath=str(BVH))
         scene = bpy.context.scene
         obj = bpy.context.view_layer.objects.active
         obj.mocap_ik.chain = 'THORAX'
         obj.mocap_ik.use_orientation = True
         rig = resolve_chain(obj)
-        with _quiet():
+        with quiet():
             bpy.ops.mocap_ik.add_target()
         empty = obj.mocap_ik.target
         _select_only(obj)
@@ -346,7 +332,7 @@ def main() -> None:
         report = json.loads(obj.mocap_ik.report_json)
         our_err = _hand_errors(scene, obj, rig.hand, empty, frames)
         elbow, wrist = np.array(obj.mocap_ik.elbow_axis), np.array(obj.mocap_ik.wrist_axis)
-        with _quiet():
+        with quiet():
             bpy.ops.mocap_ik.restore_original()
         assert obj.animation_data.action == original
 
@@ -374,7 +360,7 @@ def main() -> None:
         ours_same = _our_bakes(obj, args.repeat)
         same_report = json.loads(obj.mocap_ik.report_json)
         same_err = _hand_errors(scene, obj, rig.hand, empty, frames)
-        with _quiet():
+        with quiet():
             bpy.ops.mocap_ik.restore_original()
         obj.mocap_ik.elbow_axis, obj.mocap_ik.wrist_axis = elbow, wrist
 
@@ -412,7 +398,7 @@ def main() -> None:
             drag_times.append(_timed(lambda: solve.solve_frame(scene, obj)))
             drag_err.append(solve_error())
         op_times = []
-        with _quiet():
+        with quiet():
             for frame in np.linspace(frames[0], frames[-1], args.operator_calls).round().astype(int):
                 nudge(int(frame), rng.uniform(-0.01, 0.01, 3) / metres)
                 op_times.append(_timed(bpy.ops.mocap_ik.solve_frame))

@@ -19,15 +19,12 @@ Between bakes ``restore_original`` drops the baked action. Prints a table; not a
 from __future__ import annotations
 
 import argparse
-import contextlib
 import gc
 import json
-import os
 import resource
 import sys
 import time
 import tracemalloc
-from collections.abc import Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -36,6 +33,9 @@ if str(ROOT) not in sys.path:
 
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/common.py, also under blender --python
+from common import quiet  # noqa: E402
 
 SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
 OFFSET = np.array([0.0, -0.05, 0.03])  # metres: the target path is the hand path moved forward and up
@@ -49,22 +49,6 @@ def _args() -> argparse.Namespace:
     parser.add_argument("--chain", choices=("LEFT_ARM", "THORAX"), default="THORAX")
     parser.add_argument("--orientation", action="store_true", help="also match the target's rotation")
     return parser.parse_args(argv)
-
-
-@contextlib.contextmanager
-def _quiet() -> Iterator[None]:
-    """Silence the C-level stdout (operator reports, progress lines) while measuring."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
 
 
 def _status_kb(field: str) -> int | None:
@@ -93,7 +77,7 @@ def setup(chain: str, orientation: bool) -> bpy.types.Object:
     from addon.blender.rig import resolve_chain
 
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
-    with _quiet():
+    with quiet():
         assert bpy.ops.mocap_ik.import_bvh(filepath=str(SAMPLE)) == {'FINISHED'}
         obj = bpy.context.object
         obj.mocap_ik.chain = chain
@@ -123,7 +107,7 @@ def bake_once(obj: bpy.types.Object, frames: int, *, trace: bool) -> dict:
         tracemalloc.start()
     t0 = time.perf_counter()
     try:
-        with _quiet():
+        with quiet():
             assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=frames) == {'FINISHED'}
     finally:
         seconds = time.perf_counter() - t0
@@ -136,7 +120,7 @@ def bake_once(obj: bpy.types.Object, frames: int, *, trace: bool) -> dict:
            "rss_after_mb": (_status_kb("VmRSS") or 0) / 1024.0, "tracemalloc_peak_mb": traced,
            "exact_peak": exact_peak, "frames": report["frames"], "converged": report["converged"]}
     out["rss_peak_delta_mb"] = out["rss_peak_mb"] - out["rss_before_mb"]
-    with _quiet():
+    with quiet():
         assert bpy.ops.mocap_ik.restore_original() == {'FINISHED'}
     return out
 
