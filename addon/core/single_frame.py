@@ -26,6 +26,15 @@ import numpy as np
 from .chain import BALL, HINGE, ArmChain, ChainFrames
 from .transforms import rotation_log
 
+#: redundant cases: once the task is within tolerance, at most this many more iterations settle the null space
+SETTLE_STEPS = 2
+#: a rejected step whose null-space pull is above this scale only shrinks the pull (lambda is kept): the
+#: pull, not the damping, is what made it fail
+PULL_BLAME = 0.05
+#: lambda never drops below this (J in metres): lambda^2 = 1e-14 keeps a rank-deficient system (orientation
+#: weight 0, a straight arm) solvable in double precision
+LAMBDA_FLOOR = 1e-7
+
 __all__ = ["OneFrameChain", "OneFrameResult", "one_frame_chain", "one_frame_arrays", "solve_one_frame",
            "robust_loop"]
 
@@ -565,9 +574,10 @@ def robust_loop(is_ball: Sequence[bool], hinge_axes: Sequence[Sequence[float]], 
     theta = [min(max(float(t), lo[j]), hi[j]) for j, t in enumerate(theta0)]
     e, big_e, perr, ang, jt = evaluate(ball, theta)
     lam = damping
-    lam_min, lam_max = damping * 1e-6, damping * 1e6
+    lam_min, lam_max = max(damping * 1e-6, LAMBDA_FLOOR), damping * 1e6
     nscale = 1.0
     slow = 0
+    ok_for = 0  # iterations since the task came within tolerance
     band = (0.25 * tol) ** 2 if redundant else 0.0
     if hist is not None:
         hist[0] = big_e
@@ -627,14 +637,16 @@ def robust_loop(is_ball: Sequence[bool], hinge_axes: Sequence[Sequence[float]], 
         if ok:
             slow = slow + 1 if (gain <= 1e-9 * big_e and not task_ok) else 0
             ball, theta, e, big_e, jt, perr, ang = new_ball, new_theta, e2, big_e2, jt2, perr2, ang2
-        lam = min(max(lam / 3.0 if ok else lam * 4.0, lam_min), lam_max)
+        lam = min(max(lam * 0.1 if ok else (lam if redundant and nscale > PULL_BLAME else lam * 4.0), lam_min),
+                  lam_max)
         nscale = min(1.0, nscale * 2.0) if ok else nscale * 0.25
         it_done = it
         if hist is not None:
             hist[it] = big_e
         if ok:
             task_ok = perr2 <= tol and ang2 <= ang_tol
-        settled = (task_ok and ok and norm < null_tol) if redundant else task_ok
+        ok_for = ok_for + 1 if task_ok else 0
+        settled = (task_ok and ((ok and norm < null_tol) or ok_for >= SETTLE_STEPS)) if redundant else task_ok
         stagnated = slow >= 3 or ((not ok) and lam >= lam_max)
         done = settled or stagnated
     local = [tuple(ball[slot[k]]) if is_ball[k] else tuple(hinge_local(k, theta[slot[k]])) for k in range(nj)]

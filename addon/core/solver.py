@@ -52,7 +52,7 @@ import numpy as np
 
 from .chain import BALL, ArmChain, ChainFrames, axis_angle_matrix
 from .errors import SolverError
-from .single_frame import LoopResult, exp9, robust_loop, rotvec9, spd_solve
+from .single_frame import LAMBDA_FLOOR, PULL_BLAME, SETTLE_STEPS, LoopResult, exp9, robust_loop, rotvec9, spd_solve
 from .transforms import euler_to_matrix, matrix_to_euler, rotation_log
 
 __all__ = ["IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinematics", "local_rotations_from_q",
@@ -61,6 +61,7 @@ __all__ = ["IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinem
 MODES = ("robust", "seed")
 #: frames per block of the batched robust loop (numpy temporaries stay small and cache-resident)
 _BLOCK = 4096
+_ACC = 0.1
 #: up to this many (failed frame, restart) pairs are solved in one batch (lower latency than one restart at a time)
 _SPECULATIVE_RESTARTS = 1024
 STARTS = ("animated", "rest", "previous")
@@ -443,10 +444,6 @@ class _Problem(NamedTuple):
     fixed: np.ndarray  # (F, n, 3, 3)
     tp: np.ndarray
     tr: np.ndarray | None
-    # robust core only: hinge local rotation R_fixed Rot(a, t) = h0 + sin(t) h1 + (1 - cos(t)) h2
-    h0: np.ndarray | None = None  # (F, nh, 3, 3) R_fixed
-    h1: np.ndarray | None = None  # R_fixed [a]x
-    h2: np.ndarray | None = None  # R_fixed [a]x^2
 
 
 def _take(pb: _Problem, idx: np.ndarray) -> _Problem:
@@ -465,20 +462,10 @@ class _Out(NamedTuple):
     history: np.ndarray | None
 
 
-def _with_hinge_products(c: _Consts, pb: _Problem) -> _Problem:
-    """Precompute ``R_fixed @ [a]x`` and ``R_fixed @ [a]x^2`` of every hinge (Rodrigues terms), once per solve.
-
-    A hinge's rotation is then ``h0 + sin(theta) h1 + (1 - cos(theta)) h2`` in every iteration.
-    """
-    if not c.hinge_joints:
-        return pb
-    kx = []
-    for k in c.hinge_joints:
-        x, y, z_ = c.axes[k]
-        kx.append(np.array([[0.0, -z_, y], [z_, 0.0, -x], [-y, x, 0.0]]))
-    kx1 = np.stack(kx)  # (nh, 3, 3)
-    h0 = pb.fixed[:, list(c.hinge_joints)]
-    return pb._replace(h0=h0, h1=h0 @ kx1, h2=h0 @ (kx1 @ kx1))
+def _skew_const(axis: np.ndarray) -> np.ndarray:
+    """``[a]x`` of one constant axis ``(3,)``."""
+    x, y, z = (float(v) for v in axis)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def _seed_core(c: _Consts, pb: _Problem, q0: np.ndarray, damping: float, max_iter: int, ow: float,
@@ -489,7 +476,6 @@ def _seed_core(c: _Consts, pb: _Problem, q0: np.ndarray, damping: float, max_ite
     iters = np.zeros(f, dtype=np.int64)
     hist = np.full((max_iter + 1, f), np.nan) if record else None
     rows = 6 if pb.tr is not None else 3
-    pb = _with_hinge_products(c, pb)
     idx = np.arange(f)
     p = pb
     q = q_all
@@ -739,7 +725,7 @@ def _spd_solve_t(s: np.ndarray) -> np.ndarray:
 def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
                   ref_theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, damping: float, max_iter: int, tol: float,
                   ang_tol: float, ow: float, null_gain: float, null_tol: float, max_step: float,
-                  hist: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                  hist: np.ndarray | None) -> tuple[np.ndarray, ...]:
     """The batched :func:`_robust_core` loop on frames-last arrays (the steps of :func:`.single_frame.robust_loop`).
 
     The Jacobian is kept in factored form: per ball its world rotation ``R`` and lever
@@ -749,7 +735,8 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
     Frames that stop stay in the working arrays, frozen (no step is accepted), until the live
     ones are at most 3/4 of them; then the arrays are compressed.
 
-    Returns ``(ball (F, nb, 3, 3), theta (F, nh), converged (F,), iterations (F,))``.
+    Returns ``(ball (F, nb, 3, 3), ball rotation vectors (F, nb, 3), theta (F, nh), hinge local rotations
+    (F, nh, 3, 3), converged (F,), iterations (F,))``.
     """
     f = ball0.shape[0]
     nb, nh, nj, n = len(c.ball_joints), len(c.hinge_joints), len(c.types), c.n_dof
@@ -763,7 +750,9 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
     end = c.end
     ow2 = ow * ow
     out_ball = np.empty((f, nb, 3, 3))
+    out_qb = np.empty((f, nb, 3))
     out_theta = np.empty((f, nh))
+    out_hl = np.empty((f, nh, 3, 3))
     conv = np.zeros(f, dtype=bool)
     iters = np.zeros(f, dtype=np.int64)
 
@@ -777,8 +766,11 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         d["pre_r"] = pre_r
     if pb.tr is not None:
         d["tr"] = _t(pb.tr)
-    if nh:
-        d["h0"], d["h1"], d["h2"] = _t(pb.h0), _t(pb.h1), _t(pb.h2)
+    if nh:  # Rodrigues terms: a hinge's local rotation R_fixed Rot(a, t) = h0 + sin(t) h1 + (1 - cos(t)) h2
+        kx = np.stack([_skew_const(c.axes[k]) for k in c.hinge_joints])[..., None]  # (nh, 3, 3, 1)
+        h0 = d["h0"] = _t(pb.fixed[:, list(c.hinge_joints)])
+        d["h1"] = _mm_t(h0, kx)
+        d["h2"] = _mm_t(h0, _mm_t(kx, kx))
 
     def evaluate(d: dict[str, np.ndarray], ball: np.ndarray, theta: np.ndarray):
         """Task error, factored Jacobian and pull: ``(e, E, |e_p|, angle, R_balls, d_balls, hinge columns, z)``."""
@@ -860,7 +852,7 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
     ball, theta = d["ball"], d["theta"]
     e, big_e, perr, ang, rw, db, jh, zr = evaluate(d, ball, theta)
     lam = np.full(f, damping)
-    lam_min, lam_max = damping * 1e-6, damping * 1e6
+    lam_min, lam_max = max(damping * 1e-6, LAMBDA_FLOOR), damping * 1e6
     band = (0.25 * tol) ** 2 if redundant else 0.0
     if hist is not None:
         hist[0] = big_e
@@ -871,7 +863,8 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         live |= np.sqrt(z0) * null_gain >= null_tol
     st = {"e": e, "big_e": big_e, "rw": rw, "db": db, "jh": jh, "zr": zr, "lam": lam, "nscale": np.ones(f),
           "slow": np.zeros(f, dtype=np.int64), "task_ok": task_ok, "live": live,
-          "stop_it": np.zeros(f, dtype=np.int64), "idx": np.arange(f)}
+          "stop_it": np.zeros(f, dtype=np.int64), "idx": np.arange(f),
+          "ok_for": np.zeros(f, dtype=np.int64)}
     if zr is None:
         del st["zr"]
 
@@ -880,8 +873,16 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         ix = np.flatnonzero(sel)
         g_ = st["idx"][ix]
         iters[g_], conv[g_] = st["stop_it"][ix], st["task_ok"][ix]
-        out_ball[g_] = np.moveaxis(np.take(d["ball"], ix, axis=-1), -1, 0)
-        out_theta[g_] = np.take(d["theta"], ix, axis=-1).T
+        ball_ = np.take(d["ball"], ix, axis=-1)
+        out_ball[g_] = np.moveaxis(ball_, -1, 0)
+        out_qb[g_] = np.moveaxis(_rotvec_t(ball_), -1, 0)
+        th_ = np.take(d["theta"], ix, axis=-1)
+        out_theta[g_] = th_.T
+        if nh:
+            hl_ = np.take(d["h1"], ix, axis=-1) * np.sin(th_)[:, None, None]
+            hl_ += np.take(d["h0"], ix, axis=-1)
+            hl_ += np.take(d["h2"], ix, axis=-1) * (1.0 - np.cos(th_))[:, None, None]
+            out_hl[g_] = np.moveaxis(hl_, -1, 0)
 
 
     def step(it: int, d: dict[str, np.ndarray], st: dict[str, np.ndarray]) -> None:
@@ -978,13 +979,18 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
                          (db, db2), (st["jh"], jh2), (st.get("zr"), zr2)):
             if cur is not None:
                 np.copyto(cur, new, where=ok)
-        st["lam"][...] = np.minimum(np.maximum(np.where(ok, lam / 3.0, lam * 4.0), lam_min), lam_max)
+        grow = np.where(nscale > PULL_BLAME, 1.0, 4.0) if redundant else 4.0
+        st["lam"][...] = np.minimum(np.maximum(np.where(ok, lam * _ACC, lam * grow), lam_min), lam_max)
         st["nscale"][...] = np.where(ok, np.minimum(1.0, nscale * 2.0), nscale * 0.25)
         if hist is not None:
             hist[it, st["idx"][live]] = big_e[live]
         task_ok = np.where(ok, (perr2 <= tol) & (ang2 <= ang_tol), task_ok)
         st["task_ok"][...] = task_ok
-        settled = task_ok & ok & (norm < null_tol) if redundant else task_ok
+        if redundant:
+            st["ok_for"][...] = np.where(task_ok, st["ok_for"] + 1, 0)
+            settled = task_ok & ((ok & (norm < null_tol)) | (st["ok_for"] >= SETTLE_STEPS))
+        else:
+            settled = task_ok
         stagnated = (st["slow"] >= 3) | ((~ok) & (st["lam"] >= lam_max))
         newly = live & (settled | stagnated)
         st["stop_it"][newly] = it
@@ -1012,7 +1018,10 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         last_it = it
     st["stop_it"][st["live"]] = last_it
     flush(np.ones(len(st["live"]), dtype=bool))
-    return out_ball, out_theta, conv, iters
+    far = (out_ball[..., 0, 0] + out_ball[..., 1, 1] + out_ball[..., 2, 2]) < 1.0  # past 90 deg: the robust log
+    if far.any():
+        out_qb[far] = rotation_log(out_ball[far])
+    return out_ball, out_qb, out_theta, out_hl, conv, iters
 
 
 def _robust_one(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
@@ -1045,40 +1054,29 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
     conv = np.zeros(f, dtype=bool)
     iters = np.zeros(f, dtype=np.int64)
     hist = np.full((max_iter + 1, f), np.nan) if record else None
-    pb = _with_hinge_products(c, pb)
+    lr = np.empty((f, len(c.types), 3, 3))
+    q = np.empty((f, c.n_dof))
     if f == 1:  # single-frame solves (solve_dls during drags): no batch machinery
         res = _robust_one(c, pb, ball0[0], theta0[0], ref_ball[0], ref_theta[0], lo, hi, damping, max_iter, tol,
                           ang_tol, ow, null_gain, null_tol, max_step, record)
-        out_ball[0] = np.array(res.ball).reshape(-1, 3, 3)
+        lr[0] = np.array(res.local).reshape(-1, 3, 3)
         out_theta[0], conv[0], iters[0] = res.theta, res.converged, res.iterations
+        for k in c.ball_joints:
+            o = c.dof_offsets[k]
+            q[0, o:o + 3] = _rotvec_one(lr[0, k])
         if hist is not None:
             hist[:, 0] = res.history
     else:
-        out_ball, out_theta, conv, iters = _robust_batch(c, pb, out_ball, out_theta, ref_ball, ref_theta, lo, hi,
-                                                         damping, max_iter, tol, ang_tol, ow, null_gain, null_tol,
-                                                         max_step, hist)
-    lr = np.empty((f, len(c.types), 3, 3))
-    q = np.empty((f, c.n_dof))
-    qb = _ball_rotvecs(out_ball) if f > 4 and c.ball_joints else None
-    for i, k in enumerate(c.ball_joints):
-        lr[:, k] = out_ball[:, i]
-        o = c.dof_offsets[k]
-        q[:, o:o + 3] = _rotvec_one(out_ball[0, i]) if f == 1 else (rotation_log(out_ball[:, i]) if qb is None
-                                                                     else qb[:, i])
-    if c.hinge_joints:
-        th = out_theta[:, :, None, None]
-        lr[:, list(c.hinge_joints)] = pb.h0 + np.sin(th) * pb.h1 + (1.0 - np.cos(th)) * pb.h2
+        out_ball, qb, out_theta, hl, conv, iters = _robust_batch(c, pb, out_ball, out_theta, ref_ball, ref_theta, lo,
+                                                                 hi, damping, max_iter, tol, ang_tol, ow, null_gain,
+                                                                 null_tol, max_step, hist)
+        for i, k in enumerate(c.ball_joints):
+            lr[:, k] = out_ball[:, i]
+            o = c.dof_offsets[k]
+            q[:, o:o + 3] = qb[:, i]
+        lr[:, list(c.hinge_joints)] = hl
     q[:, hcols] = out_theta
     return _Out(q, lr, conv, iters, hist)
-
-
-def _ball_rotvecs(ball: np.ndarray) -> np.ndarray:
-    """Rotation vectors ``(A, nb, 3)`` of rotations ``(A, nb, 3, 3)`` (atan2; :func:`rotation_log` past 90 deg)."""
-    out = np.moveaxis(_rotvec_t(_t(ball)), -1, 0)
-    far = (ball[..., 0, 0] + ball[..., 1, 1] + ball[..., 2, 2]) < 1.0
-    if far.any():
-        out[far] = rotation_log(ball[far])
-    return out
 
 
 def _pose_deviation(lr: np.ndarray, ref_lr: np.ndarray) -> np.ndarray:
@@ -1300,6 +1298,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         for k in c.hinge_joints:
             ref_lr[:, k] = ref_lr[:, k] @ axis_angle_matrix(chain.hinge_axes[k], ref[:, c.dof_offsets[k]])
         dev = _pose_deviation(lr, ref_lr) if continuity_sweeps > 0 else None
+        reach = 4
         for _ in range(int(continuity_sweeps)):
             nb_dev = np.minimum(np.r_[np.inf, dev[:-1]], np.r_[dev[1:], np.inf])
             out = np.flatnonzero((dev > np.radians(1.0)) & (dev > 3.0 * nb_dev + np.radians(0.5)))
@@ -1307,6 +1306,18 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                 break
             left = np.r_[np.inf, dev[:-1]][out] <= np.r_[dev[1:], np.inf][out]
             src = np.where(left, out - 1, out + 1)
+            # a flagged frame is usually the end of a run of frames on the other branch: the run's
+            # next frames (away from the source) start from the same solution, so a run of length L
+            # heals in about L / (2 * reach) sweeps instead of L / 2
+            step = np.where(left, 1, -1)
+            deeper = out[:, None] + step[:, None] * np.arange(reach)
+            inside = (deeper >= 0) & (deeper < f)
+            far_ = dev[np.clip(deeper, 0, f - 1)]
+            inside[:, 1:] &= (far_[:, 1:] > np.radians(1.0)) & (far_[:, 1:] > 3.0 * dev[src][:, None] + np.radians(0.5))
+            inside = np.logical_and.accumulate(inside, axis=1)  # the run stops at its first frame near the source
+            out, first = np.unique(deeper[inside], return_index=True)
+            src = np.broadcast_to(src[:, None], deeper.shape)[inside][first]
+            reach = min(2 * reach, 64)
             o2 = run(out, q[src].copy())
             lr2 = o2.local
             dev2 = _pose_deviation(lr2, ref_lr[out])
