@@ -128,6 +128,49 @@ def test_reachable_random_targets_all_converge(kind: str, orient: bool, record_p
     print(f"{kind} orientation={orient}: median iterations {med}, max {res.iterations.max()}")
 
 
+def _edited_clip(f: int, rng: np.random.Generator, wrist_at_limit: bool):
+    """THORAX chain, targets from the animated pose edited by ~0.2 rad per DOF (wrist optionally 1e-3 inside its
+    upper limit, where the benchmark's failures were)."""
+    chain, frames = _human_chain("THORAX", f, rng)
+    q = frames.q_animated + rng.uniform(-0.25, 0.25, (f, chain.n_dof))
+    lim = chain.limits
+    fin = np.isfinite(lim).all(axis=1)
+    q[:, fin] = np.clip(q[:, fin], lim[fin, 0] + 1e-3, lim[fin, 1] - 1e-3)
+    if wrist_at_limit:
+        q[:, -1] = lim[-1, 1] - 1e-3
+    _, tp, tr = forward_kinematics(chain, frames, local_rotations_from_q(chain, frames, q))
+    return chain, frames, tp, tr
+
+
+def test_benchmark_frames_next_to_the_wrist_limit_converge_without_restarts() -> None:
+    """The benchmark clip's frames 5060-5090 (targets 1e-3 rad inside the wrist's upper limit, the pull on):
+    an early step puts the wrist on its limit and the next steps, carrying the full pull, are rejected. Such a
+    rejection now shrinks the pull and keeps lambda; growing lambda as well stalled frames 5076-5077 there."""
+    from benchmarks.bench_solver import make_clip
+
+    chain, frames, tp, tr = make_clip("THORAX", 10000)
+    sel = np.arange(5060, 5090)
+    sub = ChainFrames(*(np.asarray(a)[sel] for a in frames))
+    res = solve_sequence(chain, sub, tp[sel], tr[sel], restarts=0, continuity_sweeps=0)
+    assert res.converged.all(), res.warnings
+    assert res.position_error_m.max() <= 1e-5
+
+
+def test_settle_iterations_trade_iterations_for_null_space_settling() -> None:
+    """Unlimited settling (0) lands nearer the reference (the animated pose) at the cost of iterations; both
+    meet the task tolerances; a limit of 1 stops earlier still."""
+    chain, frames, tp, tr = _edited_clip(300, np.random.default_rng(22), wrist_at_limit=False)
+    runs = {k: solve_sequence(chain, frames, tp, tr, settle_iterations=k) for k in (1, 2, 0)}
+    ref_q = frames.q_animated
+    for k, r in runs.items():
+        assert r.converged.all(), (k, r.warnings)
+        assert r.position_error_m.max() <= 1e-5 and np.degrees(r.angle_error.max()) <= 0.01
+    dist = {k: np.linalg.norm(r.q - ref_q, axis=1).mean() for k, r in runs.items()}
+    its = {k: r.iterations.mean() for k, r in runs.items()}
+    assert its[1] < its[2] < its[0]
+    assert dist[0] < dist[2] < dist[1]
+
+
 def test_solved_pose_takes_no_step_and_animated_start() -> None:
     rng = np.random.default_rng(5)
     chain, frames = _human_chain("LEFT_ARM", 10, rng)
@@ -313,7 +356,10 @@ def test_bad_options_and_inputs_raise() -> None:
     tp = np.zeros((3, 3))
     for kwargs, match in [({"damping": 0.0}, "damping must be"), ({"tolerance": -1.0}, "tolerance must be"),
                           ({"max_iterations": 0}, "max_iterations must be"), ({"mode": "fast"}, "mode must be"),
-                          ({"start": "zero"}, "start must be"), ({"orientation_weight": -1}, "orientation_weight")]:
+                          ({"start": "zero"}, "start must be"), ({"orientation_weight": -1}, "orientation_weight"),
+                          ({"settle_iterations": -1}, "settle_iterations"),
+                          ({"settle_iterations": 1.5}, "settle_iterations"),
+                          ({"settle_iterations": True}, "settle_iterations")]:
         with pytest.raises(SolverError, match=match):
             solve_sequence(chain, frames, tp, **kwargs)
     bad = tp.copy()

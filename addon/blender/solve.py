@@ -338,7 +338,8 @@ def _one_frame_options(opts: dict) -> dict | None:
     kw = solve_sequence.__kwdefaults__ or {}
     if kw.get("start") != "animated" or kw.get("reference") is not None:
         return None
-    return {**opts, **{k: kw[k] for k in ("null_space_gain", "null_space_tolerance", "max_step") if k in kw}}
+    return {**opts, **{k: kw[k] for k in ("null_space_gain", "null_space_tolerance", "settle_iterations", "max_step")
+                     if k in kw}}
 
 
 def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:

@@ -26,8 +26,6 @@ import numpy as np
 from .chain import BALL, HINGE, ArmChain, ChainFrames
 from .transforms import rotation_log
 
-#: redundant cases: once the task is within tolerance, at most this many more iterations settle the null space
-SETTLE_STEPS = 2
 #: a rejected step whose null-space pull is above this scale only shrinks the pull (lambda is kept): the
 #: pull, not the damping, is what made it fail
 PULL_BLAME = 0.05
@@ -414,6 +412,7 @@ def robust_loop(is_ball: Sequence[bool], hinge_axes: Sequence[Sequence[float]], 
                 ref_theta: Sequence[float], lower: Sequence[float], upper: Sequence[float], *, damping: float,
                 max_iterations: int, tolerance: float, angle_tolerance: float, orientation_weight: float,
                 null_space_gain: float, null_space_tolerance: float, max_step: float,
+                settle_iterations: int = 2,
                 record_history: bool = False) -> LoopResult:
     """Levenberg-Marquardt DLS of one frame: ``solve_sequence``'s robust loop on Python floats.
 
@@ -421,7 +420,8 @@ def robust_loop(is_ball: Sequence[bool], hinge_axes: Sequence[Sequence[float]], 
     ``z = k (q_ref - q)``) with ``J^+ = J^T (J J^T + lambda^2 I)^-1`` or
     ``(J^T J + lambda^2 I)^-1 J^T``, whichever system is smaller; balls update
     ``R <- R exp([dq]x)``, hinges ``theta <- clip(theta + dtheta)``. A step that raises
-    ``E = |e|^2`` is rejected and ``lambda`` grows 4x, an accepted one shrinks it 3x. Inputs are
+    ``E = |e|^2`` is rejected and ``lambda`` grows 4x (kept while the pull's scale is above
+    :data:`PULL_BLAME`: the pull shrinks instead), an accepted one shrinks it 10x. Inputs are
     checked by the caller (finite, options in range); lengths are in metres.
 
     Args:
@@ -443,6 +443,7 @@ def robust_loop(is_ball: Sequence[bool], hinge_axes: Sequence[Sequence[float]], 
         orientation_weight: metres per radian of the orientation rows.
         null_space_gain: gain k of the pull.
         null_space_tolerance: redundant cases: step norm (radians) below which the pose has settled.
+        settle_iterations: redundant cases: at most this many settling iterations once the task is met.
         max_step: largest step norm, radians.
         record_history: fill :attr:`LoopResult.history`.
 
@@ -467,6 +468,7 @@ def robust_loop(is_ball: Sequence[bool], hinge_axes: Sequence[Sequence[float]], 
     lo, hi = [float(v) for v in lower], [float(v) for v in upper]
     damping, max_iter, tol, ang_tol = float(damping), int(max_iterations), float(tolerance), float(angle_tolerance)
     ow, null_gain, null_tol = float(orientation_weight), float(null_space_gain), float(null_space_tolerance)
+    settle_iters = int(settle_iterations) if settle_iterations else 2 ** 62
     max_step = float(max_step)
     hist = [math.nan] * (max_iter + 1) if record_history else None
     base_r, base_p = base
@@ -646,7 +648,7 @@ def robust_loop(is_ball: Sequence[bool], hinge_axes: Sequence[Sequence[float]], 
         if ok:
             task_ok = perr2 <= tol and ang2 <= ang_tol
         ok_for = ok_for + 1 if task_ok else 0
-        settled = (task_ok and ((ok and norm < null_tol) or ok_for >= SETTLE_STEPS)) if redundant else task_ok
+        settled = (task_ok and ((ok and norm < null_tol) or ok_for >= settle_iters)) if redundant else task_ok
         stagnated = slow >= 3 or ((not ok) and lam >= lam_max)
         done = settled or stagnated
     local = [tuple(ball[slot[k]]) if is_ball[k] else tuple(hinge_local(k, theta[slot[k]])) for k in range(nj)]
@@ -674,7 +676,7 @@ class OneFrameResult(NamedTuple):
 
 def _options_valid(damping: float, max_iterations: int, tolerance: float, angle_tolerance: float,
                    orientation_weight: float, units_to_metres: float, null_space_gain: float,
-                   null_space_tolerance: float, max_step: float) -> bool:
+                   null_space_tolerance: float, max_step: float, settle_iterations: int = 2) -> bool:
     """The options ``solve_sequence`` would accept (else it raises its own error)."""
     try:
         positive = [float(v) for v in (damping, tolerance, angle_tolerance, units_to_metres, max_step)]
@@ -684,14 +686,17 @@ def _options_valid(damping: float, max_iterations: int, tolerance: float, angle_
     return (all(math.isfinite(v) and v > 0.0 for v in positive)
             and all(math.isfinite(v) and v >= 0.0 for v in non_negative)
             and not isinstance(max_iterations, bool) and isinstance(max_iterations, (int, float, np.integer))
-            and int(max_iterations) == max_iterations and max_iterations >= 1)
+            and int(max_iterations) == max_iterations and max_iterations >= 1
+            and not isinstance(settle_iterations, bool) and isinstance(settle_iterations, (int, np.integer))
+            and settle_iterations >= 0)
 
 
 def solve_one_frame(chain: OneFrameChain, target: Sequence[float], *, use_orientation: bool = False,
                     use_limits: bool = True, mode: str = "robust", damping: float = 0.1,
                     max_iterations: int = 100, tolerance: float = 1e-5, angle_tolerance: float = 1.0e-4,
                     orientation_weight: float = 1.0, units_to_metres: float = 1.0, null_space_gain: float = 0.8,
-                    null_space_tolerance: float = 1e-4, max_step: float = 0.6) -> OneFrameResult | None:
+                    null_space_tolerance: float = 1e-4, settle_iterations: int = 2,
+                    max_step: float = 0.6) -> OneFrameResult | None:
     """Robust solve of one frame, as ``solve_sequence`` does it with its default start and reference.
 
     Starts from (and pulls toward) the animated pose; the options mean what they mean in
@@ -712,7 +717,7 @@ def solve_one_frame(chain: OneFrameChain, target: Sequence[float], *, use_orient
     """
     if mode != "robust" or not _options_valid(damping, max_iterations, tolerance, angle_tolerance,
                                               orientation_weight, units_to_metres, null_space_gain,
-                                              null_space_tolerance, max_step):
+                                              null_space_tolerance, max_step, settle_iterations):
         return None
     t = [float(v) for v in target]
     if not math.isfinite(sum(t)):
@@ -741,7 +746,8 @@ def solve_one_frame(chain: OneFrameChain, target: Sequence[float], *, use_orient
                       (t[3] * scale, t[7] * scale, t[11] * scale), tr, ball0, theta0, ball0, theta0, lo, hi,
                       damping=damping, max_iterations=max_iterations, tolerance=tolerance,
                       angle_tolerance=angle_tolerance, orientation_weight=orientation_weight,
-                      null_space_gain=null_space_gain, null_space_tolerance=null_space_tolerance, max_step=max_step)
+                      null_space_gain=null_space_gain, null_space_tolerance=null_space_tolerance, max_step=max_step,
+                      settle_iterations=settle_iterations)
     if not res.converged:
         return None
     # the errors of the accepted pose (the same products as forward_kinematics), back in chain units

@@ -27,13 +27,16 @@ Two modes:
     ``R <- R @ exp([dq]x)`` about their local axes (no gimbal lock; ``q`` reports the rotation
     vector ``log(R)``); hinges ``theta <- theta + dtheta``. Levenberg-Marquardt damping per
     frame: a step that does not lower ``E = |e|^2`` is rejected and ``lambda`` grows 4x, an
-    accepted one shrinks it 3x, so damping rises exactly where the linearisation fails
-    (near singular or stretched configurations) and the error never increases. Steps are
-    clamped to ``max_step`` radians; hinges are clamped to their limits (and a hinge held at
-    a limit leaves the Jacobian while the error pushes it outward). In redundant cases
-    (fewer task rows than DOF) a null-space term pulls toward a reference pose (the
-    animated one): ``dq = z + J^+ (e - J z)``, ``z = k (q_ref - q)``. A frame stops when
-    ``|e_p| <= tolerance`` (metres) and the angle error ``<= angle_tolerance`` (radians), when
+    accepted one shrinks it 10x (down to ``1e-7``), so damping rises exactly where the
+    linearisation fails (near singular or stretched configurations), the steps are Gauss-Newton
+    elsewhere, and the error never increases. Steps are clamped to ``max_step`` radians; hinges
+    are clamped to their limits (and a hinge held at a limit leaves the Jacobian while the error
+    pushes it outward). In redundant cases (fewer task rows than DOF) a null-space term pulls
+    toward a reference pose (the animated one): ``dq = z + J^+ (e - J z)``, ``z = s k (q_ref - q)``;
+    the pull's scale ``s`` grows 2x on an accepted step and shrinks 4x on a rejected one, and
+    while ``s > 0.05`` a rejection is blamed on the pull alone (lambda is kept). A frame stops when
+    ``|e_p| <= tolerance`` (metres) and the angle error ``<= angle_tolerance`` (radians) (redundant
+    cases: and the pose has settled, or ``settle_iterations`` more iterations have passed), when
     ``E`` stagnates, or at ``max_iterations``.
 
 Frames that have stopped are frozen and dropped from the working arrays once they are a
@@ -52,8 +55,8 @@ import numpy as np
 
 from .chain import BALL, ArmChain, ChainFrames, axis_angle_matrix
 from .errors import SolverError
-from .single_frame import LAMBDA_FLOOR, PULL_BLAME, SETTLE_STEPS, LoopResult, exp9, robust_loop, rotvec9, spd_solve
-from .transforms import euler_to_matrix, matrix_to_euler, rotation_log
+from .single_frame import LAMBDA_FLOOR, PULL_BLAME, LoopResult, exp9, robust_loop, rotvec9, spd_solve
+from .transforms import euler_to_matrix, matrix_to_euler, rotation_log, wrap_angle
 
 __all__ = ["IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinematics", "local_rotations_from_q",
            "apply_step", "MODES", "STARTS"]
@@ -61,7 +64,6 @@ __all__ = ["IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinem
 MODES = ("robust", "seed")
 #: frames per block of the batched robust loop (numpy temporaries stay small and cache-resident)
 _BLOCK = 4096
-_ACC = 0.1
 #: up to this many (failed frame, restart) pairs are solved in one batch (lower latency than one restart at a time)
 _SPECULATIVE_RESTARTS = 1024
 STARTS = ("animated", "rest", "previous")
@@ -724,7 +726,7 @@ def _spd_solve_t(s: np.ndarray) -> np.ndarray:
 
 def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
                   ref_theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, damping: float, max_iter: int, tol: float,
-                  ang_tol: float, ow: float, null_gain: float, null_tol: float, max_step: float,
+                  ang_tol: float, ow: float, null_gain: float, null_tol: float, settle_iters: int, max_step: float,
                   hist: np.ndarray | None) -> tuple[np.ndarray, ...]:
     """The batched :func:`_robust_core` loop on frames-last arrays (the steps of :func:`.single_frame.robust_loop`).
 
@@ -760,8 +762,9 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
     pre_r = None if pb.pre_r is None else _t(pb.pre_r)  # (nj, 3, 3, A)
     pre_t = _t(pb.pre_t)  # (nj, 3, A)
     d = {"p0": base_p + _mv_t(base_r, pre_t[0]), "cr0": base_r if pre_r is None else _mm_t(base_r, pre_r[0]),
-         "pre_t": pre_t, "tp": _t(pb.tp), "ball": _t(ball0), "theta": _t(theta0), "rb": _t(ref_ball),
+         "pre_t": pre_t, "tp": _t(pb.tp), "ball": _t(ball0), "theta": _t(theta0),
          "rt": _t(ref_theta)}
+    d["rb"] = d["ball"].copy() if ref_ball is ball0 else _t(ref_ball)  # (the bake: start at the reference)
     if pre_r is not None:
         d["pre_r"] = pre_r
     if pb.tr is not None:
@@ -895,12 +898,14 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         # hinges held at a limit while the error pushes them outward leave the Jacobian
         blocked = None
         if nh:
-            g = np.add.reduce(jh * e, axis=1)  # (nh, A)
-            blocked = ((theta <= lo_b) & (g < 0.0)) | ((theta >= hi_b) & (g > 0.0))
-            if blocked.any():
-                jh = jh * (~blocked)[:, None, :]
-            else:
-                blocked = None
+            at_lo, at_hi = theta <= lo_b, theta >= hi_b
+            if at_lo.any() or at_hi.any():
+                g = np.add.reduce(jh * e, axis=1)  # (nh, A)
+                blocked = (at_lo & (g < 0.0)) | (at_hi & (g > 0.0))
+                if blocked.any():
+                    jh = jh * (~blocked)[:, None, :]
+                else:
+                    blocked = None
         if redundant:
             gain_z = null_gain * nscale
             zb = st["zr"] * gain_z  # (nb, 3, A)
@@ -975,12 +980,16 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         gain = big_e - big_e2
         slow = st["slow"].copy()
         st["slow"][...] = np.where(ok & (gain <= 1e-9 * big_e) & ~task_ok, slow + 1, np.where(ok, 0, slow))
+        where = None if ok.all() else ok  # (a plain copy is cheaper than a masked one)
         for cur, new in ((ball, new_ball), (theta, new_theta), (e, e2), (big_e, big_e2), (st["rw"], rw2),
                          (db, db2), (st["jh"], jh2), (st.get("zr"), zr2)):
             if cur is not None:
-                np.copyto(cur, new, where=ok)
+                if where is None:
+                    np.copyto(cur, new)
+                else:
+                    np.copyto(cur, new, where=where)
         grow = np.where(nscale > PULL_BLAME, 1.0, 4.0) if redundant else 4.0
-        st["lam"][...] = np.minimum(np.maximum(np.where(ok, lam * _ACC, lam * grow), lam_min), lam_max)
+        st["lam"][...] = np.minimum(np.maximum(np.where(ok, lam * 0.1, lam * grow), lam_min), lam_max)
         st["nscale"][...] = np.where(ok, np.minimum(1.0, nscale * 2.0), nscale * 0.25)
         if hist is not None:
             hist[it, st["idx"][live]] = big_e[live]
@@ -988,7 +997,8 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         st["task_ok"][...] = task_ok
         if redundant:
             st["ok_for"][...] = np.where(task_ok, st["ok_for"] + 1, 0)
-            settled = task_ok & ((ok & (norm < null_tol)) | (st["ok_for"] >= SETTLE_STEPS))
+            ok_for = st["ok_for"]
+            settled = task_ok & ((ok & (norm < null_tol)) | (ok_for >= settle_iters))
         else:
             settled = task_ok
         stagnated = (st["slow"] >= 3) | ((~ok) & (st["lam"] >= lam_max))
@@ -1026,8 +1036,8 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
 
 def _robust_one(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
                 ref_theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, damping: float, max_iter: int, tol: float,
-                ang_tol: float, ow: float, null_gain: float, null_tol: float, max_step: float, record: bool
-                ) -> LoopResult:
+                ang_tol: float, ow: float, null_gain: float, null_tol: float, settle_iters: int, max_step: float,
+                record: bool) -> LoopResult:
     """One frame of :func:`_robust_core` (frame 0 of ``pb``): :func:`~addon.core.single_frame.robust_loop`
     on Python floats, without the batch machinery."""
     nj = len(c.types)
@@ -1039,17 +1049,18 @@ def _robust_one(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray,
                        ball0.reshape(-1, 9).tolist(), theta0.tolist(), ref_ball.reshape(-1, 9).tolist(),
                        ref_theta.tolist(), lo.tolist(), hi.tolist(), damping=damping, max_iterations=max_iter,
                        tolerance=tol, angle_tolerance=ang_tol, orientation_weight=ow, null_space_gain=null_gain,
-                       null_space_tolerance=null_tol, max_step=max_step, record_history=record)
+                       null_space_tolerance=null_tol, settle_iterations=settle_iters, max_step=max_step,
+                       record_history=record)
 
 
 def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
                  ref_theta: np.ndarray, lim: np.ndarray, damping: float, max_iter: int, tol: float, ang_tol: float,
-                 ow: float, null_gain: float, null_tol: float, max_step: float, record: bool) -> _Out:
+                 ow: float, null_gain: float, null_tol: float, settle_iters: int, max_step: float,
+                 record: bool) -> _Out:
     """Levenberg-Marquardt DLS over the active frames; lengths in metres. See the module docstring."""
     f = ball0.shape[0]
     hcols = c.hinge_cols
     lo, hi = lim[hcols, 0], lim[hcols, 1]
-    out_ball = ball0.copy()
     out_theta = np.clip(theta0, lo, hi)
     conv = np.zeros(f, dtype=bool)
     iters = np.zeros(f, dtype=np.int64)
@@ -1058,7 +1069,7 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
     q = np.empty((f, c.n_dof))
     if f == 1:  # single-frame solves (solve_dls during drags): no batch machinery
         res = _robust_one(c, pb, ball0[0], theta0[0], ref_ball[0], ref_theta[0], lo, hi, damping, max_iter, tol,
-                          ang_tol, ow, null_gain, null_tol, max_step, record)
+                          ang_tol, ow, null_gain, null_tol, settle_iters, max_step, record)
         lr[0] = np.array(res.local).reshape(-1, 3, 3)
         out_theta[0], conv[0], iters[0] = res.theta, res.converged, res.iterations
         for k in c.ball_joints:
@@ -1067,9 +1078,9 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
         if hist is not None:
             hist[:, 0] = res.history
     else:
-        out_ball, qb, out_theta, hl, conv, iters = _robust_batch(c, pb, out_ball, out_theta, ref_ball, ref_theta, lo,
+        out_ball, qb, out_theta, hl, conv, iters = _robust_batch(c, pb, ball0, out_theta, ref_ball, ref_theta, lo,
                                                                  hi, damping, max_iter, tol, ang_tol, ow, null_gain,
-                                                                 null_tol, max_step, hist)
+                                                                 null_tol, settle_iters, max_step, hist)
         for i, k in enumerate(c.ball_joints):
             lr[:, k] = out_ball[:, i]
             o = c.dof_offsets[k]
@@ -1079,13 +1090,20 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
     return _Out(q, lr, conv, iters, hist)
 
 
-def _pose_deviation(lr: np.ndarray, ref_lr: np.ndarray) -> np.ndarray:
-    """Per frame, the largest joint angle (radians) between local rotations ``lr`` and ``ref_lr`` ``(A, n, 3, 3)``."""
-    if len(lr) <= 4:
-        return np.max(np.linalg.norm(
-            _rotvec((np.swapaxes(lr, -1, -2) @ ref_lr).reshape(-1, 3, 3)).reshape(len(lr), -1, 3), axis=-1), axis=1)
-    rv = _rotvec_t(_mtm_t(_t(lr), _t(ref_lr)))  # (n, 3, A)
-    return np.sqrt(np.max(np.sum(rv * rv, axis=1), axis=0))
+def _pose_deviation(ball: np.ndarray, ref_ball: np.ndarray, theta: np.ndarray, ref_theta: np.ndarray) -> np.ndarray:
+    """Per frame, the largest joint angle (radians) between a pose and the reference pose.
+
+    Balls: rotations ``(A, nb, 3, 3)``, by ``|R - R_ref|_F = sqrt(8) sin(angle / 2)`` (stable at small
+    angles, no logarithm); hinges ``(A, nh)``: the angle difference (same axis, same kept rotation).
+    """
+    out = np.zeros(len(ball))
+    if ball.shape[1]:
+        diff = (ball - ref_ball).reshape(len(ball), -1, 9)
+        fro2 = np.einsum("anj,anj->an", diff, diff).max(axis=1)
+        out = 2.0 * np.arcsin(np.minimum(np.sqrt(fro2 / 8.0), 1.0))
+    if theta.shape[1]:
+        out = np.maximum(out, np.abs(wrap_angle(theta - ref_theta)).max(axis=1))
+    return out
 
 
 def _end_pose(c: _Consts, base: np.ndarray, pre: np.ndarray, lr: np.ndarray, tr: np.ndarray | None,
@@ -1121,7 +1139,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                    *, mode: str = "robust", damping: float = 0.1, max_iterations: int = 100,
                    tolerance: float = 1e-5, angle_tolerance: float = 1.0e-4, orientation_weight: float = 1.0,
                    units_to_metres: float = 1.0, start: str = "animated", limits: np.ndarray | None = None,
-                   null_space_gain: float = 0.8, null_space_tolerance: float = 1e-4,
+                   null_space_gain: float = 0.8, null_space_tolerance: float = 1e-4, settle_iterations: int = 2,
                    reference: np.ndarray | None = None, max_step: float = 0.6,
                    seed_threshold: float = 0.1, previous_stride: int = 4, restarts: int = 5,
                    continuity_sweeps: int = 64,
@@ -1150,6 +1168,10 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         null_space_tolerance: robust, redundant cases: once the task is within tolerance, keep
             stepping (null-space motion) until the step norm is below this many radians, so the
             pose settles on the solution nearest the reference (smooth over frames).
+        settle_iterations: robust, redundant cases: at most this many iterations of that settling
+            after the task came within tolerance (0: no limit, settle to ``null_space_tolerance``).
+            The pull converges linearly where the nearest solution is far from the reference, so
+            an unlimited settle costs many iterations on a few frames.
         reference: ``(F, n_dof)`` robust-parametrisation pose for the pull; defaults to the animated pose.
         max_step: robust: largest step norm in radians per iteration.
         seed_threshold: seed: stop when ``|e_p|^2 + |e_q|^2`` is below this (0.1 in the write-up).
@@ -1175,6 +1197,9 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     if float(null_space_gain) < 0.0 or not np.isfinite(null_space_gain):
         raise SolverError(f"null_space_gain must be a finite number >= 0, got {null_space_gain!r}")
     _check_positive("max_step", max_step)
+    if isinstance(settle_iterations, bool) or int(settle_iterations) != settle_iterations or settle_iterations < 0:
+        raise SolverError(f"settle_iterations must be an integer >= 0, got {settle_iterations!r}")
+    settle = int(settle_iterations) if settle_iterations else 2 ** 62  # 0: no cap
     _check_positive("seed_threshold", seed_threshold)
     if int(previous_stride) < 1:
         raise SolverError(f"previous_stride must be an integer >= 1, got {previous_stride!r}")
@@ -1204,22 +1229,27 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         if c.ball_joints else np.zeros((f, 0, 3, 3))
     ow = float(orientation_weight)
 
-    def run(sel: np.ndarray, q0: np.ndarray) -> _Out:
+    def run(sel: np.ndarray, q0: np.ndarray, from_ref: bool = False) -> _Out:
+        """Solve frames ``sel`` from ``q0`` (``from_ref``: ``q0`` is the reference pose there)."""
         whole = len(sel) == f and bool(np.array_equal(sel, np.arange(f)))  # no copies (the cores only read)
         sub = pb if whole else _take(pb, sel)
         if mode == "seed":
             return _seed_core(c, sub, q0, float(damping), int(max_iterations), ow, float(seed_threshold),
                               record_history)
-        ball0 = np.stack([_exp_so3(q0[:, c.dof_offsets[k]:c.dof_offsets[k] + 3]) for k in c.ball_joints], axis=1) \
-            if c.ball_joints else np.zeros((len(sel), 0, 3, 3))
+        rb = ref_ball if whole else ref_ball[sel]
+        if from_ref:
+            ball0 = rb
+        else:
+            ball0 = np.stack([_exp_so3(q0[:, c.dof_offsets[k]:c.dof_offsets[k] + 3]) for k in c.ball_joints],
+                             axis=1) if c.ball_joints else np.zeros((len(sel), 0, 3, 3))
         # A near-singular system with a tiny damping can overflow in the solve; such a step is
         # non-finite, fails the acceptance test and only raises the damping, so the overflow itself
         # is expected here and must not surface as a numpy warning.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            return _robust_core(c, sub, ball0, q0[:, hcols], ref_ball if whole else ref_ball[sel],
+            return _robust_core(c, sub, ball0, q0[:, hcols], rb,
                                 ref[sel][:, hcols], lim, float(damping), int(max_iterations), float(tolerance),
                                 float(angle_tolerance), ow, float(null_space_gain), float(null_space_tolerance),
-                                float(max_step), record_history)
+                                settle, float(max_step), record_history)
 
     lo_h, hi_h = lim[hcols, 0], lim[hcols, 1]
     span = np.where(np.isfinite(hi_h - lo_h), hi_h - lo_h, 2.0 * np.pi)
@@ -1234,8 +1264,8 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                 q1[:, o_:o_ + 3] = _rotvec(_exp_so3(q1[:, o_:o_ + 3]) @ _exp_so3(np.array(turn)))
         return q1
 
-    def run_restarts(sel: np.ndarray, q0: np.ndarray) -> _Out:
-        o = run(sel, q0)
+    def run_restarts(sel: np.ndarray, q0: np.ndarray, from_ref: bool = False) -> _Out:
+        o = run(sel, q0, from_ref)
         if mode == "seed":
             return o
         plan = ((0.5, None), (0.01, None), (0.25, None), (0.5, (0.0, 0.0, 1.5)), (0.5, (1.5, 0.0, 0.0)))
@@ -1270,7 +1300,8 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         return o
 
     if start in ("animated", "rest"):
-        outs = [(np.arange(f), run_restarts(np.arange(f), (q_anim if start == "animated" else q_rest).copy()))]
+        outs = [(np.arange(f), run_restarts(np.arange(f), (q_anim if start == "animated" else q_rest).copy(),
+                                            start == "animated" and reference is None and mode == "robust"))]
     else:
         outs = []
         q_prev = np.empty((f, chain.n_dof))
@@ -1292,12 +1323,9 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         # Redundant chains have several solution branches; a frame that lands on another branch
         # than its neighbours (far from the reference while they are close) is solved again from
         # a neighbour's solution (temporal continuity), a few sweeps so runs of such frames heal.
-        ref_lr = np.array(frames.fixed_rot, dtype=np.float64)  # local_rotations_from_q(ref), balls reused
-        for i, k in enumerate(c.ball_joints):
-            ref_lr[:, k] = ref_ball[:, i]
-        for k in c.hinge_joints:
-            ref_lr[:, k] = ref_lr[:, k] @ axis_angle_matrix(chain.hinge_axes[k], ref[:, c.dof_offsets[k]])
-        dev = _pose_deviation(lr, ref_lr) if continuity_sweeps > 0 else None
+        balls = list(c.ball_joints)
+        ref_h = ref[:, hcols]
+        dev = _pose_deviation(lr[:, balls], ref_ball, q[:, hcols], ref_h) if continuity_sweeps > 0 else None
         reach = 4
         for _ in range(int(continuity_sweeps)):
             nb_dev = np.minimum(np.r_[np.inf, dev[:-1]], np.r_[dev[1:], np.inf])
@@ -1320,7 +1348,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
             reach = min(2 * reach, 64)
             o2 = run(out, q[src].copy())
             lr2 = o2.local
-            dev2 = _pose_deviation(lr2, ref_lr[out])
+            dev2 = _pose_deviation(lr2[:, balls], ref_ball[out], o2.q[:, hcols], ref_h[out])
             better = o2.converged & (dev2 < dev[out])
             take = out[better]
             if not len(take):
