@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import sys
 import warnings
 from pathlib import Path
 
@@ -418,3 +419,27 @@ def test_round_trip_on_shared_files(name: str, kind: str) -> None:
     jumps = _max_jumps(res.local_rotations)
     limit = 2.0 * _max_jumps(frames.anim_rot)
     assert np.all(jumps <= limit + 1e-9), f"{name} {kind}: jumps {np.degrees(jumps)} > {np.degrees(limit)} deg"
+
+
+def test_heap_slack_is_set_for_batched_solves_and_restored(monkeypatch) -> None:
+    """solve_sequence asks glibc for heap slack around a batched solve and puts the default back, also when
+    the solve raises; a one-frame solve leaves malloc alone."""
+    import addon.core.solver as solver_mod
+
+    if sys.platform.startswith("linux") and solver_mod._MALLOPT is not None:  # glibc's: the default is accepted
+        assert solver_mod._MALLOPT(-2, solver_mod._TOP_PAD_DEFAULT) == 1
+    calls = []
+    monkeypatch.setattr(solver_mod, "_MALLOPT", lambda param, value: calls.append((param, value)) or 1)
+    rng = np.random.default_rng(3)
+    chain, frames = _human_chain("LEFT_ARM", 6, rng)
+    _, tp, tr = forward_kinematics(chain, frames, frames.anim_rot)
+    solve_sequence(chain, frames, tp, tr)
+    assert calls == [(-2, solver_mod._HEAP_SLACK), (-2, solver_mod._TOP_PAD_DEFAULT)]
+    calls.clear()
+    with pytest.raises(SolverError):
+        solve_sequence(chain, frames, tp, tr, damping=-1.0)
+    assert calls == [(-2, solver_mod._HEAP_SLACK), (-2, solver_mod._TOP_PAD_DEFAULT)]
+    calls.clear()
+    one = ChainFrames(*(np.asarray(a)[:1] for a in frames))
+    solve_dls(chain, one, tp[0], tr[0])
+    assert calls == []

@@ -49,6 +49,10 @@ blocks of ``_BLOCK`` frames; single frames use :func:`addon.core.single_frame.ro
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import sys
+from collections.abc import Iterator
 from typing import NamedTuple
 
 import numpy as np
@@ -68,6 +72,43 @@ _BLOCK = 4096
 _SPECULATIVE_RESTARTS = 1024
 STARTS = ("animated", "rest", "previous")
 _EYE9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def _find_mallopt():
+    """glibc's ``mallopt`` (Linux), or None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        fn = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes, fn.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return fn
+
+
+_MALLOPT = _find_mallopt()
+_M_TOP_PAD = -2  # mallopt's parameter number (malloc.h)
+_TOP_PAD_DEFAULT = 128 * 1024  # glibc's default (mallopt(3))
+#: heap slack kept during a batched solve: more than one block's temporaries (a block is <= _BLOCK frames)
+_HEAP_SLACK = 64 << 20
+
+
+@contextlib.contextmanager
+def _heap_slack() -> Iterator[None]:
+    """Keep ``_HEAP_SLACK`` bytes at the top of glibc's heap for the duration (restored after).
+
+    The batched loop's numpy temporaries (0.2-1.3 MB each, tens of MB per iteration) are freed
+    and allocated again every iteration; by default glibc gives the top of the heap back to the
+    system whenever more than ~2x the largest chunk is free, so the same pages are faulted in
+    again and again (measured: ~6,000 page faults and ~9% of the time of a 10,000-frame solve).
+    With the slack the pages stay mapped. A no-op where ``mallopt`` is not glibc's.
+    """
+    set_ = _MALLOPT is not None and _MALLOPT(_M_TOP_PAD, _HEAP_SLACK) == 1
+    try:
+        yield
+    finally:
+        if set_:
+            _MALLOPT(_M_TOP_PAD, _TOP_PAD_DEFAULT)
 
 
 class IKResult(NamedTuple):
@@ -692,35 +733,39 @@ def _rotvec_t(m: np.ndarray) -> np.ndarray:
 def _spd_solve_t(s: np.ndarray) -> np.ndarray:
     """Solve ``S x = b`` frames-last: ``s`` ``(k + 1, k + 1, A)`` holds SPD ``S`` (lower triangle) and ``b`` (row k).
 
-    Cholesky ``S = L L^T`` column by column (each column's rows in one call); factoring the
-    bordered matrix also runs the forward substitution (row k of the factor is
+    Cholesky ``S = L L^T`` entry by entry on ``(A,)`` vectors (one scratch vector, no temporaries);
+    factoring the bordered matrix also runs the forward substitution (row k of the factor is
     ``y = L^-1 b``), then back substitution. Returns ``x`` ``(k, A)``.
     """
     k = s.shape[0] - 1
     a = s.shape[-1]
     low = np.empty((k + 1, k, a))
-    inv = np.empty((k, a))
+    inv = np.empty((k, a))  # 1 / L_jj
+    tmp = np.empty(a)
+    mul = np.multiply
     for j in range(k):
-        if j:
-            lj = low[j, :j]
-            d = s[j, j] - np.add.reduce(lj * lj, axis=0)
-            np.maximum(d, 1e-300, out=d)
-        else:
-            d = np.maximum(s[0, 0], 1e-300)
+        lj, d = low[j], inv[j]
+        d[...] = s[j, j]
+        for i in range(j):
+            d -= mul(lj[i], lj[i], out=tmp)
+        np.maximum(d, 1e-300, out=d)
         np.sqrt(d, out=d)
-        np.divide(1.0, d, out=inv[j])
-        col = low[j + 1:, j]
-        if j:
-            np.subtract(s[j + 1:, j], np.add.reduce(low[j + 1:, :j] * lj, axis=1), out=col)
-            col *= inv[j]
-        else:
-            np.multiply(s[1:, 0], inv[0], out=col)
+        np.divide(1.0, d, out=d)
+        for r in range(j + 1, k + 1):
+            lr = low[r]
+            acc = lr[j]
+            acc[...] = s[r, j]
+            for i in range(j):
+                acc -= mul(lr[i], lj[i], out=tmp)
+            acc *= d
     y = low[k]
     x = np.empty((k, a))
-    np.multiply(y[k - 1], inv[k - 1], out=x[k - 1])
-    for j in range(k - 2, -1, -1):
-        np.subtract(y[j], np.add.reduce(low[j + 1:k, j] * x[j + 1:], axis=0), out=x[j])
-        x[j] *= inv[j]
+    for j in range(k - 1, -1, -1):
+        acc = x[j]
+        acc[...] = y[j]
+        for i in range(j + 1, k):
+            acc -= mul(low[i, j], x[i], out=tmp)
+        acc *= inv[j]
     return x
 
 
@@ -1192,6 +1237,29 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     Raises:
         SolverError: an option out of range, a shape mismatch, or NaN/inf in the inputs.
     """
+    # many frames: keep glibc's heap slack for the solve's numpy temporaries (see _heap_slack)
+    with _heap_slack() if np.shape(target_pos)[0] > 1 else contextlib.nullcontext():
+        return _solve_sequence(chain, frames, target_pos, target_rot, mode=mode, damping=damping,
+                               max_iterations=max_iterations, tolerance=tolerance,
+                               angle_tolerance=angle_tolerance, orientation_weight=orientation_weight,
+                               units_to_metres=units_to_metres, start=start, limits=limits,
+                               null_space_gain=null_space_gain, null_space_tolerance=null_space_tolerance,
+                               settle_iterations=settle_iterations, reference=reference, max_step=max_step,
+                               seed_threshold=seed_threshold, previous_stride=previous_stride,
+                               restarts=restarts, continuity_sweeps=continuity_sweeps,
+                               record_history=record_history)
+
+
+def _solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
+                    *, mode: str = "robust", damping: float = 0.1, max_iterations: int = 100,
+                    tolerance: float = 1e-5, angle_tolerance: float = 1.0e-4, orientation_weight: float = 1.0,
+                    units_to_metres: float = 1.0, start: str = "animated", limits: np.ndarray | None = None,
+                    null_space_gain: float = 0.8, null_space_tolerance: float = 1e-4, settle_iterations: int = 2,
+                    reference: np.ndarray | None = None, max_step: float = 0.6,
+                    seed_threshold: float = 0.1, previous_stride: int = 4, restarts: int = 5,
+                    continuity_sweeps: int = 64,
+                    record_history: bool = False) -> IKResult:
+    """:func:`solve_sequence` (its arguments are not checked yet)."""
     tp, tr, lim = _validate(chain, frames, target_pos, target_rot, mode, start, damping, max_iterations, tolerance,
                             angle_tolerance, orientation_weight, units_to_metres, limits)
     if float(null_space_gain) < 0.0 or not np.isfinite(null_space_gain):
