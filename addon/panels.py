@@ -85,6 +85,9 @@ class VIEW3D_PT_mocap_ik_solver(_ArmaturePanel, bpy.types.Panel):
         layout.prop(settings, "mode")
         layout.prop(settings, "damping")
         layout.prop(settings, "max_iterations")
+        row = layout.row()
+        row.active = settings.mode == 'ROBUST'
+        row.prop(settings, "settle_iterations")
         layout.prop(settings, "tolerance")
         layout.prop(settings, "angle_tolerance")
         layout.prop(settings, "use_orientation")

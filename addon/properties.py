@@ -63,6 +63,11 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
                            default=0.1, min=1e-6, soft_max=1.0, precision=3)
     max_iterations: IntProperty(name="Max Iterations", description="Iteration limit per frame",
                                 default=100, min=1, soft_max=500)
+    settle_iterations: IntProperty(name="Settle Iterations",
+                                   description="Iterations after the hand has reached the target that move the "
+                                               "redundant joints toward the original motion (THORAX, or position "
+                                               "only). 0 = until settled: smoothest, slowest",
+                                   default=2, min=0, soft_max=50)
     tolerance: FloatProperty(name="Tolerance", description="Position tolerance of the hand (scene units)",
                              default=1e-5, min=1e-9, soft_max=0.01, precision=6, subtype='DISTANCE', unit='LENGTH')
     angle_tolerance: FloatProperty(name="Angle Tolerance", description="Orientation tolerance of the hand",

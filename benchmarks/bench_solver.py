@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Benchmark of the batched DLS solver (robust mode), with ikpy on the same 5-DOF targets.
 
-Run: ``/work/venvs/bpy50/bin/python benchmarks/bench_solver.py [--frames 10000] [--ikpy-frames 200]``
+Run: ``python3 build.py bench solver [-- --frames 10000 --ikpy-frames 200]``
 
 The clip is synthetic and smooth (a 1.7 m figure's left arm, metres): the animated pose
 moves with a few sinusoids, and the targets are the forward kinematics of the animated pose
@@ -10,6 +10,12 @@ plus a smooth edit of about 0.2 rad per DOF (so every target is reachable, with 
 ``"previous"`` warm-starts from the previous frame's solution; ``"rest"`` is a cold start.
 ikpy (benchmark-only dependency, never imported by the add-on) solves the same 5-DOF
 position + orientation targets frame by frame from the animated pose.
+
+``jump deg`` is the largest frame-to-frame change of a chain joint's local rotation in the result
+(the clip's own motion row gives the animated pose's); the targets keep the wrist 1e-3 rad inside
+its limit where the edit would pass it, so the solution has kinks there. ``settle 0`` settles the
+redundant chain's null space to ``null_space_tolerance`` instead of stopping ``settle_iterations``
+(2) iterations after the task tolerance is met.
 """
 
 from __future__ import annotations
@@ -60,14 +66,21 @@ def make_clip(kind: str, f: int):
     return chain, frames, tp, tr
 
 
-def time_solver(chain, frames, tp, tr, start: str, repeats: int = 3):
+def time_solver(chain, frames, tp, tr, start: str, repeats: int = 3, **options):
     """Best wall and best CPU (process) time over ``repeats`` solves, and the last result."""
     best, best_cpu, res = np.inf, np.inf, None
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()
-        res = solve_sequence(chain, frames, tp, tr, start=start)
+        res = solve_sequence(chain, frames, tp, tr, start=start, **options)
         best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
     return best, best_cpu, res
+
+
+def max_jump(local: np.ndarray) -> float:
+    """Largest frame-to-frame change of any chain joint's local rotation, degrees (smoothness of a result)."""
+    rel = np.swapaxes(local[:-1], -1, -2) @ local[1:]
+    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos).max())) if len(local) > 1 else 0.0
 
 
 def run_ikpy(chain, frames, tp, tr, n: int):
@@ -124,12 +137,15 @@ def main() -> None:
     rows = []
     for kind in ("THORAX", "LEFT_ARM"):
         chain, frames, tp, tr = make_clip(kind, f)
-        for start in ("animated", "previous", "rest"):
-            dt, cpu, res = time_solver(chain, frames, tp, tr, start, max(1, args.repeats))
-            rows.append((f"{chain.n_dof}-DOF + orientation", start, f, dt / f * 1e6, cpu / f * 1e6,
+        runs = [("", "animated", {}), ("", "previous", {}), ("", "rest", {})]
+        if kind == "THORAX":  # the settling trade-off (redundant chain): settle to null_space_tolerance
+            runs.insert(1, (", settle 0", "animated", {"settle_iterations": 0}))
+        for label, start, options in runs:
+            dt, cpu, res = time_solver(chain, frames, tp, tr, start, max(1, args.repeats), **options)
+            rows.append((f"{chain.n_dof}-DOF + orientation{label}", start, f, dt / f * 1e6, cpu / f * 1e6,
                          float(np.median(res.iterations)),
                          float(res.converged.mean()) * 100, res.position_error_m.max() * 1e3,
-                         np.degrees(res.angle_error.max())))
+                         np.degrees(res.angle_error.max()), max_jump(res.local_rotations)))
         if kind == "LEFT_ARM":
             one = frames._replace(**{k: np.asarray(v)[:1] for k, v in frames._asdict().items()})
             t0, c0 = time.perf_counter(), time.process_time()
@@ -138,20 +154,25 @@ def main() -> None:
                 r1 = solve_dls(chain, one, tp[0], tr[0])
             rows.append(("5-DOF solve_dls (1 frame)", "animated", 1, (time.perf_counter() - t0) / reps * 1e6,
                          (time.process_time() - c0) / reps * 1e6, float(r1.iterations[0]),
-                         float(r1.converged[0]) * 100, r1.position_error_m[0] * 1e3, np.degrees(r1.angle_error[0])))
+                         float(r1.converged[0]) * 100, r1.position_error_m[0] * 1e3, np.degrees(r1.angle_error[0]),
+                         np.nan))
             n_ik = min(args.ikpy_frames, f)
             ik = run_ikpy(chain, frames, tp, tr, n_ik)
             if ik is None:
                 label = "ikpy 5-DOF (skipped)" if n_ik < 1 else "ikpy 5-DOF (not installed)"
-                rows.append((label, "-", 0, np.nan, np.nan, np.nan, np.nan, np.nan, np.nan))
+                rows.append((label, "-", 0, np.nan, np.nan, np.nan, np.nan, np.nan, np.nan, np.nan))
             else:
                 per, errs, angs = ik
                 rows.append(("ikpy 4.x 5-DOF + orientation", "animated", len(errs), per * 1e6, np.nan, np.nan,
-                             float(np.mean((errs <= 1e-5) & (angs <= 0.01))) * 100, errs.max() * 1e3, angs.max()))
-    print(f"{'case':32} {'start':9} {'frames':>6} {'us/frame':>10} {'cpu us/f':>9} {'med it':>7} {'conv %':>7} "
-          f"{'max mm':>9} {'max deg':>9}")
+                             float(np.mean((errs <= 1e-5) & (angs <= 0.01))) * 100, errs.max() * 1e3, angs.max(),
+                             np.nan))
+        rows.append((f"(the clip's own motion, {chain.n_dof}-DOF)", "-", f, np.nan, np.nan, np.nan, np.nan, np.nan,
+                     np.nan, max_jump(frames.anim_rot)))
+    print(f"{'case':36} {'start':9} {'frames':>6} {'us/frame':>10} {'cpu us/f':>9} {'med it':>7} {'conv %':>7} "
+          f"{'max mm':>9} {'max deg':>9} {'jump deg':>9}")
     for r in rows:
-        print(f"{r[0]:32} {r[1]:9} {r[2]:6d} {r[3]:10.1f} {r[4]:9.1f} {r[5]:7.1f} {r[6]:7.1f} {r[7]:9.2g} {r[8]:9.2g}")
+        print(f"{r[0]:36} {r[1]:9} {r[2]:6d} {r[3]:10.1f} {r[4]:9.1f} {r[5]:7.1f} {r[6]:7.1f} {r[7]:9.2g} {r[8]:9.2g} "
+              f"{r[9]:9.2f}")
 
 
 if __name__ == "__main__":

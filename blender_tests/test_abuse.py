@@ -256,7 +256,9 @@ def test_chunking_gives_identical_keys(monkeypatch):
         np.testing.assert_array_equal(one[key], many[key], err_msg=str(key))
     # Chunk boundaries inside the moving part of the clip (against one chunk over the same range: the
     # continuity repair looks at neighbouring frames, so the range's ends matter): the same keys to float32
-    # rounding (batched numpy may round the last bit differently for a different batch size).
+    # rounding on every converged frame (batched numpy may round the last bit differently for a different
+    # batch size); an unreachable frame's stall point rests on threshold decisions (stagnation, restarts)
+    # that such a bit can flip, so there within 1e-3 rad.
     bakes = {}
     for chunk in (100000, 128):
         monkeypatch.setattr(solve, "CHUNK_FRAMES", chunk)
@@ -264,9 +266,14 @@ def test_chunking_gives_identical_keys(monkeypatch):
         bakes[chunk] = _curves(obj, obj.animation_data.action)
     whole, chunked = bakes.values()
     assert whole.keys() == chunked.keys()
+    error_mm = whole[('["mocap_ik_error_mm"]', 0)][:, 1]
+    converged = error_mm <= 0.01
+    assert 0 < converged.sum() < len(converged)  # both kinds of frame are compared
     for key in whole:
         np.testing.assert_array_equal(chunked[key][:, 0], whole[key][:, 0], err_msg=str(key))
-        np.testing.assert_allclose(chunked[key][:, 1], whole[key][:, 1], rtol=0, atol=1e-6, err_msg=str(key))
+        np.testing.assert_allclose(chunked[key][converged, 1], whole[key][converged, 1], rtol=0, atol=1e-6,
+                                   err_msg=str(key))
+        np.testing.assert_allclose(chunked[key][:, 1], whole[key][:, 1], rtol=0, atol=1e-3, err_msg=str(key))
 
 
 # --- 3. an exception in the middle of a bake ----------------------------------------------------------------------

@@ -12,10 +12,11 @@ from test_bake import _setup
 pytestmark = requires_bpy
 
 
-@pytest.mark.parametrize("chain,use_orientation,use_joint_limits", [
-    ("THORAX", True, True), ("LEFT_ARM", False, True), ("THORAX", False, True), ("THORAX", True, False),
-    ("LEFT_ARM", True, True)])  # (5 DOF cannot match position and rotation: unconverged, restarts)
-def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limits):
+@pytest.mark.parametrize("chain,use_orientation,use_joint_limits,settle", [
+    ("THORAX", True, True, 2), ("LEFT_ARM", False, True, 2), ("THORAX", False, True, 2), ("THORAX", True, False, 2),
+    ("LEFT_ARM", True, True, 2),  # (5 DOF cannot match position and rotation: unconverged, restarts)
+    ("THORAX", True, True, 0), ("THORAX", False, True, 1)])  # the Settle Iterations setting reaches both paths
+def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limits, settle):
     import bpy
 
     from addon.blender import solve
@@ -23,7 +24,9 @@ def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limi
 
     obj, target, frames, hand = _setup(chain, use_orientation)
     obj.mocap_ik.use_joint_limits = use_joint_limits
+    obj.mocap_ik.settle_iterations = settle
     scene = bpy.context.scene
+    assert solve.solver_options(scene, obj)["settle_iterations"] == settle
     axes = solve.ensure_hinge_axes(scene, obj)
     batch = solve.chain_inputs(scene, obj, frames, axes=axes)  # the bake's sampling, chain build and solve
     pos, rot = solve._targets(batch, use_orientation)

@@ -236,10 +236,10 @@ def solver_options(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict:
     opts = dict(mode=s.mode.lower(), damping=s.damping, max_iterations=s.max_iterations,
                 tolerance=s.tolerance * metres, angle_tolerance=s.angle_tolerance,
                 orientation_weight=s.orientation_weight if s.use_orientation else 0.0,
-                units_to_metres=metres)
+                units_to_metres=metres, settle_iterations=s.settle_iterations)
     if s.mode == 'SEED':
-        opts.pop("tolerance")
-        opts.pop("angle_tolerance")
+        for key in ("tolerance", "angle_tolerance", "settle_iterations"):
+            opts.pop(key)
     return opts
 
 
@@ -338,8 +338,8 @@ def _one_frame_options(opts: dict) -> dict | None:
     kw = solve_sequence.__kwdefaults__ or {}
     if kw.get("start") != "animated" or kw.get("reference") is not None:
         return None
-    return {**opts, **{k: kw[k] for k in ("null_space_gain", "null_space_tolerance", "settle_iterations", "max_step")
-                     if k in kw}}
+    keys = ("null_space_gain", "null_space_tolerance", "settle_iterations", "max_step")
+    return {**{k: kw[k] for k in keys if k in kw and k not in opts}, **opts}
 
 
 def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
