@@ -422,7 +422,7 @@ def test_round_trip_on_shared_files(name: str, kind: str) -> None:
 
 
 def test_heap_slack_is_set_for_batched_solves_and_restored(monkeypatch) -> None:
-    """solve_sequence asks glibc for heap slack around a batched solve and puts the default back, also when
+    """solve_sequence asks glibc for heap slack around each batched solve and puts the default back, also when
     the solve raises; a one-frame solve leaves malloc alone."""
     import addon.core.solver as solver_mod
 
@@ -436,9 +436,16 @@ def test_heap_slack_is_set_for_batched_solves_and_restored(monkeypatch) -> None:
     solve_sequence(chain, frames, tp, tr)
     assert calls == [(-2, solver_mod._HEAP_SLACK), (-2, solver_mod._TOP_PAD_DEFAULT)]
     calls.clear()
-    with pytest.raises(SolverError):
-        solve_sequence(chain, frames, tp, tr, damping=-1.0)
+
+    def boom(*args, **kwargs):
+        raise MemoryError("injected")
+
+    monkeypatch.setattr(solver_mod, "_robust_core", boom)
+    with pytest.raises(MemoryError):
+        solve_sequence(chain, frames, tp, tr)
     assert calls == [(-2, solver_mod._HEAP_SLACK), (-2, solver_mod._TOP_PAD_DEFAULT)]
+    monkeypatch.undo()
+    monkeypatch.setattr(solver_mod, "_MALLOPT", lambda param, value: calls.append((param, value)) or 1)
     calls.clear()
     one = ChainFrames(*(np.asarray(a)[:1] for a in frames))
     solve_dls(chain, one, tp[0], tr[0])

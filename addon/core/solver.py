@@ -1237,29 +1237,6 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     Raises:
         SolverError: an option out of range, a shape mismatch, or NaN/inf in the inputs.
     """
-    # many frames: keep glibc's heap slack for the solve's numpy temporaries (see _heap_slack)
-    with _heap_slack() if np.shape(target_pos)[0] > 1 else contextlib.nullcontext():
-        return _solve_sequence(chain, frames, target_pos, target_rot, mode=mode, damping=damping,
-                               max_iterations=max_iterations, tolerance=tolerance,
-                               angle_tolerance=angle_tolerance, orientation_weight=orientation_weight,
-                               units_to_metres=units_to_metres, start=start, limits=limits,
-                               null_space_gain=null_space_gain, null_space_tolerance=null_space_tolerance,
-                               settle_iterations=settle_iterations, reference=reference, max_step=max_step,
-                               seed_threshold=seed_threshold, previous_stride=previous_stride,
-                               restarts=restarts, continuity_sweeps=continuity_sweeps,
-                               record_history=record_history)
-
-
-def _solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
-                    *, mode: str = "robust", damping: float = 0.1, max_iterations: int = 100,
-                    tolerance: float = 1e-5, angle_tolerance: float = 1.0e-4, orientation_weight: float = 1.0,
-                    units_to_metres: float = 1.0, start: str = "animated", limits: np.ndarray | None = None,
-                    null_space_gain: float = 0.8, null_space_tolerance: float = 1e-4, settle_iterations: int = 2,
-                    reference: np.ndarray | None = None, max_step: float = 0.6,
-                    seed_threshold: float = 0.1, previous_stride: int = 4, restarts: int = 5,
-                    continuity_sweeps: int = 64,
-                    record_history: bool = False) -> IKResult:
-    """:func:`solve_sequence` (its arguments are not checked yet)."""
     tp, tr, lim = _validate(chain, frames, target_pos, target_rot, mode, start, damping, max_iterations, tolerance,
                             angle_tolerance, orientation_weight, units_to_metres, limits)
     if float(null_space_gain) < 0.0 or not np.isfinite(null_space_gain):
@@ -1313,7 +1290,8 @@ def _solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray
         # A near-singular system with a tiny damping can overflow in the solve; such a step is
         # non-finite, fails the acceptance test and only raises the damping, so the overflow itself
         # is expected here and must not surface as a numpy warning.
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"), \
+                (_heap_slack() if len(sel) > 1 else contextlib.nullcontext()):
             return _robust_core(c, sub, ball0, q0[:, hcols], rb,
                                 ref[sel][:, hcols], lim, float(damping), int(max_iterations), float(tolerance),
                                 float(angle_tolerance), ow, float(null_space_gain), float(null_space_tolerance),
