@@ -450,3 +450,28 @@ def test_heap_slack_is_set_for_batched_solves_and_restored(monkeypatch) -> None:
     one = ChainFrames(*(np.asarray(a)[:1] for a in frames))
     solve_dls(chain, one, tp[0], tr[0])
     assert calls == []
+
+
+@pytest.mark.parametrize("kind,orient", [("THORAX", True), ("LEFT_ARM", False)])
+def test_a_few_frames_are_solved_one_by_one_as_the_batch_would(kind: str, orient: bool, monkeypatch) -> None:
+    """Up to _SINGLE_FRAMES frames (restarts of a few failures, continuity repairs) run the Python-float loop frame
+    by frame: each frame's result is solve_dls's, and the batched loop on the same frames agrees with it."""
+    import addon.core.solver as solver_mod
+
+    rng = np.random.default_rng(31)
+    f = solver_mod._SINGLE_FRAMES
+    chain, frames = _human_chain(kind, f, rng)
+    q = _random_q_inside(chain, frames, rng, f)
+    _, tp, tr = forward_kinematics(chain, frames, local_rotations_from_q(chain, frames, q))
+    tr = tr if orient else None
+    few = solve_sequence(chain, frames, tp, tr, restarts=0, continuity_sweeps=0)
+    for i in range(f):
+        one = solve_dls(chain, ChainFrames(*(np.asarray(a)[i:i + 1] for a in frames)), tp[i],
+                        None if tr is None else tr[i], restarts=0)
+        np.testing.assert_array_equal(one.local_rotations[0], few.local_rotations[i])
+        assert one.iterations[0] == few.iterations[i]
+    monkeypatch.setattr(solver_mod, "_SINGLE_FRAMES", 0)
+    batch = solve_sequence(chain, frames, tp, tr, restarts=0, continuity_sweeps=0)
+    np.testing.assert_array_equal(batch.converged, few.converged)
+    np.testing.assert_array_equal(batch.iterations, few.iterations)
+    np.testing.assert_allclose(batch.local_rotations, few.local_rotations, atol=1e-9)

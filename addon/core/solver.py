@@ -68,6 +68,9 @@ __all__ = ["IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinem
 MODES = ("robust", "seed")
 #: frames per block of the batched robust loop (numpy temporaries stay small and cache-resident)
 _BLOCK = 4096
+#: this many frames or fewer are solved one by one on Python floats (an iteration of the batched loop has a fixed
+#: cost of ~0.4 ms in numpy calls, one frame's ~0.05 ms: restarts of a few frames would pay it 50-100 times)
+_SINGLE_FRAMES = 6
 #: up to this many (failed frame, restart) pairs are solved in one batch (lower latency than one restart at a time)
 _SPECULATIVE_RESTARTS = 1024
 STARTS = ("animated", "rest", "previous")
@@ -1082,15 +1085,15 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
 def _robust_one(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray, ref_ball: np.ndarray,
                 ref_theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, damping: float, max_iter: int, tol: float,
                 ang_tol: float, ow: float, null_gain: float, null_tol: float, settle_iters: int, max_step: float,
-                record: bool) -> LoopResult:
-    """One frame of :func:`_robust_core` (frame 0 of ``pb``): :func:`~addon.core.single_frame.robust_loop`
-    on Python floats, without the batch machinery."""
+                record: bool, i: int = 0) -> LoopResult:
+    """Frame ``i`` of :func:`_robust_core`: :func:`~addon.core.single_frame.robust_loop` on Python floats,
+    without the batch machinery."""
     nj = len(c.types)
-    pre_r = [_EYE9] * nj if pb.pre_r is None else pb.pre_r[0].reshape(nj, 9).tolist()
-    tr = None if pb.tr is None else pb.tr[0].reshape(9).tolist()
-    return robust_loop([t == BALL for t in c.types], c.axes.tolist(), pb.fixed[0].reshape(nj, 9).tolist(),
-                       tuple(c.end.tolist()), (pb.base_r[0].reshape(9).tolist(), pb.base_p[0].tolist()),
-                       list(zip(pre_r, pb.pre_t[0].tolist())), pb.tp[0].tolist(), tr,
+    pre_r = [_EYE9] * nj if pb.pre_r is None else pb.pre_r[i].reshape(nj, 9).tolist()
+    tr = None if pb.tr is None else pb.tr[i].reshape(9).tolist()
+    return robust_loop([t == BALL for t in c.types], c.axes.tolist(), pb.fixed[i].reshape(nj, 9).tolist(),
+                       tuple(c.end.tolist()), (pb.base_r[i].reshape(9).tolist(), pb.base_p[i].tolist()),
+                       list(zip(pre_r, pb.pre_t[i].tolist())), pb.tp[i].tolist(), tr,
                        ball0.reshape(-1, 9).tolist(), theta0.tolist(), ref_ball.reshape(-1, 9).tolist(),
                        ref_theta.tolist(), lo.tolist(), hi.tolist(), damping=damping, max_iterations=max_iter,
                        tolerance=tol, angle_tolerance=ang_tol, orientation_weight=ow, null_space_gain=null_gain,
@@ -1112,16 +1115,17 @@ def _robust_core(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarray
     hist = np.full((max_iter + 1, f), np.nan) if record else None
     lr = np.empty((f, len(c.types), 3, 3))
     q = np.empty((f, c.n_dof))
-    if f == 1:  # single-frame solves (solve_dls during drags): no batch machinery
-        res = _robust_one(c, pb, ball0[0], theta0[0], ref_ball[0], ref_theta[0], lo, hi, damping, max_iter, tol,
-                          ang_tol, ow, null_gain, null_tol, settle_iters, max_step, record)
-        lr[0] = np.array(res.local).reshape(-1, 3, 3)
-        out_theta[0], conv[0], iters[0] = res.theta, res.converged, res.iterations
-        for k in c.ball_joints:
-            o = c.dof_offsets[k]
-            q[0, o:o + 3] = _rotvec_one(lr[0, k])
-        if hist is not None:
-            hist[:, 0] = res.history
+    if f <= _SINGLE_FRAMES:  # drags (solve_dls) and small restart batches: no batch machinery
+        for i in range(f):
+            res = _robust_one(c, pb, ball0[i], out_theta[i], ref_ball[i], ref_theta[i], lo, hi, damping, max_iter,
+                              tol, ang_tol, ow, null_gain, null_tol, settle_iters, max_step, record, i)
+            lr[i] = np.array(res.local).reshape(-1, 3, 3)
+            out_theta[i], conv[i], iters[i] = res.theta, res.converged, res.iterations
+            for k in c.ball_joints:
+                o = c.dof_offsets[k]
+                q[i, o:o + 3] = _rotvec_one(lr[i, k])
+            if hist is not None:
+                hist[:, i] = res.history
     else:
         out_ball, qb, out_theta, hl, conv, iters = _robust_batch(c, pb, ball0, out_theta, ref_ball, ref_theta, lo,
                                                                  hi, damping, max_iter, tol, ang_tol, ow, null_gain,
