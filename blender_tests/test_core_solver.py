@@ -468,10 +468,33 @@ def test_a_few_frames_are_solved_one_by_one_as_the_batch_would(kind: str, orient
     for i in range(f):
         one = solve_dls(chain, ChainFrames(*(np.asarray(a)[i:i + 1] for a in frames)), tp[i],
                         None if tr is None else tr[i], restarts=0)
-        np.testing.assert_array_equal(one.local_rotations[0], few.local_rotations[i])
+        # (to rounding: a one-frame solve computes its start rotations on Python floats, a batch in numpy)
+        np.testing.assert_allclose(one.local_rotations[0], few.local_rotations[i], rtol=0, atol=1e-10)
         assert one.iterations[0] == few.iterations[i]
     monkeypatch.setattr(solver_mod, "_SINGLE_FRAMES", 0)
     batch = solve_sequence(chain, frames, tp, tr, restarts=0, continuity_sweeps=0)
     np.testing.assert_array_equal(batch.converged, few.converged)
     np.testing.assert_array_equal(batch.iterations, few.iterations)
     np.testing.assert_allclose(batch.local_rotations, few.local_rotations, atol=1e-9)
+
+
+def test_unreachable_frames_stop_when_progress_stops(monkeypatch) -> None:
+    """Targets 0.6 m out (half the frames unreachable): a frame whose E falls by less than PROGRESS_MIN over
+    PROGRESS_WINDOW iterations stops, sooner than by lambda climbing to its cap, at the same residual."""
+    import addon.core.single_frame as single_frame_mod
+    import addon.core.solver as solver_mod
+
+    rng = np.random.default_rng(41)
+    chain, frames = _human_chain("THORAX", 200, rng)
+    _, tp, tr = forward_kinematics(chain, frames, frames.anim_rot)
+    far = tp + np.array([0.0, 0.0, 0.6])
+    windowed = solve_sequence(chain, frames, far, tr, restarts=0, continuity_sweeps=0)
+    for mod in (solver_mod, single_frame_mod):
+        monkeypatch.setattr(mod, "PROGRESS_WINDOW", 10 ** 9)
+    plain = solve_sequence(chain, frames, far, tr, restarts=0, continuity_sweeps=0)
+    np.testing.assert_array_equal(windowed.converged, plain.converged)
+    bad = ~plain.converged
+    assert 20 <= bad.sum() <= 180
+    assert windowed.iterations[bad].mean() < 0.9 * plain.iterations[bad].mean()
+    np.testing.assert_allclose(windowed.position_error_m[bad], plain.position_error_m[bad], rtol=1e-3)
+    assert windowed.position_error_m[~bad].max() <= 1e-5

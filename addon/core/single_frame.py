@@ -29,6 +29,10 @@ from .transforms import rotation_log
 #: a rejected step whose null-space pull is above this scale only shrinks the pull (lambda is kept): the
 #: pull, not the damping, is what made it fail
 PULL_BLAME = 0.05
+#: a frame whose E has fallen by less than PROGRESS_MIN (relative) over PROGRESS_WINDOW iterations has stagnated
+#: (an unreachable target's plateau, where steps are rejected while lambda climbs its 12 decades 4x at a time)
+PROGRESS_WINDOW = 12
+PROGRESS_MIN = 1e-4
 #: lambda never drops below this (J in metres): lambda^2 = 1e-14 keeps a rank-deficient system (orientation
 #: weight 0, a straight arm) solvable in double precision
 LAMBDA_FLOOR = 1e-7
@@ -580,6 +584,7 @@ def robust_loop(is_ball: Sequence[bool], hinge_axes: Sequence[Sequence[float]], 
     nscale = 1.0
     slow = 0
     ok_for = 0  # iterations since the task came within tolerance
+    e_mark = big_e  # E at the start of the current progress window
     band = (0.25 * tol) ** 2 if redundant else 0.0
     if hist is not None:
         hist[0] = big_e
@@ -650,6 +655,9 @@ def robust_loop(is_ball: Sequence[bool], hinge_axes: Sequence[Sequence[float]], 
         ok_for = ok_for + 1 if task_ok else 0
         settled = (task_ok and ((ok and norm < null_tol) or ok_for >= settle_iters)) if redundant else task_ok
         stagnated = slow >= 3 or ((not ok) and lam >= lam_max)
+        if it % PROGRESS_WINDOW == 0:  # E fell by less than PROGRESS_MIN over the window (e.g. an unreachable target)
+            stagnated = stagnated or (not task_ok and big_e > e_mark * (1.0 - PROGRESS_MIN))
+            e_mark = big_e
         done = settled or stagnated
     local = [tuple(ball[slot[k]]) if is_ball[k] else tuple(hinge_local(k, theta[slot[k]])) for k in range(nj)]
     return LoopResult(ball, theta, local, bool(task_ok), it_done, perr, ang, hist)

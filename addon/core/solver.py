@@ -59,7 +59,17 @@ import numpy as np
 
 from .chain import BALL, ArmChain, ChainFrames, axis_angle_matrix
 from .errors import SolverError
-from .single_frame import LAMBDA_FLOOR, PULL_BLAME, LoopResult, exp9, robust_loop, rotvec9, spd_solve
+from .single_frame import (
+    LAMBDA_FLOOR,
+    PROGRESS_MIN,
+    PROGRESS_WINDOW,
+    PULL_BLAME,
+    LoopResult,
+    exp9,
+    robust_loop,
+    rotvec9,
+    spd_solve,
+)
 from .transforms import euler_to_matrix, matrix_to_euler, rotation_log, wrap_angle
 
 __all__ = ["IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinematics", "local_rotations_from_q",
@@ -915,7 +925,7 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
     st = {"e": e, "big_e": big_e, "rw": rw, "db": db, "jh": jh, "zr": zr, "lam": lam, "nscale": np.ones(f),
           "slow": np.zeros(f, dtype=np.int64), "task_ok": task_ok, "live": live,
           "stop_it": np.zeros(f, dtype=np.int64), "idx": np.arange(f),
-          "ok_for": np.zeros(f, dtype=np.int64)}
+          "ok_for": np.zeros(f, dtype=np.int64), "e_mark": big_e.copy()}
     if zr is None:
         del st["zr"]
 
@@ -1050,6 +1060,9 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         else:
             settled = task_ok
         stagnated = (st["slow"] >= 3) | ((~ok) & (st["lam"] >= lam_max))
+        if it % PROGRESS_WINDOW == 0:  # E fell by less than PROGRESS_MIN over the window (e.g. an unreachable target)
+            stagnated |= ~task_ok & (big_e > st["e_mark"] * (1.0 - PROGRESS_MIN))
+            st["e_mark"][...] = big_e
         newly = live & (settled | stagnated)
         st["stop_it"][newly] = it
         st["live"][...] = live & ~newly
