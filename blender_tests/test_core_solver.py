@@ -498,3 +498,33 @@ def test_unreachable_frames_stop_when_progress_stops(monkeypatch) -> None:
     assert windowed.iterations[bad].mean() < 0.9 * plain.iterations[bad].mean()
     np.testing.assert_allclose(windowed.position_error_m[bad], plain.position_error_m[bad], rtol=1e-3)
     assert windowed.position_error_m[~bad].max() <= 1e-5
+
+
+@pytest.mark.parametrize("kind", ["LEFT_ARM", "THORAX"])
+def test_targets_beyond_the_chains_length_get_no_restarts(kind: str) -> None:
+    """A target farther from the chain's first joint than the chain is long cannot be reached from any start:
+    such frames keep their first attempt once it has stopped on its own (stretched toward the target); the
+    others still get restarts (test_singular_cases...[far-robust] covers a first attempt at the iteration limit)."""
+    rng = np.random.default_rng(51)
+    f = 40
+    chain, frames = _human_chain(kind, f, rng)
+    q = _random_q_inside(chain, frames, rng, f)
+    world, tp, tr = forward_kinematics(chain, frames, local_rotations_from_q(chain, frames, q))
+    first = world[:, 0, :3, 3]
+    length = np.linalg.norm(np.asarray(frames.pre)[:, 1:, :3, 3], axis=-1).sum(axis=1) + np.linalg.norm(
+        chain.end_offset)
+    far = np.arange(f) % 2 == 0
+    d = tp - first
+    tp[far] = first[far] + d[far] / np.linalg.norm(d[far], axis=1)[:, None] * (length[far] + 0.05)[:, None]
+    once = solve_sequence(chain, frames, tp, tr, start="rest", restarts=0)
+    full = solve_sequence(chain, frames, tp, tr, start="rest")
+    assert not full.converged[far].any()
+    stopped = far & (once.iterations < 100)  # the first attempt stopped on its own (no progress)
+    crept = far & ~stopped  # still creeping at the iteration limit
+    assert stopped.sum() >= 5
+    np.testing.assert_array_equal(full.iterations[stopped], once.iterations[stopped])
+    np.testing.assert_array_equal(full.local_rotations[stopped], once.local_rotations[stopped])
+    assert (full.iterations[crept] > once.iterations[crept]).all()
+    assert full.converged[~far].all()  # (from the rest pose some of these needed restarts)
+    assert (full.iterations[~far] > once.iterations[~far]).any()
+    assert (full.position_error_m[far] >= 0.05 - 1e-9).all()  # the bound: no pose gets closer than the 5 cm gap

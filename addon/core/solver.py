@@ -1314,6 +1314,12 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                                 float(angle_tolerance), ow, float(null_space_gain), float(null_space_tolerance),
                                 settle, float(max_step), record_history)
 
+    # A target farther from the chain's first joint (fixed per frame) than the chain is long cannot be reached from
+    # any start: such frames get no restarts once their first attempt has stopped on its own (it has stretched the
+    # chain toward the target; one still creeping at the iteration limit gets them).
+    first = base[:, :3, 3] + np.einsum("fij,fj->fi", base[:, :3, :3], pre[:, 0, :3, 3])
+    length = np.linalg.norm(pre[:, 1:, :3, 3], axis=-1).sum(axis=1) + float(np.linalg.norm(chain.end_offset))
+    out_of_reach = np.linalg.norm(tp - first, axis=1) - length > float(tolerance) / scale
     lo_h, hi_h = lim[hcols, 0], lim[hcols, 1]
     span = np.where(np.isfinite(hi_h - lo_h), hi_h - lo_h, 2.0 * np.pi)
     low_end = np.where(np.isfinite(lo_h), lo_h, -np.pi)
@@ -1331,11 +1337,13 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         o = run(sel, q0, from_ref)
         if mode == "seed":
             return o
+        # out of reach and stopped before the iteration limit: the first attempt has stretched as far as it goes
+        settled_out = out_of_reach[sel] & (o.iterations < int(max_iterations))
         plan = ((0.5, None), (0.01, None), (0.25, None), (0.5, (0.0, 0.0, 1.5)), (0.5, (1.5, 0.0, 0.0)))
         plan = plan[:max(0, int(restarts))]
         tries: dict[int, tuple[np.ndarray, _Out]] = {}
         for r, (frac, turn) in enumerate(plan):
-            bad = np.flatnonzero(~o.converged)
+            bad = np.flatnonzero(~o.converged & ~settled_out)
             if not len(bad):
                 break
             if r not in tries and 0 < len(bad) * min(3, len(plan) - r) <= _SPECULATIVE_RESTARTS:
