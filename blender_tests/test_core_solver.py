@@ -523,7 +523,8 @@ def test_targets_beyond_the_chains_length_get_no_restarts(kind: str) -> None:
     crept = far & ~stopped  # still creeping at the iteration limit
     assert stopped.sum() >= 5
     np.testing.assert_array_equal(full.iterations[stopped], once.iterations[stopped])
-    np.testing.assert_array_equal(full.local_rotations[stopped], once.local_rotations[stopped])
+    # (to rounding: numpy's SIMD loops may round the last bit by where an array sits in memory)
+    np.testing.assert_allclose(full.local_rotations[stopped], once.local_rotations[stopped], rtol=0, atol=1e-12)
     assert (full.iterations[crept] > once.iterations[crept]).all()
     assert full.converged[~far].all()  # (from the rest pose some of these needed restarts)
     assert (full.iterations[~far] > once.iterations[~far]).any()
