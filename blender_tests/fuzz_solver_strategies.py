@@ -298,11 +298,13 @@ def check_solver(case: SolverCase) -> str:
         pos_ok = perr * units <= tol * (1 + 1e-6) + slack * units
         ang_ok = ang <= atol_ * (1 + 1e-6) + 1e-12
         within = pos_ok & ang_ok
-        strictly_outside = (perr * units > tol * (1 - 1e-6) + slack * units) | (ang > atol_ * (1 - 1e-6) + 1e-12)
+        # within the FK rounding slack of a tolerance either answer is right (with tolerance 1e-7 m in km units
+        # the slack is larger than the tolerance): unconverged frames must not be clearly inside
+        clearly_inside = (perr * units < tol * (1 - 1e-6) - slack * units) & (ang < atol_ * (1 - 1e-6) - 1e-12)
         bad = res.converged & ~within
         assert not bad.any(), (f"frames {np.flatnonzero(bad)} say converged but miss the tolerance: position "
                                f"{perr[bad] * units} m (tol {tol}), angle {ang[bad]} (tol {atol_})")
-        lying = ~res.converged & ~strictly_outside
+        lying = ~res.converged & clearly_inside
         assert not lying.any(), (f"frames {np.flatnonzero(lying)} say not converged but meet the tolerance: "
                                  f"position {perr[lying] * units} m (tol {tol}), angle {ang[lying]} (tol {atol_})")
     else:
