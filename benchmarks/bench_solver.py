@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from addon.core.chain import BALL, HINGE, axis_angle_matrix, make_chain_frames  # noqa: E402
 from addon.core.solver import forward_kinematics, local_rotations_from_q, solve_dls, solve_sequence  # noqa: E402
-from addon.core.transforms import euler_to_matrix  # noqa: E402
+from addon.core.transforms import euler_to_matrix, rotation_angle  # noqa: E402
 
 OFFSETS = {"thorax": (0.0, 0.2, 0.0), "shoulder": (0.17, 0.30, 0.0), "elbow": (0.0, -0.30, 0.0),
            "wrist": (0.0, -0.27, 0.0)}
@@ -78,9 +78,7 @@ def time_solver(chain, frames, tp, tr, start: str, repeats: int = 3, **options):
 
 def max_jump(local: np.ndarray) -> float:
     """Largest frame-to-frame change of any chain joint's local rotation, degrees (smoothness of a result)."""
-    rel = np.swapaxes(local[:-1], -1, -2) @ local[1:]
-    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    return float(np.degrees(np.arccos(cos).max())) if len(local) > 1 else 0.0
+    return float(np.degrees(rotation_angle(local[:-1], local[1:]).max())) if len(local) > 1 else 0.0
 
 
 def run_ikpy(chain, frames, tp, tr, n: int):

@@ -129,16 +129,14 @@ def test_reachable_random_targets_all_converge(kind: str, orient: bool, record_p
     print(f"{kind} orientation={orient}: median iterations {med}, max {res.iterations.max()}")
 
 
-def _edited_clip(f: int, rng: np.random.Generator, wrist_at_limit: bool):
-    """THORAX chain, targets from the animated pose edited by ~0.2 rad per DOF (wrist optionally 1e-3 inside its
-    upper limit, where the benchmark's failures were)."""
+def _edited_clip(f: int, rng: np.random.Generator):
+    """THORAX chain, targets from the animated pose edited by up to 0.25 rad per DOF (hinges 1e-3 inside their
+    limits)."""
     chain, frames = _human_chain("THORAX", f, rng)
     q = frames.q_animated + rng.uniform(-0.25, 0.25, (f, chain.n_dof))
     lim = chain.limits
     fin = np.isfinite(lim).all(axis=1)
     q[:, fin] = np.clip(q[:, fin], lim[fin, 0] + 1e-3, lim[fin, 1] - 1e-3)
-    if wrist_at_limit:
-        q[:, -1] = lim[-1, 1] - 1e-3
     _, tp, tr = forward_kinematics(chain, frames, local_rotations_from_q(chain, frames, q))
     return chain, frames, tp, tr
 
@@ -160,7 +158,7 @@ def test_benchmark_frames_next_to_the_wrist_limit_converge_without_restarts() ->
 def test_settle_iterations_trade_iterations_for_null_space_settling() -> None:
     """Unlimited settling (0) lands nearer the reference (the animated pose) at the cost of iterations; both
     meet the task tolerances; a limit of 1 stops earlier still."""
-    chain, frames, tp, tr = _edited_clip(300, np.random.default_rng(22), wrist_at_limit=False)
+    chain, frames, tp, tr = _edited_clip(300, np.random.default_rng(22))
     runs = {k: solve_sequence(chain, frames, tp, tr, settle_iterations=k) for k in (1, 2, 0)}
     ref_q = frames.q_animated
     for k, r in runs.items():

@@ -40,6 +40,12 @@ LAMBDA_FLOOR = 1e-7
 __all__ = ["OneFrameChain", "OneFrameResult", "one_frame_chain", "one_frame_arrays", "solve_one_frame",
            "robust_loop"]
 
+
+def settle_limit(settle_iterations: int) -> int:
+    """The iteration count after which settling stops: ``settle_iterations``, or no limit for 0."""
+    return int(settle_iterations) if settle_iterations else 2 ** 62
+
+
 Rot9 = tuple[float, ...]
 Vec3 = tuple[float, float, float]
 Affine = tuple[Rot9, Vec3]
@@ -472,7 +478,7 @@ def robust_loop(is_ball: Sequence[bool], hinge_axes: Sequence[Sequence[float]], 
     lo, hi = [float(v) for v in lower], [float(v) for v in upper]
     damping, max_iter, tol, ang_tol = float(damping), int(max_iterations), float(tolerance), float(angle_tolerance)
     ow, null_gain, null_tol = float(orientation_weight), float(null_space_gain), float(null_space_tolerance)
-    settle_iters = int(settle_iterations) if settle_iterations else 2 ** 62
+    settle_iters = settle_limit(settle_iterations)
     max_step = float(max_step)
     hist = [math.nan] * (max_iter + 1) if record_history else None
     base_r, base_p = base

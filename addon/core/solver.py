@@ -68,6 +68,7 @@ from .single_frame import (
     exp9,
     robust_loop,
     rotvec9,
+    settle_limit,
     spd_solve,
 )
 from .transforms import euler_to_matrix, matrix_to_euler, rotation_log, wrap_angle
@@ -833,15 +834,20 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         d["h1"] = _mm_t(h0, kx)
         d["h2"] = _mm_t(h0, _mm_t(kx, kx))
 
+    def hinge_locals(h0: np.ndarray, h1: np.ndarray, h2: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Hinge local rotations ``(nh, 3, 3, A)``: ``h0 + sin(theta) h1 + (1 - cos(theta)) h2``."""
+        s_, c_ = np.sin(theta), np.cos(theta)
+        np.subtract(1.0, c_, out=c_)
+        hl = h1 * s_[:, None, None]
+        hl += h0
+        hl += h2 * c_[:, None, None]
+        return hl
+
     def evaluate(d: dict[str, np.ndarray], ball: np.ndarray, theta: np.ndarray):
         """Task error, factored Jacobian and pull: ``(e, E, |e_p|, angle, R_balls, d_balls, hinge columns, z)``."""
         a = ball.shape[-1]
         if nh:
-            s_, c_ = np.sin(theta), np.cos(theta)
-            np.subtract(1.0, c_, out=c_)
-            hl = d["h1"] * s_[:, None, None]
-            hl += d["h0"]
-            hl += d["h2"] * c_[:, None, None]
+            hl = hinge_locals(d["h0"], d["h1"], d["h2"], theta)
         rw = np.empty((nb, 3, 3, a))
         wh = np.empty((nh, 3, a))
         ps = []
@@ -940,9 +946,7 @@ def _robust_batch(c: _Consts, pb: _Problem, ball0: np.ndarray, theta0: np.ndarra
         th_ = np.take(d["theta"], ix, axis=-1)
         out_theta[g_] = th_.T
         if nh:
-            hl_ = np.take(d["h1"], ix, axis=-1) * np.sin(th_)[:, None, None]
-            hl_ += np.take(d["h0"], ix, axis=-1)
-            hl_ += np.take(d["h2"], ix, axis=-1) * (1.0 - np.cos(th_))[:, None, None]
+            hl_ = hinge_locals(*(np.take(d[h], ix, axis=-1) for h in ("h0", "h1", "h2")), th_)
             out_hl[g_] = np.moveaxis(hl_, -1, 0)
 
 
@@ -1261,7 +1265,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     _check_positive("max_step", max_step)
     if isinstance(settle_iterations, bool) or int(settle_iterations) != settle_iterations or settle_iterations < 0:
         raise SolverError(f"settle_iterations must be an integer >= 0, got {settle_iterations!r}")
-    settle = int(settle_iterations) if settle_iterations else 2 ** 62  # 0: no cap
+    settle = settle_limit(settle_iterations)
     _check_positive("seed_threshold", seed_threshold)
     if int(previous_stride) < 1:
         raise SolverError(f"previous_stride must be an integer >= 1, got {previous_stride!r}")
@@ -1317,9 +1321,9 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     # A target farther from the chain's first joint (fixed per frame) than the chain is long cannot be reached from
     # any start: such frames get no restarts once their first attempt has stopped on its own (it has stretched the
     # chain toward the target; one still creeping at the iteration limit gets them).
-    first = base[:, :3, 3] + np.einsum("fij,fj->fi", base[:, :3, :3], pre[:, 0, :3, 3])
+    first_joint = base[:, :3, 3] + np.einsum("fij,fj->fi", base[:, :3, :3], pre[:, 0, :3, 3])
     length = np.linalg.norm(pre[:, 1:, :3, 3], axis=-1).sum(axis=1) + float(np.linalg.norm(chain.end_offset))
-    out_of_reach = np.linalg.norm(tp - first, axis=1) - length > float(tolerance) / scale
+    out_of_reach = np.linalg.norm(tp - first_joint, axis=1) - length > float(tolerance) / scale
     lo_h, hi_h = lim[hcols, 0], lim[hcols, 1]
     span = np.where(np.isfinite(hi_h - lo_h), hi_h - lo_h, 2.0 * np.pi)
     low_end = np.where(np.isfinite(lo_h), lo_h, -np.pi)
@@ -1414,8 +1418,8 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
             far_ = dev[np.clip(deeper, 0, f - 1)]
             inside[:, 1:] &= (far_[:, 1:] > np.radians(1.0)) & (far_[:, 1:] > 3.0 * dev[src][:, None] + np.radians(0.5))
             inside = np.logical_and.accumulate(inside, axis=1)  # the run stops at its first frame near the source
-            out, first = np.unique(deeper[inside], return_index=True)
-            src = np.broadcast_to(src[:, None], deeper.shape)[inside][first]
+            out, where_first = np.unique(deeper[inside], return_index=True)
+            src = np.broadcast_to(src[:, None], deeper.shape)[inside][where_first]
             reach = min(2 * reach, 64)
             o2 = run(out, q[src].copy())
             lr2 = o2.local
