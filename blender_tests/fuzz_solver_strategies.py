@@ -19,6 +19,7 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
+from fuzz_strategies import Property
 from hypothesis import strategies as st
 
 from addon.core.chain import BALL, HINGE, ArmChain, ChainFrames, make_chain_frames
@@ -401,19 +402,12 @@ def check_bad_input(bad: BadCase) -> str:
 # The registry (tests and tools/fuzz.py read it)
 
 
-class Property(NamedTuple):
-    """A named property: a strategy factory, a check, and the number of cases CI runs."""
-
-    name: str
-    strategy: Callable[[], st.SearchStrategy]
-    check: Callable[[Any], str]
-    ci_examples: int
-
-
 SOLVER_PROPERTIES: tuple[Property, ...] = (
-    Property("solver_robust", lambda: solver_cases(mode="robust"), check_solver, 600),
-    Property("solver_robust_straight_arm", lambda: solver_cases(mode="robust", straight=True), check_solver, 200),
-    Property("solver_seed", lambda: solver_cases(mode="seed"), check_solver, 300),
-    Property("solver_bad_inputs", bad_cases, check_bad_input, 100),
+    # (typical cases take 5-50 ms: a longer deadline than the parser's)
+    Property("solver_robust", lambda: solver_cases(mode="robust"), check_solver, 600, 5000),
+    Property("solver_robust_straight_arm", lambda: solver_cases(mode="robust", straight=True), check_solver, 200,
+             5000),
+    Property("solver_seed", lambda: solver_cases(mode="seed"), check_solver, 300, 5000),
+    Property("solver_bad_inputs", bad_cases, check_bad_input, 100, 5000),
 )
 SOLVER_PROPERTIES_BY_NAME = {p.name: p for p in SOLVER_PROPERTIES}

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
+from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
 from addon.core.bvh import MAX_DEPTH, BvhData, format_bvh, load_bvh, parse_bvh
@@ -746,12 +747,23 @@ def check_wide(case: WideCase) -> str:
 
 
 class Property(NamedTuple):
-    """A named property: a strategy factory, a check, and the number of cases CI runs."""
+    """A named property: a strategy factory, a check, the number of cases CI runs, and the longest time one
+    case may take (ms)."""
 
     name: str
     strategy: Callable[[], st.SearchStrategy]
     check: Callable[[Any], str]
     ci_examples: int
+    deadline_ms: int = 2000
+
+
+def fuzz_settings(prop: Property, examples: int, *, derandomize: bool) -> settings:
+    """Hypothesis settings of a fuzz run (tests: fixed seed; tools/fuzz.py: a random one): no example database,
+    the property's deadline, and the health checks that big generated cases trip on purpose switched off."""
+    return settings(max_examples=examples, derandomize=derandomize, database=None, deadline=prop.deadline_ms,
+                    print_blob=False, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                                             HealthCheck.filter_too_much,
+                                                             HealthCheck.large_base_example])
 
 
 PARSER_PROPERTIES: tuple[Property, ...] = (

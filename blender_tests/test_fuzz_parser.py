@@ -5,7 +5,7 @@ A fixed number of cases per property with a fixed seed (``derandomize=True``), s
 repeatable; ``tools/fuzz.py --minutes N`` runs the same properties with a random seed. The
 strategies and checks live in ``fuzz_strategies.py``. Bounds stated and checked here:
 
-* time: every case must finish within :data:`DEADLINE_MS` (hypothesis deadline);
+* time: every case must finish within its property's ``deadline_ms`` (2 s; hypothesis deadline);
 * memory: every parse runs with ``memory_limit=64 MiB`` (the motion array can never exceed it)
   and the big cases below keep the tracemalloc peak under :func:`memory_bound`.
 """
@@ -21,21 +21,16 @@ import pytest
 hypothesis = pytest.importorskip("hypothesis")
 
 import fuzz_strategies as fs  # noqa: E402
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import given  # noqa: E402
 
 from addon.core.bvh import MAX_DEPTH, format_bvh, parse_bvh  # noqa: E402
 from addon.core.errors import BvhParseError  # noqa: E402
 
-#: Longest time one case may take (ms). Typical cases take 1-20 ms.
-DEADLINE_MS = 2000
-
 
 def ci_settings(name: str):
-    """Hypothesis settings for CI: the property's fixed case count, fixed seed, no example database."""
-    return settings(max_examples=fs.PROPERTIES_BY_NAME[name].ci_examples, derandomize=True, database=None,
-                    deadline=DEADLINE_MS, print_blob=False,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                           HealthCheck.filter_too_much, HealthCheck.large_base_example])
+    """Hypothesis settings for CI: the property's fixed case count and deadline, fixed seed."""
+    prop = fs.PROPERTIES_BY_NAME[name]
+    return fs.fuzz_settings(prop, prop.ci_examples, derandomize=True)
 
 
 def test_fuzz_ci_budget() -> None:

@@ -14,21 +14,17 @@ import pytest
 hypothesis = pytest.importorskip("hypothesis")
 
 import fuzz_solver_strategies as fss  # noqa: E402
+import fuzz_strategies as fs  # noqa: E402
 import numpy as np  # noqa: E402
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import given  # noqa: E402
 
 from addon.core.chain import BALL, HINGE  # noqa: E402
 
-#: Longest time one case may take (ms). Typical cases take 5-50 ms.
-DEADLINE_MS = 5000
-
 
 def ci_settings(name: str):
-    """Hypothesis settings for CI: the property's fixed case count, fixed seed, no example database."""
-    return settings(max_examples=fss.SOLVER_PROPERTIES_BY_NAME[name].ci_examples, derandomize=True, database=None,
-                    deadline=DEADLINE_MS, print_blob=False,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                           HealthCheck.filter_too_much, HealthCheck.large_base_example])
+    """Hypothesis settings for CI: the property's fixed case count and deadline, fixed seed."""
+    prop = fss.SOLVER_PROPERTIES_BY_NAME[name]
+    return fs.fuzz_settings(prop, prop.ci_examples, derandomize=True)
 
 
 @ci_settings("solver_robust")

@@ -28,11 +28,9 @@ for _p in (ROOT, ROOT / "blender_tests"):  # a development tool, run from a chec
         sys.path.insert(0, str(_p))
 
 import fuzz_strategies  # noqa: E402
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import given  # noqa: E402
 from hypothesis import seed as hypothesis_seed  # noqa: E402
 
-#: Longest time one case may take (ms), as in the tests.
-DEADLINE_MS = 2000
 #: Examples per hypothesis run (a run ends with shrinking when it finds a failure).
 CHUNK = 200
 
@@ -68,10 +66,7 @@ def run_chunk(prop: Any, chunk_seed: int, counts: Counter, examples: int) -> tup
             raise
         counts[str(outcome)] += 1
 
-    test = settings(max_examples=examples, derandomize=False, database=None, deadline=DEADLINE_MS,
-                    print_blob=False, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                                             HealthCheck.filter_too_much,
-                                                             HealthCheck.large_base_example])(
+    test = fuzz_strategies.fuzz_settings(prop, examples, derandomize=False)(
         hypothesis_seed(chunk_seed)(given(prop.strategy())(check)))
     try:
         test()
