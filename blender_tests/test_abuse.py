@@ -17,12 +17,11 @@ import numpy as np
 import pytest
 from conftest import ROOT, requires_bpy
 from helpers import count_data
-from test_bake import SAMPLE, _curves, _hand_track, _setup, _target_track
+from test_bake import ERROR_PROPERTY, SAMPLE, _assert_same_state, _curves, _hand_track, _setup, _state, _target_track
 from test_import import MALFORMED
 
 pytestmark = requires_bpy
 
-ERROR_PROPERTY = "mocap_ik_error_mm"
 LINE = re.compile(r"\bline \d+")
 
 
@@ -97,43 +96,6 @@ def test_bad_file_imports_cleanly_or_names_a_line_and_changes_nothing(tmp_path, 
 def test_mutation_table_is_big_and_deterministic():
     assert len(_mutations()) >= 36
     assert _mutations() == _mutations()
-
-
-# --- shared state capture -----------------------------------------------------------------------------------------
-
-def _state(obj) -> dict:
-    """Everything a bake may touch: data counts, action names, every action's keys, the settings, the frame."""
-    import bpy
-
-    adt = obj.animation_data
-    action = adt.action if adt is not None else None
-    slot = getattr(adt, "action_slot", None) if adt is not None else None
-    s = obj.mocap_ik
-    return {
-        "data": count_data(),
-        "actions": sorted(a.name for a in bpy.data.actions),
-        "keys": {a.name: _curves(obj, a) for a in bpy.data.actions},
-        "assigned": action.name if action else None,
-        "slot": slot.identifier if slot is not None else None,
-        "original_action": s.original_action.name if s.original_action else None,
-        "baked_action": s.baked_action.name if s.baked_action else None,
-        "error_property": obj.get(ERROR_PROPERTY),
-        "report_json": s.report_json,
-        "frame": bpy.context.scene.frame_current,
-        "rotation_modes": [pb.rotation_mode for pb in obj.pose.bones],
-    }
-
-
-def _assert_same_state(obj, before: dict) -> None:
-    after = _state(obj)
-    for key in before:
-        if key != "keys":
-            assert after[key] == before[key], f"{key}: {before[key]!r} -> {after[key]!r}"
-    assert after["keys"].keys() == before["keys"].keys()
-    for name, curves in before["keys"].items():
-        assert after["keys"][name].keys() == curves.keys(), name
-        for key, keys in curves.items():
-            np.testing.assert_array_equal(after["keys"][name][key], keys, err_msg=f"{name} {key}")
 
 
 # --- 2. odd bakes -----------------------------------------------------------------------------------------------
@@ -266,7 +228,7 @@ def test_chunking_gives_identical_keys(monkeypatch):
         bakes[chunk] = _curves(obj, obj.animation_data.action)
     whole, chunked = bakes.values()
     assert whole.keys() == chunked.keys()
-    error_mm = whole[('["mocap_ik_error_mm"]', 0)][:, 1]
+    error_mm = whole[(f'["{ERROR_PROPERTY}"]', 0)][:, 1]
     converged = error_mm <= 0.01
     assert 0 < converged.sum() < len(converged)  # both kinds of frame are compared
     for key in whole:

@@ -14,6 +14,7 @@ from helpers import blender_import_bvh, blender_subprocess_command, count_data
 
 pytestmark = requires_bpy
 SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
+ERROR_PROPERTY = "mocap_ik_error_mm"  # the public per-frame error property, spelled out: a rename must fail here
 OFFSET = np.array([0.0, -0.05, 0.03])  # metres: 5 cm forward (-Y) and 3 cm up from the original hand path
 
 
@@ -113,7 +114,7 @@ def test_bake_reaches_target_and_keys_every_frame(chain, use_orientation, rotati
     for key, keys in before.items():
         if not any(f'"{b}"].rotation' in key[0] for b in rig.ik_bones):
             np.testing.assert_array_equal(after[key], keys, err_msg=str(key))
-    assert ('["mocap_ik_error_mm"]', 0) in after
+    assert (f'["{ERROR_PROPERTY}"]', 0) in after
     # The hand really is on the target on converged frames (measured in the scene, not trusted from the report).
     converged = np.ones(len(frames), dtype=bool)
     converged[np.isin(frames, report["not_converged_frames"])] = False
@@ -173,7 +174,7 @@ def test_restore_brings_back_the_original_keys_exactly():
     for key in before:
         np.testing.assert_array_equal(after[key], before[key], err_msg=str(key))
     assert baked_name not in bpy.data.actions, "the baked action is dropped on restore"
-    assert "mocap_ik_error_mm" not in obj.keys()
+    assert ERROR_PROPERTY not in obj.keys()
 
 
 def test_baking_twice_gives_the_same_keys():
@@ -225,20 +226,39 @@ def test_add_target_sits_on_the_hand_tail_oriented_like_the_hand():
     assert _angle_deg(np.array(target.matrix_world.to_3x3()), hand_rot / np.linalg.norm(hand_rot, axis=0)) < 1e-3
 
 
-def _snapshot(obj) -> tuple:
-    action = obj.animation_data.action if obj.animation_data else None
-    return count_data(), (action.name if action else None), _curves(obj, action) if action else {}
+def _state(obj) -> dict:
+    """Everything a bake may touch: data counts, action names, every action's keys, the settings, the frame."""
+    import bpy
+
+    adt = obj.animation_data
+    action = adt.action if adt is not None else None
+    slot = getattr(adt, "action_slot", None) if adt is not None else None
+    s = obj.mocap_ik
+    return {
+        "data": count_data(),
+        "actions": sorted(a.name for a in bpy.data.actions),
+        "keys": {a.name: _curves(obj, a) for a in bpy.data.actions},
+        "assigned": action.name if action else None,
+        "slot": slot.identifier if slot is not None else None,
+        "original_action": s.original_action.name if s.original_action else None,
+        "baked_action": s.baked_action.name if s.baked_action else None,
+        "error_property": obj.get(ERROR_PROPERTY),
+        "report_json": s.report_json,
+        "frame": bpy.context.scene.frame_current,
+        "rotation_modes": [pb.rotation_mode for pb in obj.pose.bones],
+    }
 
 
-def _assert_unchanged(obj, snap) -> None:
-    data, name, curves = snap
-    assert count_data() == data
-    action = obj.animation_data.action if obj.animation_data else None
-    assert (action.name if action else None) == name
-    now = _curves(obj, action) if action else {}
-    assert now.keys() == curves.keys()
-    for key in curves:
-        np.testing.assert_array_equal(now[key], curves[key])
+def _assert_same_state(obj, before: dict) -> None:
+    after = _state(obj)
+    for key in before:
+        if key != "keys":
+            assert after[key] == before[key], f"{key}: {before[key]!r} -> {after[key]!r}"
+    assert after["keys"].keys() == before["keys"].keys()
+    for name, curves in before["keys"].items():
+        assert after["keys"][name].keys() == curves.keys(), name
+        for key, keys in curves.items():
+            np.testing.assert_array_equal(after["keys"][name][key], keys, err_msg=f"{name} {key}")
 
 
 def test_missing_target_is_a_clear_error_and_changes_nothing():
@@ -246,12 +266,12 @@ def test_missing_target_is_a_clear_error_and_changes_nothing():
 
     obj, target, _frames, _hand = _setup("LEFT_ARM", False)
     bpy.data.objects.remove(target)
-    snap = _snapshot(obj)
+    before = _state(obj)
     with pytest.raises(RuntimeError, match="target"):
         bpy.ops.mocap_ik.bake()
     with pytest.raises(RuntimeError, match="target"):
         bpy.ops.mocap_ik.solve_frame()
-    _assert_unchanged(obj, snap)
+    _assert_same_state(obj, before)
 
 
 def test_renamed_target_still_works():
@@ -266,23 +286,23 @@ def test_empty_frame_range_is_a_clear_error_and_changes_nothing():
     import bpy
 
     obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
-    snap = _snapshot(obj)
+    before = _state(obj)
     with pytest.raises(RuntimeError, match="empty frame range"):
         bpy.ops.mocap_ik.bake(frame_start=20, frame_end=10)
-    _assert_unchanged(obj, snap)
+    _assert_same_state(obj, before)
 
 
 def test_non_armature_cannot_bake():
     import bpy
 
     obj, target, _frames, _hand = _setup("LEFT_ARM", False)
-    snap = _snapshot(obj)
+    before = _state(obj)
     bpy.context.view_layer.objects.active = target
     with pytest.raises(RuntimeError):
         bpy.ops.mocap_ik.bake()
     with pytest.raises(RuntimeError):
         bpy.ops.mocap_ik.solve_frame()
-    _assert_unchanged(obj, snap)
+    _assert_same_state(obj, before)
 
 
 def test_failure_during_bake_leaves_the_original_untouched(monkeypatch):
@@ -291,7 +311,7 @@ def test_failure_during_bake_leaves_the_original_untouched(monkeypatch):
     from addon.blender import solve
 
     obj, _target, _frames, _hand = _setup("THORAX", True)
-    snap = _snapshot(obj)
+    before = _state(obj)
 
     def broken(*_args, **_kwargs):
         raise RuntimeError("injected failure after solving")
@@ -299,7 +319,7 @@ def test_failure_during_bake_leaves_the_original_untouched(monkeypatch):
     monkeypatch.setattr(solve, "_bone_curves", broken)  # after the solve, before any key is written
     with pytest.raises(RuntimeError, match="injected"):
         solve.bake(bpy.context.scene, obj, 1, 100)
-    _assert_unchanged(obj, snap)
+    _assert_same_state(obj, before)
     assert obj.mocap_ik.baked_action is None
 
 
