@@ -74,7 +74,9 @@ class MOCAP_IK_OT_solve_frame(bpy.types.Operator):
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         level = {'INFO'} if res.converged else {'WARNING'}
-        state = "reached" if res.converged else "not reached (out of reach or limits)"
+        state = "reached" if res.converged else (
+            "not reached (limits or iterations)" if res.reachable else
+            f"out of reach ({res.beyond_reach_mm:.1f} mm beyond the arm's length)")
         self.report(level, f"Target {state}: error {res.position_error_mm:.3f} mm, {res.angle_error_deg:.3f}°, "
                            f"{res.iterations} iterations")
         return {'FINISHED'}
@@ -125,16 +127,16 @@ class MOCAP_IK_OT_bake(bpy.types.Operator):
             return {'CANCELLED'}
         finally:
             wm.progress_end()
-        for warning in report["warnings"]:
+        for warning in report.warnings:
             self.report({'WARNING'}, warning)
-        if report["not_converged_frames"]:
-            failed = report["not_converged_frames"]
+        if report.not_converged_frames:
+            failed = report.not_converged_frames
             self.report({'WARNING'}, f"{len(failed)} frames did not converge (first: {failed[:5]})")
-        msg = (f"Baked {report['frames']} frames ({report['converged']} converged), max error "
-               f"{report['max_position_error_mm']:.3f} mm")
-        if report["max_orientation_error_deg"] is not None:
-            msg += f", {report['max_orientation_error_deg']:.3f}°"
-        self.report({'INFO'}, msg + f", {report['seconds']:.2f} s")
+        msg = (f"Baked {report.frames} frames ({report.converged} converged), max error "
+               f"{report.max_position_error_mm:.3f} mm")
+        if report.max_orientation_error_deg is not None:
+            msg += f", {report.max_orientation_error_deg:.3f}°"
+        self.report({'INFO'}, msg + f", {report.seconds:.2f} s")
         return {'FINISHED'}
 
 

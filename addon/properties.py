@@ -37,12 +37,19 @@ def forget_derived(settings: bpy.types.PropertyGroup) -> None:
     settings.wrist_axis = (0.0, 0.0, 0.0)
     settings.elbow_limits = (0.0, 0.0)
     settings.wrist_limits = (0.0, 0.0)
+    settings.hinge_bones = ""
     settings.resolved_chain = ""
 
 
 def _reset_axes(self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:
-    # A different chain bends about different axes.
+    # Different custom bones bend about different axes.
     forget_derived(self)
+
+
+def _chain_changed(self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:
+    # Another preset: resolve its bones again; the hinge axes stay while its elbow and wrist are the same bones
+    # (``hinge_bones`` says which ones they belong to).
+    self.resolved_chain = ""
 
 
 def _update_live(_self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:
@@ -55,7 +62,7 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     """Mocap IK settings of one armature."""
 
     chain: EnumProperty(name="Chain", description="Which joints the solver moves to reach the target",
-                        items=CHAIN_ITEMS, default="LEFT_ARM", update=_reset_axes)
+                        items=CHAIN_ITEMS, default="LEFT_ARM", update=_chain_changed)
     target: PointerProperty(name="Target", description="Object the left hand reaches for (usually an Empty)",
                             type=bpy.types.Object, poll=_poll_target)
     mode: EnumProperty(name="Mode", description="Solver variant", items=MODE_ITEMS, default="ROBUST")
@@ -105,6 +112,8 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
                                       size=2, default=(0.0, 0.0), subtype='NONE', unit='ROTATION')
     baked_action: PointerProperty(name="Baked Action", description="Action written by the last bake",
                                   type=bpy.types.Action)
+    hinge_bones: StringProperty(name="Hinge Bones", description="Elbow and wrist bones the stored hinge axes belong "
+                                "to (derived at import, from the whole motion)", options={'HIDDEN'})
     resolved_chain: StringProperty(name="Resolved Chain", description="Bones of the chain as last resolved (JSON; "
                                    "cleared when the chain settings change)", options={'HIDDEN'})
     report_json: StringProperty(name="Last Bake Report", description="Summary of the last bake (JSON)")

@@ -29,9 +29,21 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from addon.core.chain import BALL, HINGE, axis_angle_matrix, make_chain_frames  # noqa: E402
-from addon.core.solver import forward_kinematics, local_rotations_from_q, solve_dls, solve_sequence  # noqa: E402
-from addon.core.transforms import euler_to_matrix, rotation_angle  # noqa: E402
+from addon.core.chain import (  # noqa: E402  # noqa: E402
+    BALL,
+    HINGE,
+    axis_angle_matrix,
+    chain_arrays,
+    forward_kinematics,
+    local_rotations,
+    make_chain_frames,
+)
+from addon.core.solver import SolverOptions, solve_dls, solve_sequence  # noqa: E402
+from addon.core.transforms import (  # noqa: E402
+    euler_to_matrix,
+    exp_so3,  # noqa: E402
+    rotation_angle,
+)
 
 OFFSETS = {"thorax": (0.0, 0.2, 0.0), "shoulder": (0.17, 0.30, 0.0), "elbow": (0.0, -0.30, 0.0),
            "wrist": (0.0, -0.27, 0.0)}
@@ -62,8 +74,12 @@ def make_clip(kind: str, f: int):
     edit = 0.2 * np.sin(np.outer(0.37 * t, np.ones(chain.n_dof)) + np.arange(chain.n_dof))
     q = frames.q_animated + edit
     q = np.clip(q, chain.limits[:, 0] + 1e-3, chain.limits[:, 1] - 1e-3)  # reachable within the hinge limits
-    _, tp, tr = forward_kinematics(chain, frames, local_rotations_from_q(chain, frames, q))
-    return chain, frames, tp, tr
+    arrays = chain_arrays(chain, frames)
+    balls = [chain.dof_offsets[k] + i for k, t in enumerate(chain.joint_types) if t == BALL for i in range(3)]
+    hinges = [chain.dof_offsets[k] for k, t in enumerate(chain.joint_types) if t == HINGE]
+    pose = forward_kinematics(arrays, local_rotations(chain, arrays, exp_so3(q[:, balls].reshape(f, -1, 3)),
+                                                      q[:, hinges]))
+    return chain, frames, pose.end, pose.rot[:, -1]
 
 
 def time_solver(chain, frames, tp, tr, start: str, repeats: int = 3, **options):
@@ -71,7 +87,7 @@ def time_solver(chain, frames, tp, tr, start: str, repeats: int = 3, **options):
     best, best_cpu, res = np.inf, np.inf, None
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()
-        res = solve_sequence(chain, frames, tp, tr, start=start, **options)
+        res = solve_sequence(chain, frames, tp, tr, SolverOptions(start=start, **options))
         best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
     return best, best_cpu, res
 
@@ -135,7 +151,7 @@ def main() -> None:
     rows = []
     for kind in ("THORAX", "LEFT_ARM"):
         chain, frames, tp, tr = make_clip(kind, f)
-        runs = [("", "animated", {}), ("", "previous", {}), ("", "rest", {})]
+        runs = [("", "animated", {}), (", independent", "animated", {"coherence": False}), ("", "rest", {})]
         if kind == "THORAX":  # the settling trade-off (redundant chain): settle to null_space_tolerance
             runs.insert(1, (", settle 0", "animated", {"settle_iterations": 0}))
         for label, start, options in runs:

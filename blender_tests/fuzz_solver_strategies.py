@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 from addon.core.chain import BALL, HINGE, ArmChain, ChainFrames, make_chain_frames
 from addon.core.errors import MocapIKError, SolverError
-from addon.core.solver import IKResult, solve_dls, solve_sequence
+from addon.core.solver import IKResult, SolverOptions, solve_dls, solve_sequence
 
 TARGETS = ("near", "reachable", "far", "root", "straight_end", "beyond_straight", "base_origin", "random")
 
@@ -223,7 +223,8 @@ def solver_cases(draw: Callable[..., Any], mode: str | None = None, straight: bo
         "angle_tolerance": draw(st.sampled_from([1e-5, 1e-4, 1e-2])),
         "orientation_weight": draw(st.sampled_from([0.0, 0.1, 1.0, 5.0])),
         "units_to_metres": units,
-        "start": draw(st.sampled_from(["animated", "rest", "previous"])),
+        "start": draw(st.sampled_from(["animated", "rest"])),
+        "coherence": draw(st.booleans()),
         "restarts": draw(st.sampled_from([0, 5])),
         "null_space_gain": draw(st.sampled_from([0.0, 0.8])),
         "seed_threshold": draw(st.sampled_from([1e-6, 0.1, 10.0])),
@@ -241,9 +242,8 @@ def solve(case: SolverCase) -> IKResult:
     """Run the solver on a case (solve_dls for single-frame cases that ask for it)."""
     if case.single:
         tr = None if case.target_rot is None else case.target_rot[0]
-        return solve_dls(case.chain, case.frames, case.target_pos[0], tr, record_history=True, **case.options)
-    return solve_sequence(case.chain, case.frames, case.target_pos, case.target_rot, record_history=True,
-                          **case.options)
+        return solve_dls(case.chain, case.frames, case.target_pos[0], tr, SolverOptions(**case.options))
+    return solve_sequence(case.chain, case.frames, case.target_pos, case.target_rot, SolverOptions(**case.options))
 
 
 def check_solver(case: SolverCase) -> str:
@@ -309,15 +309,10 @@ def check_solver(case: SolverCase) -> str:
         assert not lying.any(), (f"frames {np.flatnonzero(lying)} say not converged but meet the tolerance: "
                                  f"position {perr[lying] * units} m (tol {tol}), angle {ang[lying]} (tol {atol_})")
     else:
-        hist = res.history
-        assert hist is not None
         max_it = int(opts["max_iterations"])
         it = res.iterations
         assert (it >= 1).all() and (it <= max_it).all()
-        last = hist[it - 1, np.arange(f)]
-        assert np.isfinite(last).all()
         conv = res.converged
-        assert (last[conv] < opts["seed_threshold"]).all(), "seed: converged without meeting the threshold"
         assert (it[conv] < max_it).all(), "seed: converged on the last allowed iteration"
         assert (it[~conv] == max_it).all(), "seed: stopped early without converging"
         # The write-up takes the step after the test, so the returned pose is one step further:
@@ -326,7 +321,7 @@ def check_solver(case: SolverCase) -> str:
         if (post[conv] >= opts["seed_threshold"]).any():
             return "seed_converged_but_returned_pose_above_threshold"
     if not res.converged.all():
-        assert any("did not converge" in w for w in res.warnings), res.warnings
+        assert any("did not converge" in w or "out of reach" in w for w in res.warnings), res.warnings
     return "converged" if res.converged.all() else "unconverged" if not res.converged.any() else "partial"
 
 
@@ -391,7 +386,8 @@ def check_bad_input(bad: BadCase) -> str:
     elif s == "zero_units":
         opts["units_to_metres"] = 0.0
     try:
-        solve_sequence(c.chain, c.frames, tp, tr, limits=lim, **opts)
+        chain = c.chain if lim is None else c.chain._replace(limits=lim)
+        solve_sequence(chain, c.frames, tp, tr, SolverOptions(**opts))
     except SolverError as err:
         assert isinstance(err, MocapIKError) and str(err)
         return "error"

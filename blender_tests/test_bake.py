@@ -117,7 +117,7 @@ def test_bake_reaches_target_and_keys_every_frame(chain, use_orientation, rotati
     assert (f'["{ERROR_PROPERTY}"]', 0) in after
     # The hand really is on the target on converged frames (measured in the scene, not trusted from the report).
     converged = np.ones(len(frames), dtype=bool)
-    converged[np.isin(frames, report["not_converged_frames"])] = False
+    converged[np.isin(frames, report["not_converged_frames"] + report["unreachable_frames"])] = False
     assert converged.mean() >= (0.99 if chain == "THORAX" else 0.5), report
     pos, rot = _hand_track(obj, hand, frames)
     tpos, trot = _target_track(target, frames)
@@ -154,7 +154,8 @@ def test_baked_file_plays_back_without_the_addon(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("MOCAP_IK_ERRORS "))
     errors = dict(json.loads(line.split(" ", 1)[1]))
-    bad = {f: e for f, e in errors.items() if f not in report["not_converged_frames"] and e >= 0.1}
+    off = report["not_converged_frames"] + report["unreachable_frames"]
+    bad = {f: e for f, e in errors.items() if f not in off and e >= 0.1}
     assert not bad, f"frames off target without the add-on (mm): {dict(list(bad.items())[:5])}"
 
 
@@ -501,31 +502,41 @@ def test_joint_limits_toggle_reaches_the_solver(monkeypatch):
     seen = []
     real = solve.solve_sequence
 
-    def spy(chain, frames, *args, **kwargs):
-        seen.append(kwargs.get("limits"))
-        return real(chain, frames, *args, **kwargs)
+    def spy(chain, frames, target_pos, target_rot, options):
+        seen.append(options.use_limits)
+        return real(chain, frames, target_pos, target_rot, options)
 
     monkeypatch.setattr(solve, "solve_sequence", spy)
     assert bpy.ops.mocap_ik.solve_frame() == {'FINISHED'}
     obj.mocap_ik.use_joint_limits = False
     assert bpy.ops.mocap_ik.solve_frame() == {'FINISHED'}
-    assert seen[0] is None, "with joint limits on, the chain's own limits are used"
-    assert seen[1] is not None and np.isinf(seen[1]).all()
+    assert seen == [True, False], "the Joint Limits toggle reaches the solver's options"
 
 
-def test_detect_axes_stores_unit_hinge_axes():
+def test_hinge_axes_come_from_the_import_and_outlive_deleted_keys():
     import bpy
 
+    from addon.blender import animation
+
     obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
-    assert tuple(obj.mocap_ik.elbow_axis) == (0.0, 0.0, 0.0)
-    assert bpy.ops.mocap_ik.detect_axes() == {'FINISHED'}
-    for axis in (obj.mocap_ik.elbow_axis, obj.mocap_ik.wrist_axis):
+    s = obj.mocap_ik
+    elbow = np.array(s.elbow_axis)
+    for axis in (s.elbow_axis, s.wrist_axis):  # derived by the import, from the whole motion
         assert np.linalg.norm(np.array(axis)) == pytest.approx(1.0, abs=1e-5)
-    elbow = np.array(obj.mocap_ik.elbow_axis)
-    obj.mocap_ik.chain = 'THORAX'  # a new chain derives its axes again
-    assert tuple(obj.mocap_ik.elbow_axis) == (0.0, 0.0, 0.0)
-    assert bpy.ops.mocap_ik.detect_axes() == {'FINISHED'}
-    np.testing.assert_allclose(np.array(obj.mocap_ik.elbow_axis), elbow, atol=1e-5)
+    assert s.elbow_limits[1] > s.elbow_limits[0] and s.hinge_bones == "lradius|lhand"
+    s.chain = 'THORAX'  # the same elbow and wrist bones: the same axes
+    np.testing.assert_allclose(np.array(s.elbow_axis), elbow, atol=0)
+    assert bpy.ops.mocap_ik.detect_axes() == {'FINISHED'}  # derives them again, from the same motion
+    np.testing.assert_allclose(np.array(s.elbow_axis), elbow, atol=1e-9)
+    # the arm's rotation keys deleted (a bad capture): the bake still bends about the motion's axes
+    action = obj.animation_data.action
+    arm_curves = [fc for fc in animation.iter_fcurves(obj, action)
+                  if any(f'"{b}"].rotation' in fc.data_path for b in ("lhumerus", "lradius", "lhand"))]
+    assert animation.remove_fcurves(obj, action, arm_curves) == len(arm_curves) > 0
+    assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
+    np.testing.assert_allclose(np.array(s.elbow_axis), elbow, atol=0)
+    forget = bpy.ops.mocap_ik.detect_axes()  # now there is no elbow motion left: a geometric axis, not a crash
+    assert forget == {'FINISHED'} and np.linalg.norm(np.array(s.elbow_axis)) == pytest.approx(1.0, abs=1e-5)
 
 
 def test_bake_honours_target_parents_and_constraints():

@@ -12,7 +12,9 @@ from addon.core.chain import (
     BALL,
     HINGE,
     axis_angle_matrix,
+    chain_arrays,
     chain_frames_from_motion,
+    forward_kinematics,
     hinge_axis_from_rotations,
     make_chain_frames,
     swing_twist,
@@ -20,7 +22,6 @@ from addon.core.chain import (
 from addon.core.errors import ChainError
 from addon.core.naming import find_chain, split_name
 from addon.core.skeleton import Joint, Skeleton, joint_positions
-from addon.core.solver import forward_kinematics
 
 SHARED_BVH = Path(__file__).resolve().parent.parent.parent / "shared" / "bvh"
 
@@ -190,7 +191,7 @@ def test_hinge_axis_from_motion_and_flexion_sign() -> None:
     lo, hi = model.chain.limits[3]
     assert lo <= theta.min() and theta.max() <= hi and hi - lo >= np.radians(160.0)
     # FK of the chain reproduces the skeleton's own FK
-    _, p_end, _ = forward_kinematics(model.chain, model.frames, model.frames.anim_rot)
+    p_end = forward_kinematics(chain_arrays(model.chain, model.frames), model.frames.anim_rot).end
     world_hand = joint_positions(sk, values)[:, 5]
     assert np.linalg.norm(p_end - world_hand, axis=1).max() < 6.0  # end site 5 units below the hand joint
 
@@ -202,9 +203,11 @@ def test_chain_fk_matches_skeleton_fk_thorax() -> None:
     rng = np.random.default_rng(3)
     values = rng.uniform(-40.0, 40.0, (20, sk.channel_count))
     model = chain_frames_from_motion(sk, values, None, "THORAX")
-    world, p_end, r_end = forward_kinematics(model.chain, model.frames, model.frames.anim_rot)
+    pose = forward_kinematics(chain_arrays(model.chain, model.frames), model.frames.anim_rot)
+    p_end, r_end = pose.end, pose.rot[:, -1]
     ref = world_transforms(sk, values)
-    np.testing.assert_allclose(world[:, :, :3, 3], ref[:, :, :3, 3][:, [1, 3, 4, 5]], atol=1e-9)
+    np.testing.assert_allclose(pose.pos, ref[:, :, :3, 3][:, [1, 3, 4, 5]], atol=1e-9)
+    np.testing.assert_allclose(pose.rot, ref[:, :, :3, :3][:, [1, 3, 4, 5]], atol=1e-12)
     np.testing.assert_allclose(r_end, ref[:, 5, :3, :3], atol=1e-12)
     np.testing.assert_allclose(p_end, ref[:, 5, :3, :3] @ np.array([0.0, -5.0, 0.0]) + ref[:, 5, :3, 3], atol=1e-9)
 

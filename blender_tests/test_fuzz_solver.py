@@ -83,7 +83,7 @@ def test_fuzz_regression_single_frame_singular_tiny_damping() -> None:
     raised ``ValueError: math domain error`` (the batched path rejects such a step instead).
     """
     from addon.core.chain import make_chain_frames
-    from addon.core.solver import solve_sequence
+    from addon.core.solver import SolverOptions, solve_sequence
 
     pre = np.broadcast_to(np.eye(4), (1, 2, 4, 4)).copy()
     pre[0, 0, :3, 3] = [0.0, -0.7, 0.0]
@@ -94,7 +94,8 @@ def test_fuzz_regression_single_frame_singular_tiny_damping() -> None:
     tr = np.array([[[-0.7496461123706535, -0.6336475058607044, 0.1911061080239834],
                     [0.3652946857856034, -0.15535032798796578, 0.9178377133953632],
                     [-0.5518971813158344, 0.7578635193163346, 0.3479258359839016]]])
-    res = solve_sequence(chain, frames, tp, tr, damping=1e-6, tolerance=1e-7, max_iterations=10,
-                         orientation_weight=0.0, restarts=0, null_space_gain=0.0)
+    res = solve_sequence(chain, frames, tp, tr, SolverOptions(damping=1e-6, tolerance=1e-7, max_iterations=10,
+                                                              orientation_weight=0.0, restarts=0,
+                                                              null_space_gain=0.0))
     assert np.isfinite(res.q).all() and np.isfinite(res.position_error).all()
     assert res.position_error[0] < 1e-6  # the position is reachable; the unweighted rotation is not asked for

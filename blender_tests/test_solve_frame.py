@@ -1,8 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The single-frame solve (solve_frame, used by the operator and live follow) poses the chain exactly as the
-batched bake path does on the same frame: same hinge axes and limits, same inputs, same solution."""
+bake's kernel does on the same frame solved on its own (the bake's first pass, before its seams are healed):
+same hinge axes and limits, same inputs, same solution."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -26,15 +29,19 @@ def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limi
     obj.mocap_ik.use_joint_limits = use_joint_limits
     obj.mocap_ik.settle_iterations = settle
     scene = bpy.context.scene
-    assert solve.solver_options(scene, obj)["settle_iterations"] == settle
+    opts = solve.solver_options(scene, obj)
+    assert opts.settle_iterations == settle and opts.use_limits == use_joint_limits
     axes = solve.ensure_hinge_axes(scene, obj)
     batch = solve.chain_inputs(scene, obj, frames, axes=axes)  # the bake's sampling, chain build and solve
     pos, rot = solve._targets(batch, use_orientation)
-    result = solve_sequence(batch.chain, batch.frames, pos, rot, **solve.solver_options(scene, obj),
-                            **solve._limit_options(obj, batch.chain))
+    result = solve_sequence(batch.chain, batch.frames, pos, rot, dataclasses.replace(opts, coherence=False))
     rig = batch.rig
     checked = 0
-    for i in np.linspace(0, len(frames) - 1, 7).astype(int):
+    # Frames near a target out of reach are eased by the soft reach, which looks at the neighbouring frames;
+    # one frame alone cannot: compare where the bake left the target as it is.
+    plain = np.flatnonzero(result.reachable)
+    assert len(plain) >= 7
+    for i in plain[np.linspace(0, len(plain) - 1, 7).astype(int)]:
         scene.frame_set(int(frames[i]))
         one = solve.current_inputs(obj, axes=axes)
         np.testing.assert_allclose(one.chain.hinge_axes, batch.chain.hinge_axes, atol=1e-12)

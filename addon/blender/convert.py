@@ -71,13 +71,14 @@ def local_to_basis_location(rest: np.ndarray, translation: np.ndarray, offset: n
     return np.einsum("jba,fjb->fja", np.asarray(rest, dtype=np.float64), d)
 
 
-def rotations_to_euler(matrices: np.ndarray, orders: Sequence[str]) -> np.ndarray:
+def rotations_to_euler(matrices: np.ndarray, orders: Sequence[str], previous: np.ndarray | None = None) -> np.ndarray:
     """Blender ``rotation_euler`` values, continuous over frames, one Euler order per bone.
 
     Args:
         matrices: ``(F, J, 3, 3)`` basis rotations.
         orders: J Blender rotation modes (``'XYZ'`` .. ``'ZYX'``); Blender's ``'YXZ'`` is
             ``Rz @ Rx @ Ry``, BVH channel order ``"ZXY"``.
+        previous: optional ``(J, 3)`` values (x, y, z) of the frame before: the result continues from them.
 
     Returns:
         ``(F, J, 3)`` angles in radians, indexed by axis (x, y, z) as in ``rotation_euler``.
@@ -89,16 +90,23 @@ def rotations_to_euler(matrices: np.ndarray, orders: Sequence[str]) -> np.ndarra
         by_order.setdefault(order.upper(), []).append(j)
     for order, idx in by_order.items():
         letters = order[::-1]  # multiplication order
-        e = make_euler_continuous(matrix_to_euler(m[:, idx], letters))
         perm = [letters.index(c) for c in "XYZ"]  # letters -> x, y, z components
+        prev = None if previous is None else np.asarray(previous, dtype=np.float64)[idx][:, ["XYZ".index(c)
+                                                                                              for c in letters]]
+        e = make_euler_continuous(matrix_to_euler(m[:, idx], letters), prev)
         out[:, idx] = e[..., perm]
     return out
 
 
-def rotations_to_quaternion(matrices: np.ndarray) -> np.ndarray:
-    """Blender ``rotation_quaternion`` values ``(F, J, 4)`` wxyz, one hemisphere per bone over frames."""
-    return make_quaternions_continuous(matrix_to_quaternion(matrices))
+def rotations_to_quaternion(matrices: np.ndarray, previous: np.ndarray | None = None) -> np.ndarray:
+    """Blender ``rotation_quaternion`` values ``(F, J, 4)`` wxyz, one hemisphere per bone over frames.
 
+    ``previous`` (``(J, 4)``, the frame before) puts the first frame in its hemisphere.
+    """
+    q = make_quaternions_continuous(matrix_to_quaternion(matrices))
+    if previous is not None:
+        q = q * np.where(np.einsum("jc,jc->j", q[0], np.asarray(previous, dtype=np.float64)) < 0.0, -1.0, 1.0)[:, None]
+    return q
 
 
 # --- Fast path for whole clips: frames-last ("rows") layout, quaternion algebra ------------------------------------

@@ -219,6 +219,11 @@ def import_bvh_data(scene: bpy.types.Scene, collection: bpy.types.Collection, da
             end = int(math.ceil(frames[-1] - 1e-6)) if len(frames) else frame_start
             scene.frame_start = frame_start  # frame_end first could be clamped by the old start
             scene.frame_end = max(end, frame_start)
+        # The hinge axes come from the whole motion, which is all there now (a later edit that deletes the
+        # arm's keys must not make them come from a static pose).
+        from .solve import derive_hinge_axes
+
+        derive_hinge_axes(scene, obj)
     except BaseException:
         view_layer.objects.active = previous_active
         _remove_new_ids(before)

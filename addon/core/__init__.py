@@ -15,18 +15,26 @@ Conventions (used by every module of the core):
 """
 
 from .bvh import BvhData, format_bvh, load_bvh, parse_bvh
-from .chain import ArmChain, ChainFrames, ChainModel, chain_frames_from_motion, make_chain_frames
+from .chain import (
+    ArmChain,
+    ChainFrames,
+    ChainModel,
+    chain_frames_from_motion,
+    chain_frames_from_pose,
+    forward_kinematics,
+    jacobian,
+    make_chain_frames,
+)
 from .errors import BvhParseError, ChainError, MocapIKError, SolverError
 from .naming import ChainJoints, find_chain
-from .single_frame import OneFrameChain, OneFrameResult, one_frame_arrays, one_frame_chain, solve_one_frame
 from .skeleton import Joint, Motion, Skeleton, guess_unit, joint_positions, world_transforms
-from .solver import IKResult, forward_kinematics, jacobian, solve_dls, solve_sequence
+from .solver import IKResult, SolverOptions, solve_dls, solve_sequence
 
 __all__ = [
     "MocapIKError", "BvhParseError", "ChainError", "SolverError",
     "Joint", "Skeleton", "Motion", "world_transforms", "joint_positions", "guess_unit",
     "BvhData", "parse_bvh", "load_bvh", "format_bvh",
     "ChainJoints", "find_chain", "ArmChain", "ChainFrames", "ChainModel", "chain_frames_from_motion",
-    "make_chain_frames", "IKResult", "solve_sequence", "solve_dls", "jacobian", "forward_kinematics",
-    "OneFrameChain", "OneFrameResult", "one_frame_chain", "one_frame_arrays", "solve_one_frame",
+    "make_chain_frames", "chain_frames_from_pose", "IKResult", "SolverOptions", "solve_sequence", "solve_dls",
+    "jacobian", "forward_kinematics",
 ]

@@ -34,7 +34,7 @@ import numpy as np
 from .errors import ChainError
 from .naming import ChainJoints, find_chain
 from .skeleton import Skeleton, local_transforms, world_transforms
-from .transforms import matrix_to_quaternion, wrap_angle
+from .transforms import axis_angle_matrix, matrix_to_quaternion, rotation_log, wrap_angle
 
 __all__ = [
     "BALL", "HINGE", "ArmChain", "ChainFrames", "ChainModel", "ChainJoints", "find_chain",
@@ -138,38 +138,6 @@ class ChainModel(NamedTuple):
     warnings: tuple[str, ...] = ()
 
 
-def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rodrigues rotation ``Rot(a, theta) = I + sin(theta) [a]x + (1 - cos(theta)) [a]x^2``.
-
-    Args:
-        axis: ``(..., 3)`` unit axes.
-        angle: ``(...)`` radians.
-
-    Returns:
-        ``(..., 3, 3)`` rotation matrices.
-    """
-    a = np.asarray(axis, dtype=np.float64)
-    t = np.asarray(angle, dtype=np.float64)
-    if a.shape == (3,):  # one axis for every angle (the solver's case): scalar components, no broadcast
-        x, y, z = float(a[0]), float(a[1]), float(a[2])
-    else:
-        a, t = np.broadcast_arrays(a, t[..., None])
-        t = t[..., 0]
-        x, y, z = a[..., 0], a[..., 1], a[..., 2]
-    s, c = np.sin(t), 1.0 - np.cos(t)
-    out = np.empty(t.shape + (3, 3))
-    out[..., 0, 0] = 1.0 - c * (y * y + z * z)
-    out[..., 1, 1] = 1.0 - c * (x * x + z * z)
-    out[..., 2, 2] = 1.0 - c * (x * x + y * y)
-    out[..., 0, 1] = c * x * y - s * z
-    out[..., 1, 0] = c * x * y + s * z
-    out[..., 0, 2] = c * x * z + s * y
-    out[..., 2, 0] = c * x * z - s * y
-    out[..., 1, 2] = c * y * z - s * x
-    out[..., 2, 1] = c * y * z + s * x
-    return out
-
-
 def swing_twist(rot: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Split rotations as ``R = R_swing @ Rot(a, theta)`` (twist about the local axis ``a``).
 
@@ -191,14 +159,6 @@ def swing_twist(rot: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarr
         theta = np.unwrap(theta)
     swing = rot @ np.swapaxes(axis_angle_matrix(a, theta), -1, -2)
     return swing, theta
-
-
-def _rotation_vectors(rot: np.ndarray) -> np.ndarray:
-    q = matrix_to_quaternion(rot)
-    s = np.linalg.norm(q[..., 1:], axis=-1)
-    ang = 2.0 * np.arctan2(s, q[..., 0])
-    scale = np.where(s > 1e-12, ang / np.maximum(s, 1e-300), 2.0)
-    return q[..., 1:] * scale[..., None]
 
 
 def _project_so3(m: np.ndarray) -> np.ndarray:
@@ -231,7 +191,7 @@ def hinge_axis_from_rotations(rot: np.ndarray, *, min_range_deg: float = 2.0) ->
     if rot.shape[0] < 2:
         return None
     ref = _project_so3(rot.mean(axis=0))
-    r = _rotation_vectors(np.swapaxes(ref, -1, -2) @ rot)
+    r = rotation_log(np.swapaxes(ref, -1, -2) @ rot)
     s = r.T @ r / len(r)
     w, v = np.linalg.eigh(s)
     if not np.isfinite(w).all() or w[-1] <= np.radians(min_range_deg) ** 2:
@@ -337,6 +297,7 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
                       hinge_axes: Mapping[int, np.ndarray] | None = None,
                       limits: np.ndarray | None = None,
                       hinge_ranges: Mapping[str, tuple[float, float]] = DEFAULT_HINGE_RANGES,
+                      hinge_swing: Mapping[int, np.ndarray] | None = None,
                       ) -> tuple[ArmChain, ChainFrames]:
     """Build a chain from per-frame arrays (any armature, BVH or Blender).
 
@@ -360,6 +321,9 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
             no sign flip).
         limits: ``(n_dof, 2)`` radians, overrides the derived limits (NaN entries keep them).
         hinge_ranges: degrees from neutral per role, positive = flexion.
+        hinge_swing: ``{k: (F, 3, 3)}`` the kept part of hinge k's rotation, replacing the animated one's
+            (a hinge whose keys were deleted keeps the swing its motion had at import); its animated angle is
+            then the one of ``anim_rot`` measured from that swing.
 
     Returns:
         ``(ArmChain, ChainFrames)``.
@@ -406,7 +370,7 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
     col = 0
     for k, t in enumerate(types):
         if t == BALL:
-            q_anim[:, col:col + 3] = _rotation_vectors(anim[:, k])
+            q_anim[:, col:col + 3] = rotation_log(anim[:, k])
             col += 3
             continue
         # incoming limb direction u (from the previous joint to this one) in this joint's pre-rotation frame
@@ -426,6 +390,9 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
                 u_loc = anim[0, k].T @ u_pre[0]
                 a, sources[k] = _geometric_axis(u_loc, d), "geometry"
         sw, theta = swing_twist(anim[:, k], a)
+        if hinge_swing is not None and k in hinge_swing:
+            sw = np.asarray(hinge_swing[k], dtype=np.float64)
+            theta = swing_twist(np.swapaxes(sw, -1, -2) @ anim[:, k], a)[1]
         if explicit is not None and user is not None and not np.isnan(user[col]).any():
             # Axis and limits both given (e.g. stored from an earlier solve): nothing to derive.
             axes[k], fixed[:, k], q_anim[:, col], lim[col] = a, sw, theta, user[col]
@@ -547,3 +514,203 @@ def chain_frames_from_motion(skeleton: Skeleton, values: np.ndarray, chain_joint
     chain, frames = make_chain_frames(base, pre, anim, end, types, names=names, hinge_roles=roles,
                                       hinge_axes=hinge_axes, limits=limits, hinge_ranges=hinge_ranges)
     return ChainModel(chain, frames, tuple(ids), chain_joints, tuple(warnings))
+
+
+# ----------------------------------------------------------------------------- chains from a posed rig
+
+
+def _rigid_inverse(m: np.ndarray) -> np.ndarray:
+    """Inverse of rigid ``(..., 4, 4)`` transforms (rotation + translation)."""
+    out = np.zeros(m.shape)
+    rt = np.swapaxes(m[..., :3, :3], -1, -2)
+    out[..., :3, :3] = rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", rt, m[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def pose_matrices(rests: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """Armature-space pose matrices ``(F, B, 4, 4)`` of a root-first bone path.
+
+    ``pose_0 = rest_0 @ basis_0`` and ``pose_b = pose_{b-1} @ rest_{b-1}^-1 @ rest_b @ basis_b``
+    (Blender's pose FK for bones that inherit rotation, scale and location).
+
+    Args:
+        rests: ``(B, 4, 4)`` armature-space rest matrices, root first.
+        basis: ``(F, B, 4, 4)`` pose-basis matrices.
+    """
+    rests = np.asarray(rests, dtype=np.float64)
+    out = np.empty(np.shape(basis))
+    for b in range(len(rests)):
+        rel = rests[0] if b == 0 else _rigid_inverse(rests[b - 1]) @ rests[b]
+        out[:, b] = (rel @ basis[:, 0]) if b == 0 else out[:, b - 1] @ rel @ basis[:, b]
+    return out
+
+
+def chain_frames_from_pose(base_to_world: np.ndarray, rests: np.ndarray, parent_rest: np.ndarray | None,
+                           basis: np.ndarray, is_joint: Sequence[bool], end_offset: np.ndarray, *,
+                           names: Sequence[str], hinge_axes: Mapping[int, np.ndarray] | None = None,
+                           limits: np.ndarray | None = None, hinge_swing: Mapping[int, np.ndarray] | None = None
+                           ) -> tuple[ArmChain, ChainFrames]:
+    """A chain from a posed rig (a Blender armature): rest matrices and pose-basis matrices per frame.
+
+    Per bone of the path, ``rel = rest_parent^-1 @ rest``. A chain joint's ``pre`` is the folded
+    fixed bones before it times ``rel`` times its basis translation, and its animated rotation is
+    the basis rotation (scale divided out); a bone between two chain joints (a clavicle, a twist
+    segment) keeps its animated pose, folded into the next joint's ``pre``. The last two joints
+    are hinges (elbow, wrist), the others balls.
+
+    Args:
+        base_to_world: ``(F, 4, 4)`` world matrix of the chain's parent (armature world @ parent pose).
+        rests: ``(P, 4, 4)`` armature-space rest matrices of the path, root first.
+        parent_rest: ``(4, 4)`` rest matrix of the chain's parent bone, or None (the path starts at a root).
+        basis: ``(F, P, 4, 4)`` pose-basis matrices of the path.
+        is_joint: ``(P,)`` True for a chain joint, False for a fixed bone between joints.
+        end_offset: ``(3,)`` end effector in the last joint's frame.
+        names: chain joint names.
+        hinge_axes: explicit axes ``{k: (3,)}`` (see :func:`make_chain_frames`).
+        limits: ``(n_dof, 2)`` radians (NaN keeps derived values).
+        hinge_swing: see :func:`make_chain_frames`.
+    """
+    basis = np.asarray(basis, dtype=np.float64)
+    rests = np.asarray(rests, dtype=np.float64)
+    f = basis.shape[0]
+    n = int(sum(bool(v) for v in is_joint))
+    pre = np.empty((f, n, 4, 4))
+    anim = np.empty((f, n, 3, 3))
+    acc = np.broadcast_to(np.eye(4), (f, 4, 4))
+    prev_rest = np.eye(4) if parent_rest is None else np.asarray(parent_rest, dtype=np.float64)
+    k = 0
+    for p, joint in enumerate(is_joint):
+        rel = _rigid_inverse(prev_rest) @ rests[p]
+        if joint:
+            loc = np.broadcast_to(np.eye(4), (f, 4, 4)).copy()
+            loc[:, :3, 3] = basis[:, p, :3, 3]
+            pre[:, k] = acc @ rel @ loc
+            rot = basis[:, p, :3, :3]
+            anim[:, k] = rot / np.linalg.norm(rot, axis=-2, keepdims=True)
+            acc = np.broadcast_to(np.eye(4), (f, 4, 4))
+            k += 1
+        else:
+            acc = acc @ rel @ basis[:, p]
+        prev_rest = rests[p]
+    types = (BALL,) * (n - 2) + (HINGE, HINGE)
+    return make_chain_frames(base_to_world, pre, anim, end_offset, types, names=names, hinge_axes=hinge_axes,
+                             limits=limits, hinge_swing=hinge_swing)
+
+
+# ----------------------------------------------------------------------------- kinematics the solver uses
+
+
+class ChainArrays(NamedTuple):
+    """A chain's per-frame constants for B problems, lengths in solver units (metres), frames first.
+
+    Attributes:
+        base_r: ``(B, 3, 3)`` and base_p ``(B, 3)``: the chain base frame.
+        pre_r: ``(B, n, 3, 3)`` and pre_p ``(B, n, 3)``: each joint's ``pre`` transform.
+        fixed: ``(B, n, 3, 3)``: the kept part of each hinge's rotation (identity for balls).
+        end: ``(3,)`` end effector in the last joint's frame.
+    """
+
+    base_r: np.ndarray
+    base_p: np.ndarray
+    pre_r: np.ndarray
+    pre_p: np.ndarray
+    fixed: np.ndarray
+    end: np.ndarray
+
+    def take(self, idx: np.ndarray) -> ChainArrays:
+        """The problems ``idx`` (an index array)."""
+        return ChainArrays(self.base_r[idx], self.base_p[idx], self.pre_r[idx], self.pre_p[idx], self.fixed[idx],
+                           self.end)
+
+
+def chain_arrays(chain: ArmChain, frames: ChainFrames, scale: float = 1.0) -> ChainArrays:
+    """:class:`ChainArrays` of every frame, lengths multiplied by ``scale`` (metres per chain unit)."""
+    base = np.asarray(frames.base_to_world, dtype=np.float64)
+    pre = np.asarray(frames.pre, dtype=np.float64)
+    return ChainArrays(base[:, :3, :3], base[:, :3, 3] * scale, pre[..., :3, :3], pre[..., :3, 3] * scale,
+                       np.asarray(frames.fixed_rot, dtype=np.float64),
+                       np.asarray(chain.end_offset, dtype=np.float64) * scale)
+
+
+class ChainPose(NamedTuple):
+    """World frames of a posed chain (B problems): ``rot`` ``(B, n, 3, 3)`` joint rotations after their own
+    rotation, ``pos`` ``(B, n, 3)`` joint positions, ``end`` ``(B, 3)`` end effector."""
+
+    rot: np.ndarray
+    pos: np.ndarray
+    end: np.ndarray
+
+
+def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Local rotations ``(B, n, 3, 3)``: a ball's own matrix ``ball[:, i]``, a hinge's ``fixed @ Rot(a, theta)``.
+
+    ``Rot(a, theta) = I + sin(theta) K + (1 - cos(theta)) K^2`` with ``K = [a]x`` (Rodrigues, the axis fixed).
+
+    Args:
+        ball: ``(B, n_ball, 3, 3)`` ball rotations, chain order.
+        theta: ``(B, n_hinge)`` hinge angles, radians.
+    """
+    out = np.empty(arrays.fixed.shape)
+    b = h = 0
+    for k, t in enumerate(chain.joint_types):
+        if t == BALL:
+            out[:, k] = ball[:, b]
+            b += 1
+        else:
+            x, y, z = chain.hinge_axes[k]
+            cross = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+            s, c = np.sin(theta[:, h]), 1.0 - np.cos(theta[:, h])
+            rot = np.eye(3) + s[:, None, None] * cross + c[:, None, None] * (cross @ cross)
+            out[:, k] = arrays.fixed[:, k] @ rot
+            h += 1
+    return out
+
+
+def forward_kinematics(arrays: ChainArrays, local: np.ndarray) -> ChainPose:
+    """``joint_to_world_k = base @ pre_0 @ L_0 @ ... @ pre_k @ L_k`` for local rotations ``(B, n, 3, 3)``."""
+    n = local.shape[1]
+    rot = np.empty(local.shape)
+    pos = np.empty(local.shape[:2] + (3,))
+    r, p = arrays.base_r, arrays.base_p
+    for k in range(n):
+        p = p + np.einsum("bij,bj->bi", r, arrays.pre_p[:, k])
+        r = r @ arrays.pre_r[:, k] @ local[:, k]
+        rot[:, k], pos[:, k] = r, p
+    return ChainPose(rot, pos, p + r @ arrays.end)
+
+
+def world_axes(chain: ArmChain, pose: ChainPose) -> np.ndarray:
+    """``(B, n_dof, 3)`` world axis of every DOF: a ball's three local axes, a hinge's axis."""
+    out = np.empty((len(pose.end), chain.n_dof, 3))
+    col = 0
+    for k, t in enumerate(chain.joint_types):
+        if t == BALL:
+            out[:, col:col + 3] = np.swapaxes(pose.rot[:, k], -1, -2)
+            col += 3
+        else:
+            out[:, col] = pose.rot[:, k] @ chain.hinge_axes[k]
+            col += 1
+    return out
+
+
+def jacobian(chain: ArmChain, pose: ChainPose, orientation_weight: float | None) -> np.ndarray:
+    """The task Jacobian ``(B, rows, n_dof)`` the solver uses: columns ``[w_i x (p_end - p_i) ; w_o w_i]``.
+
+    ``w_i`` is DOF i's world axis (a ball's local axes: the ball turns as ``R <- R exp([dq]x)``),
+    ``p_i`` its joint's position. Without an orientation weight (None) only the 3 position rows.
+    """
+    w = world_axes(chain, pose)
+    joint = np.repeat(np.arange(chain.n_joints), chain.dof_counts)
+    lever = pose.end[:, None, :] - pose.pos[:, joint]
+    rows = 3 if orientation_weight is None else 6
+    out = np.empty((len(w), rows, chain.n_dof))
+    wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
+    lx, ly, lz = lever[..., 0], lever[..., 1], lever[..., 2]
+    out[:, 0] = wy * lz - wz * ly
+    out[:, 1] = wz * lx - wx * lz
+    out[:, 2] = wx * ly - wy * lx
+    if orientation_weight is not None:
+        out[:, 3:] = orientation_weight * np.swapaxes(w, 1, 2)
+    return out

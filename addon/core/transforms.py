@@ -18,6 +18,8 @@ __all__ = [
     "matrix_to_euler",
     "blender_euler_order",
     "matrix_to_quaternion",
+    "exp_so3",
+    "axis_angle_matrix",
     "quaternion_to_matrix",
     "quaternion_multiply",
     "quaternion_conjugate",
@@ -175,8 +177,56 @@ def quaternion_log(q: np.ndarray) -> np.ndarray:
 
 
 def rotation_log(matrix: np.ndarray) -> np.ndarray:
-    """Rotation vector ``(..., 3)`` of rotation matrices (axis * angle, radians)."""
-    return quaternion_log(matrix_to_quaternion(matrix))
+    """Rotation vector ``(..., 3)`` of rotation matrices (axis * angle, radians, angle in ``[0, pi]``).
+
+    ``w = vee(R - R^T) = 2 sin(t) a`` and ``trace(R) - 1 = 2 cos(t)`` give ``t = atan2(|w|, trace - 1)``
+    (exact near zero, unlike ``arccos``); beyond 154 degrees, where ``w`` loses the axis, the quaternion
+    (Shepperd's method) gives it.
+    """
+    m = np.asarray(matrix, dtype=np.float64)
+    w = np.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], axis=-1)
+    c = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2] - 1.0
+    s = np.sqrt(np.einsum("...i,...i->...", w, w))
+    t = np.arctan2(s, c)
+    out = w * np.where(s > 1e-300, t / np.where(s > 1e-300, s, 1.0), 0.5)[..., None]
+    far = c < -1.8
+    if far.any():
+        out[far] = quaternion_log(matrix_to_quaternion(m[far]))
+    return out
+
+
+def exp_so3(v: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``exp([v]x)`` ``(..., 3, 3)`` of rotation vectors ``(..., 3)`` (Rodrigues).
+
+    ``R = I + (sin t / t) [v]x + ((1 - cos t) / t^2) [v]x^2`` with ``t = |v|``; the two
+    coefficients use their Taylor series below ``t = 1e-4`` so nothing divides by zero.
+    """
+    v = np.asarray(v, dtype=np.float64)
+    t2 = np.einsum("...i,...i->...", v, v)
+    t = np.sqrt(t2)
+    small = t < 1e-4
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
+    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / (ts * ts))
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    out = np.empty(v.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1.0 - b * (y * y + z * z)
+    out[..., 1, 1] = 1.0 - b * (x * x + z * z)
+    out[..., 2, 2] = 1.0 - b * (x * x + y * y)
+    out[..., 0, 1] = b * x * y - a * z
+    out[..., 1, 0] = b * x * y + a * z
+    out[..., 0, 2] = b * x * z + a * y
+    out[..., 2, 0] = b * x * z - a * y
+    out[..., 1, 2] = b * y * z - a * x
+    out[..., 2, 1] = b * y * z + a * x
+    return out
+
+
+def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """``Rot(a, theta)`` ``(..., 3, 3)`` for unit axes ``(..., 3)`` (or one ``(3,)`` axis) and angles ``(...)``."""
+    a = np.asarray(axis, dtype=np.float64)
+    t = np.asarray(angle, dtype=np.float64)
+    return exp_so3(a * t[..., None])
 
 
 def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
