@@ -52,6 +52,7 @@ class VIEW3D_PT_mocap_ik(_MocapIKPanel, bpy.types.Panel):
         else:
             for role, bone in names:
                 row = box.row()
+                row.active = not role.endswith("(rides along)")  # twist/helper bones: not solved, keep their motion
                 row.label(text=role)
                 row.label(text=bone, icon='BONE_DATA')
         row = layout.row(align=True)

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import requires_bpy
 
 SHARED_BVH = Path(__file__).resolve().parent.parent.parent / "shared" / "bvh"

@@ -458,7 +458,14 @@ def test_shared_rest_fk_reproduces_offsets(shared: dict[str, BvhData], name: str
 SAMPLE_FILES = {
     "trial001_like_reach.bvh": (19, "ZXY", "lhand", "cm"),
     "cmu_like_tpose_reach.bvh": (31, "ZYX", "LeftHandIndex1", "CMU"),
+    "makehuman_like_twist_reach.bvh": (30, "ZXY", "wrist.L", "cm"),
+    "rigify_like_twist_reach.bvh": (30, "XYZ", "DEF-hand.L", "cm"),
 }
+#: The toe joints of each sample (they stay planted).
+SAMPLE_TOES = {"trial001_like_reach.bvh": ("ltoes", "rtoes"),
+               "cmu_like_tpose_reach.bvh": ("LeftToeBase", "RightToeBase"),
+               "makehuman_like_twist_reach.bvh": ("toe1-1.L", "toe1-1.R"),
+               "rigify_like_twist_reach.bvh": ("DEF-toe.L", "DEF-toe.R")}
 
 
 @pytest.fixture(scope="module")
@@ -518,7 +525,7 @@ def test_sample_left_arm_reaches_forward(samples: dict[str, BvhData], name: str)
     assert np.abs(np.diff(tip, axis=0)).max() < 0.02
     # The feet stay planted while the pelvis shifts weight.
     pos = joint_positions(sk, data.motion.values) * metres
-    for foot in ("ltoes", "rtoes") if "ltoes" in sk.names else ("LeftToeBase", "RightToeBase"):
+    for foot in SAMPLE_TOES[name]:
         assert np.ptp(pos[:, sk.index(foot)], axis=0).max() < 1e-4
     assert np.ptp(pos[:, 0, 0]) > 0.02  # the pelvis does move sideways
 
@@ -576,3 +583,22 @@ def test_fast_number_path_gives_the_same_doubles_as_float():
     # Anything unusual falls back to the general path (which reports errors with line numbers).
     for bad in (b"1e5 2\n", b"nan 1\n", b"1 2 3\n", b"1.2.3 4\n", b"- 1\n"):
         assert not _plain_values(np.frombuffer(bad, dtype=np.uint8), 2, np.empty(2)), bad
+
+
+def test_twist_samples_are_the_same_clip_under_two_namings(samples: dict[str, BvhData]) -> None:
+    """The Rigify-named variant is the MakeHuman-style clip renamed: same hierarchy, same joint positions."""
+    from tools.make_samples import RIGIFY_NAMES
+
+    mh, rigify = samples["makehuman_like_twist_reach.bvh"], samples["rigify_like_twist_reach.bvh"]
+    assert tuple(RIGIFY_NAMES[n] for n in mh.skeleton.names) == rigify.skeleton.names
+    np.testing.assert_array_equal(mh.skeleton.parents, rigify.skeleton.parents)
+    np.testing.assert_allclose(joint_positions(rigify.skeleton, rigify.motion.values),
+                               joint_positions(mh.skeleton, mh.motion.values), atol=1e-4)
+    sk = mh.skeleton
+    # the upper arm and the forearm are each split in two collinear halves (a straight line at rest)
+    for first, second, child in (("upperarm01.L", "upperarm02.L", "lowerarm01.L"),
+                                 ("lowerarm01.L", "lowerarm02.L", "wrist.L")):
+        a = sk.joints[sk.index(second)].offset
+        b = sk.joints[sk.index(child)].offset
+        assert sk.parents[sk.index(second)] == sk.index(first)
+        assert np.linalg.norm(np.cross(a, b)) < 1e-9 and a @ b > 0

@@ -6,7 +6,16 @@ Run from anywhere: ``python tools/make_samples.py`` rewrites
 * ``sample_bvh/trial001_like_reach.bvh``: the SNU Trial001 joint structure (19 joints, ZXY
   channels, arms hanging along -Y in the rest offsets, centimetres, 120 fps, 4 s);
 * ``sample_bvh/cmu_like_tpose_reach.bvh``: a CMU-like 31-joint T-pose skeleton (arms along
-  +-X, ZYX channels, CMU units of 1/0.45 inch, 120 fps, 4 s).
+  +-X, ZYX channels, CMU units of 1/0.45 inch, 120 fps, 4 s);
+* ``sample_bvh/makehuman_like_twist_reach.bvh``: a MakeHuman-style 30-joint T-pose rig with
+  twist and helper segments (issue 15): ``clavicle.L > shoulder01.L`` (an 8 cm shoulder-blade
+  helper) ``> upperarm01.L > upperarm02.L > lowerarm01.L > lowerarm02.L > wrist.L``, the upper
+  arm and the forearm each split in two collinear halves, the second half a twist segment
+  (ZXY channels, centimetres, 120 fps, 4 s). Every helper is animated: the twist halves turn
+  about their bone axis, the clavicle and the shoulder blade lift;
+* ``sample_bvh/rigify_like_twist_reach.bvh``: the same clip with Rigify deform-bone names
+  (``DEF-shoulder.L > DEF-shoulder_blade.L > DEF-upper_arm.L > DEF-upper_arm.L.001 >
+  DEF-forearm.L > DEF-forearm.L.001 > DEF-hand.L``) and XYZ channels.
 
 Both clips show a person standing, breathing, shifting weight from foot to foot (feet stay
 planted: the legs tilt to follow the pelvis), with a smooth left-arm reach forward (+Z) and
@@ -33,10 +42,12 @@ from addon.core.bvh import format_bvh  # noqa: E402
 from addon.core.skeleton import Joint, Motion, Skeleton  # noqa: E402
 from addon.core.transforms import axis_rotation, matrix_to_euler  # noqa: E402
 
-__all__ = ["snu_skeleton", "cmu_skeleton", "make_motion", "make_clip", "write_samples", "SAMPLES"]
+__all__ = ["snu_skeleton", "cmu_skeleton", "twist_skeleton", "make_motion", "make_clip", "write_samples", "SAMPLES",
+           "RIGIFY_NAMES"]
 
 #: File name -> skeleton kind of the committed samples.
-SAMPLES = (("trial001_like_reach.bvh", "snu"), ("cmu_like_tpose_reach.bvh", "cmu"))
+SAMPLES = (("trial001_like_reach.bvh", "snu"), ("cmu_like_tpose_reach.bvh", "cmu"),
+           ("makehuman_like_twist_reach.bvh", "makehuman"), ("rigify_like_twist_reach.bvh", "rigify"))
 
 FPS = 120
 SECONDS = 4.0
@@ -111,6 +122,62 @@ def cmu_skeleton() -> Skeleton:
     return _build(spec, "ZYX")
 
 
+def _rigify_names() -> dict[str, str]:
+    names = {"root": "DEF-spine", "spine05": "DEF-spine.001", "spine04": "DEF-spine.002", "spine03": "DEF-spine.003",
+             "spine02": "DEF-spine.004", "spine01": "DEF-spine.005", "neck01": "DEF-neck", "head": "DEF-head"}
+    sided = (("clavicle", "DEF-shoulder{}"), ("shoulder01", "DEF-shoulder_blade{}"), ("upperarm01", "DEF-upper_arm{}"),
+             ("upperarm02", "DEF-upper_arm{}.001"), ("lowerarm01", "DEF-forearm{}"),
+             ("lowerarm02", "DEF-forearm{}.001"), ("wrist", "DEF-hand{}"), ("upperleg01", "DEF-thigh{}"),
+             ("lowerleg01", "DEF-shin{}"), ("foot", "DEF-foot{}"), ("toe1-1", "DEF-toe{}"))
+    for side in ("L", "R"):
+        for mh, rigify in sided:
+            names[f"{mh}.{side}"] = rigify.format(f".{side}")
+    return names
+
+
+#: The twist rig's MakeHuman-style names and their Rigify deform-bone names.
+RIGIFY_NAMES = _rigify_names()
+
+
+def twist_skeleton(names: str = "makehuman") -> Skeleton:
+    """A MakeHuman-style T-pose rig with split upper arm and forearm and a shoulder-blade helper.
+
+    Args:
+        names: ``"makehuman"`` (``upperarm01.L``..., ZXY channels) or ``"rigify"`` (the same joints
+            with Rigify deform-bone names, :data:`RIGIFY_NAMES`, XYZ channels).
+
+    Returns:
+        The 30-joint skeleton (centimetres, Y up, facing +Z, left arm along +X).
+    """
+    if names not in ("makehuman", "rigify"):
+        raise ValueError(f"names must be 'makehuman' or 'rigify', got {names!r}")
+    leg = [("upperleg01.L", "root", (10.0, -5.0, 0.0), None), ("lowerleg01.L", "upperleg01.L", (0.0, -42.0, 0.0), None),
+           ("foot.L", "lowerleg01.L", (0.0, -40.0, 0.0), None),
+           ("toe1-1.L", "foot.L", (0.0, -6.0, 12.0), (0.0, 0.0, 5.0))]
+    arm = [("clavicle.L", "spine01", (2.0, 7.0, 3.0), None), ("shoulder01.L", "clavicle.L", (9.0, 1.0, -3.0), None),
+           ("upperarm01.L", "shoulder01.L", (7.8, -1.0, -1.2), None),
+           ("upperarm02.L", "upperarm01.L", (14.0, 0.0, 0.0), None),
+           ("lowerarm01.L", "upperarm02.L", (14.0, 0.0, 0.0), None),
+           ("lowerarm02.L", "lowerarm01.L", (12.5, 0.0, 0.0), None),
+           ("wrist.L", "lowerarm02.L", (12.5, 0.0, 0.0), (9.0, 0.0, 0.0))]
+    trunk = [("spine05", "root", (0.0, 6.0, 0.0), None), ("spine04", "spine05", (0.0, 10.0, -1.0), None),
+             ("spine03", "spine04", (0.0, 10.0, 0.0), None), ("spine02", "spine03", (0.0, 10.0, 0.5), None),
+             ("spine01", "spine02", (0.0, 10.0, 0.5), None), ("neck01", "spine01", (0.0, 12.0, 0.0), None),
+             ("head", "neck01", (0.0, 10.0, 2.0), (0.0, 15.0, 0.0))]
+
+    def flip(name: str) -> str:
+        return name[:-2] + ".R" if name.endswith(".L") else name
+
+    def mirror(rows: list) -> list:
+        return [(flip(name), flip(parent), (-offset[0], offset[1], offset[2]),
+                 None if end is None else (-end[0], end[1], end[2])) for name, parent, offset, end in rows]
+
+    spec = [("root", None, (0.0, 0.0, 0.0), None)] + leg + mirror(leg) + trunk + arm + mirror(arm)
+    if names == "rigify":
+        spec = [(RIGIFY_NAMES[n], None if p is None else RIGIFY_NAMES[p], o, e) for n, p, o, e in spec]
+    return _build(spec, "ZXY" if names == "makehuman" else "XYZ")
+
+
 def _smootherstep(t: np.ndarray, t0: float, t1: float) -> np.ndarray:
     """0 before t0, 1 after t1, C2-smooth in between (6x^5 - 15x^4 + 10x^3)."""
     x = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
@@ -134,15 +201,18 @@ def make_motion(skeleton: Skeleton, kind: str, frames: int, fps: float = FPS) ->
 
     Args:
         skeleton: :func:`snu_skeleton` or :func:`cmu_skeleton` output.
-        kind: ``"snu"`` or ``"cmu"`` (which joint names and arm rest direction to use).
+        kind: ``"snu"``, ``"cmu"``, ``"makehuman"`` or ``"rigify"`` (which joint names and arm rest
+            direction to use).
         frames: number of frames; the 4 s reach cycle repeats for longer clips.
         fps: frames per second.
 
     Returns:
         The motion, rotations in degrees, root position in the skeleton's units.
     """
+    if kind in ("makehuman", "rigify"):
+        return _columns(skeleton, *_twist_rotations(frames, fps), RIGIFY_NAMES if kind == "rigify" else None, fps)
     if kind not in ("snu", "cmu"):
-        raise ValueError(f"kind must be 'snu' or 'cmu', got {kind!r}")
+        raise ValueError(f"kind must be 'snu', 'cmu', 'makehuman' or 'rigify', got {kind!r}")
     t = np.arange(frames) / fps
     cycle = np.mod(t, SECONDS)
     unit = 1.0 if kind == "snu" else 1.0 / CM_PER_CMU  # file units per centimetre
@@ -213,6 +283,15 @@ def make_motion(skeleton: Skeleton, kind: str, frames: int, fps: float = FPS) ->
         rot[el] = b.T @ _rx(-elbow) @ b
         rot[wr] = b.T @ _rx(-wrist) @ b
 
+    return _columns(skeleton, rot, root_pos, None, fps)
+
+
+def _columns(skeleton: Skeleton, rot: dict[str, np.ndarray], root_pos: np.ndarray, renames: dict[str, str] | None,
+             fps: float) -> Motion:
+    """MOTION columns from ``(F, 3, 3)`` local rotations per joint name (``renames`` maps them to the
+    skeleton's names) and the ``(F, 3)`` root position."""
+    if renames is not None:
+        rot = {renames[name]: m for name, m in rot.items()}
     columns = []
     for j in skeleton.joints:
         order = j.rotation_order
@@ -225,12 +304,71 @@ def make_motion(skeleton: Skeleton, kind: str, frames: int, fps: float = FPS) ->
     return Motion(frame_time=1.0 / fps, values=np.stack(columns, axis=-1))
 
 
+def _twist_rotations(frames: int, fps: float) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Local rotations (MakeHuman-style names) and root position (cm) of the twist rig's reach clip.
+
+    The same standing, weight-shifting, left-reaching person as :func:`make_motion`, on the T-pose
+    twist rig: the shoulder ball joint is the first upper-arm segment, the elbow hinge the first
+    forearm segment (its local Y axis, palms down), the wrist hinge the hand (local Y). The helpers
+    move too: the upper arm's second half twists about its bone axis (local X) by up to 12 degrees,
+    the forearm's second half pronates by up to 35 degrees, the clavicle and the shoulder blade lift.
+    """
+    t = np.arange(frames) / fps
+    cycle = np.mod(t, SECONDS)
+    one = np.ones(frames)
+    shift = 2.5 * np.sin(2 * np.pi * 0.25 * t) + 0.4 * np.sin(2 * np.pi * 0.61 * t + 0.7)
+    breath = np.sin(2 * np.pi * 0.3 * t)
+    reach = _smootherstep(cycle, 0.8, 1.8) - _smootherstep(cycle, 2.4, 3.4)
+    names = twist_skeleton("makehuman").names
+    rot = {name: np.broadcast_to(np.eye(3), (frames, 3, 3)).copy() for name in names}
+
+    leg_len = 42.0 + 40.0
+    phi = -np.degrees(np.arcsin(shift / leg_len))  # feet planted, as in make_motion
+    for side in ("L", "R"):
+        rot[f"upperleg01.{side}"] = _rz(phi)
+        rot[f"foot.{side}"] = _rz(-phi)
+    root_pos = np.stack([shift, 93.0 - leg_len * (1.0 - np.cos(np.radians(phi))), 1.5 * one], axis=-1)
+
+    trunk = ("spine05", "spine04", "spine03", "spine02", "spine01")
+    lean = (1.0 * breath + 7.0 * reach) / len(trunk)
+    turn = -6.0 * reach / len(trunk)
+    for name in trunk:
+        rot[name] = _ry(turn) @ _rx(lean) @ _rz(-0.3 * shift / len(trunk))
+    rot["neck01"] = _ry(10.0 * reach) @ _rx(9.0 * reach - 0.8 * breath)
+    sway = 4.0 * np.sin(2 * np.pi * 0.25 * t + 1.3)
+    for side, sign, b in (("L", 1.0, _rz(-90.0)), ("R", -1.0, _rz(90.0))):
+        left = side == "L"
+        lift = 0.8 * breath + (3.0 * reach if left else 0.0)
+        rot[f"clavicle.{side}"] = _rz(sign * lift)
+        rot[f"shoulder01.{side}"] = _rz(sign * (0.5 * lift + (2.0 * reach if left else 0.0))) @ _ry(-sign * 2.0 * reach)
+        if left:
+            flexion = 78.0 * reach + 2.0 * breath
+            abduction = 7.0 + 5.0 * reach
+            elbow = 22.0 - 14.0 * reach
+            wrist = -6.0 + 16.0 * reach
+            arm_twist = 12.0 * reach + 2.0 * breath
+            pronation = 35.0 * reach + 3.0 * np.sin(2 * np.pi * 0.4 * t)
+        else:
+            flexion, abduction = sway, 7.0 + 0.5 * breath
+            elbow = 18.0 + 3.0 * np.sin(2 * np.pi * 0.25 * t + 2.0)
+            wrist, arm_twist, pronation = -6.0 * one, 2.0 * breath, 5.0 * one
+        # b maps the rest arm (+-X) onto hanging (-Y); see make_motion.
+        rot[f"upperarm01.{side}"] = _rx(-flexion) @ _rz(sign * abduction) @ b
+        rot[f"upperarm02.{side}"] = _rx(sign * arm_twist)  # about the bone axis (local +-X)
+        rot[f"lowerarm01.{side}"] = b.T @ _rx(-elbow) @ b
+        rot[f"lowerarm02.{side}"] = _rx(sign * pronation)
+        rot[f"wrist.{side}"] = b.T @ _rx(-wrist) @ b
+    return rot, root_pos
+
+
 def _skeleton(kind: str) -> Skeleton:
     if kind == "snu":
         return snu_skeleton()
     if kind == "cmu":
         return cmu_skeleton()
-    raise ValueError(f"skeleton must be 'snu' or 'cmu', got {kind!r}")
+    if kind in ("makehuman", "rigify"):
+        return twist_skeleton(kind)
+    raise ValueError(f"skeleton must be 'snu', 'cmu', 'makehuman' or 'rigify', got {kind!r}")
 
 
 def make_clip(frames: int = 10000, skeleton: str = "cmu", *, precision: int = 6) -> str:
@@ -238,7 +376,8 @@ def make_clip(frames: int = 10000, skeleton: str = "cmu", *, precision: int = 6)
 
     Args:
         frames: number of frames (>= 1).
-        skeleton: ``"cmu"`` (31 joints, 96 channels) or ``"snu"`` (19 joints, 60 channels).
+        skeleton: ``"cmu"`` (31 joints, 96 channels), ``"snu"`` (19 joints, 60 channels), or the twist rig
+            ``"makehuman"`` / ``"rigify"`` (30 joints, 93 channels).
         precision: decimals written per value.
 
     Returns:

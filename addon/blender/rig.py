@@ -16,6 +16,11 @@ __all__ = ["RigChain", "resolve_chain", "add_target", "check_target"]
 
 _ROLE_LABELS = {"thorax": "Thorax", "clavicle": "Clavicle", "shoulder": "Shoulder", "elbow": "Elbow",
                 "wrist": "Wrist"}
+#: Label of a helper bone, by the role joint it hangs below.
+_HELPER_LABELS = {"thorax": "Girdle", "clavicle": "Girdle", "shoulder": "Upper arm", "elbow": "Forearm",
+                  "wrist": "Hand"}
+#: Suffix of the panel label of a helper bone.
+RIDES_ALONG = " (rides along)"
 
 
 class RigChain(NamedTuple):
@@ -30,6 +35,9 @@ class RigChain(NamedTuple):
         roles: display label per entry of ``bones``.
         bones: names shown in the panel, in the order of ``roles``.
         hand: the hand bone; its tail is the end effector.
+        helpers: twist, roll, split and girdle bones of the chain that are not IK joints: they keep
+            their animated rotation and ride along (those in ``path`` are folded into the next IK
+            joint's fixed transform; the others hang beside the chain).
     """
 
     kind: str
@@ -39,6 +47,7 @@ class RigChain(NamedTuple):
     roles: tuple[str, ...]
     bones: tuple[str, ...]
     hand: str
+    helpers: tuple[str, ...] = ()
 
 
 def _bone_parents(arm: bpy.types.Armature) -> tuple[list[str], list[int]]:
@@ -60,6 +69,8 @@ def _remembered(obj: bpy.types.Object) -> RigChain | None:
         return None
     try:
         stored = json.loads(text)
+        if len(stored["chain"]) != len(RigChain._fields):  # stored by an older version
+            return None
         chain = RigChain(*(tuple(v) if isinstance(v, list) else v for v in stored["chain"]))
     except (ValueError, KeyError, TypeError):
         return None
@@ -123,14 +134,37 @@ def _resolve(obj: bpy.types.Object) -> RigChain:
         path.append(bone.name)
     path.reverse()
     first = obj.data.bones[ik[0]]
+    role_of = {names[getattr(joints, role)]: role for role in _ROLE_LABELS if getattr(joints, role) >= 0}
+    helpers = [names[i] for i in joints.helpers]
+    shown_helpers = [h for h in helpers if h in path or _parent_name(obj, h) in path]
     roles, shown = [], []
-    for role in ("thorax", "clavicle", "shoulder", "elbow", "wrist"):
-        idx = getattr(joints, role)
-        if idx >= 0 and (names[idx] in path):
-            roles.append(_ROLE_LABELS[role] + ("" if names[idx] in ik else " (fixed)"))
-            shown.append(names[idx])
+    for name in path:  # path order, each helper hanging beside the chain right after its parent
+        if name in role_of:
+            roles.append(_ROLE_LABELS[role_of[name]] + ("" if name in ik else " (fixed)"))
+            shown.append(name)
+        elif name in shown_helpers:
+            roles.append(_helper_label(obj, name, role_of))
+            shown.append(name)
+        for h in shown_helpers:
+            if h not in path and _parent_name(obj, h) == name:
+                roles.append(_helper_label(obj, h, role_of))
+                shown.append(h)
     return RigChain(kind=kind, ik_bones=ik, path=tuple(path), base=first.parent.name if first.parent else "",
-                    roles=tuple(roles), bones=tuple(shown), hand=ik[-1])
+                    roles=tuple(roles), bones=tuple(shown), hand=ik[-1], helpers=tuple(helpers))
+
+
+def _parent_name(obj: bpy.types.Object, name: str) -> str:
+    parent = obj.data.bones[name].parent
+    return parent.name if parent is not None else ""
+
+
+def _helper_label(obj: bpy.types.Object, name: str, role_of: dict[str, str]) -> str:
+    """Panel label of a helper bone: the part of the arm it belongs to, and that it rides along."""
+    bone = obj.data.bones[name].parent
+    while bone is not None and bone.name not in role_of:
+        bone = bone.parent
+    part = _HELPER_LABELS[role_of[bone.name]] if bone is not None else "Helper"
+    return part + RIDES_ALONG
 
 
 def check_target(obj: bpy.types.Object) -> bpy.types.Object:

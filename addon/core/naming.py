@@ -16,14 +16,28 @@ Chain resolution (generic over naming schemes):
     1. forearm: a left joint whose base is a forearm word (``forearm``, ``lowerarm``,
        ``lowarm``, ``radius``, ``ulna``; ``elbow`` ranks lower), the top one of a run of
        segments (``forearm.L`` rather than ``forearm.L.001``);
-    2. hand: the nearest descendant of the forearm (at most 3 levels down) named ``hand``,
+    2. hand: the nearest descendant of the forearm (at most 3 levels down, the forearm's own helper
+       segments not counted) named ``hand``,
        ``wrist`` or ``palm``; otherwise the forearm's child with the largest subtree;
-    3. upper arm: the forearm's parent (skipping twist/roll joints and same-name segments);
-    4. clavicle: the upper arm's parent if it is a left joint or a collar word; else none;
-    5. thorax: the clavicle's parent (or the upper arm's parent when there is no clavicle).
+    3. upper arm: the forearm's parent, moved up past the helper segments of the upper arm
+       to its first segment (see *Helpers*);
+    4. clavicle: the upper arm's parent if it is a left joint or a collar word, moved up past
+       any further shoulder-girdle segments (``clavicle.L`` above ``shoulder01.L``); else none;
+    5. thorax: the clavicle's parent (or the upper arm's parent when there is no clavicle): the
+       spine joint the girdle hangs from.
     Because the upper arm is found from the forearm's parent, the ambiguous word
     "shoulder" resolves by position: CMU ``LeftShoulder`` (clavicle) above ``LeftArm``, and
     the Biped-like ``LeftShoulder`` (upper arm) below ``LeftCollar``, both come out right.
+
+Helpers (twist, roll and split segments, which ride along with their animated rotation):
+    a joint on the arm is a helper of its parent when its name says so (``twist``, ``roll``,
+    ``helper``...), when it is a further segment of the same bone (the same *segment key*:
+    the base without digits and twist words, so ``upperarm02.L`` under ``upperarm01.L``,
+    ``DEF-forearm.L.001`` under ``DEF-forearm.L``, ``lowerarm_twist_01_l`` of ``lowerarm_l``),
+    or, for a name that is no known body word, by shape: a child no longer than its parent
+    that continues it in a straight line (within 10 degrees). Every non-role joint between the
+    girdle and the hand, and the twist-named children of the arm joints that hang beside the
+    chain (``upperarm_twist_01_l`` under ``upperarm_l``), are listed in ``ChainJoints.helpers``.
 
 Hierarchy fallback (no forearm name found): the thorax is the deepest joint with at least
 three children of which at least two start chains of four or more joints; the left arm is
@@ -52,8 +66,15 @@ _NOISE = {"def", "org", "mch", "drv", "bip", "bip01", "bip001", "mixamorig", "b"
           "bone", "ik", "fk", "c", "cc", "base", "sk", "skel"}
 _FOREARM = {"forearm": 2, "lowerarm": 2, "lowarm": 2, "radius": 2, "ulna": 2, "forarm": 2, "elbow": 1}
 _HAND = {"hand", "wrist", "palm"}
-_COLLAR = {"clavicle", "collar", "shoulder", "clav", "collarbone", "scapula"}
+_COLLAR = {"clavicle", "collar", "shoulder", "clav", "collarbone", "scapula", "shoulderblade"}
 _TWIST = ("twist", "roll", "helper", "ctrl", "pole", "target")
+#: Words removed from a base to get its segment key (``upperarmtwist01`` -> ``upperarm``).
+_SEGMENT_NOISE = re.compile(r"twist|roll|helper|\d+")
+#: Body words: a joint named with one of these is never merged into its parent by shape alone.
+_KNOWN = {"upperarm", "uparm", "arm", "humerus", "bicep", "biceps", "spine", "chest", "thorax", "torso", "neck",
+          "ab", "abdomen", "head", "hips", "pelvis", "lowerback", "upperback"}
+#: Shape rule: largest angle (degrees) between a parent and a child that continues it.
+_COLLINEAR_DEG = 10.0
 _GLUED = {"humerus", "radius", "ulna", "hand", "clavicle", "wrist", "elbow", "forearm", "collar", "shoulder",
           "femur", "tibia", "foot", "toes", "upperarm", "lowerarm"}
 
@@ -69,6 +90,9 @@ class ChainJoints(NamedTuple):
         wrist: the hand joint (the wrist hinge); the end effector is its tail.
         names: the names of (thorax, clavicle, shoulder, elbow, wrist), ``""`` for -1.
         method: ``"names"``, ``"hierarchy"`` or ``"custom"``: how the chain was found.
+        helpers: twist, roll, split and further girdle segments (not IK joints) that ride along
+            with their animated rotation: the joints between the clavicle and the hand that have
+            no role, root first, then twist-named joints hanging beside the arm.
     """
 
     thorax: int
@@ -78,6 +102,7 @@ class ChainJoints(NamedTuple):
     wrist: int
     names: tuple[str, ...]
     method: str = "names"
+    helpers: tuple[int, ...] = ()
 
     def ik_joints(self, kind: str) -> tuple[int, ...]:
         """IK joint indices of ``kind``: LEFT_ARM (shoulder, elbow, wrist) or THORAX (thorax first)."""
@@ -165,16 +190,60 @@ def _topological(parents: Sequence[int]) -> list[int]:
     return out
 
 
-def _up_run(i: int, parents: Sequence[int], names: Sequence[str], bases: list[tuple[str, str]]) -> int:
-    """Move from ``i`` up past twist joints and same-name segments (``x.001`` under ``x``)."""
+class _Names:
+    """Per-joint name facts of one hierarchy, computed once: side, base and segment key."""
+
+    def __init__(self, names: Sequence[str], parents: Sequence[int], rest_positions: np.ndarray | None) -> None:
+        self.names = names
+        self.parents = parents
+        self.bases = [split_name(n) for n in names]
+        self.keys = [_SEGMENT_NOISE.sub("", base) for _, base in self.bases]
+        self.twist = [_is_twist(n) for n in names]
+        self.pos = None if rest_positions is None else np.asarray(rest_positions, dtype=np.float64)
+
+    def known(self, i: int) -> bool:
+        """The joint's name is a body word (arm, girdle, spine...): names decide, not shape."""
+        key = self.keys[i]
+        return (key in _KNOWN or key in _COLLAR or key in _HAND or key in _FOREARM
+                or self.bases[i][1] in _GLUED or "arm" in key)
+
+    def continues(self, child: int, parent: int, below: int) -> bool:
+        """Shape rule: ``child`` (whose next joint toward the hand is ``below``) is no longer than
+        ``parent`` and continues it in a straight line."""
+        if self.pos is None or below < 0:
+            return False
+        d_parent = self.pos[child] - self.pos[parent]
+        d_child = self.pos[below] - self.pos[child]
+        n_parent, n_child = float(np.linalg.norm(d_parent)), float(np.linalg.norm(d_child))
+        if not (np.isfinite(n_parent) and np.isfinite(n_child)) or n_parent <= 0.0 or n_child <= 0.0:
+            return False  # zero-length bones (CMU clavicles) carry no direction
+        if n_child > 1.05 * n_parent:
+            return False
+        cos = float(d_parent @ d_child) / (n_parent * n_child)
+        return cos >= float(np.cos(np.radians(_COLLINEAR_DEG)))
+
+    def rides_along(self, child: int, parent: int, below: int = -1) -> bool:
+        """``child`` is a helper segment of ``parent``: twist-named, the same segment, or by shape."""
+        if self.twist[child]:
+            return True
+        if self.keys[child] and self.keys[child] == self.keys[parent] and self.bases[child][0] == self.bases[parent][0]:
+            return True
+        return not self.known(child) and self.continues(child, parent, below)
+
+    def girdle(self, i: int) -> bool:
+        """A shoulder-girdle joint: a left joint or a collar word."""
+        side, base = self.bases[i]
+        return side == "L" or _strip_digits(base) in _COLLAR or self.keys[i] in _COLLAR
+
+
+def _up_run(i: int, below: int, facts: _Names) -> int:
+    """Move from ``i`` (whose next joint toward the hand is ``below``) up to the first segment of its bone."""
+    parents = facts.parents
     while True:
         p = parents[i]
-        if p < 0:
+        if p < 0 or not facts.rides_along(i, p, below):
             return i
-        if bases[p] == bases[i] or _is_twist(names[i]):
-            i = p
-            continue
-        return i
+        i, below = p, i
 
 
 def _finish(thorax: int, clavicle: int, shoulder: int, elbow: int, wrist: int, names: Sequence[str],
@@ -184,52 +253,74 @@ def _finish(thorax: int, clavicle: int, shoulder: int, elbow: int, wrist: int, n
                        method)
 
 
-def _by_names(names: Sequence[str], parents: Sequence[int]) -> ChainJoints | None:
-    bases = [split_name(n) for n in names]
+def _find_hand(elbow: int, kids: list[list[int]], sizes: list[int], facts: _Names) -> int:
+    """The hand below the forearm joint ``elbow``: the nearest hand-named descendant, at most 3 levels
+    down not counting the forearm's own helper segments; else the child with the largest subtree, or -1."""
+    bases = facts.bases
+    frontier = [(elbow, 0)]
+    while frontier:
+        nxt = []
+        for j, depth in frontier:
+            for c in kids[j]:
+                if _strip_digits(bases[c][1]) in _HAND and bases[c][0] in ("L", "") and not facts.twist[c]:
+                    return c
+                step = 0 if facts.rides_along(c, j) else 1  # a forearm segment costs no level
+                if depth + step < 3:
+                    nxt.append((c, depth + step))
+        frontier = nxt
+    if not kids[elbow]:
+        return -1
+    return max(kids[elbow], key=lambda c: (sizes[c], -c))
+
+
+def _by_names(names: Sequence[str], parents: Sequence[int], rest_positions: np.ndarray | None) -> ChainJoints | None:
+    facts = _Names(names, parents, rest_positions)
+    bases = facts.bases
     kids = _children_lists(parents)
     sizes = _subtree_sizes(kids, parents)
     candidates = []
     for i, (side, base) in enumerate(bases):
-        rank = _FOREARM.get(base, _FOREARM.get(_strip_digits(base), 0))
-        if side == "L" and rank and not _is_twist(names[i]):
+        rank = _FOREARM.get(base, _FOREARM.get(_strip_digits(base), _FOREARM.get(facts.keys[i], 0)))
+        if side == "L" and rank and not facts.twist[i]:
             p = parents[i]
-            if p >= 0 and bases[p] == bases[i]:
+            if p >= 0 and (bases[p] == bases[i] or (facts.keys[p] == facts.keys[i] and bases[p][0] == side)):
                 continue  # a lower segment of the same forearm
             candidates.append((-rank, i))
     for _, elbow in sorted(candidates):
-        wrist = -1
-        frontier = [(elbow, 0)]
-        while frontier and wrist < 0:
-            nxt = []
-            for j, depth in frontier:
-                for c in kids[j]:
-                    if _strip_digits(bases[c][1]) in _HAND and bases[c][0] in ("L", "") and not _is_twist(names[c]):
-                        wrist = c
-                        break
-                    if depth + 1 < 3:
-                        nxt.append((c, depth + 1))
-                if wrist >= 0:
-                    break
-            frontier = nxt
+        wrist = _find_hand(elbow, kids, sizes, facts)
         if wrist < 0:
-            if not kids[elbow]:
-                continue
-            wrist = max(kids[elbow], key=lambda c: (sizes[c], -c))
+            continue
         shoulder = parents[elbow]
         if shoulder < 0:
             continue
-        shoulder = _up_run(shoulder, parents, names, bases)
+        shoulder = _up_run(shoulder, elbow, facts)
         clavicle = parents[shoulder]
         thorax = -1
         if clavicle >= 0:
-            clavicle = _up_run(clavicle, parents, names, bases)
-            side, base = bases[clavicle]
-            if side == "L" or _strip_digits(base) in _COLLAR:
+            clavicle = _up_run(clavicle, shoulder, facts)
+            if facts.girdle(clavicle):
+                while parents[clavicle] >= 0 and facts.girdle(parents[clavicle]):  # further girdle segments
+                    clavicle = _up_run(parents[clavicle], clavicle, facts)
                 thorax = parents[clavicle]
             else:
                 clavicle, thorax = -1, clavicle
         return _finish(thorax, clavicle, shoulder, elbow, wrist, names, "names")
     return None
+
+
+def _helpers(chain: ChainJoints, parents: Sequence[int], kids: list[list[int]], facts: _Names) -> tuple[int, ...]:
+    """Joints that ride along: the non-role joints from the clavicle (or shoulder) down to the hand,
+    root first, then twist-named children of the arm joints that are not on that path."""
+    top = chain.clavicle if chain.clavicle >= 0 else chain.shoulder
+    roles = {chain.thorax, chain.clavicle, chain.shoulder, chain.elbow, chain.wrist}
+    path = [chain.wrist]
+    while path[-1] != top and parents[path[-1]] >= 0:
+        path.append(parents[path[-1]])
+    path.reverse()
+    inside = [j for j in path if j not in roles]
+    arm = path[path.index(chain.shoulder):-1] if chain.shoulder in path else []
+    beside = [c for j in arm for c in kids[j] if c not in path and facts.twist[c]]
+    return tuple(inside + beside)
 
 
 def _by_hierarchy(names: Sequence[str], parents: Sequence[int],
@@ -306,11 +397,11 @@ def find_chain(names: Sequence[str], parents: Sequence[int], kind: str = "LEFT_A
         kind: ``"LEFT_ARM"`` or ``"THORAX"``; THORAX additionally requires a thorax joint.
         custom: explicit chain names, ``(shoulder, elbow, wrist)`` or ``(thorax, shoulder, elbow,
             wrist)``; each must be an ancestor of the next. Skips the search.
-        rest_positions: optional ``(J, 3)`` rest positions, used by the hierarchy fallback to
-            tell left (+X) from right.
+        rest_positions: optional ``(J, 3)`` rest positions (joint heads), used by the hierarchy
+            fallback to tell left (+X) from right and by the shape rule for helper segments.
 
     Returns:
-        The :class:`ChainJoints`.
+        The :class:`ChainJoints`, with the helper segments that ride along in ``helpers``.
 
     Raises:
         ChainError: nothing matched by name or by shape (the message says what was looked for),
@@ -324,7 +415,7 @@ def find_chain(names: Sequence[str], parents: Sequence[int], kind: str = "LEFT_A
     if custom is not None:
         chain = _custom(names, parents, custom)
     else:
-        found = _by_names(names, parents) or _by_hierarchy(names, parents, rest_positions)
+        found = _by_names(names, parents, rest_positions) or _by_hierarchy(names, parents, rest_positions)
         if found is None:
             raise ChainError(
                 "no left-arm chain found: looked for a left forearm joint (names like 'LeftForeArm', "
@@ -332,6 +423,8 @@ def find_chain(names: Sequence[str], parents: Sequence[int], kind: str = "LEFT_A
                 "parent (upper arm) and a hand child, and for a branch joint with two arm chains of 4 joints; "
                 f"joints: {', '.join(names[:40])}{' ...' if len(names) > 40 else ''}")
         chain = found
+    facts = _Names(names, parents, rest_positions)
+    chain = chain._replace(helpers=_helpers(chain, parents, _children_lists(parents), facts))
     if kind == "THORAX" and chain.thorax < 0:
         raise ChainError(f"THORAX chain: the left arm ({chain.names[2]!r}) has no joint above its clavicle "
                          "to use as the thorax")

@@ -1,0 +1,154 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Twist and helper segments: chain finding picks the anatomical joints (pure numpy, no bpy).
+
+Issue 15: on a MakeHuman-style rig (upper arm and forearm each split in two, a second
+shoulder-girdle segment) the 3-DOF shoulder must pivot at the first upper-arm segment, the elbow at
+the first forearm segment, the thorax must be the spine joint the clavicle hangs from, and the
+split, roll and girdle segments are reported as helpers that ride along.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from addon.core.naming import find_chain
+
+
+def _tree(spec: list[tuple[str, str | None]]) -> tuple[list[str], list[int]]:
+    names = [n for n, _ in spec]
+    return names, [names.index(p) if p is not None else -1 for _, p in spec]
+
+
+def _rig(spine: list[str], left: list[str], right: list[str], extra: list[tuple[str, str]] = ()):
+    spec: list[tuple[str, str | None]] = [(spine[0], None)]
+    spec += [(b, a) for a, b in zip(spine[:-1], spine[1:])]
+    for side in (left, right):
+        parent = spine[-1]
+        for n in side:
+            spec.append((n, parent))
+            parent = n
+    spec.extend(extra)
+    return _tree(spec)
+
+
+# rig: (names, parents), (thorax, clavicle, shoulder, elbow, wrist), helpers
+TWIST_RIGS = {
+    "makehuman": (
+        _rig(["root", "spine05", "spine04", "spine03", "spine02", "spine01"],
+             ["clavicle.L", "shoulder01.L", "upperarm01.L", "upperarm02.L", "lowerarm01.L", "lowerarm02.L",
+              "wrist.L", "finger3-1.L"],
+             ["clavicle.R", "shoulder01.R", "upperarm01.R", "upperarm02.R", "lowerarm01.R", "lowerarm02.R",
+              "wrist.R"],
+             [("neck01", "spine01"), ("head", "neck01")]),
+        ("spine01", "clavicle.L", "upperarm01.L", "lowerarm01.L", "wrist.L"),
+        ("shoulder01.L", "upperarm02.L", "lowerarm02.L")),
+    "rigify_def": (
+        _rig(["DEF-spine", "DEF-spine.001", "DEF-spine.002", "DEF-spine.003"],
+             ["DEF-shoulder.L", "DEF-upper_arm.L", "DEF-upper_arm.L.001", "DEF-forearm.L", "DEF-forearm.L.001",
+              "DEF-hand.L"],
+             ["DEF-shoulder.R", "DEF-upper_arm.R", "DEF-upper_arm.R.001", "DEF-forearm.R", "DEF-forearm.R.001",
+              "DEF-hand.R"]),
+        ("DEF-spine.003", "DEF-shoulder.L", "DEF-upper_arm.L", "DEF-forearm.L", "DEF-hand.L"),
+        ("DEF-upper_arm.L.001", "DEF-forearm.L.001")),
+    "game_twist_beside": (
+        _rig(["pelvis", "spine_01", "spine_02", "spine_03"],
+             ["clavicle_l", "upperarm_l", "lowerarm_l", "hand_l"],
+             ["clavicle_r", "upperarm_r", "lowerarm_r", "hand_r"],
+             [("upperarm_twist_01_l", "upperarm_l"), ("lowerarm_twist_01_l", "lowerarm_l"),
+              ("upperarm_twist_01_r", "upperarm_r")]),
+        ("spine_03", "clavicle_l", "upperarm_l", "lowerarm_l", "hand_l"),
+        ("upperarm_twist_01_l", "lowerarm_twist_01_l")),
+    "roll_bones": (
+        _rig(["Hips", "Spine", "Spine2"],
+             ["LeftShoulder", "LeftArm", "LeftArmRoll", "LeftForeArm", "LeftForeArmRoll", "LeftHand"],
+             ["RightShoulder", "RightArm", "RightForeArm", "RightHand"]),
+        ("Spine2", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand"),
+        ("LeftArmRoll", "LeftForeArmRoll")),
+    "twist_in_chain_numbered": (
+        _rig(["Hips", "Spine", "Chest"],
+             ["Clavicle_L", "Scapula_L", "UpperArm_L", "UpperArm_Twist_01_L", "UpperArm_Twist_02_L", "LowerArm_L",
+              "LowerArm_Twist_01_L", "Hand_L"],
+             ["Clavicle_R", "UpperArm_R", "LowerArm_R", "Hand_R"]),
+        ("Chest", "Clavicle_L", "UpperArm_L", "LowerArm_L", "Hand_L"),
+        ("Scapula_L", "UpperArm_Twist_01_L", "UpperArm_Twist_02_L", "LowerArm_Twist_01_L")),
+}
+
+
+@pytest.mark.parametrize("rig", sorted(TWIST_RIGS))
+def test_twist_rigs_resolve_to_the_anatomical_joints(rig: str) -> None:
+    (names, parents), expected, helpers = TWIST_RIGS[rig]
+    for kind in ("LEFT_ARM", "THORAX"):
+        chain = find_chain(names, parents, kind)
+        assert chain.names == expected, (rig, kind)
+        assert chain.method == "names"
+        assert tuple(names[i] for i in chain.helpers) == helpers, (rig, kind)
+        ik = [names[i] for i in chain.ik_joints(kind)]
+        assert ik == ([expected[0]] if kind == "THORAX" else []) + list(expected[2:])
+    shouted = find_chain([n.upper() for n in names], parents, "THORAX")
+    assert shouted[:5] == chain[:5] and shouted.helpers == chain.helpers
+
+
+def test_makehuman_rig_no_longer_pivots_mid_arm() -> None:
+    """The two wrong chains of the issue, spelled out."""
+    (names, parents), _, _ = TWIST_RIGS["makehuman"]
+    arm = find_chain(names, parents, "LEFT_ARM")
+    assert [names[i] for i in arm.ik_joints("LEFT_ARM")] == ["upperarm01.L", "lowerarm01.L", "wrist.L"]
+    thorax = find_chain(names, parents, "THORAX")
+    assert names[thorax.thorax] == "spine01"
+    assert names[parents[thorax.shoulder]] == "shoulder01.L"  # the girdle helper is fixed, not the thorax
+
+
+def _positions(names: list[str], parents: list[int], offsets: dict[str, tuple[float, float, float]]) -> np.ndarray:
+    pos = np.zeros((len(names), 3))
+    for i, n in enumerate(names):
+        if parents[i] >= 0:
+            pos[i] = pos[parents[i]] + np.array(offsets.get(n, (0.0, 0.1, 0.0)))
+    return pos
+
+
+def _unnamed_split_rig():
+    return _rig(["Hips", "Spine", "Chest"],
+                ["LeftShoulder", "LeftArm", "seg_a", "LeftForeArm", "LeftHand"],
+                ["RightShoulder", "RightArm", "RightForeArm", "RightHand"])
+
+
+@pytest.mark.parametrize("second_half,helper", [
+    ((14.0, 0.0, 0.0), True),   # continues LeftArm in a straight line, same length: a split of it
+    ((13.0, -2.0, 0.0), True),  # within 10 degrees
+    ((10.0, -8.0, 0.0), False),  # bent: an anatomical joint
+    ((20.0, 0.0, 0.0), False),  # longer than its parent: not a helper segment
+])
+def test_shape_rule_for_an_unnamed_split(second_half, helper) -> None:
+    names, parents = _unnamed_split_rig()
+    offsets = {"LeftShoulder": (2.0, 15.0, 0.0), "LeftArm": (15.0, 0.0, 0.0), "seg_a": (14.0, 0.0, 0.0),
+               "LeftForeArm": second_half, "LeftHand": (25.0, 0.0, 0.0)}
+    pos = _positions(names, parents, offsets)
+    chain = find_chain(names, parents, "THORAX", rest_positions=pos)
+    if helper:
+        assert chain.names == ("Chest", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand")
+        assert [names[i] for i in chain.helpers] == ["seg_a"]
+    else:
+        # seg_a is the upper arm; LeftArm above it is then a (left) girdle segment
+        assert chain.names == ("Chest", "LeftShoulder", "seg_a", "LeftForeArm", "LeftHand")
+        assert [names[i] for i in chain.helpers] == ["LeftArm"]
+    # without positions names alone decide: seg_a is not a known word, so it is the upper arm
+    assert find_chain(names, parents, "THORAX").names[2] == "seg_a"
+
+
+def test_shape_rule_never_merges_named_joints_in_a_t_pose() -> None:
+    """A straight T-pose arm is collinear from the clavicle to the hand: names must win over shape."""
+    names, parents = _rig(["Hips", "Spine", "Chest"], ["LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand"],
+                          ["RightShoulder", "RightArm", "RightForeArm", "RightHand"])
+    offsets = {"LeftShoulder": (2.0, 15.0, 0.0), "LeftArm": (15.0, 0.0, 0.0), "LeftForeArm": (28.0, 0.0, 0.0),
+               "LeftHand": (25.0, 0.0, 0.0)}
+    chain = find_chain(names, parents, "THORAX", rest_positions=_positions(names, parents, offsets))
+    assert chain.names == ("Chest", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand")
+    assert chain.helpers == ()
+
+
+def test_custom_chain_lists_the_segments_between_as_helpers() -> None:
+    (names, parents), _, _ = TWIST_RIGS["makehuman"]
+    chain = find_chain(names, parents, "THORAX", custom=["spine01", "upperarm01.L", "lowerarm01.L", "wrist.L"])
+    assert chain.method == "custom"
+    assert [names[i] for i in chain.helpers] == ["upperarm02.L", "lowerarm02.L"]
