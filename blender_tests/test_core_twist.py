@@ -9,6 +9,8 @@ split, roll and girdle segments are reported as helpers that ride along.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -152,3 +154,39 @@ def test_custom_chain_lists_the_segments_between_as_helpers() -> None:
     chain = find_chain(names, parents, "THORAX", custom=["spine01", "upperarm01.L", "lowerarm01.L", "wrist.L"])
     assert chain.method == "custom"
     assert [names[i] for i in chain.helpers] == ["upperarm02.L", "lowerarm02.L"]
+
+
+SAMPLE = Path(__file__).resolve().parent.parent / "sample_bvh" / "makehuman_like_twist_reach.bvh"
+
+
+@pytest.mark.parametrize("kind", ["LEFT_ARM", "THORAX"])
+def test_chain_model_spans_whole_segments_and_keeps_the_twist(kind: str) -> None:
+    """On the twist sample the chain model's fixed transforms span both halves of each bone: the
+    upper arm (28 cm) and the forearm (25 cm) are one link each, with the twist halves' animated
+    rotation inside, so chain FK with the animated joint rotations is the skeleton's FK exactly, and
+    the hinge axes come from the anatomical joints' motion (their local Y axis in this T-pose rig)."""
+    from addon.core.bvh import load_bvh
+    from addon.core.chain import chain_frames_from_motion
+    from addon.core.skeleton import local_transforms, world_transforms
+
+    data = load_bvh(SAMPLE)
+    sk, values = data.skeleton, data.motion.values[::8]
+    model = chain_frames_from_motion(sk, values, None, kind)
+    assert [sk.names[j] for j in model.joints][-3:] == ["upperarm01.L", "lowerarm01.L", "wrist.L"]
+    pre = model.frames.pre
+    n = model.chain.n_joints
+    np.testing.assert_allclose(np.linalg.norm(pre[:, n - 2, :3, 3], axis=-1), 28.0, atol=1e-6)  # both halves
+    np.testing.assert_allclose(np.linalg.norm(pre[:, n - 1, :3, 3], axis=-1), 25.0, atol=1e-6)
+    for k in (n - 2, n - 1):
+        assert model.chain.axis_sources[k] == "motion"
+        np.testing.assert_allclose(np.abs(model.chain.hinge_axes[k]), [0.0, 1.0, 0.0], atol=1e-6)
+    # FK by the model's own definition: joint_to_world_k = base @ prod(pre_j @ [anim_rot_j])
+    world = model.frames.base_to_world.copy()
+    for k in range(n):
+        rot = np.broadcast_to(np.eye(4), world.shape).copy()
+        rot[:, :3, :3] = model.frames.anim_rot[:, k]
+        world = world @ pre[:, k] @ rot
+    ref = world_transforms(sk, values)[:, sk.index("wrist.L")]
+    np.testing.assert_allclose(world, ref, atol=1e-9)
+    for helper in ("upperarm02.L", "lowerarm02.L"):  # ... and the twist halves do turn in this clip
+        assert np.ptp(local_transforms(sk, values)[:, sk.index(helper), :3, :3], axis=0).max() > 0.1, helper

@@ -175,3 +175,33 @@ def test_bake_through_twist_bones_reaches_the_target(name: str, chain: str, rest
         assert np.degrees(rotation_angle(hand_rot, rot)).max() < 0.05
     np.testing.assert_allclose(_basis_track(obj, helpers, frames), helper_motion, atol=1e-6,
                                err_msg="a helper bone lost its animated rotation")
+
+
+@pytest.mark.parametrize("chain", ["LEFT_ARM", "THORAX"])
+def test_solve_frame_through_twist_bones(chain: str) -> None:
+    """solve_frame (the operator behind a drag) poses the anatomical joints so the hand reaches a moved
+    Empty, and leaves the helpers at their animated rotation."""
+    import bpy
+
+    from addon.blender.rig import resolve_chain
+
+    obj = _import("makehuman_like_twist_reach.bvh")
+    obj.mocap_ik.chain = chain
+    obj.mocap_ik.use_orientation = False
+    assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
+    scene = bpy.context.scene
+    rig = resolve_chain(obj)
+    target = obj.mocap_ik.target
+    for frame in (scene.frame_start, 150, 300):
+        scene.frame_set(frame)
+        helpers = _basis_track(obj, rig.helpers, [frame])[0]
+        tail = np.array(obj.matrix_world @ obj.pose.bones[rig.hand].tail)
+        goal = tail + np.array([-0.02, 0.0, 0.02])  # toward the midline and up: inside the reach
+        target.matrix_world.translation = goal.tolist()
+        bpy.context.view_layer.update()
+        assert bpy.ops.mocap_ik.solve_frame() == {'FINISHED'}
+        bpy.context.view_layer.update()
+        got = np.array(obj.matrix_world @ obj.pose.bones[rig.hand].tail)
+        assert np.linalg.norm(got - goal) * 1000.0 < 0.1, f"frame {frame}: {np.linalg.norm(got - goal) * 1000:.3f} mm"
+        now = np.array([np.array(obj.pose.bones[b].matrix_basis) for b in rig.helpers])
+        np.testing.assert_allclose(now, helpers, atol=1e-6)
