@@ -74,6 +74,12 @@ TWIST_RIGS = {
              ["Clavicle_R", "UpperArm_R", "LowerArm_R", "Hand_R"]),
         ("Chest", "Clavicle_L", "UpperArm_L", "LowerArm_L", "Hand_L"),
         ("Scapula_L", "UpperArm_Twist_01_L", "UpperArm_Twist_02_L", "LowerArm_Twist_01_L")),
+    "daz_genesis": (
+        _rig(["hip", "abdomenLower", "abdomenUpper", "chestLower", "chestUpper"],
+             ["lCollar", "lShldrBend", "lShldrTwist", "lForearmBend", "lForearmTwist", "lHand"],
+             ["rCollar", "rShldrBend", "rShldrTwist", "rForearmBend", "rForearmTwist", "rHand"]),
+        ("chestUpper", "lCollar", "lShldrBend", "lForearmBend", "lHand"),
+        ("lShldrTwist", "lForearmTwist")),
 }
 
 

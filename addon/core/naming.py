@@ -69,14 +69,14 @@ _HAND = {"hand", "wrist", "palm"}
 _COLLAR = {"clavicle", "collar", "shoulder", "clav", "collarbone", "scapula", "shoulderblade"}
 _TWIST = ("twist", "roll", "helper", "ctrl", "pole", "target")
 #: Words removed from a base to get its segment key (``upperarmtwist01`` -> ``upperarm``).
-_SEGMENT_NOISE = re.compile(r"twist|roll|helper|\d+")
+_SEGMENT_NOISE = re.compile(r"twist|roll|helper|bend|\d+")  # "bend": Daz Genesis ShldrBend > ShldrTwist
 #: Body words: a joint named with one of these is never merged into its parent by shape alone.
-_KNOWN = {"upperarm", "uparm", "arm", "humerus", "bicep", "biceps", "spine", "chest", "thorax", "torso", "neck",
-          "ab", "abdomen", "head", "hips", "pelvis", "lowerback", "upperback"}
+_KNOWN = {"upperarm", "uparm", "arm", "humerus", "bicep", "biceps", "shldr", "spine", "chest", "thorax", "torso",
+          "neck", "ab", "abdomen", "head", "hips", "pelvis", "lowerback", "upperback"}
 #: Shape rule: largest angle (degrees) between a parent and a child that continues it.
 _COLLINEAR_DEG = 10.0
 _GLUED = {"humerus", "radius", "ulna", "hand", "clavicle", "wrist", "elbow", "forearm", "collar", "shoulder",
-          "femur", "tibia", "foot", "toes", "upperarm", "lowerarm"}
+          "femur", "tibia", "foot", "toes", "upperarm", "lowerarm", "shldr"}
 
 
 class ChainJoints(NamedTuple):
@@ -149,7 +149,8 @@ def split_name(name: str) -> tuple[str, str]:
             side, base = letter, base[len(word):]
         elif not side and base.endswith(word) and len(base) > len(word):
             side, base = letter, base[:-len(word)]
-    if not side and len(base) > 1 and base[0] in "lr" and base[1:] in _GLUED:
+    if not side and len(base) > 1 and base[0] in "lr" and (base[1:] in _GLUED
+                                                            or _SEGMENT_NOISE.sub("", base[1:]) in _GLUED):
         side, base = base[0].upper(), base[1:]
     return side, base
 
