@@ -9,14 +9,14 @@ bl_info = {
     "author": "Mocap IK developers",
     "version": (0, 1, 0),
     "blender": (3, 4, 0),
-    "location": "File > Import > Motion Capture for Mocap IK (.bvh); View3D > Sidebar > Mocap IK",
+    "location": "File > Import/Export > Motion Capture for Mocap IK (.bvh); View3D > Sidebar > Mocap IK",
     "description": "Import BVH motion capture and make the left hand reach a target with a DLS IK solver",
     "category": "Animation",
 }
 
-from . import live, operators, ops_import, panels, properties  # noqa: E402  (bl_info must come first)
+from . import cli, live, operators, ops_export, ops_import, panels, properties  # noqa: E402  (bl_info must come first)
 
-_modules = (properties, live, ops_import, operators, panels)
+_modules = (properties, live, ops_import, ops_export, operators, panels, cli)
 
 
 def register() -> None:

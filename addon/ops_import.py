@@ -115,6 +115,13 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
             use_frame_range=self.use_frame_range, frame_start=self.frame_start,
             view_layer=context.view_layer, report=self.report,
         )
+        from .blender.export import record_source
+
+        try:
+            record_source(obj, path, scale=scale, rotation_mode=self.rotation_mode,
+                          frame_count=data.motion.frame_count)
+        except OSError as err:  # the file vanished since it was read: the import stands, the export will be generic
+            self.report({'WARNING'}, f"{path.name}: cannot record the source for an exact export: {err}")
         for other in context.view_layer.objects:
             other.select_set(False)
         obj.select_set(True)

@@ -108,6 +108,8 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     resolved_chain: StringProperty(name="Resolved Chain", description="Bones of the chain as last resolved (JSON; "
                                    "cleared when the chain settings change)", options={'HIDDEN'})
     report_json: StringProperty(name="Last Bake Report", description="Summary of the last bake (JSON)")
+    source_json: StringProperty(name="Import Record", description="Source file, scale and header of the BVH "
+                                "import (JSON), for an exact BVH export", options={'HIDDEN'})
 
 
 classes = (MOCAP_IK_PG_settings,)

@@ -1,0 +1,154 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""One clip of the batch command, through the public operators only.
+
+import_bvh -> settings -> add_target -> key the target (hand path + offset, or a CSV path) ->
+bake -> read ``obj.mocap_ik.report_json`` -> export_bvh / save a .blend copy / write the JSON.
+Every step runs in a fresh empty scene; any failure becomes a failed clip with its reason.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+__all__ = ["bake_clip", "OPTIONS"]
+
+#: Settings of ``obj.mocap_ik`` the command line may set (``--set NAME=VALUE`` takes any other).
+OPTIONS = ("mode", "damping", "max_iterations", "settle_iterations", "tolerance", "angle_tolerance",
+           "use_orientation", "orientation_weight", "use_joint_limits")
+
+
+def _hand_path(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World tail positions ``(F, 3)`` and rotations ``(F, 3, 3)`` of the chain's hand, on the original motion."""
+    from .blender import rig, sampling
+
+    hand = rig.resolve_chain(obj).hand
+    _w, pose, _b = sampling.sample_scene(scene, frames, [], arm=obj, bone_names=[hand])
+    world = np.array(obj.matrix_world) @ pose[:, 0]  # (F, 4, 4)
+    length = obj.data.bones[hand].length
+    tail = world @ np.array([0.0, length, 0.0, 1.0])
+    rot = world[:, :3, :3]
+    rot = rot / np.linalg.norm(rot, axis=1, keepdims=True)  # drop object / bone scale
+    return tail[:, :3], rot
+
+
+def _key_target(scene, obj, target, frames: np.ndarray, opts: dict, clip: Path) -> None:
+    from .blender import animation
+    from .core.batch import parse_target_csv
+    from .core.errors import MocapIKError
+    from .core.transforms import quaternion_to_matrix
+
+    use_rot = bool(obj.mocap_ik.use_orientation)
+    if opts.get("target_path"):
+        path = Path(str(opts["target_path"]).replace("{clip}", clip.name[:-4] if clip.suffix.lower() == ".bvh"
+                                                     else clip.name))
+        try:
+            text = path.read_text(encoding="utf-8-sig")
+        except OSError as err:
+            raise MocapIKError(f"cannot read the target path {path}: {err.strerror or err}") from err
+        track = parse_target_csv(text, source=path.name)
+        if use_rot and track.quaternions is None:
+            raise MocapIKError(f"{path.name}: orientation is on but the CSV has no qw,qx,qy,qz columns")
+        rot = quaternion_to_matrix(track.quaternions) if use_rot else None
+        animation.key_transform_path(target, track.frames, track.positions, rot, name=f"{target.name}_path")
+        return
+    pos, rot = _hand_path(scene, obj, frames)
+    offset = np.asarray(opts.get("target_offset") or (0.0, 0.0, 0.0), dtype=np.float64)
+    animation.key_transform_path(target, frames, pos + offset, rot if use_rot else None, name=f"{target.name}_path")
+
+
+def _save_blend_atomic(path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.blend", dir=path.parent)
+    os.close(fd)
+    try:
+        bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True, check_existing=False)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def bake_clip(clip: Path, opts: dict) -> dict:
+    """Import, target, bake and write one clip; never raises for the clip's own problems.
+
+    Args:
+        clip: the BVH file.
+        opts: ``chain``, ``settings`` ({name: value} for ``obj.mocap_ik``), ``target_offset`` (3 floats,
+            metres) or ``target_path`` (CSV; ``{clip}`` is replaced by the clip name), ``frames``
+            (``[start, end]``, either may be None), ``output`` (folder), ``formats``.
+
+    Returns:
+        ``{"clip", "input", "status": "ok" | "failed", "reason", "report", "timing", "outputs", "pid"}``.
+    """
+    from .blender.export import write_text_atomic
+    from .core.batch import clip_name, output_paths
+    from .core.errors import MocapIKError
+
+    clip = Path(clip)
+    result: dict = {"clip": clip_name(clip), "input": str(clip.absolute()), "status": "failed", "reason": "",
+                    "report": None, "timing": {}, "outputs": {}, "pid": os.getpid()}
+    timing = result["timing"]
+    t0 = t = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal t
+        now = time.perf_counter()
+        timing[name] = round(now - t, 4)
+        t = now
+
+    try:
+        bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+        if not clip.is_file():
+            raise MocapIKError(f"{clip} is not a file" if clip.exists() else f"{clip} does not exist")
+        bpy.ops.mocap_ik.import_bvh(filepath=str(clip))
+        obj = bpy.context.view_layer.objects.active
+        lap("import_s")
+        settings = obj.mocap_ik
+        settings.chain = opts.get("chain") or "LEFT_ARM"
+        for name, value in (opts.get("settings") or {}).items():
+            setattr(settings, name, value)
+        scene = bpy.context.scene
+        first, last = scene.frame_start, scene.frame_end
+        start, end = (opts.get("frames") or (None, None))
+        start = first if start is None else max(int(start), first)
+        end = last if end is None else min(int(end), last)
+        if end < start:
+            raise MocapIKError(f"--frames {opts['frames'][0]}:{opts['frames'][1]} is outside the clip "
+                               f"(frames {first}..{last})")
+        bpy.ops.mocap_ik.add_target()
+        target = settings.target
+        _key_target(scene, obj, target, np.arange(start, end + 1, dtype=np.float64), opts, clip)
+        lap("target_s")
+        bpy.ops.mocap_ik.bake(frame_start=start, frame_end=end)
+        result["report"] = json.loads(settings.report_json)
+        lap("bake_s")
+        outputs = output_paths(Path(opts["output"]), clip, tuple(opts.get("formats") or ("bvh", "json")))
+        if "bvh" in outputs:
+            bpy.ops.mocap_ik.export_bvh(filepath=str(outputs["bvh"]))
+            result["outputs"]["bvh"] = str(outputs["bvh"])
+        if "blend" in outputs:
+            _save_blend_atomic(outputs["blend"])
+            result["outputs"]["blend"] = str(outputs["blend"])
+        lap("write_s")
+        result["status"] = "ok"
+        timing["total_s"] = round(time.perf_counter() - t0, 4)
+        if "json" in outputs:
+            result["outputs"]["json"] = str(outputs["json"])
+            write_text_atomic(outputs["json"], json.dumps(result, indent=2) + "\n")
+    except (RuntimeError, MocapIKError) as err:  # an operator's ERROR report, or ours
+        result["reason"] = str(err).removeprefix("Error: ").strip().splitlines()[0]
+    except Exception as err:  # a bug: the clip fails with the traceback, the batch goes on
+        result["reason"] = f"internal error: {type(err).__name__}: {err}"
+        result["traceback"] = traceback.format_exc()
+    if result["status"] != "ok":
+        result["outputs"] = {}
+    timing["total_s"] = round(time.perf_counter() - t0, 4)
+    return result

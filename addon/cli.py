@@ -1,0 +1,460 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Headless batch command: bake many BVH clips with one command line.
+
+    blender -b --factory-startup --python <add-on>/cli.py -- bake CLIPS... --output DIR [OPTIONS]
+    blender --command mocap_ik bake CLIPS... --output DIR [OPTIONS]      (Blender 4.2+, add-on installed)
+    python -c "import addon.cli, sys; sys.exit(addon.cli.main(['bake', ...]))"   (pip bpy)
+
+Each clip is imported, gets a target (the original hand path moved by ``--target-offset``, or the
+path in ``--target-path``), is baked, and is written to ``<output>/<clip>.bvh|.blend|.json``. With
+``--jobs N`` (default 1) the clips run in N Blender worker processes, one clip at a time each, so a
+crash loses only the clip it happened on (that worker is replaced); ``--jobs 0`` runs them in this
+process. At the end ``<output>/summary.json`` is written and a table printed on stdout; progress goes
+to stderr, one line per finished clip. Exit status: 0 every clip worked (or was skipped by
+``--resume``), 1 some failed (each named with its reason), 2 a usage error.
+
+This file is both a module of the add-on and a script: run with ``--python`` it loads the add-on
+package it sits in (without touching ``sys.path``) and registers it unless it is already enabled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+__all__ = ["main", "register", "unregister", "build_parser"]
+
+#: Prefix of the result lines a worker prints on stdout (Blender prints other things there too).
+RESULT_MARK = "@@mocap_ik-result@@ "
+#: Test hook: a worker exits abruptly (as in a crash) when it is given the clip of this name.
+CRASH_ENV = "MOCAP_IK_TEST_CRASH_CLIP"
+#: Blender's handle of the registered ``--command`` (the API gives no other way to unregister it).
+_cli_handles: list = []
+
+
+def _option_types() -> dict[str, tuple[str, object]]:
+    """``{name: (rna type, enum items)}`` of the settings a batch may set."""
+    import bpy
+
+    props = bpy.types.Object.bl_rna.properties["mocap_ik"].fixed_type.properties
+    out = {}
+    for p in props:
+        if p.identifier in ("rna_type", "name") or p.type in ('POINTER', 'COLLECTION') or p.is_hidden:
+            continue
+        if getattr(p, "is_array", False):
+            continue
+        out[p.identifier] = (p.type, tuple(i.identifier for i in p.enum_items) if p.type == 'ENUM' else ())
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``bake`` command line (a hidden ``worker`` command serves the worker processes)."""
+    parser = argparse.ArgumentParser(prog="mocap_ik", description="Mocap IK batch baking")
+    sub = parser.add_subparsers(dest="command", required=True)
+    bake = sub.add_parser("bake", help="import, retarget the hand, bake and write many clips",
+                          description="Bake BVH clips headless. Lengths are metres, frames are scene frames "
+                                      "(the first BVH frame is frame 1).")
+    bake.add_argument("inputs", nargs="+", help="BVH files, folders (their *.bvh) or glob patterns")
+    bake.add_argument("--chain", default="LEFT_ARM", choices=["LEFT_ARM", "THORAX"], help="chain to solve")
+    target = bake.add_mutually_exclusive_group()
+    target.add_argument("--target-offset", metavar="X,Y,Z",
+                        help="target = the original hand path moved by this world offset (metres)")
+    target.add_argument("--target-path", metavar="CSV",
+                        help="target = world positions per frame from a CSV of frame,x,y,z[,qw,qx,qy,qz] "
+                             "(metres); {clip} in the name is replaced by each clip's name")
+    bake.add_argument("--frames", metavar="START:END", help="frames to bake (default: the whole clip)")
+    bake.add_argument("--orientation", dest="use_orientation", action="store_true", default=None,
+                      help="also match the target's rotation (the original hand rotation with --target-offset)")
+    bake.add_argument("--mode", choices=["ROBUST", "SEED"], help="solver variant")
+    bake.add_argument("--damping", type=float, help="damping lambda of the damped pseudoinverse")
+    bake.add_argument("--max-iterations", type=int, help="iteration limit per frame")
+    bake.add_argument("--settle-iterations", type=int, help="iterations toward the original motion once on target")
+    bake.add_argument("--tolerance", type=float, help="position tolerance (metres)")
+    bake.add_argument("--angle-tolerance", type=float, help="orientation tolerance (radians)")
+    bake.add_argument("--orientation-weight", type=float, help="weight of the orientation error")
+    bake.add_argument("--no-joint-limits", dest="use_joint_limits", action="store_false", default=None,
+                      help="let the elbow and wrist hinges hyperextend")
+    bake.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                      help="any other setting of obj.mocap_ik by its property name (repeatable)")
+    bake.add_argument("--output", required=True, metavar="DIR", help="folder for the outputs and summary.json")
+    bake.add_argument("--format", default="bvh,json", help="outputs per clip: bvh, blend, json (comma separated)")
+    bake.add_argument("--jobs", type=int, default=1,
+                      help="Blender worker processes, each clip in one of them (0: in this process)")
+    bake.add_argument("--clips-per-process", type=int, default=0, metavar="K",
+                      help="start a fresh worker after K clips (default 0: never; 1: one Blender per clip)")
+    bake.add_argument("--resume", action="store_true",
+                      help="skip clips whose outputs all exist and are newer than the clip")
+    sub.add_parser("worker", help=argparse.SUPPRESS)
+    return parser
+
+
+def _convert_setting(name: str, text: str, types: dict) -> object:
+    from .core.batch import UsageError
+
+    if name not in types:
+        raise UsageError(f"--set: unknown setting {name!r}; settings: {', '.join(sorted(types))}")
+    kind, items = types[name]
+    try:
+        if kind == 'BOOLEAN':
+            low = text.strip().lower()
+            if low not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
+                raise ValueError(text)
+            return low in ("1", "true", "yes", "on")
+        if kind == 'INT':
+            return int(text)
+        if kind == 'FLOAT':
+            return float(text)
+        if kind == 'ENUM':
+            if text.upper() not in items:
+                raise ValueError(text)
+            return text.upper()
+    except ValueError:
+        hint = f" (one of {', '.join(items)})" if items else ""
+        raise UsageError(f"--set {name}: {text!r} is not a valid {kind.lower()}{hint}") from None
+    return text
+
+
+def _options(args: argparse.Namespace) -> dict:
+    """The per-clip options (JSON-serialisable, sent to the workers) from parsed arguments."""
+    from .core.batch import UsageError, parse_formats, parse_frames, parse_vector
+
+    if args.target_offset is None and args.target_path is None:
+        raise UsageError("give the target: --target-offset X,Y,Z or --target-path CSV")
+    if args.jobs < 0:
+        raise UsageError("--jobs must be 0 (this process) or more")
+    if args.clips_per_process < 0:
+        raise UsageError("--clips-per-process must be 0 or more")
+    types = _option_types()
+    settings: dict = {}
+    for text in args.set:
+        if "=" not in text:
+            raise UsageError(f"--set: expected NAME=VALUE, got {text!r}")
+        name, value = (s.strip() for s in text.split("=", 1))
+        settings[name] = _convert_setting(name, value, types)
+    for name in ("mode", "damping", "max_iterations", "settle_iterations", "tolerance", "angle_tolerance",
+                 "use_orientation", "orientation_weight", "use_joint_limits"):
+        value = getattr(args, name)
+        if value is not None:
+            settings[name] = value
+    for name in ("damping", "tolerance", "angle_tolerance"):
+        if name in settings and not settings[name] > 0:
+            raise UsageError(f"--{name.replace('_', '-')} must be > 0, got {settings[name]}")
+    for name in ("max_iterations",):
+        if name in settings and settings[name] < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {settings[name]}")
+    target_path = None
+    if args.target_path is not None:
+        target_path = str(Path(args.target_path).absolute())
+        if "{clip}" not in args.target_path and not Path(target_path).is_file():
+            raise UsageError(f"--target-path: {args.target_path} is not a file")
+    return {
+        "chain": args.chain,
+        "settings": settings,
+        "target_offset": parse_vector(args.target_offset) if args.target_offset is not None else None,
+        "target_path": target_path,
+        "frames": list(parse_frames(args.frames)) if args.frames else None,
+        "output": str(Path(args.output).absolute()),
+        "formats": list(parse_formats(args.format)),
+    }
+
+
+def _ensure_registered() -> None:
+    """Register this add-on package unless a Mocap IK is already registered (enabled add-on, tests)."""
+    import importlib
+
+    import bpy
+
+    if hasattr(bpy.types, "MOCAP_IK_OT_bake") and hasattr(bpy.types.Object, "mocap_ik"):
+        return
+    importlib.import_module(__package__).register()
+
+
+def _worker_command() -> list[str]:
+    """How to start one worker: the same Blender (binary or pip bpy) running this file."""
+    import bpy
+
+    script = str(Path(__file__).resolve())
+    if bpy.app.binary_path:  # a Blender binary (sys.executable is its Python, not Blender)
+        return [bpy.app.binary_path, "--background", "--factory-startup", "--python", script, "--", "worker"]
+    return [sys.executable, script, "worker"]  # the pip bpy module
+
+
+class _Worker:
+    """One Blender worker process, fed one clip at a time over stdin; results come back on stdout."""
+
+    def __init__(self, config: dict, log_dir: str) -> None:
+        self.log = tempfile.NamedTemporaryFile("w+", prefix="worker-", suffix=".log", dir=log_dir, delete=False)
+        self.proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=self.log, text=True, bufsize=1)
+        self.clips = 0
+        self._send(config)
+
+    def _send(self, message: dict) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(json.dumps(message) + "\n")
+        self.proc.stdin.flush()
+
+    def _log_tail(self) -> str:
+        self.log.flush()
+        try:
+            text = Path(self.log.name).read_text(errors="replace")
+        except OSError:
+            return ""
+        lines = [ln for ln in text.splitlines() if ln.strip()]
+        return " | ".join(lines[-3:])
+
+    def run(self, clip: Path) -> dict:
+        from .core.batch import clip_name
+
+        self.clips += 1
+        try:
+            self._send({"clip": str(clip)})
+            assert self.proc.stdout is not None
+            for line in self.proc.stdout:
+                if line.startswith(RESULT_MARK):
+                    return json.loads(line[len(RESULT_MARK):])
+        except (BrokenPipeError, OSError, ValueError):
+            pass
+        code = self.proc.wait()
+        tail = self._log_tail()
+        return {"clip": clip_name(clip), "input": str(Path(clip).absolute()), "status": "failed",
+                "reason": f"the Blender worker process died on this clip (exit status {code})"
+                          + (f": {tail}" if tail else ""), "report": None, "timing": {}, "outputs": {}}
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def close(self) -> None:
+        try:
+            if self.proc.stdin:
+                self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.log.close()
+        try:
+            os.unlink(self.log.name)
+        except OSError:
+            pass
+
+
+def _run_workers(clips: list[Path], options: dict, jobs: int, per_process: int, done) -> None:
+    """Bake ``clips`` in ``jobs`` worker processes; ``done(result)`` is called as each clip finishes."""
+    todo: queue.Queue = queue.Queue()
+    for clip in clips:
+        todo.put(clip)
+    with tempfile.TemporaryDirectory(prefix="mocap_ik_batch_") as log_dir:
+
+        def slot() -> None:
+            worker: _Worker | None = None
+            try:
+                while True:
+                    try:
+                        clip = todo.get_nowait()
+                    except queue.Empty:
+                        return
+                    if worker is None or not worker.alive or (per_process and worker.clips >= per_process):
+                        if worker is not None:
+                            worker.close()
+                        worker = _Worker(options, log_dir)
+                    done(worker.run(clip))
+            finally:
+                if worker is not None:
+                    worker.close()
+
+        threads = [threading.Thread(target=slot, daemon=True) for _ in range(min(jobs, len(clips)))]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+
+
+def _worker_main() -> int:
+    """Worker loop: the first stdin line is the options, then one clip per line, one result line each."""
+    from .batch import bake_clip
+
+    line = sys.stdin.readline()
+    if not line:
+        return 0
+    options = json.loads(line)
+    crash_on = os.environ.get(CRASH_ENV, "")
+    for line in sys.stdin:
+        if not line.strip():
+            continue
+        clip = Path(json.loads(line)["clip"])
+        if crash_on and clip.name.startswith(crash_on):
+            sys.stdout.flush()
+            os._exit(134)  # as abrupt as a segfault: no result line, no cleanup
+        result = bake_clip(clip, options)
+        sys.stdout.write(RESULT_MARK + json.dumps(result) + "\n")
+        sys.stdout.flush()
+    return 0
+
+
+def _progress(result: dict, n: int, total: int) -> None:
+    rep = result.get("report") or {}
+    if result["status"] == "ok":
+        what = (f"ok, {rep.get('frames')} frames, {rep.get('converged')} converged, max "
+                f"{rep.get('max_position_error_mm', float('nan')):.4f} mm, "
+                f"{(result.get('timing') or {}).get('total_s', 0.0):.2f} s")
+    elif result["status"] == "skipped":
+        what = "skipped (outputs are up to date)"
+    else:
+        what = f"FAILED: {result.get('reason')}"
+    print(f"[{n}/{total}] {result['clip']}: {what}", file=sys.stderr, flush=True)
+
+
+def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
+    import bpy
+
+    from .blender.export import write_text_atomic
+    from .core.batch import count_statuses, expand_inputs, format_table, is_up_to_date, output_paths
+
+    t0 = time.perf_counter()
+    options = _options(args)
+    clips = expand_inputs(args.inputs)
+    out = Path(options["output"])
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        from .core.batch import UsageError
+
+        raise UsageError(f"--output: cannot make the folder {out}: {err.strerror or err}") from err
+    results: list[dict] = []
+    lock = threading.Lock()
+    total = len(clips)
+
+    def done(result: dict) -> None:
+        with lock:
+            results.append(result)
+            _progress(result, len(results), total)
+
+    todo = []
+    for clip in clips:
+        paths = output_paths(out, clip, tuple(options["formats"]))
+        if args.resume and is_up_to_date(clip, paths):
+            previous = _previous_result(paths.get("json"))
+            done({**previous, "clip": previous.get("clip") or clip.stem, "input": str(clip.absolute()),
+                  "status": "skipped", "reason": "", "outputs": {f: str(p) for f, p in paths.items()}})
+        else:
+            todo.append(clip)
+    if args.jobs == 0:
+        from .batch import bake_clip
+
+        for clip in todo:
+            done(bake_clip(clip, options))
+    else:
+        _run_workers(todo, options, args.jobs, args.clips_per_process, done)
+    order = {str(c.absolute()): k for k, c in enumerate(clips)}
+    results.sort(key=lambda r: order.get(r["input"], len(order)))
+    counts = count_statuses(results)
+    wall = time.perf_counter() - t0
+    summary = {
+        "command": ["bake", *argv[1:]] if argv and argv[0] == "bake" else argv,
+        "blender": bpy.app.version_string,
+        "jobs": args.jobs,
+        "clips": len(results),
+        **counts,
+        "wall_seconds": round(wall, 3),
+        "clips_per_minute": round(60.0 * len(results) / wall, 2) if wall > 0 else None,
+        "options": options,
+        "results": [{k: v for k, v in r.items() if k != "traceback"} for r in results],
+    }
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    print(format_table(results))
+    print(f"{counts['ok']} ok, {counts['failed']} failed, {counts['skipped']} skipped in {wall:.1f} s; "
+          f"summary: {out / 'summary.json'}")
+    sys.stdout.flush()
+    return 1 if counts["failed"] else 0
+
+
+def _previous_result(path: Path | None) -> dict:
+    if path is None:
+        return {}
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the batch command line ``argv`` (default: the arguments after ``--``); returns the exit status."""
+    from .core.batch import UsageError
+
+    argv = _script_args(sys.argv) if argv is None else list(argv)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+        return int(exc.code or 0) if isinstance(exc.code, int) else 2
+    _ensure_registered()
+    if args.command == "worker":
+        return _worker_main()
+    try:
+        return _bake_command(args, argv)
+    except UsageError as err:
+        print(f"mocap_ik bake: error: {err}", file=sys.stderr, flush=True)
+        return 2
+
+
+def _script_args(argv: list[str]) -> list[str]:
+    """The arguments meant for us: after ``--`` in a Blender command line, else after the script name."""
+    if "--" in argv:
+        return argv[argv.index("--") + 1:]
+    return argv[1:]
+
+
+def _command(argv: list[str]) -> int:
+    """``blender --command mocap_ik ARGS`` (Blender 4.2+)."""
+    return main(list(argv))
+
+
+def register() -> None:
+    """Register ``blender --command mocap_ik`` where Blender has extension commands (4.2+)."""
+    import bpy
+
+    if hasattr(bpy.utils, "register_cli_command") and not _cli_handles:
+        _cli_handles.append(bpy.utils.register_cli_command("mocap_ik", _command))
+
+
+def unregister() -> None:
+    """Remove the command again."""
+    import bpy
+
+    while _cli_handles:
+        bpy.utils.unregister_cli_command(_cli_handles.pop())
+
+
+def _run_as_script() -> None:
+    """``--python cli.py``: load the add-on package this file belongs to, run, exit with the status."""
+    import importlib
+    import importlib.util
+
+    here = Path(__file__).resolve().parent
+    name = "mocap_ik_cli_" + "".join(c if c.isalnum() else "_" for c in here.name)
+    spec = importlib.util.spec_from_file_location(name, here / "__init__.py", submodule_search_locations=[str(here)])
+    package = importlib.util.module_from_spec(spec)
+    sys.modules[name] = package
+    spec.loader.exec_module(package)
+    code = importlib.import_module(f"{name}.cli").main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)  # Blender swallows SystemExit from --python scripts on some versions
+
+
+if __name__ == "__main__":
+    _run_as_script()

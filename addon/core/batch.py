@@ -1,0 +1,201 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The batch command's pure parts (stdlib + numpy): argument values, inputs, target CSVs, resume, summary table.
+
+Nothing here touches Blender; ``addon/cli.py`` parses the command line with these helpers and
+``addon/batch.py`` drives the operators for one clip.
+"""
+
+from __future__ import annotations
+
+import csv
+import glob
+import io
+import os
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import MocapIKError
+
+__all__ = ["FORMATS", "UsageError", "parse_vector", "parse_frames", "parse_formats", "expand_inputs",
+           "clip_name", "output_paths", "is_up_to_date", "TargetPath", "parse_target_csv", "format_table",
+           "count_statuses"]
+
+#: Output formats of the batch command, in the order they are written.
+FORMATS = ("bvh", "blend", "json")
+
+
+class UsageError(MocapIKError):
+    """A command-line mistake: the batch command exits with status 2 and this message."""
+
+
+def parse_vector(text: str, *, what: str = "--target-offset") -> tuple[float, float, float]:
+    """``"X,Y,Z"`` (metres) as three finite floats."""
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise UsageError(f"{what}: expected three numbers X,Y,Z (metres), got {text!r}") from None
+    if len(values) != 3 or not all(np.isfinite(values)):
+        raise UsageError(f"{what}: expected three finite numbers X,Y,Z (metres), got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def parse_frames(text: str) -> tuple[int | None, int | None]:
+    """``"START:END"`` (scene frames, inclusive; either side may be empty) as ``(start, end)``."""
+    if ":" not in str(text):
+        raise UsageError(f"--frames: expected START:END (for example 1:240, or 100: to the end), got {text!r}")
+    a, b = (p.strip() for p in str(text).split(":", 1))
+    try:
+        start = int(a) if a else None
+        end = int(b) if b else None
+    except ValueError:
+        raise UsageError(f"--frames: START and END must be whole frame numbers, got {text!r}") from None
+    if start is not None and end is not None and end < start:
+        raise UsageError(f"--frames: the end {end} is before the start {start}")
+    return start, end
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """``"bvh,json"`` as a tuple in :data:`FORMATS` order; unknown names are a usage error."""
+    names = {p.strip().lower() for p in str(text).split(",") if p.strip()}
+    unknown = sorted(names - set(FORMATS))
+    if unknown or not names:
+        raise UsageError(f"--format: choose from {','.join(FORMATS)} (comma separated), got {text!r}")
+    return tuple(f for f in FORMATS if f in names)
+
+
+def expand_inputs(patterns: list[str]) -> list[Path]:
+    """Input clips from files, folders (their ``*.bvh``) and glob patterns, each once, in the given order.
+
+    Raises:
+        UsageError: a pattern matches nothing, or two clips would write the same output names.
+    """
+    out: list[Path] = []
+    seen: set[Path] = set()
+    for pattern in patterns:
+        path = Path(pattern)
+        if path.is_dir():
+            hits = sorted(p for p in path.iterdir() if p.suffix.lower() == ".bvh" and p.is_file())
+        elif glob.has_magic(pattern):
+            hits = sorted(Path(p) for p in glob.glob(pattern, recursive=True) if Path(p).is_file())
+        else:
+            hits = [path]  # a plain name: kept even if missing, so it fails as a clip with its reason
+        if not hits:
+            raise UsageError(f"no BVH files match {pattern!r}")
+        for hit in hits:
+            key = hit.absolute()
+            if key not in seen:
+                seen.add(key)
+                out.append(hit)
+    names: dict[str, Path] = {}
+    for p in out:
+        name = clip_name(p)
+        if name in names:
+            raise UsageError(f"two inputs would write the same outputs {name!r}: {names[name]} and {p}")
+        names[name] = p
+    return out
+
+
+def clip_name(path: Path) -> str:
+    """Output base name of a clip: its file name without ``.bvh``."""
+    name = Path(path).name
+    return name[:-4] if name.lower().endswith(".bvh") else name
+
+
+def output_paths(output: Path, path: Path, formats: tuple[str, ...]) -> dict[str, Path]:
+    """``{format: <output>/<clip name>.<format>}``."""
+    return {f: Path(output) / f"{clip_name(path)}.{f}" for f in formats}
+
+
+def is_up_to_date(path: Path, outputs: dict[str, Path]) -> bool:
+    """True when every output exists and is newer than the input (``--resume`` skips the clip)."""
+    try:
+        source = os.stat(path).st_mtime_ns
+        return all(os.stat(p).st_mtime_ns > source for p in outputs.values())
+    except OSError:
+        return False
+
+
+class TargetPath(NamedTuple):
+    """A target path read from CSV.
+
+    Attributes:
+        frames: ``(N,)`` scene frames, increasing.
+        positions: ``(N, 3)`` world positions (metres, scene units).
+        quaternions: ``(N, 4)`` world rotations wxyz (normalised), or None without those columns.
+    """
+
+    frames: np.ndarray
+    positions: np.ndarray
+    quaternions: np.ndarray | None
+
+
+def parse_target_csv(text: str, *, source: str = "target CSV") -> TargetPath:
+    """Read ``frame,x,y,z[,qw,qx,qy,qz]`` rows (a header row and ``#`` comments are allowed).
+
+    Raises:
+        MocapIKError: wrong column count, non-numeric or non-finite values, repeated or unsorted frames.
+    """
+    rows: list[list[float]] = []
+    width = 0
+    for n, row in enumerate(csv.reader(io.StringIO(text)), start=1):
+        cells = [c.strip() for c in row]
+        if not any(cells) or cells[0].startswith("#"):
+            continue
+        try:
+            values = [float(c) for c in cells]
+        except ValueError:
+            if not rows and not width:
+                continue  # a header row
+            raise MocapIKError(f"{source}: line {n}: expected numbers, got {row!r}") from None
+        if len(values) not in (4, 8):
+            raise MocapIKError(f"{source}: line {n}: expected 4 columns (frame,x,y,z) or 8 (..., qw,qx,qy,qz), "
+                               f"got {len(values)}")
+        if width and len(values) != width:
+            raise MocapIKError(f"{source}: line {n}: {len(values)} columns, the rows before have {width}")
+        if not all(np.isfinite(values)):
+            raise MocapIKError(f"{source}: line {n}: expected finite numbers, got {row!r}")
+        width = len(values)
+        rows.append(values)
+    if not rows:
+        raise MocapIKError(f"{source}: no rows of frame,x,y,z")
+    data = np.array(rows, dtype=np.float64)
+    frames = data[:, 0]
+    if (np.diff(frames) <= 0).any():
+        raise MocapIKError(f"{source}: frames must increase from row to row")
+    quats = None
+    if width == 8:
+        quats = data[:, 4:8]
+        norm = np.linalg.norm(quats, axis=1)
+        if (norm < 1e-9).any():
+            raise MocapIKError(f"{source}: a quaternion of zero length (row {int(np.argmin(norm)) + 1})")
+        quats = quats / norm[:, None]
+    return TargetPath(frames, data[:, 1:4], quats)
+
+
+def _cell(value, fmt: str) -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def format_table(results: list[dict]) -> str:
+    """The end-of-batch table: one line per clip (name, status, frames, converged, errors, seconds, reason)."""
+    head = ("clip", "status", "frames", "converged", "max mm", "max deg", "seconds", "reason")
+    lines = []
+    for r in results:
+        rep = r.get("report") or {}
+        lines.append((r["clip"], r["status"], _cell(rep.get("frames"), "d"), _cell(rep.get("converged"), "d"),
+                      _cell(rep.get("max_position_error_mm"), ".4f"),
+                      _cell(rep.get("max_orientation_error_deg"), ".4f"),
+                      _cell((r.get("timing") or {}).get("total_s"), ".2f"), r.get("reason", "")))
+    widths = [max(len(h), *(len(line[k]) for line in lines)) if lines else len(h) for k, h in enumerate(head)]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths[:-1]) + "  {}"
+    out = [fmt.format(*head), fmt.format(*("-" * w for w in widths))]
+    out += [fmt.format(*line).rstrip() for line in lines]
+    return "\n".join(out)
+
+
+def count_statuses(results: list[dict]) -> dict[str, int]:
+    """``{"ok": n, "failed": n, "skipped": n}``."""
+    return {s: sum(1 for r in results if r["status"] == s) for s in ("ok", "failed", "skipped")}

@@ -1,0 +1,216 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The headless batch command (addon/cli.py): outputs, failures, usage errors, resume, workers, entry points."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import ROOT, requires_bpy
+
+pytestmark = requires_bpy
+
+SAMPLES = ROOT / "sample_bvh"
+SAMPLE = SAMPLES / "trial001_like_reach.bvh"
+CLI = ROOT / "addon" / "cli.py"
+OFFSET = (0.0, -0.05, 0.03)
+BAD = "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 3 Zrotation Xrotation Yrotation\n  OFSET 1 2 3\n}\n"
+
+
+def _main(argv) -> int:
+    from addon import cli
+
+    return cli.main([str(a) for a in argv])
+
+
+def _hand_path(path, frames, offset=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """World hand-tail positions of a clip imported with our importer (fresh scene), via frame_set."""
+    import bpy
+
+    from addon.blender.rig import resolve_chain
+
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    assert bpy.ops.mocap_ik.import_bvh(filepath=str(path)) == {'FINISHED'}
+    obj = bpy.context.object
+    obj.mocap_ik.chain = "THORAX"
+    hand = resolve_chain(obj).hand
+    out = []
+    for f in frames:
+        bpy.context.scene.frame_set(int(f))
+        out.append(np.array(obj.matrix_world @ obj.pose.bones[hand].tail))
+    return np.array(out) + np.asarray(offset)
+
+
+def test_bake_writes_every_output_and_follows_the_offset(tmp_path, capsys):
+    from addon.core.bvh import load_bvh
+
+    out = tmp_path / "out"
+    code = _main(["bake", SAMPLE, SAMPLES / "cmu_like_tpose_reach.bvh", "--chain", "THORAX", "--orientation",
+                  "--target-offset", ",".join(map(str, OFFSET)), "--output", out, "--format", "bvh,blend,json",
+                  "--jobs", "0"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    names = ("trial001_like_reach", "cmu_like_tpose_reach")
+    for name in names:
+        for ext in ("bvh", "blend", "json"):
+            assert (out / f"{name}.{ext}").stat().st_size > 0, f"{name}.{ext}"
+        report = json.loads((out / f"{name}.json").read_text())
+        assert report["status"] == "ok" and report["report"]["frames"] == 480
+        assert report["report"]["converged"] == 480 and report["timing"]["total_s"] > 0
+        assert f"] {name}: ok" in captured.err  # one progress line per clip, on stderr
+        assert name in captured.out.split("clip", 1)[1]  # the table, on stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["ok"], summary["failed"], summary["skipped"]) == (2, 0, 0)
+    assert [r["clip"] for r in summary["results"]] == list(names)  # in input order
+    exported = load_bvh(out / "trial001_like_reach.bvh")
+    assert exported.skeleton.names == load_bvh(SAMPLE).skeleton.names
+    frames = np.arange(1, 481, 40)
+    np.testing.assert_allclose(_hand_path(out / "trial001_like_reach.bvh", frames),
+                               _hand_path(SAMPLE, frames, OFFSET), atol=1e-5)
+
+
+def test_a_malformed_clip_fails_alone(tmp_path, capsys):
+    bad = tmp_path / "broken.bvh"
+    bad.write_text(BAD)
+    out = tmp_path / "out"
+    code = _main(["bake", bad, SAMPLE, tmp_path / "missing.bvh", "--target-offset", "0,0,0", "--output", out,
+                  "--jobs", "0", "--frames", "1:60"])
+    err = capsys.readouterr().err
+    assert code == 1
+    summary = json.loads((out / "summary.json").read_text())
+    by_clip = {r["clip"]: r for r in summary["results"]}
+    assert by_clip["broken"]["status"] == "failed" and "line 6" in by_clip["broken"]["reason"]
+    assert by_clip["missing"]["status"] == "failed" and "does not exist" in by_clip["missing"]["reason"]
+    assert by_clip["trial001_like_reach"]["status"] == "ok"
+    assert by_clip["trial001_like_reach"]["report"]["frames"] == 60
+    assert (out / "trial001_like_reach.bvh").exists() and not (out / "broken.bvh").exists()
+    assert "broken: FAILED" in err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--output", "{out}"], "give the target"),
+    (["--target-offset", "1,2", "--output", "{out}"], "finite numbers X,Y,Z"),
+    (["--target-offset", "0,0,0", "--frames", "20:10", "--output", "{out}"], "before the start"),
+    (["--target-offset", "0,0,0", "--frames", "ten", "--output", "{out}"], "START:END"),
+    (["--target-offset", "0,0,0", "--format", "bvh,fbx", "--output", "{out}"], "--format"),
+    (["--target-offset", "0,0,0", "--set", "dampin=0.2", "--output", "{out}"], "unknown setting 'dampin'"),
+    (["--target-offset", "0,0,0", "--set", "mode=FAST", "--output", "{out}"], "ROBUST"),
+    (["--target-offset", "0,0,0", "--damping", "0", "--output", "{out}"], "must be > 0"),
+    (["--target-offset", "0,0,0", "--jobs", "-1", "--output", "{out}"], "--jobs"),
+    (["--target-offset", "0,0,0", "--target-path", "x.csv", "--output", "{out}"], "not allowed with"),
+    (["--target-offset", "0,0,0"], "--output"),
+    (["--target-offset", "0,0,0", "--output", "{out}", "--chain", "TAIL"], "invalid choice"),
+])
+def test_usage_errors_exit_2(args, message, tmp_path, capsys):
+    argv = ["bake", SAMPLE, *[a.replace("{out}", str(tmp_path / "out")) for a in args]]
+    assert _main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out" / "summary.json").exists()
+
+
+def test_no_matching_inputs_is_a_usage_error(tmp_path, capsys):
+    assert _main(["bake", str(tmp_path / "*.bvh"), "--target-offset", "0,0,0", "--output", tmp_path]) == 2
+    assert "no BVH files match" in capsys.readouterr().err
+
+
+def test_resume_skips_clips_whose_outputs_are_newer(tmp_path, capsys):
+    clip = tmp_path / "clip.bvh"
+    shutil.copyfile(SAMPLE, clip)
+    os.utime(clip, (1_000_000_000, 1_000_000_000))
+    out = tmp_path / "out"
+    argv = ["bake", clip, "--target-offset", "0,0,0", "--output", out, "--jobs", "0", "--frames", "1:30",
+            "--resume"]
+    assert _main(argv) == 0
+    first = (out / "clip.json").stat().st_mtime_ns
+    assert _main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["skipped"] == 1 and summary["results"][0]["status"] == "skipped"
+    assert summary["results"][0]["report"]["frames"] == 30  # from the clip's JSON
+    assert (out / "clip.json").stat().st_mtime_ns == first
+    os.utime(clip)  # the clip is now newer than its outputs
+    assert _main(argv) == 0
+    assert json.loads((out / "summary.json").read_text())["ok"] == 1
+    assert (out / "clip.json").stat().st_mtime_ns > first
+    capsys.readouterr()
+
+
+def test_target_path_csv(tmp_path):
+    frames = np.arange(100, 141)
+    path = _hand_path(SAMPLE, frames, OFFSET)
+    csv = tmp_path / "path.csv"
+    csv.write_text("frame,x,y,z\n" + "".join(f"{f},{x!r},{y!r},{z!r}\n" for f, (x, y, z) in zip(frames, path)))
+    out = tmp_path / "out"
+    assert _main(["bake", SAMPLE, "--chain", "THORAX", "--target-path", csv, "--frames", "100:140",
+                  "--output", out, "--jobs", "0", "--format", "bvh,json"]) == 0
+    report = json.loads((out / "trial001_like_reach.json").read_text())["report"]
+    assert report["frames"] == 41 and report["converged"] == 41
+    np.testing.assert_allclose(_hand_path(out / "trial001_like_reach.bvh", frames), path, atol=1e-5)
+    # A CSV with orientation on but without quaternion columns fails the clip with a reason.
+    assert _main(["bake", SAMPLE, "--target-path", csv, "--orientation", "--output", tmp_path / "o2",
+                  "--jobs", "0"]) == 1
+    reason = json.loads((tmp_path / "o2" / "summary.json").read_text())["results"][0]["reason"]
+    assert "qw,qx,qy,qz" in reason
+
+
+def test_worker_processes_and_a_crash_loses_one_clip(tmp_path, monkeypatch, capsys):
+    """--jobs 2: clips run in worker processes; a worker that dies fails only its clip and is replaced."""
+    from addon import cli
+
+    crash = tmp_path / "crashme.bvh"
+    shutil.copyfile(SAMPLE, crash)
+    other = tmp_path / "other.bvh"
+    shutil.copyfile(SAMPLE, other)
+    monkeypatch.setenv(cli.CRASH_ENV, "crashme")
+    out = tmp_path / "out"
+    code = _main(["bake", crash, SAMPLE, other, "--target-offset", "0,0,0", "--output", out, "--jobs", "2",
+                  "--frames", "1:20", "--format", "json"])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    results = {r["clip"]: r for r in json.loads((out / "summary.json").read_text())["results"]}
+    assert results["crashme"]["status"] == "failed" and "worker process died" in results["crashme"]["reason"]
+    assert results["trial001_like_reach"]["status"] == "ok" and results["other"]["status"] == "ok"
+    assert results["other"]["report"]["frames"] == 20
+    pids = {r.get("pid") for r in results.values() if r["status"] == "ok"}
+    assert None not in pids and os.getpid() not in pids  # baked in other processes
+
+
+def _script_command(args: list[str]) -> list[str]:
+    """`blender -b --factory-startup --python cli.py -- ARGS` in a Blender binary, `python cli.py ARGS` with pip bpy."""
+    import bpy
+
+    if bpy.app.binary_path:
+        return [bpy.app.binary_path, "--background", "--factory-startup", "--python", str(CLI), "--", *args]
+    return [sys.executable, str(CLI), *args]
+
+
+def test_script_entry_point(tmp_path):
+    """The documented command line, in a fresh Blender (the add-on is not enabled there)."""
+    out = tmp_path / "out"
+    run = subprocess.run(_script_command(["bake", str(SAMPLE), "--target-offset", "0,0.01,0", "--frames", "1:10",
+                                          "--output", str(out), "--jobs", "0"]),
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert json.loads((out / "summary.json").read_text())["ok"] == 1
+    assert "trial001_like_reach" in run.stdout and "] trial001_like_reach: ok" in run.stderr
+    usage = subprocess.run(_script_command(["bake", str(SAMPLE), "--output", str(out)]), capture_output=True,
+                           text=True, timeout=600)
+    assert usage.returncode == 2 and "give the target" in usage.stderr
+
+
+def test_extension_command_registration():
+    """On 4.2+ the add-on registers `blender --command mocap_ik`; its handler is main()."""
+    import bpy
+
+    from addon import cli
+
+    if not hasattr(bpy.utils, "register_cli_command"):
+        assert cli._cli_handles == []
+        pytest.skip("Blender without extension commands (before 4.2)")
+    assert len(cli._cli_handles) == 1
+    assert cli._command(["bake", "--help"]) == 0
+    assert cli._command(["bake"]) == 2
