@@ -25,16 +25,28 @@ OPTIONS = ("mode", "damping", "max_iterations", "settle_iterations", "tolerance"
            "use_orientation", "orientation_weight", "use_joint_limits")
 
 
-def _hand_path(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World tail positions ``(F, 3)`` and rotations ``(F, 3, 3)`` of the chain's hand, on the original motion."""
+def _hand_path(obj: bpy.types.Object, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World tail positions ``(F, 3)`` and rotations ``(F, 3, 3)`` of the chain's hand, on the original motion.
+
+    Evaluated from the keys (a fresh import has no constraints or drivers), with Blender's pose relation
+    ``pose(b) = pose(parent) @ rest(parent)^-1 @ rest(b) @ basis(b)`` down the bones from the root to
+    the hand: ~100x faster than a ``frame_set`` loop, and the same values.
+    """
     from .blender import rig, sampling
 
     hand = rig.resolve_chain(obj).hand
-    _w, pose, _b = sampling.sample_scene(scene, frames, [], arm=obj, bone_names=[hand])
-    world = np.array(obj.matrix_world) @ pose[:, 0]  # (F, 4, 4)
-    length = obj.data.bones[hand].length
-    tail = world @ np.array([0.0, length, 0.0, 1.0])
-    rot = world[:, :3, :3]
+    bones = obj.data.bones
+    path = [hand]
+    while bones[path[-1]].parent is not None:
+        path.append(bones[path[-1]].parent.name)
+    path.reverse()
+    basis = sampling.pose_basis_matrices(obj, path, frames)  # (F, B, 4, 4)
+    pose = np.array(obj.matrix_world) @ np.array(bones[path[0]].matrix_local) @ basis[:, 0]
+    for k in range(1, len(path)):
+        rel = np.linalg.inv(np.array(bones[path[k - 1]].matrix_local)) @ np.array(bones[path[k]].matrix_local)
+        pose = pose @ rel @ basis[:, k]
+    tail = pose @ np.array([0.0, bones[hand].length, 0.0, 1.0])
+    rot = pose[:, :3, :3]
     rot = rot / np.linalg.norm(rot, axis=1, keepdims=True)  # drop object / bone scale
     return tail[:, :3], rot
 
@@ -59,7 +71,7 @@ def _key_target(scene, obj, target, frames: np.ndarray, opts: dict, clip: Path) 
         rot = quaternion_to_matrix(track.quaternions) if use_rot else None
         animation.key_transform_path(target, track.frames, track.positions, rot, name=f"{target.name}_path")
         return
-    pos, rot = _hand_path(scene, obj, frames)
+    pos, rot = _hand_path(obj, frames)
     offset = np.asarray(opts.get("target_offset") or (0.0, 0.0, 0.0), dtype=np.float64)
     animation.key_transform_path(target, frames, pos + offset, rot if use_rot else None, name=f"{target.name}_path")
 

@@ -179,25 +179,32 @@ def test_worker_processes_and_a_crash_loses_one_clip(tmp_path, monkeypatch, caps
     assert None not in pids and os.getpid() not in pids  # baked in other processes
 
 
-def _script_command(args: list[str]) -> list[str]:
+def _script_command(cli, args: list[str]) -> list[str]:
     """`blender -b --factory-startup --python cli.py -- ARGS` in a Blender binary, `python cli.py ARGS` with pip bpy."""
     import bpy
 
     if bpy.app.binary_path:
-        return [bpy.app.binary_path, "--background", "--factory-startup", "--python", str(CLI), "--", *args]
-    return [sys.executable, str(CLI), *args]
+        return [bpy.app.binary_path, "--background", "--factory-startup", "--python", str(cli), "--", *args]
+    return [sys.executable, str(cli), *args]
 
 
-def test_script_entry_point(tmp_path):
-    """The documented command line, in a fresh Blender (the add-on is not enabled there)."""
+def test_script_entry_point_of_the_installed_add_on(tmp_path):
+    """The documented command line on the add-on as installed (the built zip, unpacked), in a fresh Blender."""
+    import zipfile
+
+    from helpers import build_legacy_zip
+
+    with zipfile.ZipFile(build_legacy_zip(tmp_path / "dist")) as zf:
+        zf.extractall(tmp_path / "addons")
+    cli = tmp_path / "addons" / "mocap_ik" / "cli.py"
     out = tmp_path / "out"
-    run = subprocess.run(_script_command(["bake", str(SAMPLE), "--target-offset", "0,0.01,0", "--frames", "1:10",
-                                          "--output", str(out), "--jobs", "0"]),
+    run = subprocess.run(_script_command(cli, ["bake", str(SAMPLE), "--target-offset", "0,0.01,0", "--frames",
+                                               "1:10", "--output", str(out), "--jobs", "0"]),
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-3000:]
     assert json.loads((out / "summary.json").read_text())["ok"] == 1
     assert "trial001_like_reach" in run.stdout and "] trial001_like_reach: ok" in run.stderr
-    usage = subprocess.run(_script_command(["bake", str(SAMPLE), "--output", str(out)]), capture_output=True,
+    usage = subprocess.run(_script_command(CLI, ["bake", str(SAMPLE), "--output", str(out)]), capture_output=True,
                            text=True, timeout=600)
     assert usage.returncode == 2 and "give the target" in usage.stderr
 
