@@ -92,6 +92,14 @@ def build_parser() -> argparse.ArgumentParser:
                       help="start a fresh worker after K clips (default 0: never; 1: one Blender per clip)")
     bake.add_argument("--resume", action="store_true",
                       help="skip clips whose outputs all exist and are newer than the clip")
+    bake.add_argument("--shard", metavar="K/N",
+                      help="bake only the K-th of N equal parts of the (sorted) input list (render farms)")
+    bake.add_argument("--summary", metavar="FILE", help="where to write the summary (default <output>/summary.json)")
+    merge = sub.add_parser("merge", help="merge the summaries of several batch runs into <output>/summary.json",
+                           description="Merge summary files (e.g. one per render-farm task) into one summary.json "
+                                       "and print the table; exit 1 when any clip failed.")
+    merge.add_argument("output", help="the batch output folder")
+    merge.add_argument("summaries", nargs="*", help="summary files (default: <output>/summaries/*.json)")
     sub.add_parser("worker", help=argparse.SUPPRESS)
     return parser
 
@@ -320,12 +328,15 @@ def _progress(result: dict, n: int, total: int) -> None:
 def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
     import bpy
 
-    from .blender.export import write_text_atomic
     from .core.batch import count_statuses, expand_inputs, format_table, is_up_to_date, output_paths
 
     t0 = time.perf_counter()
     options = _options(args)
     clips = expand_inputs(args.inputs)
+    if args.shard:
+        from .core.batch import parse_shard, shard
+
+        clips = shard(clips, *parse_shard(args.shard))
     out = Path(options["output"])
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -373,9 +384,45 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
         "options": options,
         "results": [{k: v for k, v in r.items() if k != "traceback"} for r in results],
     }
-    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    summary_path = Path(args.summary).absolute() if args.summary else out / "summary.json"
+    _write_summary(summary_path, summary)
     print(format_table(results))
     print(f"{counts['ok']} ok, {counts['failed']} failed, {counts['skipped']} skipped in {wall:.1f} s; "
+          f"summary: {summary_path}")
+    sys.stdout.flush()
+    return 1 if counts["failed"] else 0
+
+
+def _write_summary(path: Path, summary: dict) -> None:
+    from .blender.export import write_text_atomic
+    from .core.batch import UsageError
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--summary: cannot make the folder {path.parent}: {err.strerror or err}") from err
+    write_text_atomic(path, json.dumps(summary, indent=2) + "\n")
+
+
+def _merge_command(args: argparse.Namespace) -> int:
+    """``merge OUTPUT [SUMMARIES...]``: one summary.json and table from several runs' summaries."""
+    from .core.batch import UsageError, count_statuses, format_table, merge_summaries
+
+    out = Path(args.output).absolute()
+    files = [Path(p) for p in args.summaries] or sorted((out / "summaries").glob("*.json"))
+    if not files:
+        raise UsageError(f"no summaries to merge in {out / 'summaries'}")
+    parts = []
+    for f in files:
+        try:
+            parts.append(json.loads(f.read_text()))
+        except (OSError, ValueError) as err:
+            raise UsageError(f"cannot read the summary {f}: {err}") from err
+    summary = merge_summaries(parts)
+    _write_summary(out / "summary.json", summary)
+    print(format_table(summary["results"]))
+    counts = count_statuses(summary["results"])
+    print(f"{counts['ok']} ok, {counts['failed']} failed, {counts['skipped']} skipped in {len(files)} summaries; "
           f"summary: {out / 'summary.json'}")
     sys.stdout.flush()
     return 1 if counts["failed"] else 0
@@ -401,10 +448,12 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
         return int(exc.code or 0) if isinstance(exc.code, int) else 2
-    _ensure_registered()
-    if args.command == "worker":
-        return _worker_main()
     try:
+        if args.command == "merge":  # needs no Blender data
+            return _merge_command(args)
+        _ensure_registered()
+        if args.command == "worker":
+            return _worker_main()
         return _bake_command(args, argv)
     except UsageError as err:
         print(f"mocap_ik bake: error: {err}", file=sys.stderr, flush=True)

@@ -221,3 +221,26 @@ def test_extension_command_registration():
     assert len(cli._cli_handles) == 1
     assert cli._command(["bake", "--help"]) == 0
     assert cli._command(["bake"]) == 2
+
+
+def test_shards_and_merge_as_a_farm_runs_them(tmp_path, capsys):
+    """Two --shard tasks with their own --summary, then `merge`: one summary.json with every clip."""
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    for name in ("a", "b", "c"):
+        shutil.copyfile(SAMPLE, clips / f"{name}.bvh")
+    (clips / "d.bvh").write_text(BAD)
+    out = tmp_path / "out"
+    codes = [_main(["bake", str(clips / "*.bvh"), "--target-offset", "0,0,0", "--frames", "1:5", "--format", "json",
+                    "--output", out, "--jobs", "0", "--shard", f"{k}/2", "--summary",
+                    out / "summaries" / f"bake-{k}.json"]) for k in (1, 2)]
+    assert codes == [0, 1]  # a, b in the first; c and the malformed d in the second
+    assert not (out / "summary.json").exists()
+    capsys.readouterr()
+    assert _main(["merge", out]) == 1
+    printed = capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert [(r["clip"], r["status"]) for r in summary["results"]] == [("a", "ok"), ("b", "ok"), ("c", "ok"),
+                                                                      ("d", "failed")]
+    assert "d" in printed and "failed" in printed
+    assert _main(["merge", tmp_path / "nothing"]) == 2

@@ -128,3 +128,26 @@ def test_table():
     assert lines[2].split() == ["a", "ok", "10", "9", "0.5000", "-", "1.25"]
     assert lines[3].split()[:2] == ["broken_clip", "failed"] and lines[3].endswith("line 3: expected OFFSET")
     assert batch.count_statuses(results) == {"ok": 1, "failed": 1, "skipped": 0}
+
+
+def test_shards_cover_the_list_once():
+    items = list(range(23))
+    for n in (1, 4, 23, 30):
+        parts = [batch.shard(items, k, n) for k in range(1, n + 1)]
+        assert sum(parts, []) == items and max(map(len, parts)) - min(map(len, parts)) <= 1
+    assert batch.parse_shard("3/10") == (3, 10)
+    for bad in ("0/3", "4/3", "a/b", "3"):
+        with pytest.raises(batch.UsageError):
+            batch.parse_shard(bad)
+
+
+def test_merge_summaries_keeps_the_worked_entry():
+    first = {"blender": "5.0.1", "wall_seconds": 2.0, "results": [
+        {"input": "/a.bvh", "clip": "a", "status": "ok", "report": {"frames": 3}},
+        {"input": "/b.bvh", "clip": "b", "status": "failed", "reason": "crash"}]}
+    retry = {"wall_seconds": 1.0, "results": [
+        {"input": "/a.bvh", "clip": "a", "status": "skipped", "report": {"frames": 3}},
+        {"input": "/b.bvh", "clip": "b", "status": "ok", "report": {"frames": 5}}]}
+    merged = batch.merge_summaries([first, retry])
+    assert [(r["clip"], r["status"]) for r in merged["results"]] == [("a", "ok"), ("b", "ok")]
+    assert (merged["ok"], merged["failed"], merged["summaries"], merged["blender"]) == (2, 0, 2, "5.0.1")

@@ -20,7 +20,7 @@ from .errors import MocapIKError
 
 __all__ = ["FORMATS", "UsageError", "parse_vector", "parse_frames", "parse_formats", "expand_inputs",
            "clip_name", "output_paths", "is_up_to_date", "TargetPath", "parse_target_csv", "format_table",
-           "count_statuses"]
+           "count_statuses", "parse_shard", "shard", "merge_summaries"]
 
 #: Output formats of the batch command, in the order they are written.
 FORMATS = ("bvh", "blend", "json")
@@ -199,3 +199,43 @@ def format_table(results: list[dict]) -> str:
 def count_statuses(results: list[dict]) -> dict[str, int]:
     """``{"ok": n, "failed": n, "skipped": n}``."""
     return {s: sum(1 for r in results if r["status"] == s) for s in ("ok", "failed", "skipped")}
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"K/N"`` (1 <= K <= N) as ``(k, n)``."""
+    try:
+        k, n = (int(p) for p in str(text).split("/"))
+    except ValueError:
+        raise UsageError(f"--shard: expected K/N, e.g. 3/10, got {text!r}") from None
+    if not 1 <= k <= n:
+        raise UsageError(f"--shard: K must be between 1 and N, got {text!r}")
+    return k, n
+
+
+def shard(items: list, k: int, n: int) -> list:
+    """The k-th (1-based) of n contiguous, near-equal parts of ``items`` (together they are ``items``)."""
+    count = len(items)
+    return items[(k - 1) * count // n:k * count // n]
+
+
+def merge_summaries(parts: list[dict]) -> dict:
+    """One summary from several (render-farm tasks): results concatenated, a clip's last entry wins."""
+    results: dict[str, dict] = {}
+    for part in parts:
+        for r in part.get("results", []):
+            key = r.get("input") or r.get("clip")
+            previous = results.get(key)
+            # A retried task may list a clip again: keep the worked (or newest) entry.
+            if previous is None or r.get("status") != "skipped" or previous.get("status") == "failed":
+                results[key] = r
+    merged = list(results.values())
+    counts = count_statuses(merged)
+    return {
+        "command": "merge",
+        "blender": next((p.get("blender") for p in parts if p.get("blender")), None),
+        "summaries": len(parts),
+        "clips": len(merged),
+        **counts,
+        "wall_seconds": round(sum(float(p.get("wall_seconds") or 0.0) for p in parts), 3),
+        "results": merged,
+    }
