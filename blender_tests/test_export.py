@@ -81,6 +81,33 @@ def test_unedited_export_is_exact(path, tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["out.bvh"]  # no temporary file left
 
 
+def test_quaternion_import_round_trips_exactly(tmp_path):
+    from addon.core.bvh import load_bvh
+
+    _import(SAMPLE, rotation_mode='QUATERNION')
+    out = tmp_path / "out.bvh"
+    assert _export(out) == {'FINISHED'}
+    assert np.array_equal(load_bvh(out).motion.values, load_bvh(SAMPLE).motion.values)
+
+
+def test_renamed_bones_give_a_generic_export(tmp_path):
+    from addon.core.bvh import load_bvh
+
+    obj = _import(SAMPLE)
+    obj.data.bones["lhand"].name = "hand_L"
+    obj.location = (0.5, -0.2, 0.1)  # the object's transform is part of the generic export's world space
+    out = tmp_path / "out.bvh"
+    assert _export(out) == {'FINISHED'}
+    exported = load_bvh(out)
+    assert "hand_L" in exported.skeleton.names and "lhand" not in exported.skeleton.names
+    assert exported.motion.frame_count == 480
+    frames = np.arange(1, 481, 60)
+    want = _world_heads(obj, frames)
+    again = _import(out, scale=1.0)
+    order = [again.pose.bones.find(pb.name) for pb in obj.pose.bones]
+    np.testing.assert_allclose(_world_heads(again, frames)[:, order], want, atol=1e-5)
+
+
 def test_frame_range_selects_rows(tmp_path):
     from addon.core.bvh import load_bvh
 

@@ -221,11 +221,6 @@ def _export_source(scene: bpy.types.Scene, obj: bpy.types.Object, info: dict, fr
     """BVH text, encoding and a summary for an armature our importer made."""
     skeleton, values, layout, how = _source_skeleton(info, report)
     names = armature.bone_names(skeleton)
-    missing = [n for n in names if n not in obj.pose.bones]
-    if missing:
-        raise MocapIKError(f"{obj.name!r} no longer has the bones of its source file (missing: "
-                           f"{', '.join(repr(m) for m in missing[:5])}); export it as a new skeleton by "
-                           "clearing its import record, or re-import")
     count = values.shape[0] if values is not None else int(info["frames"])
     frames = (info["first_frame"] + info["frame_step"] * np.arange(count)).astype(np.float32).astype(np.float64)
     lo = -np.inf if frame_start is None else frame_start - 1e-6
@@ -320,6 +315,20 @@ def _frame_time(info: dict, values) -> float:
         return 1.0 / 30.0
 
 
+def _missing_source_bones(obj: bpy.types.Object, info: dict) -> list[str]:
+    """Bones of the recorded hierarchy that the armature no longer has (renamed, deleted)."""
+    layout = info.get("layout")
+    if not layout:
+        return []
+    try:
+        skeleton = _skeleton_from_hierarchy(layout["hierarchy"], Path(info["path"]).name)
+    except MocapIKError:
+        return []
+    bones = obj.data.bones
+    names = armature.bone_names(skeleton)
+    return [n for n in names if n not in bones] + ([] if len(bones) == len(names) else ["(extra bones)"])
+
+
 # ------------------------------------------------------------------------------------------ generic export
 
 
@@ -365,7 +374,13 @@ def _export_generic(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: 
     roots = [k for k, p in enumerate(parents) if p < 0]
     for r in roots:
         visit(r)
+    # World space (the object's transform applied), then the file's axes: rotations are conjugated by
+    # g @ R_obj, lengths go through g @ L_obj (L_obj = R_obj @ scale).
     g = np.asarray(to_bvh, dtype=np.float64)[:3, :3]
+    obj_m = np.array(obj.matrix_world)
+    lin, shift = obj_m[:3, :3], obj_m[:3, 3]
+    gr = g @ _orthonormal(lin[None])[0]
+    gl = g @ lin
     s = float(global_scale)
     rest = np.array([np.array(bones[names[k]].matrix_local) for k in order])  # (B, 4, 4)
     tails = np.array([np.array(bones[names[k]].tail_local) for k in order])
@@ -400,13 +415,14 @@ def _export_generic(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: 
             offset = heads[n]
             local = world_rot[:, n]
             channels = ("Xposition", "Yposition", "Zposition") + tuple(f"{a}rotation" for a in rotation_order)
-            columns.append(s * posed_heads[:, n] @ g.T)
-        angles = make_euler_continuous(matrix_to_euler(g @ local @ g.T, rotation_order))
+            columns.append(s * (posed_heads[:, n] @ lin.T + shift) @ g.T)
+        angles = make_euler_continuous(matrix_to_euler(gr @ local @ gr.T, rotation_order))
         columns.append(np.degrees(angles))
         has_child = any(parents[c] == k for c in range(len(parents)))
-        end = None if has_child else s * g @ (tails[n] - heads[n])
+        end = None if has_child else s * gl @ (tails[n] - heads[n])
         parent_index = pn + (1 if dummy else 0) if pn >= 0 else (0 if dummy else -1)
-        joints.append(Joint(names[k], parent_index, s * g @ offset, channels, end))
+        rest_offset = s * (gl @ offset + (shift @ g.T if pn < 0 else 0.0))
+        joints.append(Joint(names[k], parent_index, rest_offset, channels, end))
     if drift > 1e-5 * size:
         report({'WARNING'}, f"some bones move away from their parent (up to {drift:.4g} scene units); BVH joints "
                             "below the root have no position channels here, so that motion is not exported")
@@ -447,6 +463,12 @@ def export_armature(scene: bpy.types.Scene, obj: bpy.types.Object, filepath: str
         raise MocapIKError(f"{getattr(obj, 'name', 'nothing')!r} is not an armature")
     check_output_path(filepath)
     info = source_info(obj)
+    if info is not None:
+        missing = _missing_source_bones(obj, info)
+        if missing:
+            report({'WARNING'}, f"{obj.name!r} no longer has all the bones of its source file (e.g. "
+                                f"{missing[0]!r}): exported as a new skeleton from its bones")
+            info = None
     if info is not None:
         text, encoding, summary = _export_source(scene, obj, info, frame_start, frame_end, report)
     else:
