@@ -27,6 +27,7 @@ import re
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import bpy
 import numpy as np
@@ -236,36 +237,40 @@ def _export_source(scene: bpy.types.Scene, obj: bpy.types.Object, info: dict, fr
     out = src.copy()
     edited = np.zeros(out.shape, dtype=bool)
 
-    basis = sampling.pose_basis_matrices(obj, names, frames)  # (F, J, 4, 4) from the keys now
     rest = armature.rest_rotations(obj.data, names)  # (J, 3, 3)
-    local_rot = rest[None] @ basis[:, :, :3, :3] @ np.swapaxes(rest, -1, -2)[None]  # Rb @ B @ Rb^-1
-    local_pos = ((skeleton.offsets * scale)[None] + np.einsum("jab,fjb->fja", rest, basis[:, :, :3, 3])) / scale
-    reference = None if values is None else _import_keys(skeleton, src, rest, scale, info["rotation_mode"])
+    keyed = None if values is None else _import_keys(skeleton, values, rest, scale, info["rotation_mode"], rows)
     size = (tree_diameter(skeleton) or 1.0) * scale
+    action = obj.animation_data.action if obj.animation_data is not None else None
     edited_joints = []
     for i, joint in enumerate(skeleton.joints):
         order = joint.rotation_order
+        axes = [a for a, ch in enumerate(_POSITIONS) if ch in joint.channels]
+        if keyed is not None and _keys_unchanged(obj, action, names[i], keyed[i], frames):
+            continue  # the import's keys, bit for bit: the source values stand (the common case, and fast)
+        basis = sampling.pose_basis_matrices(obj, [names[i]], frames)[:, 0]  # (F, 4, 4) from the keys now
+        rb = rest[i]
         touched = False
         if order:
             cols = [skeleton.channel_column(i, f"{a}rotation") for a in order]
-            if reference is None:
+            if keyed is None:
                 mask = np.ones(len(rows), dtype=bool)
             else:
-                mask = bvh_export.rotations_differ(reference[0][i], basis[:, i, :3, :3])
+                mask = bvh_export.rotations_differ(keyed[i].rotation_matrices, basis[:, :3, :3])
             if mask.any():
-                out[:, cols] = bvh_export.merge_rotation_channels(src[:, cols], order, local_rot[:, i], mask)
+                local_rot = rb @ basis[:, :3, :3] @ rb.T  # Rb @ B @ Rb^-1
+                out[:, cols] = bvh_export.merge_rotation_channels(src[:, cols], order, local_rot, mask)
                 edited[:, cols] = mask[:, None]
                 touched = True
-        axes = [a for a, ch in enumerate(_POSITIONS) if ch in joint.channels]
         if axes:
             cols = [skeleton.channel_column(i, _POSITIONS[a]) for a in axes]
-            if reference is None:
+            if keyed is None:
                 mask = np.ones(len(rows), dtype=bool)
             else:
-                mask = bvh_export.positions_differ(reference[1][i], basis[:, i, :3, 3], size)
+                mask = bvh_export.positions_differ(keyed[i].location, basis[:, :3, 3], size)
             if mask.any():
+                local_pos = (skeleton.offsets[i] * scale + basis[:, :3, 3] @ rb.T) / scale  # (o + Rb t) / scale
                 block = out[:, cols]
-                block[mask] = local_pos[mask][:, i, axes]
+                block[mask] = local_pos[mask][:, axes]
                 out[:, cols] = block
                 edited[:, cols] |= mask[:, None]
                 touched = True
@@ -288,22 +293,54 @@ def _export_source(scene: bpy.types.Scene, obj: bpy.types.Object, info: dict, fr
     return text, info.get("encoding", "utf-8"), summary
 
 
+class _Keyed(NamedTuple):
+    """What the import keyed for one joint (float32 values read back as float64)."""
+
+    mode: str  # the bone's rotation mode at import
+    rotation: np.ndarray | None  # (F, 3|4) rotation_euler (x, y, z) or rotation_quaternion (w, x, y, z)
+    location: np.ndarray | None  # (F, 3)
+
+    @property
+    def rotation_matrices(self) -> np.ndarray:
+        f = len(self.rotation)
+        return sampling.basis_matrix(np.zeros((f, 3)), self.rotation, np.ones((f, 3)), self.mode)[:, :3, :3]
+
+
 def _import_keys(skeleton: Skeleton, values: np.ndarray, rest: np.ndarray, scale: float,
-                 rotation_mode: str) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray]]:
-    """What the import keyed for ``values``, as float32 keys read back: ``({joint: (F, 3, 3) basis rotation},
-    {joint: (F, 3) basis location})``, by running the importer's own conversion again."""
+                 rotation_mode: str, rows: np.ndarray) -> list[_Keyed]:
+    """Per joint, the keys the import wrote for ``values`` (the whole clip, as the import converted it), on ``rows``.
+
+    Runs the importer's own conversion again, so the result is the import's float32 keys bit for bit.
+    """
     rot_idx, rotations, loc_idx, locations = importer.pose_channels(skeleton, values, rest, scale=scale,
                                                                     rotation_mode=rotation_mode)
-    keyed_rot = rotations.astype(np.float32).astype(np.float64)  # (R, 3|4, F)
-    keyed_loc = locations.astype(np.float32).astype(np.float64)  # (L, 3, F)
-    rots = {}
-    for n, i in enumerate(rot_idx):
-        mode = 'QUATERNION' if rotation_mode == "QUATERNION" else importer.native_rotation_mode(
-            skeleton.joints[i].rotation_order)
-        f = keyed_rot.shape[2]
-        rots[i] = sampling.basis_matrix(np.zeros((f, 3)), keyed_rot[n].T, np.ones((f, 3)), mode)[:, :3, :3]
-    locs = {i: keyed_loc[n].T for n, i in enumerate(loc_idx)}
-    return rots, locs
+    rot_of = {i: n for n, i in enumerate(rot_idx)}
+    loc_of = {i: n for n, i in enumerate(loc_idx)}
+    out = []
+    for i, joint in enumerate(skeleton.joints):
+        mode = 'QUATERNION' if rotation_mode == "QUATERNION" else importer.native_rotation_mode(joint.rotation_order)
+        rot = rotations[rot_of[i]][:, rows].T.astype(np.float32).astype(np.float64) if i in rot_of else None
+        loc = locations[loc_of[i]][:, rows].T.astype(np.float32).astype(np.float64) if i in loc_of else None
+        out.append(_Keyed(mode, rot, loc))
+    return out
+
+
+def _keys_unchanged(obj: bpy.types.Object, action, bone: str, keyed: _Keyed, frames: np.ndarray) -> bool:
+    """True when the bone's curves give exactly the import's key values on ``frames`` (same rotation mode)."""
+    from .animation import find_fcurve
+
+    if action is None or obj.pose.bones[bone].rotation_mode != keyed.mode:
+        return False
+    prefix = f'pose.bones["{bpy.utils.escape_identifier(bone)}"].'
+    path = "rotation_quaternion" if keyed.mode == 'QUATERNION' else "rotation_euler"
+    for what, data in ((path, keyed.rotation), ("location", keyed.location)):
+        if data is None:
+            continue
+        for k in range(data.shape[1]):
+            fc = find_fcurve(obj, action, prefix + what, k)
+            if fc is None or not np.array_equal(sampling.evaluate_fcurve(fc, frames), data[:, k]):
+                return False
+    return True
 
 
 def _frame_time(info: dict, values) -> float:

@@ -201,12 +201,19 @@ def format_rows(values: np.ndarray, edited: np.ndarray, source_rows: list[str] |
     if len(source_rows) != len(values):
         raise ValueError(f"{len(source_rows)} source rows for {len(values)} frames")
     out = list(source_rows)
-    for f in np.flatnonzero(np.asarray(edited).any(axis=1)).tolist():
+    edited = np.asarray(edited, dtype=bool)
+    columns: dict[bytes, list[int]] = {}  # edited columns per mask pattern (most rows share one)
+    for f in np.flatnonzero(edited.any(axis=1)).tolist():
         tokens = source_rows[f].split()
         if len(tokens) != values.shape[1]:
             raise ValueError(f"source row {f} has {len(tokens)} values, expected {values.shape[1]}")
-        for c in np.flatnonzero(edited[f]).tolist():
-            tokens[c] = repr(float(values[f, c]))
+        key = edited[f].tobytes()
+        cols = columns.get(key)
+        if cols is None:
+            cols = columns[key] = np.flatnonzero(edited[f]).tolist()
+        row = values[f].tolist()
+        for c in cols:
+            tokens[c] = repr(row[c])
         out[f] = " ".join(tokens)
     return out
 
