@@ -63,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
                           description="Bake BVH clips headless. Lengths are metres, frames are scene frames "
                                       "(the first BVH frame is frame 1).")
     bake.add_argument("inputs", nargs="+", help="BVH files, folders (their *.bvh) or glob patterns")
-    bake.add_argument("--chain", default="LEFT_ARM", choices=["LEFT_ARM", "THORAX"], help="chain to solve")
+    bake.add_argument("--chain", default="LEFT_ARM", help="chain to solve: LEFT_ARM (default), THORAX, ... (the "
+                                                          "choices of the Chain setting)")
     target = bake.add_mutually_exclusive_group()
     target.add_argument("--target-offset", metavar="X,Y,Z",
                         help="target = the original hand path moved by this world offset (metres)")
@@ -126,7 +127,8 @@ def _convert_setting(name: str, text: str, types: dict) -> object:
             return text.upper()
     except ValueError:
         hint = f" (one of {', '.join(items)})" if items else ""
-        raise UsageError(f"--set {name}: {text!r} is not a valid {kind.lower()}{hint}") from None
+        what = "--chain" if name == "chain" else f"--set {name}"
+        raise UsageError(f"{what}: {text!r} is not a valid {kind.lower()}{hint}") from None
     return text
 
 
@@ -141,6 +143,7 @@ def _options(args: argparse.Namespace) -> dict:
     if args.clips_per_process < 0:
         raise UsageError("--clips-per-process must be 0 or more")
     types = _option_types()
+    chain = _convert_setting("chain", args.chain, types) if "chain" in types else args.chain
     settings: dict = {}
     for text in args.set:
         if "=" not in text:
@@ -164,7 +167,7 @@ def _options(args: argparse.Namespace) -> dict:
         if "{clip}" not in args.target_path and not Path(target_path).is_file():
             raise UsageError(f"--target-path: {args.target_path} is not a file")
     return {
-        "chain": args.chain,
+        "chain": chain,
         "settings": settings,
         "target_offset": parse_vector(args.target_offset) if args.target_offset is not None else None,
         "target_path": target_path,
@@ -220,8 +223,6 @@ class _Worker:
         return " | ".join(lines[-3:])
 
     def run(self, clip: Path) -> dict:
-        from .core.batch import clip_name
-
         self.clips += 1
         try:
             self._send({"clip": str(clip)})
@@ -233,9 +234,8 @@ class _Worker:
             pass
         code = self.proc.wait()
         tail = self._log_tail()
-        return {"clip": clip_name(clip), "input": str(Path(clip).absolute()), "status": "failed",
-                "reason": f"the Blender worker process died on this clip (exit status {code})"
-                          + (f": {tail}" if tail else ""), "report": None, "timing": {}, "outputs": {}}
+        return _failed(clip, f"the Blender worker process died on this clip (exit status {code})"
+                       + (f": {tail}" if tail else ""))
 
     @property
     def alive(self) -> bool:
@@ -259,6 +259,13 @@ class _Worker:
             pass
 
 
+def _failed(clip: Path, reason: str) -> dict:
+    from .core.batch import clip_name
+
+    return {"clip": clip_name(clip), "input": str(Path(clip).absolute()), "status": "failed", "reason": reason,
+            "report": None, "timing": {}, "outputs": {}}
+
+
 def _run_workers(clips: list[Path], options: dict, jobs: int, per_process: int, done) -> None:
     """Bake ``clips`` in ``jobs`` worker processes; ``done(result)`` is called as each clip finishes."""
     todo: queue.Queue = queue.Queue()
@@ -277,7 +284,12 @@ def _run_workers(clips: list[Path], options: dict, jobs: int, per_process: int, 
                     if worker is None or not worker.alive or (per_process and worker.clips >= per_process):
                         if worker is not None:
                             worker.close()
-                        worker = _Worker(options, log_dir)
+                            worker = None
+                        try:
+                            worker = _Worker(options, log_dir)
+                        except OSError as err:
+                            done(_failed(clip, f"cannot start a Blender worker process: {err}"))
+                            continue
                     done(worker.run(clip))
             finally:
                 if worker is not None:
@@ -374,7 +386,7 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
     counts = count_statuses(results)
     wall = time.perf_counter() - t0
     summary = {
-        "command": ["bake", *argv[1:]] if argv and argv[0] == "bake" else argv,
+        "command": list(argv),
         "blender": bpy.app.version_string,
         "jobs": args.jobs,
         "clips": len(results),

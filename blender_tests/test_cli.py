@@ -104,7 +104,7 @@ def test_a_malformed_clip_fails_alone(tmp_path, capsys):
     (["--target-offset", "0,0,0", "--jobs", "-1", "--output", "{out}"], "--jobs"),
     (["--target-offset", "0,0,0", "--target-path", "x.csv", "--output", "{out}"], "not allowed with"),
     (["--target-offset", "0,0,0"], "--output"),
-    (["--target-offset", "0,0,0", "--output", "{out}", "--chain", "TAIL"], "invalid choice"),
+    (["--target-offset", "0,0,0", "--output", "{out}", "--chain", "TAIL"], "THORAX"),
 ])
 def test_usage_errors_exit_2(args, message, tmp_path, capsys):
     argv = ["bake", SAMPLE, *[a.replace("{out}", str(tmp_path / "out")) for a in args]]
