@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 import time
-import traceback
 from pathlib import Path
 
 import bpy
@@ -155,11 +155,16 @@ def bake_clip(clip: Path, opts: dict) -> dict:
         if "json" in outputs:
             result["outputs"]["json"] = str(outputs["json"])
             write_text_atomic(outputs["json"], json.dumps(result, indent=2) + "\n")
-    except (RuntimeError, MocapIKError) as err:  # an operator's ERROR report, or ours
-        result["reason"] = str(err).removeprefix("Error: ").strip().splitlines()[0]
-    except Exception as err:  # a bug: the clip fails with the traceback, the batch goes on
-        result["reason"] = f"internal error: {type(err).__name__}: {err}"
-        result["traceback"] = traceback.format_exc()
+    except (RuntimeError, MocapIKError) as err:  # an operator's ERROR report (or a bug inside one), or ours
+        lines = [ln for ln in str(err).removeprefix("Error: ").strip().splitlines() if ln.strip()] or ["?"]
+        if "Traceback" in lines[0]:  # a bug inside an operator: name the exception, keep the traceback
+            last = [ln.strip() for ln in lines if re.match(r"\s*[A-Za-z_][\w.]*: ", ln)
+                    and not ln.strip().startswith("Location:")]
+            result["reason"] = f"internal error: {last[-1] if last else lines[-1].strip()}"
+            result["traceback"] = str(err)
+        else:
+            result["reason"] = lines[0]
+    # Anything else is a bug here: it propagates (a worker process then dies, failing only this clip).
     if result["status"] != "ok":
         result["outputs"] = {}
     timing["total_s"] = round(time.perf_counter() - t0, 4)

@@ -394,7 +394,7 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
         "wall_seconds": round(wall, 3),
         "clips_per_minute": round(60.0 * len(results) / wall, 2) if wall > 0 else None,
         "options": options,
-        "results": [{k: v for k, v in r.items() if k != "traceback"} for r in results],
+        "results": results,
     }
     summary_path = Path(args.summary).absolute() if args.summary else out / "summary.json"
     _write_summary(summary_path, summary)

@@ -92,6 +92,23 @@ def test_a_malformed_clip_fails_alone(tmp_path, capsys):
     assert "broken: FAILED" in err
 
 
+def test_a_bug_in_an_operator_fails_the_clip_with_its_traceback(tmp_path, monkeypatch, capsys):
+    from addon.blender import export
+
+    def broken(*_args, **_kwargs):
+        raise ValueError("a bug in the export")
+
+    monkeypatch.setattr(export, "export_armature", broken)
+    out = tmp_path / "out"
+    assert _main(["bake", SAMPLE, SAMPLES / "cmu_like_tpose_reach.bvh", "--target-offset", "0,0,0", "--frames",
+                  "1:5", "--output", out, "--jobs", "0"]) == 1
+    results = json.loads((out / "summary.json").read_text())["results"]
+    assert [r["status"] for r in results] == ["failed", "failed"]  # the batch went on to the second clip
+    assert results[0]["reason"] == "internal error: ValueError: a bug in the export"
+    assert "Traceback" in results[0]["traceback"]
+    capsys.readouterr()
+
+
 @pytest.mark.parametrize("args, message", [
     (["--output", "{out}"], "give the target"),
     (["--target-offset", "1,2", "--output", "{out}"], "finite numbers X,Y,Z"),

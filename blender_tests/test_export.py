@@ -18,7 +18,8 @@ SAMPLES = sorted((ROOT / "sample_bvh").glob("*.bvh"))
 SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
 # Files whose non-root joints have no position channels: Blender's importer reads non-root
 # position channels differently from ours (as armature-space positions), so those are left out.
-ROOT_ONLY_POSITIONS = ("snu_trial001.bvh", "pymo_av8walk.bvh", "mocapbank_bvhpython.bvh")
+ROOT_ONLY_POSITIONS = ("snu_trial001.bvh", "pymo_av8walk.bvh", "mocapbank_bvhpython.bvh", "cmu_max_131_01_bvh11.bvh",
+                       "biovision_example1_bvhio.bvh")
 
 
 def _hierarchy(text: str) -> str:
