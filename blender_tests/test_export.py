@@ -82,6 +82,44 @@ def test_unedited_export_is_exact(path, tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["out.bvh"]  # no temporary file left
 
 
+ODD = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Spine
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0 10 0
+    }
+  }
+}
+MOTION
+Frames: 2
+Frame Time: 0.0416667
+0 90 0 0 0 0 10 0 0.1
+0 90 0 0 0 0 20 0 1e-3
+"""
+
+
+def test_a_layout_we_cannot_copy_still_exports_the_exact_values(tmp_path):
+    """Old Mac line endings (CR only): the hierarchy is written anew, the values and frame time are still exact."""
+    from addon.core.bvh import load_bvh
+
+    path = tmp_path / "odd.bvh"
+    path.write_bytes(ODD.replace("\n", "\r").encode())
+    _import(path)
+    out = tmp_path / "out.bvh"
+    assert _export(out) == {'FINISHED'}
+    source, exported = load_bvh(path), load_bvh(out)
+    assert exported.motion.frame_time == source.motion.frame_time == 0.0416667
+    assert np.array_equal(exported.motion.values, source.motion.values)
+    assert exported.skeleton.names == source.skeleton.names
+
+
 def test_quaternion_import_round_trips_exactly(tmp_path):
     from addon.core.bvh import load_bvh
 

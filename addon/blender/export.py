@@ -182,9 +182,16 @@ def _remove_quietly(path: str) -> None:
 # ------------------------------------------------------------------------------------------- source export
 
 
-def _source_skeleton(info: dict, report: Callable) -> tuple[Skeleton, np.ndarray | None, bvh_export.SourceLayout | None,
-                                                              str]:
-    """``(skeleton, source values or None, layout, how)`` from the re-read source, else from the record."""
+class _Source(NamedTuple):
+    skeleton: Skeleton
+    values: np.ndarray | None  # (F, C) the source's float64 values; None when the file could not be re-read
+    layout: bvh_export.SourceLayout | None  # None: the text is laid out in a way we write ourselves
+    how: str  # "source" (re-read) or "keys"
+    frame_time: float
+
+
+def _source_skeleton(info: dict, report: Callable) -> _Source:
+    """The source from the re-read file when it is unchanged, else from the import record."""
     path = Path(info["path"])
     why = ""
     try:
@@ -198,8 +205,8 @@ def _source_skeleton(info: dict, report: Callable) -> tuple[Skeleton, np.ndarray
         parsed = parse_bvh(text, source=path.name)
         layout = bvh_export.split_source(text)
         if layout is not None and len(layout.rows) != parsed.motion.frame_count:
-            layout = None
-        return parsed.skeleton, parsed.motion.values, layout, "source"
+            layout = layout._replace(rows=[])  # rows we cannot match one to one: every value written with repr
+        return _Source(parsed.skeleton, parsed.motion.values, layout, "source", parsed.motion.frame_time)
     stored = info.get("layout")
     if stored is None:
         raise MocapIKError(f"the source file {path} {why}, and its hierarchy was not kept: re-import it to export")
@@ -207,7 +214,7 @@ def _source_skeleton(info: dict, report: Callable) -> tuple[Skeleton, np.ndarray
     skeleton = _skeleton_from_hierarchy(layout.hierarchy, path.name)
     report({'WARNING'}, f"the source file {path} {why}: every channel is written from the keys (float32 "
                         "precision), the hierarchy as it was imported")
-    return skeleton, None, layout, "keys"
+    return _Source(skeleton, None, layout, "keys", _frame_time(layout.frame_time_line))
 
 
 def _skeleton_from_hierarchy(hierarchy: str, source: str) -> Skeleton:
@@ -220,7 +227,7 @@ def _skeleton_from_hierarchy(hierarchy: str, source: str) -> Skeleton:
 def _export_source(scene: bpy.types.Scene, obj: bpy.types.Object, info: dict, frame_start: int | None,
                    frame_end: int | None, report: Callable) -> tuple[str, str, dict]:
     """BVH text, encoding and a summary for an armature our importer made."""
-    skeleton, values, layout, how = _source_skeleton(info, report)
+    skeleton, values, layout, how, frame_time = _source_skeleton(info, report)
     names = armature.bone_names(skeleton)
     count = values.shape[0] if values is not None else int(info["frames"])
     frames = (info["first_frame"] + info["frame_step"] * np.arange(count)).astype(np.float32).astype(np.float64)
@@ -279,7 +286,7 @@ def _export_source(scene: bpy.types.Scene, obj: bpy.types.Object, info: dict, fr
     source_rows = None if layout is None or not layout.rows else [layout.rows[r] for r in rows.tolist()]
     text_rows = bvh_export.format_rows(out, edited, source_rows)
     if layout is None:  # the source's layout was not one we can copy: write the hierarchy ourselves
-        motion = Motion(frame_time=_frame_time(info, values), values=out)
+        motion = Motion(frame_time=frame_time, values=out)
         text = format_bvh(skeleton, motion)
     else:
         text = bvh_export.assemble_bvh(layout, text_rows)
@@ -343,9 +350,8 @@ def _keys_unchanged(obj: bpy.types.Object, action, bone: str, keyed: _Keyed, fra
     return True
 
 
-def _frame_time(info: dict, values) -> float:
-    layout = info.get("layout") or {}
-    line = layout.get("frame_time_line", "")
+def _frame_time(line: str) -> float:
+    """Seconds per frame from a ``Frame Time:`` line (1/30 if it cannot be read)."""
     try:
         return float(line.split(":", 1)[1])
     except (IndexError, ValueError):
