@@ -511,7 +511,16 @@ def _run_as_script() -> None:
     package = importlib.util.module_from_spec(spec)
     sys.modules[name] = package
     spec.loader.exec_module(package)
-    code = importlib.import_module(f"{name}.cli").main()
+    try:
+        code = importlib.import_module(f"{name}.cli").main()
+    except BaseException:
+        # A bug: show it and exit 1 (Blender would print it and exit 0, as if everything had worked).
+        import traceback
+
+        traceback.print_exc()
+        sys.stderr.flush()
+        os._exit(1)
+        raise
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)  # Blender swallows SystemExit from --python scripts on some versions
