@@ -1,0 +1,32 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Motion quality where the clip does not guide the solver, through the public operators on real clips.
+
+The three round trips of ../shared/DESIGN.md (see roundtrip_cases.py) on every file in ../shared/bvh,
+both chains, the keys read back with the add-on unregistered. CI runs the first FRAMES frames of each
+clip; ``python3 build.py bench roundtrip`` runs the judged 900.
+"""
+
+from __future__ import annotations
+
+import pytest
+from conftest import requires_bpy, shared_bvh_files
+from roundtrip_cases import CHAINS, SCENARIOS, run
+
+pytestmark = requires_bpy
+
+FRAMES = 300
+CASES = [pytest.param(p, chain, scenario, id=f"{p.stem}-{chain}-{scenario}")
+         for p in shared_bvh_files() for chain, _rot in CHAINS for scenario in SCENARIOS]
+
+
+@pytest.mark.parametrize("path,chain,scenario", CASES)
+def test_round_trip(path, chain, scenario):
+    out = run(path, chain, scenario, max_frames=FRAMES)
+    assert not out.nan
+    assert out.max_jump_deg <= 2.0 * out.ref_jump_deg, (
+        f"largest frame-to-frame rotation {out.max_jump_deg:.1f} deg, the reference motion's {out.ref_jump_deg:.1f}")
+    if scenario == "overreach":
+        assert out.ok, out.note
+    else:
+        assert out.within >= 0.99, f"{out.within:.1%} of frames within tolerance (max {out.max_error_mm:.3f} mm)"
+
