@@ -14,9 +14,9 @@ bl_info = {
     "category": "Animation",
 }
 
-from . import live, operators, ops_import, panels, properties  # noqa: E402  (bl_info must come first)
+from . import dependencies, live, operators, ops_import, panels, properties  # noqa: E402  (bl_info first)
 
-_modules = (properties, live, ops_import, operators, panels)
+_modules = (dependencies, properties, live, ops_import, operators, panels)
 
 
 def register() -> None:

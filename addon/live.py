@@ -2,7 +2,12 @@
 """Live follow: re-solve the current frame when a target moves or the frame changes.
 
 Two non-persistent handlers (``depsgraph_update_post`` and ``frame_change_post``) exist only
-while at least one armature has ``mocap_ik.use_live`` on. Blender drops non-persistent
+while at least one armature has ``mocap_ik.use_live`` on. A frame change solves at once (enough
+for ``scene.frame_set``) and, in a window, once more from a zero-delay timer: when the timeline is
+scrubbed, played or stepped (``screen.frame_offset``, ``anim.change_frame``, playback), Blender
+evaluates the animation again after ``frame_change_post`` and the keys overwrite a pose written
+there; the timer runs after that evaluation, so the solved pose is what is drawn and what stays
+when playback stops. Blender drops non-persistent
 handlers when another file is loaded, and :func:`unregister` removes them, so nothing is
 left behind. A bake suspends them (see :class:`suspended`), and re-entrant calls (posing
 the chain triggers another depsgraph update) are ignored.
@@ -12,6 +17,8 @@ from __future__ import annotations
 
 import bpy
 
+from .dependencies import missing
+
 
 class _State:
     """Per-session state of the handlers (created in register, dropped in unregister)."""
@@ -20,6 +27,7 @@ class _State:
         self.busy = False
         self.suspended = 0
         self.last: dict[str, tuple] = {}
+        self.changed_scenes: set[str] = set()  # frame changes the timer still has to re-solve
 
 
 _state: _State | None = None
@@ -43,7 +51,7 @@ def _live_armatures(scene: bpy.types.Scene) -> list[bpy.types.Object]:
 
 def _on_update(scene: bpy.types.Scene, _depsgraph=None) -> None:
     state = _state
-    if state is None or state.busy or state.suspended:
+    if state is None or state.busy or state.suspended or missing():
         return
     from .blender import solve
     from .core.errors import MocapIKError
@@ -65,23 +73,59 @@ def _on_update(scene: bpy.types.Scene, _depsgraph=None) -> None:
         state.busy = False
 
 
+def _after_frame_change() -> None:
+    """Timer callback: solve the live armatures again once Blender has finished the frame change."""
+    state = _state
+    if state is None:
+        return None
+    state.last.clear()  # the keys may have replaced the pose since the handler solved it
+    names, state.changed_scenes = state.changed_scenes, set()
+    for name in sorted(names):
+        scene = bpy.data.scenes.get(name)
+        if scene is not None:
+            _on_update(scene)
+    return None
+
+
+def _on_frame_change(scene: bpy.types.Scene, _depsgraph=None) -> None:
+    _on_update(scene)
+    state = _state
+    if state is None or state.suspended or bpy.app.background:
+        return
+    state.changed_scenes.add(scene.name)
+    if not bpy.app.timers.is_registered(_after_frame_change):
+        bpy.app.timers.register(_after_frame_change, first_interval=0.0)
+
+
 def _handler_lists() -> tuple[list, list]:
     return bpy.app.handlers.depsgraph_update_post, bpy.app.handlers.frame_change_post
 
 
+def _installed() -> tuple[tuple[list, object], ...]:
+    updates, frames = _handler_lists()
+    return (updates, _on_update), (frames, _on_frame_change)
+
+
 def handlers_installed() -> bool:
     """True when the live-follow handlers are in Blender's handler lists."""
-    return any(_on_update in h for h in _handler_lists())
+    return any(func in handlers for handlers, func in _installed())
+
+
+def _remove_all() -> None:
+    for handlers, func in _installed():
+        while func in handlers:
+            handlers.remove(func)
+    if bpy.app.timers.is_registered(_after_frame_change):
+        bpy.app.timers.unregister(_after_frame_change)
 
 
 def sync_handlers() -> None:
     """Install the handlers when any armature of any scene has live follow on; remove them otherwise."""
     want = _state is not None and any(_live_armatures(s) for s in bpy.data.scenes)
-    for handlers in _handler_lists():
-        while _on_update in handlers:
-            handlers.remove(_on_update)
-        if want:
-            handlers.append(_on_update)
+    _remove_all()
+    if want:
+        for handlers, func in _installed():
+            handlers.append(func)
     if not want and _state is not None:
         _state.last.clear()
 
@@ -93,7 +137,5 @@ def register() -> None:
 
 def unregister() -> None:
     global _state
-    for handlers in _handler_lists():
-        while _on_update in handlers:
-            handlers.remove(_on_update)
+    _remove_all()
     _state = None

@@ -3,19 +3,45 @@
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+
 import bpy
-from bpy.props import IntProperty
+from bpy.props import EnumProperty, IntProperty
+
+from .dependencies import missing
+
+PLACEMENT_ITEMS = (
+    ('HAND', "At the Hand", "An Empty where the hand is on this frame; it stays there (move or key it yourself)"),
+    ('PATH', "Along the Hand's Path", "An Empty keyed on every frame of the scene range where the hand is: a bake "
+                                      "onto it gives the original motion, and editing its keys edits the motion"),
+)
+#: Share of the baked frames below which a bake onto a target that stands still gets the static-target hint.
+STATIC_HINT_BELOW = 0.5
 
 
-def _armature(context: bpy.types.Context) -> bpy.types.Object | None:
+def armature_of(context: bpy.types.Context) -> bpy.types.Object | None:
+    """The armature the sidebar and the operators act on: the active object if it is an armature,
+    else the armature whose target the active object is (so selecting the Empty to move it keeps
+    the chain's buttons working)."""
     obj = context.object
-    return obj if obj is not None and obj.type == 'ARMATURE' else None
+    if obj is None:
+        return None
+    if obj.type == 'ARMATURE':
+        return obj
+    scene = context.scene
+    if scene is None:
+        return None
+    for other in scene.objects:
+        if other.type == 'ARMATURE' and other.mocap_ik.target == obj:
+            return other
+    return None
 
 
 def _poll_armature(cls, context: bpy.types.Context, *, need_target: bool) -> bool:
-    obj = _armature(context)
+    obj = armature_of(context)
     if obj is None:
-        cls.poll_message_set("Select an armature")
+        cls.poll_message_set("Select an armature or its target")
         return False
     if obj.mode == 'EDIT':
         cls.poll_message_set("Leave Edit Mode first")
@@ -26,31 +52,70 @@ def _poll_armature(cls, context: bpy.types.Context, *, need_target: bool) -> boo
     return True
 
 
+def reports_errors(execute: Callable) -> Callable:
+    """Wrap an operator's ``execute``: a missing numpy or a :class:`MocapIKError` becomes one ERROR report
+    and ``{'CANCELLED'}`` (so ``bpy.ops`` raises RuntimeError in scripts); any other exception is a bug
+    and keeps its traceback."""
+
+    @functools.wraps(execute)
+    def wrapper(self: bpy.types.Operator, context: bpy.types.Context) -> set[str]:
+        problem = missing()
+        if problem:
+            self.report({'ERROR'}, problem)
+            return {'CANCELLED'}
+        from .core.errors import MocapIKError
+
+        try:
+            return execute(self, context)
+        except MocapIKError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+
+    return wrapper
+
+
 class MOCAP_IK_OT_add_target(bpy.types.Operator):
-    """Create an Empty at the hand bone's tail, oriented like the hand, and make it the chain's target"""
+    """Put an Empty at the hand bone's tail, oriented like the hand, and make it the chain's target"""
 
     bl_idname = "mocap_ik.add_target"
     bl_label = "Add Target"
     bl_options = {'REGISTER', 'UNDO'}
 
+    placement: EnumProperty(name="Placement", description="Where the target goes", items=PLACEMENT_ITEMS,
+                            default='HAND')
+
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
         return _poll_armature(cls, context, need_target=False)
 
+    @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from .blender import rig
-        from .core.errors import MocapIKError
+        import numpy as np
 
-        obj = _armature(context)
-        try:
-            chain = rig.resolve_chain(obj)
-        except MocapIKError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
+        from .blender import rig
+
+        obj = armature_of(context)
+        chain = rig.resolve_chain(obj)
+        rig.describe_chain(obj)
         collection = obj.users_collection[0] if obj.users_collection else context.scene.collection
-        empty = rig.add_target(obj, chain, collection)
-        self.report({'INFO'}, f"Added target {empty.name!r} at the tail of {chain.hand!r}")
+        scene = context.scene
+        frames = None
+        if self.placement == 'PATH':
+            frames = np.arange(scene.frame_start, scene.frame_end + 1, dtype=np.float64)
+        empty, reused = rig.add_target(obj, chain, collection, scene=scene, frames=frames)
+        verb = "Moved" if reused else "Added"
+        where = (f"keyed along the path of {chain.hand!r}, frames {scene.frame_start}-{scene.frame_end}"
+                 if frames is not None else f"at the tail of {chain.hand!r}")
+        self.report({'INFO'}, f"{verb} target {empty.name!r} {where}")
         return {'FINISHED'}
+
+
+def _solve_frame_message(converged: bool, position_mm: float, angle_deg: float, iterations: int,
+                         use_orientation: bool) -> str:
+    """Solve Frame's report: the rotation only when it was solved; what the iteration count counts."""
+    state = "reached" if converged else "not reached (out of reach or limits)"
+    rotation = f", rotation {angle_deg:.3f}°" if use_orientation else ""
+    return f"Target {state}: {position_mm:.3f} mm{rotation}, {iterations} solver iterations (all attempts)"
 
 
 class MOCAP_IK_OT_solve_frame(bpy.types.Operator):
@@ -64,20 +129,41 @@ class MOCAP_IK_OT_solve_frame(bpy.types.Operator):
     def poll(cls, context: bpy.types.Context) -> bool:
         return _poll_armature(cls, context, need_target=True)
 
+    @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
         from .blender import solve
-        from .core.errors import MocapIKError
 
-        try:
-            res = solve.solve_frame(context.scene, _armature(context))
-        except MocapIKError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
+        obj = armature_of(context)
+        res = solve.solve_frame(context.scene, obj)
+        settings = obj.mocap_ik
+        use_orientation = settings.use_orientation and settings.orientation_weight > 0.0
         level = {'INFO'} if res.converged else {'WARNING'}
-        state = "reached" if res.converged else "not reached (out of reach or limits)"
-        self.report(level, f"Target {state}: error {res.position_error_mm:.3f} mm, {res.angle_error_deg:.3f}°, "
-                           f"{res.iterations} iterations")
+        self.report(level, _solve_frame_message(res.converged, res.position_error_mm, res.angle_error_deg,
+                                                res.iterations, use_orientation))
         return {'FINISHED'}
+
+
+def target_is_static(target: bpy.types.Object) -> bool:
+    """True when nothing moves ``target`` over time: no keys, drivers, parent or constraints."""
+    adt = target.animation_data
+    animated = adt is not None and (adt.action is not None or len(adt.drivers) > 0 or len(adt.nla_tracks) > 0)
+    return not animated and target.parent is None and len(target.constraints) == 0
+
+
+def store_report(settings, report: dict, *, static_target: bool) -> None:
+    """Copy the bake's report into the typed ``settings.last_bake`` that the panel reads."""
+    out = settings.last_bake
+    out.frames = report["frames"]
+    out.converged = report["converged"]
+    out.max_error_mm = report["max_position_error_mm"]
+    out.mean_error_mm = report["mean_position_error_mm"]
+    angle = report["max_orientation_error_deg"]
+    out.max_angle_deg = -1.0 if angle is None else angle
+    out.seconds = report["seconds"]
+    out.worst_frame = report["worst_frame"]
+    failed = report["not_converged_frames"]
+    out.failed = ", ".join(str(f) for f in failed[:3]) + (f" (+{len(failed) - 3})" if len(failed) > 3 else "")
+    out.static_target = static_target
 
 
 class MOCAP_IK_OT_bake(bpy.types.Operator):
@@ -87,25 +173,53 @@ class MOCAP_IK_OT_bake(bpy.types.Operator):
     bl_label = "Bake"
     bl_options = {'REGISTER', 'UNDO'}
 
+    # SKIP_SAVE: a later click bakes the scene range of then, not the range remembered from this run.
     frame_start: IntProperty(name="Start", description="First frame to bake (default: the scene's start)",
-                             default=-(2**31) + 1)
+                             options={'SKIP_SAVE'})
     frame_end: IntProperty(name="End", description="Last frame to bake (default: the scene's end)",
-                           default=-(2**31) + 1)
+                           options={'SKIP_SAVE'})
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
         return _poll_armature(cls, context, need_target=True)
 
+    @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
+        scene = context.scene
+        props = self.properties
+        start = self.frame_start if props.is_property_set("frame_start") else scene.frame_start
+        end = self.frame_end if props.is_property_set("frame_end") else scene.frame_end
+        self.frame_start, self.frame_end = start, end  # the Adjust Last Operation panel shows the real range
+        obj = armature_of(context)
+        report = self._bake(context, obj, start, end)
+        target = obj.mocap_ik.target
+        static = (target is not None and report["converged"] < STATIC_HINT_BELOW * report["frames"]
+                  and target_is_static(target))
+        store_report(obj.mocap_ik, report, static_target=static)
+        for warning in report["warnings"]:
+            self.report({'WARNING'}, warning)
+        failed = report["not_converged_frames"]
+        msg = (f"Baked {report['frames']} frames ({report['converged']} converged), max error "
+               f"{report['max_position_error_mm']:.3f} mm")
+        if report["max_orientation_error_deg"] is not None:
+            msg += f", {report['max_orientation_error_deg']:.3f}°"
+        msg += f", {report['seconds']:.2f} s"
+        if not failed:
+            self.report({'INFO'}, msg)
+            return {'FINISHED'}
+        # The status bar shows the last report: the one that says what to do comes last.
+        self.report({'WARNING'}, f"{msg}; {len(failed)} frames did not converge (first: {failed[:5]})")
+        if static:
+            self.report({'WARNING'}, f"The target {target.name!r} stands still while the hand moves: animate or "
+                                     f"parent it, bake a shorter range, or use Add Target > Along the Hand's Path")
+        return {'FINISHED'}
+
+    @staticmethod
+    def _bake(context: bpy.types.Context, obj: bpy.types.Object, start: int, end: int) -> dict:
+        """Run ``blender.solve.bake`` with progress and live follow suspended; returns its report."""
         from . import live
         from .blender import solve
-        from .core.errors import MocapIKError
 
-        scene = context.scene
-        unset = -(2**31) + 1
-        start = scene.frame_start if self.frame_start == unset else self.frame_start
-        end = scene.frame_end if self.frame_end == unset else self.frame_end
-        obj = _armature(context)
         wm = context.window_manager
         wm.progress_begin(0, 100)
         last = [-1]
@@ -119,23 +233,9 @@ class MOCAP_IK_OT_bake(bpy.types.Operator):
 
         try:
             with live.suspended():
-                report = solve.bake(scene, obj, start, end, progress=progress)
-        except MocapIKError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
+                return solve.bake(context.scene, obj, start, end, progress=progress)
         finally:
             wm.progress_end()
-        for warning in report["warnings"]:
-            self.report({'WARNING'}, warning)
-        if report["not_converged_frames"]:
-            failed = report["not_converged_frames"]
-            self.report({'WARNING'}, f"{len(failed)} frames did not converge (first: {failed[:5]})")
-        msg = (f"Baked {report['frames']} frames ({report['converged']} converged), max error "
-               f"{report['max_position_error_mm']:.3f} mm")
-        if report["max_orientation_error_deg"] is not None:
-            msg += f", {report['max_orientation_error_deg']:.3f}°"
-        self.report({'INFO'}, msg + f", {report['seconds']:.2f} s")
-        return {'FINISHED'}
 
 
 class MOCAP_IK_OT_restore_original(bpy.types.Operator):
@@ -147,28 +247,24 @@ class MOCAP_IK_OT_restore_original(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        obj = _armature(context)
+        obj = armature_of(context)
         if obj is None or obj.mocap_ik.baked_action is None:
             cls.poll_message_set("Nothing baked to restore")
             return False
         return True
 
+    @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
         from .blender import solve
-        from .core.errors import MocapIKError
 
-        obj = _armature(context)
-        try:
-            solve.restore_original(obj)
-        except MocapIKError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
+        obj = armature_of(context)
+        solve.restore_original(obj)
         self.report({'INFO'}, f"Restored the original motion of {obj.name!r}")
         return {'FINISHED'}
 
 
 class MOCAP_IK_OT_detect_axes(bpy.types.Operator):
-    """Derive the elbow and wrist hinge axes again from the armature's motion"""
+    """Find the chain and derive the elbow and wrist hinge axes again from the armature's motion"""
 
     bl_idname = "mocap_ik.detect_axes"
     bl_label = "Detect Hinge Axes"
@@ -178,18 +274,15 @@ class MOCAP_IK_OT_detect_axes(bpy.types.Operator):
     def poll(cls, context: bpy.types.Context) -> bool:
         return _poll_armature(cls, context, need_target=False)
 
+    @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
         from .blender import solve
-        from .core.errors import MocapIKError
-        from .properties import forget_derived
+        from .properties import forget_derived, refresh_chain
 
-        obj = _armature(context)
+        obj = armature_of(context)
         forget_derived(obj.mocap_ik)
-        try:
-            axes = solve.ensure_hinge_axes(context.scene, obj)
-        except MocapIKError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
+        refresh_chain(obj)
+        axes = solve.ensure_hinge_axes(context.scene, obj)
         fmt = ", ".join
         self.report({'INFO'}, f"Elbow axis ({fmt(f'{v:.3f}' for v in axes['elbow'])}), "
                               f"wrist axis ({fmt(f'{v:.3f}' for v in axes['wrist'])})")

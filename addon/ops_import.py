@@ -9,6 +9,9 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper, axis_conversion, orientation_helper
 
+from .dependencies import missing
+from .operators import reports_errors
+
 MENU_LABEL = "Motion Capture for Mocap IK (.bvh)"
 
 ROTATION_ITEMS = (
@@ -39,11 +42,16 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
     filename_ext = ".bvh"
     filter_glob: StringProperty(default="*.bvh", options={'HIDDEN'})
 
+    use_detect_unit: BoolProperty(
+        name="Detect Unit",
+        description="Guess the file's unit (cm, inches, CMU units, metres...) from the skeleton's size and "
+                    "convert it to metres; off: use Scale",
+        default=True,
+    )
     scale: FloatProperty(
         name="Scale",
-        description="Scene units per BVH file unit; 0 guesses the file's unit from the skeleton's size "
-                    "and converts it to metres",
-        default=0.0, min=0.0, max=1e6, soft_min=0.0, soft_max=100.0, precision=4,
+        description="Scene units per BVH file unit (with Detect Unit off; 0 also detects the unit)",
+        default=1.0, min=0.0, max=1e6, soft_min=0.0, soft_max=100.0, precision=4,
     )
     rotation_mode: EnumProperty(
         name="Rotation", description="How bone rotations are keyed", items=ROTATION_ITEMS, default='NATIVE',
@@ -55,17 +63,18 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
         default=False,
     )
     update_scene_fps: BoolProperty(
-        name="Update Scene FPS",
-        description="Set the scene frame rate to the BVH file's (this makes Scale FPS unnecessary)",
-        default=False,
+        name="Scene FPS",
+        description="Set the scene frame rate to the BVH file's, so the clip plays at its real speed "
+                    "(a rounded frame time such as 0.008333 s becomes 120 fps); this makes Scale FPS unnecessary",
+        default=True,
     )
     use_frame_range: BoolProperty(
-        name="Update Frame Range",
+        name="Frame Range",
         description="Set the scene's start and end frame to the imported animation",
         default=True,
     )
     frame_start: IntProperty(
-        name="Start Frame", description="Scene frame of the first BVH frame", default=1, min=0,
+        name="Start", description="Scene frame of the first BVH frame", default=1, min=0,
     )
 
     @classmethod
@@ -77,7 +86,12 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
         layout.use_property_split = True
         layout.use_property_decorate = False
         body = _section(layout, "MOCAP_IK_import_transform", "Transform")
-        for prop in ("scale", "rotation_mode", "axis_forward", "axis_up"):
+        row = body.row(align=True)
+        row.prop(self, "use_detect_unit", text="Detect", toggle=True)
+        sub = row.row(align=True)
+        sub.enabled = not self.use_detect_unit
+        sub.prop(self, "scale", text="")
+        for prop in ("rotation_mode", "axis_forward", "axis_up"):
             body.prop(self, prop)
         body = _section(layout, "MOCAP_IK_import_animation", "Animation")
         for prop in ("frame_start", "use_frame_range", "update_scene_fps"):
@@ -86,23 +100,31 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
         row.enabled = not self.update_scene_fps
         row.prop(self, "use_fps_scale")
 
+    def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
+        problem = missing()
+        if problem:  # say it before the file browser opens, not after a file was picked
+            self.report({'ERROR'}, problem)
+            return {'CANCELLED'}
+        return ImportHelper.invoke(self, context, event)
+
+    @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
         from .blender.importer import import_bvh_data
         from .core.bvh import load_bvh
-        from .core.errors import MocapIKError
-        from .core.skeleton import guess_unit
+        from .core.skeleton import guess_unit, scene_frame_rate
+        from .properties import refresh_chain
 
         path = Path(self.filepath)
-        try:
-            data = load_bvh(path)
-        except MocapIKError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
+        data = load_bvh(path)
         for warning in data.warnings:
             self.report({'WARNING'}, f"{path.name}: {warning}")
 
         scale, unit_note = self.scale, ""
-        if scale <= 0.0:
+        props = self.properties
+        # A script that passes only a scale means that scale; the toggle, once set, decides.
+        detect = (self.use_detect_unit if props.is_property_set("use_detect_unit")
+                  else not props.is_property_set("scale"))
+        if detect or scale <= 0.0:
             unit, metres = guess_unit(data.skeleton)
             scale = metres / (context.scene.unit_settings.scale_length or 1.0)
             unit_note = f", detected unit: {unit} (scale {scale:.6g})"
@@ -111,7 +133,8 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
         obj = import_bvh_data(
             context.scene, context.collection, data, name=bpy.path.display_name_from_filepath(str(path)),
             scale=scale, global_matrix=global_matrix, rotation_mode=self.rotation_mode,
-            use_fps_scale=self.use_fps_scale, update_scene_fps=self.update_scene_fps,
+            use_fps_scale=self.use_fps_scale, scene_fps=scene_frame_rate(data.motion.frame_time) if
+            self.update_scene_fps else None,
             use_frame_range=self.use_frame_range, frame_start=self.frame_start,
             view_layer=context.view_layer, report=self.report,
         )
@@ -119,10 +142,14 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
             other.select_set(False)
         obj.select_set(True)
         context.view_layer.objects.active = obj
+        refresh_chain(obj)
 
         motion = data.motion
+        render = context.scene.render
+        fps_note = (f"; scene set to {render.fps / render.fps_base:.6g} fps" if self.update_scene_fps else
+                    f"; the scene stays at {render.fps / render.fps_base:.6g} fps")
         self.report({'INFO'}, f"Imported {path.name}: {len(data.skeleton)} bones, {motion.frame_count} frames "
-                              f"at {motion.fps:.6g} fps{unit_note}")
+                              f"at {motion.fps:.6g} fps{unit_note}{fps_note}")
         return {'FINISHED'}
 
 

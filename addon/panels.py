@@ -1,16 +1,23 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Sidebar panels: View3D > Sidebar > Mocap IK."""
+"""Sidebar panels: View3D > Sidebar > Mocap IK.
+
+Laid out for Blender's default sidebar width (about 230 px at UI scale 1): short labels, one number
+per row, the full wording in the properties' tooltips. ``draw()`` only reads stored state (the chain's
+bones and the last bake's summary are written by the operators and the settings' update callbacks);
+it never resolves the chain or parses text.
+"""
 
 from __future__ import annotations
 
-import json
+import textwrap
 
 import bpy
 
+from .dependencies import NUMPY_MISSING_LINES, missing
+from .operators import armature_of
 
-def _armature(context: bpy.types.Context) -> bpy.types.Object | None:
-    obj = context.object
-    return obj if obj is not None and obj.type == 'ARMATURE' else None
+#: Characters per label line that fit the default sidebar width.
+LINE_CHARS = 30
 
 
 class _MocapIKPanel:
@@ -20,11 +27,16 @@ class _MocapIKPanel:
 
 
 class _ArmaturePanel(_MocapIKPanel):
-    """Sub-panels that only make sense with an armature selected."""
+    """Sub-panels that only make sense with an armature (or its target) selected, and numpy present."""
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _armature(context) is not None
+        return armature_of(context) is not None and not missing()
+
+
+def _wrapped(layout: bpy.types.UILayout, text: str, icon: str = 'NONE') -> None:
+    for i, line in enumerate(textwrap.wrap(text, LINE_CHARS) or [""]):
+        layout.label(text=line, icon=icon if i == 0 else 'BLANK1' if icon != 'NONE' else 'NONE')
 
 
 class VIEW3D_PT_mocap_ik(_MocapIKPanel, bpy.types.Panel):
@@ -34,41 +46,42 @@ class VIEW3D_PT_mocap_ik(_MocapIKPanel, bpy.types.Panel):
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
+        if missing():
+            col = layout.column(align=True)
+            col.alert = True
+            for i, line in enumerate(NUMPY_MISSING_LINES):
+                col.label(text=line, icon='ERROR' if i == 0 else 'BLANK1')
+            return
         layout.operator("mocap_ik.import_bvh", text="Import BVH", icon='IMPORT')
-        obj = _armature(context)
+        obj = armature_of(context)
         if obj is None:
-            layout.label(text="Select an armature to set up its chain", icon='INFO')
+            col = layout.column(align=True)
+            col.label(text="Select an armature", icon='INFO')
+            col.label(text="or its target", icon='BLANK1')
             return
         settings = obj.mocap_ik
+        if obj != context.object:
+            layout.label(text=f"Target of {obj.name}", icon='ARMATURE_DATA')
         col = layout.column()
-        col.prop(settings, "chain")
+        col.prop(settings, "chain", text="")
         if settings.chain == 'CUSTOM':
             for name in ("thorax_bone", "shoulder_bone", "elbow_bone", "wrist_bone"):
                 col.prop_search(settings, name, obj.data, "bones")
-        names, error = _chain_names(obj)
         box = layout.box()
-        if error:
-            box.label(text=error, icon='ERROR')
+        if settings.chain_error:
+            _wrapped(box, settings.chain_error, 'ERROR')
+        elif not len(settings.chain_bones):
+            box.label(text="Chain not looked up yet", icon='QUESTION')
+            box.operator("mocap_ik.detect_axes", text="Find Chain", icon='VIEWZOOM')
         else:
-            for role, bone in names:
-                row = box.row()
-                row.label(text=role)
-                row.label(text=bone, icon='BONE_DATA')
+            for item in settings.chain_bones:
+                split = box.split(factor=0.45)
+                split.label(text=item.role)
+                split.label(text=item.bone, icon='BONE_DATA')
+        layout.label(text="Target")
         row = layout.row(align=True)
-        row.prop(settings, "target")
-        row.operator("mocap_ik.add_target", text="", icon='EMPTY_AXIS')
-
-
-def _chain_names(obj: bpy.types.Object) -> tuple[list[tuple[str, str]], str]:
-    """(role, bone) pairs of the resolved chain, or an error message. Cheap enough for draw()."""
-    from .blender import rig
-    from .core.errors import MocapIKError
-
-    try:
-        chain = rig.resolve_chain(obj, remember=False)  # draw() may not write to ID data
-    except MocapIKError as err:
-        return [], str(err)
-    return list(zip(chain.roles, chain.bones)), ""
+        row.prop(settings, "target", text="")
+        row.operator_menu_enum("mocap_ik.add_target", "placement", text="", icon='EMPTY_AXIS')
 
 
 class VIEW3D_PT_mocap_ik_solver(_ArmaturePanel, bpy.types.Panel):
@@ -79,21 +92,21 @@ class VIEW3D_PT_mocap_ik_solver(_ArmaturePanel, bpy.types.Panel):
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        settings = _armature(context).mocap_ik
-        layout.prop(settings, "mode")
-        layout.prop(settings, "damping")
-        layout.prop(settings, "max_iterations")
-        row = layout.row()
-        row.active = settings.mode == 'ROBUST'
-        row.prop(settings, "settle_iterations")
-        layout.prop(settings, "tolerance")
-        layout.prop(settings, "angle_tolerance")
+        settings = armature_of(context).mocap_ik
+        layout.row().prop(settings, "mode", expand=True)
+        col = layout.column(align=True)
+        col.prop(settings, "damping")
+        col.prop(settings, "max_iterations", text="Iterations")
+        sub = col.row(align=True)
+        sub.active = settings.mode == 'ROBUST'
+        sub.prop(settings, "settle_iterations", text="Settle")
+        col = layout.column(align=True)
+        col.prop(settings, "tolerance")
+        col.prop(settings, "angle_tolerance", text="Angle Tol.")
         layout.prop(settings, "use_orientation")
-        sub = layout.column()
+        sub = layout.row()
         sub.active = settings.use_orientation
-        sub.prop(settings, "orientation_weight")
+        sub.prop(settings, "orientation_weight", text="Weight")
         layout.prop(settings, "use_joint_limits")
 
 
@@ -106,15 +119,11 @@ class VIEW3D_PT_mocap_ik_hinges(_ArmaturePanel, bpy.types.Panel):
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        settings = _armature(context).mocap_ik
-        col = layout.column(align=True)
-        col.prop(settings, "elbow_axis")
-        col.prop(settings, "elbow_limits")
-        col = layout.column(align=True)
-        col.prop(settings, "wrist_axis")
-        col.prop(settings, "wrist_limits")
+        settings = armature_of(context).mocap_ik
+        for role in ("elbow", "wrist"):
+            col = layout.column(align=True)
+            col.prop(settings, f"{role}_axis")
+            col.prop(settings, f"{role}_limits")
         layout.operator("mocap_ik.detect_axes", icon='ORIENTATION_GIMBAL')
 
 
@@ -125,17 +134,19 @@ class VIEW3D_PT_mocap_ik_solve(_ArmaturePanel, bpy.types.Panel):
     bl_parent_id = "VIEW3D_PT_mocap_ik"
 
     def draw(self, context: bpy.types.Context) -> None:
-        layout = self.layout
-        obj = _armature(context)
-        settings = obj.mocap_ik
-        row = layout.row(align=True)
-        row.operator("mocap_ik.solve_frame", icon='CON_KINEMATIC')
-        row.prop(settings, "use_live", toggle=True, icon='REC')
         from . import live
 
+        layout = self.layout
+        obj = armature_of(context)
+        settings = obj.mocap_ik
+        col = layout.column(align=True)
+        col.operator("mocap_ik.solve_frame", icon='CON_KINEMATIC')
+        col.prop(settings, "use_live", text="Live Follow", toggle=True, icon='REC')
         if settings.use_live and not live.handlers_installed():
             # Blender drops the handlers when a file is loaded or after undo; the toggle still shows on.
-            layout.label(text="Live follow is paused: toggle Live to resume", icon='PAUSE')
+            col = layout.column(align=True)
+            col.label(text="Live follow is paused:", icon='PAUSE')
+            col.label(text="toggle it to resume", icon='BLANK1')
         col = layout.column(align=True)
         row = col.row(align=True)
         row.prop(context.scene, "frame_start", text="Start")
@@ -144,27 +155,39 @@ class VIEW3D_PT_mocap_ik_solve(_ArmaturePanel, bpy.types.Panel):
         row = layout.row()
         row.enabled = settings.original_action is not None
         row.operator("mocap_ik.restore_original", icon='LOOP_BACK')
-        _draw_report(layout, settings)
+        if report_is_current(obj):
+            _draw_report(layout, settings.last_bake)
 
 
-def _draw_report(layout: bpy.types.UILayout, settings) -> None:
-    if not settings.report_json:
-        return
-    report = json.loads(settings.report_json)
+def report_is_current(obj: bpy.types.Object) -> bool:
+    """The last bake's report belongs to the action the armature plays now (not after Restore or undo)."""
+    baked = obj.mocap_ik.baked_action
+    adt = obj.animation_data
+    return baked is not None and adt is not None and adt.action == baked and obj.mocap_ik.last_bake.frames > 0
+
+
+def _draw_report(layout: bpy.types.UILayout, report) -> None:
     box = layout.box()
-    box.label(text="Last bake", icon='INFO')
-    box.label(text=f"{report['converged']} / {report['frames']} frames converged")
-    box.label(text=f"position error: max {report['max_position_error_mm']:.3f} mm, "
-                   f"mean {report['mean_position_error_mm']:.3f} mm")
-    if report.get("max_orientation_error_deg") is not None:
-        box.label(text=f"orientation error: max {report['max_orientation_error_deg']:.3f}°")
-    box.label(text=f"{report['seconds']:.2f} s")
-    failed = report.get("not_converged_frames", [])
-    if failed:
-        shown = ", ".join(str(f) for f in failed[:8]) + (" …" if len(failed) > 8 else "")
-        box.label(text=f"not converged: {shown}", icon='ERROR')
+    col = box.column(align=True)
+    col.label(text="Last bake", icon='INFO')
+    col.label(text=f"{report.converged} / {report.frames} converged")
+    col.label(text=f"Max: {report.max_error_mm:.3f} mm")
+    col.label(text=f"Mean: {report.mean_error_mm:.3f} mm")
+    if report.max_angle_deg >= 0.0:
+        col.label(text=f"Angle: {report.max_angle_deg:.3f}°")
+    col.label(text=f"Time: {report.seconds:.2f} s")
+    if report.failed:
+        col = box.column(align=True)
+        col.label(text="Not converged:", icon='ERROR')
+        col.label(text=report.failed, icon='BLANK1')
+    if report.static_target:
+        col = box.column(align=True)
+        col.alert = True
+        for i, line in enumerate(("The target stands still", "while the hand moves:", "animate or parent it,",
+                                  "bake fewer frames, or", "Add Target along the path")):
+            col.label(text=line, icon='ERROR' if i == 0 else 'BLANK1')
     op = box.operator("mocap_ik.jump_to_worst_frame", icon='FRAME_NEXT')
-    op.frame = int(report["worst_frame"])
+    op.frame = report.worst_frame
 
 
 classes = (VIEW3D_PT_mocap_ik, VIEW3D_PT_mocap_ik_solver, VIEW3D_PT_mocap_ik_hinges, VIEW3D_PT_mocap_ik_solve)

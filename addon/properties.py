@@ -6,6 +6,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import (
     BoolProperty,
+    CollectionProperty,
     EnumProperty,
     FloatProperty,
     FloatVectorProperty,
@@ -40,15 +41,55 @@ def forget_derived(settings: bpy.types.PropertyGroup) -> None:
     settings.resolved_chain = ""
 
 
+def refresh_chain(obj: bpy.types.Object) -> None:
+    """Resolve ``obj``'s chain again and store what the panel shows (its bones, or the error)."""
+    from .dependencies import missing
+
+    problem = missing()
+    if problem:
+        obj.mocap_ik.chain_bones.clear()
+        obj.mocap_ik.chain_error = problem
+        return
+    from .blender.rig import describe_chain
+
+    describe_chain(obj)
+
+
 def _reset_axes(self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:
     # A different chain bends about different axes.
     forget_derived(self)
+    obj = self.id_data
+    if isinstance(obj, bpy.types.Object) and obj.type == 'ARMATURE':
+        refresh_chain(obj)
 
 
 def _update_live(_self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:
     from . import live
 
     live.sync_handlers()
+
+
+class MOCAP_IK_PG_chain_bone(bpy.types.PropertyGroup):
+    """One row of the chain as the panel lists it."""
+
+    role: StringProperty(name="Role", description="What the bone does in the chain (Shoulder, Elbow, ...)")
+    bone: StringProperty(name="Bone", description="Name of the bone")
+
+
+class MOCAP_IK_PG_bake_report(bpy.types.PropertyGroup):
+    """Summary of the last bake, written by the Bake operator; the panel shows it while the baked action is active."""
+
+    frames: IntProperty(name="Frames", description="Frames baked")
+    converged: IntProperty(name="Converged", description="Frames on which the hand reached the target")
+    max_error_mm: FloatProperty(name="Max Error", description="Largest distance of the hand from the target (mm)")
+    mean_error_mm: FloatProperty(name="Mean Error", description="Mean distance of the hand from the target (mm)")
+    max_angle_deg: FloatProperty(name="Max Angle", description="Largest angle between the hand's and the target's "
+                                 "rotation (degrees); negative when orientation was not solved", default=-1.0)
+    seconds: FloatProperty(name="Seconds", description="Time the bake took")
+    worst_frame: IntProperty(name="Worst Frame", description="Frame with the largest position error")
+    failed: StringProperty(name="Not Converged", description="The first frames that did not converge")
+    static_target: BoolProperty(name="Static Target", description="Most frames failed while the target stood "
+                                "still and the hand moved")
 
 
 class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
@@ -108,9 +149,14 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     resolved_chain: StringProperty(name="Resolved Chain", description="Bones of the chain as last resolved (JSON; "
                                    "cleared when the chain settings change)", options={'HIDDEN'})
     report_json: StringProperty(name="Last Bake Report", description="Summary of the last bake (JSON)")
+    last_bake: PointerProperty(name="Last Bake", description="Summary of the last bake, as the panel shows it",
+                               type=MOCAP_IK_PG_bake_report)
+    chain_bones: CollectionProperty(name="Chain Bones", description="The resolved chain's bones, as the panel "
+                                    "lists them", type=MOCAP_IK_PG_chain_bone)
+    chain_error: StringProperty(name="Chain Error", description="Why no chain was found (empty when one was)")
 
 
-classes = (MOCAP_IK_PG_settings,)
+classes = (MOCAP_IK_PG_chain_bone, MOCAP_IK_PG_bake_report, MOCAP_IK_PG_settings)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
 
 

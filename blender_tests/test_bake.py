@@ -295,14 +295,35 @@ def test_empty_frame_range_is_a_clear_error_and_changes_nothing():
 def test_non_armature_cannot_bake():
     import bpy
 
-    obj, target, _frames, _hand = _setup("LEFT_ARM", False)
+    obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
+    other = bpy.data.objects.new("Unrelated", None)
+    bpy.context.scene.collection.objects.link(other)
+    bpy.context.view_layer.objects.active = other
     before = _state(obj)
-    bpy.context.view_layer.objects.active = target
-    with pytest.raises(RuntimeError):
+    with pytest.raises(RuntimeError, match="armature or its target"):
         bpy.ops.mocap_ik.bake()
-    with pytest.raises(RuntimeError):
+    with pytest.raises(RuntimeError, match="armature or its target"):
         bpy.ops.mocap_ik.solve_frame()
     _assert_same_state(obj, before)
+
+
+def test_with_the_target_active_the_buttons_act_on_its_armature():
+    """Selecting the Empty to move it keeps Solve Frame and Bake working on the armature it belongs to."""
+    import bpy
+
+    obj, target, frames, hand = _setup("THORAX", True)
+    for other in bpy.context.view_layer.objects:
+        other.select_set(False)
+    target.select_set(True)
+    bpy.context.view_layer.objects.active = target
+    assert bpy.ops.mocap_ik.solve_frame() == {'FINISHED'}
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=30) == {'FINISHED'}
+    assert obj.animation_data.action == obj.mocap_ik.baked_action
+    assert bpy.context.view_layer.objects.active == target
+    bpy.context.scene.frame_set(20)
+    tail = np.array(obj.matrix_world @ obj.pose.bones[hand].tail)
+    np.testing.assert_allclose(tail, np.array(target.matrix_world.translation), atol=1e-4,
+                               err_msg=f"frame 20: tail of {hand!r} after a bake with the target active")
 
 
 def test_failure_during_bake_leaves_the_original_untouched(monkeypatch):

@@ -242,21 +242,20 @@ def test_options_frame_start_fps_and_range(tmp_path):
     path.write_text(GOOD)
     scene = bpy.context.scene
     scene.render.fps, scene.render.fps_base = 24, 1.0
-    obj = _import_ours(path, frame_start=10, scale=0.5)
+    obj = _import_ours(path, frame_start=10, scale=0.5, update_scene_fps=False)
     curves = list(animation.iter_fcurves(obj, obj.animation_data.action))
     keys = animation.read_curve(curves[0])
     np.testing.assert_allclose(keys[:, 0], [10, 11, 12])
     assert (scene.frame_start, scene.frame_end, scene.render.fps) == (10, 12, 24)
     assert obj.data.bones["Spine"].head_local[1] == pytest.approx(5.0)  # offset 10 * scale 0.5
 
-    obj = _import_ours(path, use_fps_scale=True, use_frame_range=False)
+    obj = _import_ours(path, use_fps_scale=True, use_frame_range=False, update_scene_fps=False)
     keys = animation.read_curve(next(iter(animation.iter_fcurves(obj, obj.animation_data.action))))
     np.testing.assert_allclose(keys[:, 0], 1 + np.arange(3) * 24 * 0.0333333, rtol=1e-6)
     assert (scene.frame_start, scene.frame_end) == (10, 12)
 
-    _import_ours(path, update_scene_fps=True, use_fps_scale=True)
-    assert scene.render.fps == 30
-    assert scene.render.fps / scene.render.fps_base == pytest.approx(1 / 0.0333333)
+    _import_ours(path, use_fps_scale=True)  # the scene takes the file's rate by default (then no stretching)
+    assert (scene.render.fps, scene.render.fps_base) == (30, 1.0)  # 0.0333333 s is 1/30 s, rounded
     assert (scene.frame_start, scene.frame_end) == (1, 3)
 
 

@@ -150,7 +150,8 @@ def _remove_new_ids(before: dict[str, set[int]]) -> None:
 
 def import_bvh_data(scene: bpy.types.Scene, collection: bpy.types.Collection, data, *, name: str,
                     scale: float = 1.0, global_matrix=None, rotation_mode: str = "NATIVE",
-                    use_fps_scale: bool = False, update_scene_fps: bool = False, use_frame_range: bool = True,
+                    use_fps_scale: bool = False, scene_fps: tuple[int, float] | None = None,
+                    use_frame_range: bool = True,
                     frame_start: int = 1, view_layer: bpy.types.ViewLayer | None = None,
                     report: Callable[[set[str], str], None] | None = None) -> bpy.types.Object:
     """Build an armature for ``data.skeleton`` and key ``data.motion`` on it.
@@ -171,7 +172,8 @@ def import_bvh_data(scene: bpy.types.Scene, collection: bpy.types.Collection, da
         global_matrix: 4x4 object matrix (axis conversion); identity when None.
         rotation_mode: ``'NATIVE'`` or ``'QUATERNION'``.
         use_fps_scale: stretch key times from the BVH rate to the scene rate.
-        update_scene_fps: set the scene fps to the file's (then no stretching is needed).
+        scene_fps: ``(fps, fps_base)`` to give the scene (the file's rate, see
+            ``core.skeleton.scene_frame_rate``); then no stretching is needed.
         use_frame_range: set the scene frame range to the keyed frames.
         frame_start: frame of the first BVH frame.
         view_layer: view layer for edit mode; ``scene.view_layers[0]`` when None.
@@ -194,10 +196,8 @@ def import_bvh_data(scene: bpy.types.Scene, collection: bpy.types.Collection, da
     state = _scene_state(scene)
     previous_active = view_layer.objects.active
     try:
-        if update_scene_fps:
-            fps = 1.0 / motion.frame_time
-            scene.render.fps = max(1, int(round(fps)))
-            scene.render.fps_base = scene.render.fps / fps
+        if scene_fps is not None:
+            scene.render.fps, scene.render.fps_base = scene_fps
             use_fps_scale = False  # one BVH frame per scene frame now
         step = scene.render.fps / scene.render.fps_base * motion.frame_time if use_fps_scale else 1.0
         frames = frame_start + step * np.arange(values.shape[0], dtype=np.float64)

@@ -12,7 +12,7 @@ import numpy as np
 from ..core.errors import ChainError, MocapIKError
 from ..core.naming import find_chain
 
-__all__ = ["RigChain", "resolve_chain", "add_target", "check_target"]
+__all__ = ["RigChain", "resolve_chain", "add_target", "check_target", "describe_chain", "hand_path", "target_name"]
 
 _ROLE_LABELS = {"thorax": "Thorax", "clavicle": "Clavicle", "shoulder": "Shoulder", "elbow": "Elbow",
                 "wrist": "Wrist"}
@@ -145,17 +145,97 @@ def check_target(obj: bpy.types.Object) -> bpy.types.Object:
     return target
 
 
-def add_target(obj: bpy.types.Object, chain: RigChain, collection: bpy.types.Collection) -> bpy.types.Object:
-    """Create an Empty at the hand bone's tail, oriented like the hand bone, in ``collection``; make it the target."""
-    pb = obj.pose.bones[chain.hand]
-    world = obj.matrix_world @ pb.matrix
-    tail = obj.matrix_world @ pb.tail
-    empty = bpy.data.objects.new(f"{obj.name}_hand_target", None)
+def target_name(obj: bpy.types.Object) -> str:
+    """Name of the Empty that Add Target makes (and reuses) for ``obj``."""
+    return f"{obj.name}_hand_target"
+
+
+def hand_path(scene: bpy.types.Scene, obj: bpy.types.Object, chain: RigChain, frames: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """World positions ``(F, 3)`` of the hand bone's tail and its world rotations ``(F, 3, 3)`` on ``frames``."""
+    from .sampling import sample_scene
+
+    worlds, pose, _basis = sample_scene(scene, frames, [obj], obj, [chain.hand])
+    hand = worlds[:, 0] @ pose[:, 0]  # (F, 4, 4) hand bone in world space
+    length = obj.data.bones[chain.hand].length
+    tails = hand[:, :3, 3] + length * hand[:, :3, 1]  # the tail lies along the bone's local Y axis
+    rot = hand[:, :3, :3] / np.linalg.norm(hand[:, :3, :3], axis=-2, keepdims=True)
+    return tails, rot
+
+
+def _drop_animation(empty: bpy.types.Object) -> None:
+    """Unassign the Empty's action (removed when nothing else uses it): Add Target keys it afresh."""
+    adt = empty.animation_data
+    if adt is None:
+        return
+    action = adt.action
+    empty.animation_data_clear()
+    if action is not None and action.users == 0:
+        bpy.data.actions.remove(action)
+
+
+def add_target(obj: bpy.types.Object, chain: RigChain, collection: bpy.types.Collection, *,
+               scene: bpy.types.Scene | None = None, frames: np.ndarray | None = None) -> tuple[bpy.types.Object, bool]:
+    """Put an Empty at the hand bone's tail, oriented like the hand bone, and make it ``obj``'s target.
+
+    The Empty ``<armature>_hand_target`` is reused when it exists (its old keys are dropped), else it
+    is made in ``collection``. It is drawn about a forearm long, so it is easy to grab. With
+    ``frames`` (and ``scene``), it is keyed along the hand's path on those frames: a bake onto it
+    gives back the original motion, and editing its keys edits the motion; otherwise it stays where
+    the hand is on the current frame.
+
+    Returns:
+        The Empty, and whether it was reused.
+    """
+    empty = bpy.data.objects.get(target_name(obj))
+    reused = empty is not None and empty.type == 'EMPTY' and empty.library is None
+    if reused:
+        _drop_animation(empty)
+        empty.parent = None
+        if not empty.users_collection:
+            collection.objects.link(empty)
+    else:
+        empty = bpy.data.objects.new(target_name(obj), None)
+        collection.objects.link(empty)
     empty.empty_display_type = 'ARROWS'
-    empty.empty_display_size = max(0.05, 0.5 * pb.length * obj.matrix_world.median_scale)
-    collection.objects.link(empty)
-    rot = world.to_3x3().normalized()
-    empty.matrix_world = rot.to_4x4()
-    empty.location = tail
+    forearm = obj.data.bones[chain.ik_bones[-2]].length if len(chain.ik_bones) >= 2 else 0.0
+    size = (forearm or obj.data.bones[chain.hand].length) * obj.matrix_world.median_scale
+    empty.empty_display_size = max(size, 1e-3)
+    if frames is not None and scene is not None and len(frames):
+        from .animation import key_transform_path
+
+        tails, rot = hand_path(scene, obj, chain, np.asarray(frames, dtype=np.float64))
+        empty.matrix_world = np.eye(4).tolist()
+        key_transform_path(empty, np.asarray(frames, dtype=np.float64), tails, rot)
+    else:
+        pb = obj.pose.bones[chain.hand]
+        world = obj.matrix_world @ pb.matrix
+        rot3 = world.to_3x3().normalized()
+        empty.matrix_world = rot3.to_4x4()
+        empty.location = obj.matrix_world @ pb.tail
     obj.mocap_ik.target = empty
-    return empty
+    return empty, reused
+
+
+def describe_chain(obj: bpy.types.Object) -> None:
+    """Store the resolved chain's (role, bone) rows, or why it was not found, in ``obj.mocap_ik`` for the panel.
+
+    The panel only reads these (draw() may neither resolve the chain nor write ID data); they are
+    written whenever the chain is resolved or its settings change.
+    """
+    settings = obj.mocap_ik
+    rows = settings.chain_bones
+    try:
+        chain = resolve_chain(obj)
+    except MocapIKError as err:
+        rows.clear()
+        settings.chain_error = str(err)
+        return
+    shown = list(zip(chain.roles, chain.bones))
+    if settings.chain_error == "" and [(r.role, r.bone) for r in rows] == shown:
+        return  # unchanged: no write, no redraw
+    rows.clear()
+    for role, bone in shown:
+        row = rows.add()
+        row.role, row.bone = role, bone
+    settings.chain_error = ""

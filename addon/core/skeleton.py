@@ -279,3 +279,39 @@ def guess_unit(skeleton: Skeleton, stature_m: float = 1.7) -> tuple[str, float]:
         return "m", 1.0
     expected = DIAMETER_PER_STATURE * stature_m
     return min(UNITS, key=lambda u: abs(np.log(d * u[1] / expected)))
+
+
+#: Frame rates of cameras, mocap systems and video that a BVH frame time may be a rounded form of.
+STANDARD_FRAME_RATES = frozenset((8, 10, 12, 15, 16, 20, 24, 25, 30, 40, 48, 50, 60, 72, 75, 90, 96, 100, 120, 125,
+                                  144, 150, 180, 200, 240, 250, 300, 360, 400, 480, 500, 600, 960, 1000))
+#: Rates that also come as ``N / 1.001`` (NTSC: 23.976, 29.97, 59.94, 119.88 ...).
+NTSC_FRAME_RATES = frozenset((24, 30, 48, 60, 120, 240))
+
+
+def scene_frame_rate(frame_time: float) -> tuple[int, float]:
+    """The scene rate ``(fps, fps_base)`` for a BVH ``Frame Time``, snapped to what the file means.
+
+    Files write the frame time rounded (``0.008333`` for 1/120 s), so ``1 / frame_time`` is a
+    little off (120.005). When a standard rate (:data:`STANDARD_FRAME_RATES`) or its NTSC variant
+    ``N / 1.001`` has a frame time that rounds to the written one (to its last written digit), that
+    rate is used:
+    0.008333 -> 120, 0.004167 -> 240, 0.0333333 -> 30, 0.008342 -> 120 / 1.001 (119.88).
+    Otherwise the exact ``1 / frame_time`` is kept as ``fps / fps_base``.
+
+    Args:
+        frame_time: seconds per frame, > 0, as parsed from the file.
+
+    Returns:
+        ``(fps, fps_base)`` with ``fps / fps_base`` the frame rate (Blender's two scene settings).
+    """
+    from decimal import Decimal
+
+    exponent = Decimal(repr(float(frame_time))).as_tuple().exponent
+    half_unit = 0.5 * 10.0 ** int(exponent) * (1.0 + 1e-9)  # half of the last written digit
+    rate = 1.0 / frame_time
+    for base, rates in ((1.0, STANDARD_FRAME_RATES), (1.001, NTSC_FRAME_RATES)):
+        whole = round(rate * base)
+        if whole in rates and abs(base / whole - frame_time) <= half_unit:
+            return whole, base
+    fps = max(1, round(rate))
+    return fps, fps / rate
