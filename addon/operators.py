@@ -193,7 +193,8 @@ class MOCAP_IK_OT_bake(bpy.types.Operator):
         obj = armature_of(context)
         report = self._bake(context, obj, start, end)
         target = obj.mocap_ik.target
-        static = (target is not None and report["converged"] < STATIC_HINT_BELOW * report["frames"]
+        hand_moves = obj.mocap_ik.original_action is not None  # the bake started from an animation
+        static = (target is not None and hand_moves and report["converged"] < STATIC_HINT_BELOW * report["frames"]
                   and target_is_static(target))
         store_report(obj.mocap_ik, report, static_target=static)
         for warning in report["warnings"]:

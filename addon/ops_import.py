@@ -86,7 +86,12 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
         layout.use_property_split = True
         layout.use_property_decorate = False
         body = _section(layout, "MOCAP_IK_import_transform", "Transform")
-        row = body.row(align=True)
+        # Scale: the Detect toggle beside the number, laid out like a split property row.
+        split = body.split(factor=0.4)
+        split.alignment = 'RIGHT'
+        split.label(text="Scale")
+        row = split.row(align=True)
+        row.use_property_split = False
         row.prop(self, "use_detect_unit", text="Detect", toggle=True)
         sub = row.row(align=True)
         sub.enabled = not self.use_detect_unit

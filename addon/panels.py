@@ -76,12 +76,13 @@ class VIEW3D_PT_mocap_ik(_MocapIKPanel, bpy.types.Panel):
         else:
             for item in settings.chain_bones:
                 split = box.split(factor=0.45)
+                split.active = not item.fixed  # a fixed bone (the clavicle) keeps its motion: shown greyed, locked
                 split.label(text=item.role)
-                split.label(text=item.bone, icon='BONE_DATA')
-        layout.label(text="Target")
-        row = layout.row(align=True)
-        row.prop(settings, "target", text="")
-        row.operator_menu_enum("mocap_ik.add_target", "placement", text="", icon='EMPTY_AXIS')
+                split.label(text=item.bone, icon='LOCKED' if item.fixed else 'BONE_DATA')
+        col = layout.column(align=True)
+        col.label(text="Target")
+        col.prop(settings, "target", text="")
+        col.operator_menu_enum("mocap_ik.add_target", "placement", text="Add Target", icon='EMPTY_AXIS')
 
 
 class VIEW3D_PT_mocap_ik_solver(_ArmaturePanel, bpy.types.Panel):
@@ -171,10 +172,10 @@ def _draw_report(layout: bpy.types.UILayout, report) -> None:
     col = box.column(align=True)
     col.label(text="Last bake", icon='INFO')
     col.label(text=f"{report.converged} / {report.frames} converged")
-    col.label(text=f"Max: {report.max_error_mm:.3f} mm")
-    col.label(text=f"Mean: {report.mean_error_mm:.3f} mm")
+    col.label(text=f"Max error: {report.max_error_mm:.3f} mm")
+    col.label(text=f"Mean error: {report.mean_error_mm:.3f} mm")
     if report.max_angle_deg >= 0.0:
-        col.label(text=f"Angle: {report.max_angle_deg:.3f}°")
+        col.label(text=f"Max angle: {report.max_angle_deg:.3f}°")
     col.label(text=f"Time: {report.seconds:.2f} s")
     if report.failed:
         col = box.column(align=True)

@@ -74,6 +74,7 @@ class MOCAP_IK_PG_chain_bone(bpy.types.PropertyGroup):
 
     role: StringProperty(name="Role", description="What the bone does in the chain (Shoulder, Elbow, ...)")
     bone: StringProperty(name="Bone", description="Name of the bone")
+    fixed: BoolProperty(name="Fixed", description="The bone keeps its own motion (the solver does not move it)")
 
 
 class MOCAP_IK_PG_bake_report(bpy.types.PropertyGroup):

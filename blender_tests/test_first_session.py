@@ -349,6 +349,8 @@ def test_panel_lists_the_chain_without_resolving_it_in_draw(monkeypatch):
     texts = _texts()
     assert not calls, "draw() resolved the chain"
     assert ("label", "Thorax") in texts and ("label", "thorax") in texts and ("label", "lhand") in texts
+    rows = {row.role: (row.bone, row.fixed) for row in obj.mocap_ik.chain_bones}
+    assert rows["Clavicle"] == ("lclavicle", True) and rows["Shoulder"] == ("lhumerus", False), rows
     obj.mocap_ik.chain = 'LEFT_ARM'  # a change of settings updates the stored rows
     texts = _draw("VIEW3D_PT_mocap_ik")
     assert ("label", "Thorax") not in texts and ("label", "Shoulder") in texts

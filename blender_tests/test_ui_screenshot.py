@@ -1,6 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """A real UI check: a windowed Blender under Xvfb installs the zip, opens our sidebar tab and screenshots it.
 
+The sidebar has Blender's default width (230 px at UI scale 1) and the target Empty is the active object,
+as when a user selects it to move it: the panels must still draw the armature's chain and buttons.
+
 Runs only inside a Blender binary (``python3 build.py test --blender /usr/bin/blender``) with ``xvfb-run``
 on PATH; tools/ui_screenshot.py does the work in the child Blender and writes a JSON report.
 """
@@ -59,15 +62,18 @@ def test_sidebar_panel_draws_and_screenshots(tmp_path):
            blender_binary(), "--factory-startup", "--enable-event-simulate", "--python-exit-code", "1",
            "--python", str(ROOT / "tools" / "ui_screenshot.py"), "--",
            "--zip", str(zpath), "--out", str(png), "--bvh", str(ROOT / "sample_bvh" / "trial001_like_reach.bvh"),
-           "--bake", "--ui-scale", "1.0", "--timeout", str(TIMEOUT - 30)]
+           "--bake", "--select-target", "--ui-scale", "1.0", "--sidebar-width", "230", "--timeout", str(TIMEOUT - 30)]
     code, out, err = run_windowed(cmd, windowed_env(user), TIMEOUT, "ui_screenshot")
     report_path = png.with_suffix(".json")
     assert report_path.exists(), f"no report (exit {code})\n{out[-2000:]}\n{err[-3000:]}"
     report = json.loads(report_path.read_text())
     detail = json.dumps(report, indent=1)[-4000:] + "\n--- stderr ---\n" + err[-3000:]
     assert code == 0 and report["exit_code"] == 0 and not report["errors"], detail
+    # The target Empty is the active object: every panel still draws, for the armature it belongs to.
+    assert report["active"].endswith("_hand_target"), detail
     for name in PANELS:
         assert report["draw_calls"][name] >= 1, f"{name}.draw() never ran\n{detail}"
+    assert abs(report["sidebar_width"] - 230) <= 12, f"not the default sidebar width\n{detail}"
     assert not report["draw_errors"], detail
     assert not _ui_errors(err), "\n\n".join(_ui_errors(err))
     assert list(user.rglob("mocap_ik/__init__.py")), f"the add-on was not installed under {user}"

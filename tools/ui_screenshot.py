@@ -3,13 +3,15 @@
 
     BLENDER_USER_RESOURCES=$(mktemp -d) xvfb-run -a -s "-screen 0 1600x1600x24" \
         blender --factory-startup --enable-event-simulate --python-exit-code 1 --python tools/ui_screenshot.py \
-        -- --zip ZIP --out PNG [--bvh FILE] [--bake] [--crop sidebar|area|window] [--ui-scale 1.5]
+        -- --zip ZIP --out PNG [--bvh FILE] [--bake [--placement PATH|HAND]] [--select-target]
+        [--crop sidebar|area|window] [--ui-scale 1.5] [--sidebar-width 230]
 
 The zip is installed into the throwaway ``BLENDER_USER_RESOURCES``. The script enables the add-on, imports
-the BVH (or builds a small SNU-named armature), optionally adds a target and bakes, maximizes the 3D View,
-opens its sidebar on the "Mocap IK" tab, widens it, waits for the panels to draw, saves the screenshot and
-writes ``PNG.json``: how often each panel's ``draw()`` ran and the exceptions it raised. Exit code 0 when
-every panel drew without an error, 1 otherwise, 2 on timeout. ``tools/ui_screenshot.sh`` wraps it all.
+the BVH (or builds a small SNU-named armature), optionally adds a target and bakes (and makes the target
+active), maximizes the 3D View, opens its sidebar on the "Mocap IK" tab, sets its width (230 px at UI
+scale 1 is Blender's default), waits for the panels to draw, saves the screenshot and writes ``PNG.json``:
+how often each panel's ``draw()`` ran and the exceptions it raised. Exit code 0 when every panel drew
+without an error, 1 otherwise, 2 on timeout. ``tools/ui_screenshot.sh`` wraps it all.
 
 Blender 3.4 has neither ``Region.active_panel_category`` nor a writable region width, so both are done
 the way a user would, with simulated events (hence ``--enable-event-simulate``): the wheel over the tab
@@ -52,7 +54,12 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--timeout", type=float, default=90.0,
                         help="seconds before giving up (a watchdog thread kills Blender 10 s later)")
     parser.add_argument("--bake", action="store_true", help="add a target and bake, so the bake report shows")
-    parser.add_argument("--sidebar-width", type=int, default=320, help="sidebar width in unscaled UI pixels")
+    parser.add_argument("--placement", choices=("PATH", "HAND"), default="PATH",
+                        help="Add Target's placement before the bake (HAND: a static target, the longest report)")
+    parser.add_argument("--select-target", action="store_true",
+                        help="make the target Empty the active object (the panels must show its armature)")
+    parser.add_argument("--sidebar-width", type=int, default=230,
+                        help="sidebar width in unscaled UI pixels (Blender's default is about 230)")
     return parser.parse_args(argv[argv.index("--") + 1:] if "--" in argv else [])
 
 
@@ -117,12 +124,19 @@ def setup_scene(context: bpy.types.Context, bvh: Path | None) -> bpy.types.Objec
     return obj
 
 
-def bake(obj: bpy.types.Object) -> list[str]:
-    """Add a target at the hand and bake the scene's range with the thorax chain; returns the operator results."""
+def bake(obj: bpy.types.Object, placement: str) -> list[str]:
+    """Add a target and bake the scene's range with the thorax chain; returns the operator results.
+
+    ``PATH``: the target is keyed along the hand's path and lifted 3 cm (an edit the bake reaches);
+    ``HAND``: it stays where the hand is on the first frame (most frames fail: the longest report).
+    """
     chains = obj.mocap_ik.bl_rna.properties["chain"].enum_items.keys()
     if "THORAX" in chains:
         obj.mocap_ik.chain = "THORAX"
-    results = [bpy.ops.mocap_ik.add_target(), bpy.ops.mocap_ik.bake()]
+    results = [bpy.ops.mocap_ik.add_target(placement=placement)]
+    if placement == 'PATH':
+        obj.mocap_ik.target.delta_location = (0.0, 0.0, 0.03)
+    results.append(bpy.ops.mocap_ik.bake())
     if any(r != {'FINISHED'} for r in results):
         raise RuntimeError(f"add_target/bake returned {results}")
     return [sorted(r)[0] for r in results]
@@ -194,17 +208,18 @@ class Shooter:
         return TICK
 
     def widen(self) -> float:
-        """Drag the sidebar's left edge so long labels fit (Blender 3.4 has no API for a region's width).
+        """Drag the sidebar's left edge to the wanted width (Blender 3.4 has no API for a region's width).
 
         The edge's action zone sits ``0.4 * widget_unit`` inside an overlapping region (``region_azone_edge``);
         a drag that leaves the width unchanged is retried a pixel or two to either side.
         """
         _area, _win, ui = view3d(bpy.context.window.screen)
         target = int(self.args.sidebar_width * self.args.ui_scale)
-        done = ui.width >= target * 0.95 or self.drag_attempt >= len(DRAG_OFFSETS)
+        close = abs(ui.width - target) <= target * 0.05
+        done = close or self.drag_attempt >= len(DRAG_OFFSETS)
         if self.ticks == 1 and done:  # only between drags: a drag ends with its button release
             self.report["sidebar_width"] = ui.width
-            if ui.width < target * 0.95:
+            if not close:
                 self.report["warnings"].append(f"sidebar is {ui.width} px wide, wanted {target} px")
             self.step, self.ticks = self.settle, 0
             return TICK
@@ -328,7 +343,15 @@ def main() -> None:
         obj = setup_scene(bpy.context, args.bvh.resolve() if args.bvh else None)
         report["armature"] = {"name": obj.name, "bones": len(obj.data.bones)}
         if args.bake:
-            report["bake"] = bake(obj)
+            report["bake"] = bake(obj, args.placement)
+        if args.select_target:
+            target = obj.mocap_ik.target
+            if target is None:
+                raise RuntimeError("--select-target needs a target (use --bake)")
+            obj.select_set(False)
+            target.select_set(True)
+            bpy.context.view_layer.objects.active = target
+            report["active"] = target.name
     except Exception:
         report["errors"].append(traceback.format_exc())
         finish(args.out, report, recorder, 1)

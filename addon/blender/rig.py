@@ -14,6 +14,7 @@ from ..core.naming import find_chain
 
 __all__ = ["RigChain", "resolve_chain", "add_target", "check_target", "describe_chain", "hand_path", "target_name"]
 
+_FIXED = " (fixed)"  # suffix of the role of a bone in the path that keeps its motion (the clavicle)
 _ROLE_LABELS = {"thorax": "Thorax", "clavicle": "Clavicle", "shoulder": "Shoulder", "elbow": "Elbow",
                 "wrist": "Wrist"}
 
@@ -127,7 +128,7 @@ def _resolve(obj: bpy.types.Object) -> RigChain:
     for role in ("thorax", "clavicle", "shoulder", "elbow", "wrist"):
         idx = getattr(joints, role)
         if idx >= 0 and (names[idx] in path):
-            roles.append(_ROLE_LABELS[role] + ("" if names[idx] in ik else " (fixed)"))
+            roles.append(_ROLE_LABELS[role] + ("" if names[idx] in ik else _FIXED))
             shown.append(names[idx])
     return RigChain(kind=kind, ik_bones=ik, path=tuple(path), base=first.parent.name if first.parent else "",
                     roles=tuple(roles), bones=tuple(shown), hand=ik[-1])
@@ -231,11 +232,11 @@ def describe_chain(obj: bpy.types.Object) -> None:
         rows.clear()
         settings.chain_error = str(err)
         return
-    shown = list(zip(chain.roles, chain.bones))
-    if settings.chain_error == "" and [(r.role, r.bone) for r in rows] == shown:
+    shown = [(role.removesuffix(_FIXED), bone, role.endswith(_FIXED)) for role, bone in zip(chain.roles, chain.bones)]
+    if settings.chain_error == "" and [(r.role, r.bone, r.fixed) for r in rows] == shown:
         return  # unchanged: no write, no redraw
     rows.clear()
-    for role, bone in shown:
+    for role, bone, fixed in shown:
         row = rows.add()
-        row.role, row.bone = role, bone
+        row.role, row.bone, row.fixed = role, bone, fixed
     settings.chain_error = ""
