@@ -90,8 +90,8 @@ def _after_frame_change() -> None:
 def _on_frame_change(scene: bpy.types.Scene, _depsgraph=None) -> None:
     _on_update(scene)
     state = _state
-    if state is None or state.suspended or bpy.app.background:
-        return
+    if state is None or state.suspended or state.busy or bpy.app.background:
+        return  # busy: a frame change made by the solve itself (sampling), not by the user
     state.changed_scenes.add(scene.name)
     if not bpy.app.timers.is_registered(_after_frame_change):
         bpy.app.timers.register(_after_frame_change, first_interval=0.0)

@@ -102,7 +102,10 @@ class MOCAP_IK_OT_add_target(bpy.types.Operator):
         frames = None
         if self.placement == 'PATH':
             frames = np.arange(scene.frame_start, scene.frame_end + 1, dtype=np.float64)
-        empty, reused = rig.add_target(obj, chain, collection, scene=scene, frames=frames)
+        from . import live
+
+        with live.suspended():  # the path is the animated hand's, not a live-solved one
+            empty, reused = rig.add_target(obj, chain, collection, scene=scene, frames=frames)
         verb = "Moved" if reused else "Added"
         where = (f"keyed along the path of {chain.hand!r}, frames {scene.frame_start}-{scene.frame_end}"
                  if frames is not None else f"at the tail of {chain.hand!r}")

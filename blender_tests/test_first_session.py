@@ -10,6 +10,7 @@ sidebar) is test_live_windowed.py.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import textwrap
 import types
@@ -75,14 +76,14 @@ NO_NUMPY = textwrap.dedent("""
     import bpy
     import addon
     addon.register()
-    out = []
+    out = {{}}
     def expect_error(what, call):
         try:
             call()
         except RuntimeError as err:
-            out.append(what + (" OK" if "python3-numpy" in str(err) else " WRONG " + str(err)))
+            out[what] = "OK" if "python3-numpy" in str(err) else "WRONG " + str(err)
         else:
-            out.append(what + " DID NOT FAIL")
+            out[what] = "DID NOT FAIL"
     expect_error("import_bvh", lambda: bpy.ops.mocap_ik.import_bvh(filepath={sample!r}))
     arm = bpy.data.objects.new("Arm", bpy.data.armatures.new("Arm"))
     bpy.context.scene.collection.objects.link(arm)
@@ -95,7 +96,7 @@ NO_NUMPY = textwrap.dedent("""
     expect_error("solve_frame", lambda: bpy.ops.mocap_ik.solve_frame())
     expect_error("bake", lambda: bpy.ops.mocap_ik.bake())
     arm.mocap_ik.chain = "THORAX"  # the update callback must not need numpy either
-    out.append("chain_error " + ("OK" if "python3-numpy" in arm.mocap_ik.chain_error else "WRONG"))
+    out["chain_error"] = "OK" if "python3-numpy" in arm.mocap_ik.chain_error else "WRONG"
     arm.mocap_ik.use_live = True  # nor live follow
     bpy.context.scene.frame_set(5)
     labels = []
@@ -108,11 +109,12 @@ NO_NUMPY = textwrap.dedent("""
         def prop(self, *a, **kw): labels.append("PROP")
     from addon import panels
     panels.VIEW3D_PT_mocap_ik.draw(types.SimpleNamespace(layout=Layout()), bpy.context)
-    out.append("panel " + " | ".join(labels))
-    out.append("subpanels " + str([cls.poll(bpy.context) for cls in panels.classes[1:]]))
-    out.append("numpy imported: " + str("numpy" in sys.modules))
+    out["panel"] = " | ".join(labels)
+    out["subpanels"] = [cls.poll(bpy.context) for cls in panels.classes[1:]]
+    out["numpy_imported"] = "numpy" in sys.modules
     addon.unregister()
-    print("RESULT", *out, sep="\\n")
+    import json
+    print("RESULT" + json.dumps(out))
 """)
 
 
@@ -121,15 +123,15 @@ def test_without_numpy_the_addon_registers_and_every_entry_point_says_what_to_in
     script = NO_NUMPY.format(root=str(ROOT), sample=str(SAMPLE))
     out = subprocess.run(blender_subprocess_command(script), capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
-    assert "RESULT" in out.stdout, out.stdout[-3000:] + out.stderr[-3000:]
-    lines = out.stdout.split("RESULT", 1)[1].strip().splitlines()
-    result = dict(line.split(" ", 1) for line in lines)
+    lines = [line for line in out.stdout.splitlines() if line.startswith("RESULT")]
+    assert lines, out.stdout[-3000:] + out.stderr[-3000:]
+    result = json.loads(lines[0][len("RESULT"):])
     for op in ("import_bvh", "add_target", "detect_axes", "solve_frame", "bake"):
         assert result[op] == "OK", f"{op}: {result[op]}"
     assert result["chain_error"] == "OK"
     assert "apt-get install python3-numpy" in result["panel"] and "OPERATOR" not in result["panel"], result["panel"]
-    assert result["subpanels"] == "[False, False, False]"
-    assert result["numpy"] == "imported: False"
+    assert result["subpanels"] == [False, False, False]
+    assert result["numpy_imported"] is False
     # On enable: one clear line on the console, no traceback.
     assert "Mocap IK needs numpy" in out.stderr and "apt-get install python3-numpy" in out.stderr
     assert "Traceback" not in out.stderr and "ModuleNotFoundError" not in out.stderr, out.stderr[-3000:]
@@ -408,3 +410,31 @@ def test_detect_unit_toggle_and_an_explicit_scale():
     assert hand_height() == pytest.approx(2 * detected)
     assert bpy.ops.mocap_ik.import_bvh(filepath=str(SAMPLE), use_detect_unit=False, scale=0.03) == {'FINISHED'}
     assert hand_height() == pytest.approx(3 * detected)
+
+
+@requires_bpy
+def test_target_along_the_path_samples_the_animation_even_with_live_follow_on():
+    import bpy
+
+    from addon.blender import animation
+
+    obj = _import()
+    scene = bpy.context.scene
+    frames = [1, 100, 289]
+    original = []
+    for f in frames:
+        scene.frame_set(f)
+        original.append(np.array(obj.matrix_world @ obj.pose.bones["lhand"].tail))
+    assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
+    obj.mocap_ik.target.location.z += 0.1  # live follow would pull the hand 10 cm off its path
+    obj.mocap_ik.use_live = True
+    try:
+        assert bpy.ops.mocap_ik.add_target(placement='PATH') == {'FINISHED'}
+        target = obj.mocap_ik.target
+        curves = {fc.array_index: fc for fc in animation.iter_fcurves(target, target.animation_data.action)
+                  if fc.data_path == "location"}
+        keyed = np.array([[curves[i].evaluate(f) for i in range(3)] for f in frames])
+    finally:
+        obj.mocap_ik.use_live = False
+    np.testing.assert_allclose(keyed, np.array(original), atol=1e-5,
+                               err_msg="the keyed path is not the animated hand's (frames 1, 100, 289)")
