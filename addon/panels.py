@@ -60,8 +60,10 @@ class VIEW3D_PT_mocap_ik(_MocapIKPanel, bpy.types.Panel):
             col.label(text="or its target", icon='BLANK1')
             return
         settings = obj.mocap_ik
-        if obj != context.object:
-            layout.label(text=f"Target of {obj.name}", icon='ARMATURE_DATA')
+        if obj != context.object:  # the active object is this armature's target
+            col = layout.column(align=True)
+            col.label(text="Target of:", icon='EMPTY_AXIS')
+            col.label(text=obj.name, icon='ARMATURE_DATA')
         col = layout.column()
         col.prop(settings, "chain", text="")
         if settings.chain == 'CUSTOM':
@@ -185,7 +187,7 @@ def _draw_report(layout: bpy.types.UILayout, report) -> None:
         col = box.column(align=True)
         col.alert = True
         for i, line in enumerate(("The target stands still", "while the hand moves:", "animate or parent it,",
-                                  "bake fewer frames, or", "Add Target along the path")):
+                                  "bake fewer frames, or", "add a target along", "the hand's path.")):
             col.label(text=line, icon='ERROR' if i == 0 else 'BLANK1')
     op = box.operator("mocap_ik.jump_to_worst_frame", icon='FRAME_NEXT')
     op.frame = report.worst_frame

@@ -367,7 +367,7 @@ def test_the_target_active_shows_its_armature_in_the_panel():
     assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
     bpy.context.view_layer.objects.active = obj.mocap_ik.target
     texts = _texts()
-    assert ("label", f"Target of {obj.name}") in texts
+    assert ("label", "Target of:") in texts and ("label", obj.name) in texts
     assert ("operator", "Solve Frame") in texts and ("operator", "Bake") in texts
     bpy.context.view_layer.objects.active = None
     assert ("label", "Select an armature") in _draw("VIEW3D_PT_mocap_ik")

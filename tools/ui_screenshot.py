@@ -3,7 +3,7 @@
 
     BLENDER_USER_RESOURCES=$(mktemp -d) xvfb-run -a -s "-screen 0 1600x1600x24" \
         blender --factory-startup --enable-event-simulate --python-exit-code 1 --python tools/ui_screenshot.py \
-        -- --zip ZIP --out PNG [--bvh FILE] [--bake [--placement PATH|HAND]] [--select-target]
+        -- --zip ZIP --out PNG [--bvh FILE] [--bake [--placement PATH|HAND] [--lift M]] [--select-target]
         [--crop sidebar|area|window] [--ui-scale 1.5] [--sidebar-width 230]
 
 The zip is installed into the throwaway ``BLENDER_USER_RESOURCES``. The script enables the add-on, imports
@@ -55,7 +55,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                         help="seconds before giving up (a watchdog thread kills Blender 10 s later)")
     parser.add_argument("--bake", action="store_true", help="add a target and bake, so the bake report shows")
     parser.add_argument("--placement", choices=("PATH", "HAND"), default="PATH",
-                        help="Add Target's placement before the bake (HAND: a static target, the longest report)")
+                        help="Add Target's placement before the bake (HAND: a target that stands still)")
+    parser.add_argument("--lift", type=float, default=0.03,
+                        help="metres the target is raised before the bake (1.0 with HAND: most frames fail, "
+                             "the longest report)")
     parser.add_argument("--select-target", action="store_true",
                         help="make the target Empty the active object (the panels must show its armature)")
     parser.add_argument("--sidebar-width", type=int, default=230,
@@ -124,18 +127,17 @@ def setup_scene(context: bpy.types.Context, bvh: Path | None) -> bpy.types.Objec
     return obj
 
 
-def bake(obj: bpy.types.Object, placement: str) -> list[str]:
-    """Add a target and bake the scene's range with the thorax chain; returns the operator results.
+def bake(obj: bpy.types.Object, placement: str, lift: float) -> list[str]:
+    """Add a target, raise it by ``lift`` metres and bake the scene's range with the thorax chain.
 
-    ``PATH``: the target is keyed along the hand's path and lifted 3 cm (an edit the bake reaches);
-    ``HAND``: it stays where the hand is on the first frame (most frames fail: the longest report).
+    ``PATH``: the target is keyed along the hand's path (lifted 3 cm: an edit the bake reaches);
+    ``HAND``: it stays where the hand is on the first frame. Returns the operator results.
     """
     chains = obj.mocap_ik.bl_rna.properties["chain"].enum_items.keys()
     if "THORAX" in chains:
         obj.mocap_ik.chain = "THORAX"
     results = [bpy.ops.mocap_ik.add_target(placement=placement)]
-    if placement == 'PATH':
-        obj.mocap_ik.target.delta_location = (0.0, 0.0, 0.03)
+    obj.mocap_ik.target.delta_location = (0.0, 0.0, lift)  # on top of the keys, if any
     results.append(bpy.ops.mocap_ik.bake())
     if any(r != {'FINISHED'} for r in results):
         raise RuntimeError(f"add_target/bake returned {results}")
@@ -343,7 +345,7 @@ def main() -> None:
         obj = setup_scene(bpy.context, args.bvh.resolve() if args.bvh else None)
         report["armature"] = {"name": obj.name, "bones": len(obj.data.bones)}
         if args.bake:
-            report["bake"] = bake(obj, args.placement)
+            report["bake"] = bake(obj, args.placement, args.lift)
         if args.select_target:
             target = obj.mocap_ik.target
             if target is None:
