@@ -110,6 +110,10 @@ NO_NUMPY = textwrap.dedent("""
     from addon import panels
     panels.VIEW3D_PT_mocap_ik.draw(types.SimpleNamespace(layout=Layout()), bpy.context)
     out["panel"] = " | ".join(labels)
+    labels.clear()
+    from addon import dependencies
+    dependencies.MOCAP_IK_AP_preferences.draw(types.SimpleNamespace(layout=Layout()), bpy.context)
+    out["preferences"] = " | ".join(labels)
     out["subpanels"] = [cls.poll(bpy.context) for cls in panels.classes[1:]]
     out["numpy_imported"] = "numpy" in sys.modules
     addon.unregister()
@@ -131,6 +135,7 @@ def test_without_numpy_the_addon_registers_and_every_entry_point_says_what_to_in
     assert result["chain_error"] == "OK"
     assert "apt-get install python3-numpy" in result["panel"] and "OPERATOR" not in result["panel"], result["panel"]
     assert result["subpanels"] == [False, False, False]
+    assert "apt-get install python3-numpy" in result["preferences"], result["preferences"]  # Preferences > Add-ons
     assert result["numpy_imported"] is False
     # On enable: one clear line on the console, no traceback.
     assert "Mocap IK needs numpy" in out.stderr and "apt-get install python3-numpy" in out.stderr

@@ -15,7 +15,9 @@ from helpers import blender_binary, build_legacy_zip, requires_blender_and_xvfb,
 TIMEOUT = 120  # seconds for the whole child run; the script itself gives up after --timeout
 EXPECTED = (
     "import finished", "undo import: the armature is gone", "undo import: its action is gone",
-    "undo import: the scene's frame range as before", "redo import: the armature is back",
+    "undo import: the scene's frame range as before", "import: the scene takes the file's fps (the default)",
+    "undo import: the scene's fps as before", "redo import: the scene plays at the file's fps again",
+    "redo import: the armature is back",
     "redo import: identical keys", "bake finished", "one undo: the original action is assigned",
     "one undo: the original keys are identical", "one undo: the baked action is not used",
     "one undo: actions as before the bake", "one undo: no baked/original action recorded",

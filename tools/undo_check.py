@@ -10,7 +10,8 @@ between event-loop iterations, so the steps run from ``bpy.app.timers``, one per
 with a window/area/region override. Operators are called with ``undo=True`` (the third positional
 argument of ``bpy.ops``), which pushes their undo step as a click in the UI does. The steps:
 
-1. import the clip -> one undo: the armature and its action are gone -> redo: back, same keys;
+1. import the clip (the scene takes the file's fps) -> one undo: the armature and its action are gone,
+   the scene's fps and frame range as before -> redo: back, same keys, the file's fps;
 2. add a target, move it (own undo step), bake -> one undo: the original action is assigned again
    with identical keys, the baked action is not used, no error property -> redo: the baked action
    is back with the baked keys.
@@ -108,6 +109,7 @@ class Checker:
         before = set(bpy.data.objects.keys())
         scene = bpy.context.scene
         self.saved["range_before"] = [scene.frame_start, scene.frame_end]
+        self.saved["fps_before"] = [scene.render.fps, scene.render.fps_base]
         result = call(bpy.ops.mocap_ik.import_bvh, filepath=str(self.args.bvh))
         self.check("import finished", result == {'FINISHED'}, sorted(result))
         (name,) = set(bpy.data.objects.keys()) - before
@@ -116,6 +118,9 @@ class Checker:
         self.saved.update(armature=name, action=action.name, keys=action_keys(obj, action),
                           objects=len(bpy.data.objects), actions=len(bpy.data.actions))
         self.check("import made an animated armature", obj.type == 'ARMATURE' and len(self.saved["keys"]) > 0)
+        self.saved["fps_after"] = [scene.render.fps, scene.render.fps_base]
+        self.check("import: the scene takes the file's fps (the default)",
+                   self.saved["fps_after"] != self.saved["fps_before"], self.saved["fps_after"])
 
     def undo(self) -> None:
         with bpy.context.temp_override(**override()):
@@ -138,6 +143,8 @@ class Checker:
         scene = bpy.context.scene
         self.check("undo import: the scene's frame range as before",
                    [scene.frame_start, scene.frame_end] == s["range_before"], [scene.frame_start, scene.frame_end])
+        fps = [scene.render.fps, scene.render.fps_base]
+        self.check("undo import: the scene's fps as before", fps == s["fps_before"], [fps, s["fps_before"]])
 
     def after_import_redo(self) -> None:
         s = self.saved
@@ -149,6 +156,8 @@ class Checker:
         self.check("redo import: its action is assigned", action is not None and action.name == s["action"],
                    getattr(action, "name", None))
         self.check("redo import: identical keys", action_keys(obj, action) == s["keys"])
+        fps = [bpy.context.scene.render.fps, bpy.context.scene.render.fps_base]
+        self.check("redo import: the scene plays at the file's fps again", fps == s["fps_after"], [fps, s["fps_after"]])
         self.check("redo import: counts as after the import",
                    (len(bpy.data.objects), len(bpy.data.actions)) == (s["objects"], s["actions"]))
 
