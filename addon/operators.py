@@ -74,6 +74,13 @@ def reports_errors(execute: Callable) -> Callable:
     return wrapper
 
 
+def _show_chain(obj: bpy.types.Object) -> None:
+    """Keep the panel's list of the chain's bones in step with the chain the operator just used."""
+    from .blender import rig
+
+    rig.describe_chain(obj)
+
+
 class MOCAP_IK_OT_add_target(bpy.types.Operator):
     """Put an Empty at the hand bone's tail, oriented like the hand, and make it the chain's target"""
 
@@ -96,7 +103,7 @@ class MOCAP_IK_OT_add_target(bpy.types.Operator):
 
         obj = armature_of(context)
         chain = rig.resolve_chain(obj)
-        rig.describe_chain(obj)
+        _show_chain(obj)
         collection = obj.users_collection[0] if obj.users_collection else context.scene.collection
         scene = context.scene
         frames = None
@@ -138,6 +145,7 @@ class MOCAP_IK_OT_solve_frame(bpy.types.Operator):
 
         obj = armature_of(context)
         res = solve.solve_frame(context.scene, obj)
+        _show_chain(obj)
         settings = obj.mocap_ik
         use_orientation = settings.use_orientation and settings.orientation_weight > 0.0
         level = {'INFO'} if res.converged else {'WARNING'}
@@ -195,6 +203,7 @@ class MOCAP_IK_OT_bake(bpy.types.Operator):
         self.frame_start, self.frame_end = start, end  # the Adjust Last Operation panel shows the real range
         obj = armature_of(context)
         report = self._bake(context, obj, start, end)
+        _show_chain(obj)
         target = obj.mocap_ik.target
         hand_moves = obj.mocap_ik.original_action is not None  # the bake started from an animation
         static = (target is not None and hand_moves and report["converged"] < STATIC_HINT_BELOW * report["frames"]

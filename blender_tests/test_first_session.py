@@ -443,3 +443,30 @@ def test_target_along_the_path_samples_the_animation_even_with_live_follow_on():
         obj.mocap_ik.use_live = False
     np.testing.assert_allclose(keyed, np.array(original), atol=1e-5,
                                err_msg="the keyed path is not the animated hand's (frames 1, 100, 289)")
+
+
+@requires_bpy
+def test_an_armature_not_imported_here_gets_its_chain_listed_by_the_first_operator():
+    import bpy
+
+    arm = bpy.data.armatures.new("snu_arm")
+    obj = bpy.data.objects.new("snu_arm", arm)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode='EDIT')
+    parent = None
+    for name, head, tail in (("thorax", (0, 0, 1.2), (0, 0, 1.45)), ("lclavicle", (0, 0, 1.45), (0.15, 0, 1.5)),
+                             ("lhumerus", (0.15, 0, 1.5), (0.45, 0, 1.5)), ("lradius", (0.45, 0, 1.5), (0.7, 0, 1.5)),
+                             ("lhand", (0.7, 0, 1.5), (0.8, 0, 1.5))):
+        bone = arm.edit_bones.new(name)
+        bone.head, bone.tail, bone.parent = head, tail, parent
+        parent = bone
+    bpy.ops.object.mode_set(mode='OBJECT')
+    assert ("operator", "Find Chain") in _draw("VIEW3D_PT_mocap_ik")
+    empty = bpy.data.objects.new("Goal", None)
+    bpy.context.scene.collection.objects.link(empty)
+    empty.location = (0.6, 0.2, 1.4)
+    obj.mocap_ik.target = empty
+    assert bpy.ops.mocap_ik.solve_frame() == {'FINISHED'}
+    texts = _draw("VIEW3D_PT_mocap_ik")
+    assert ("operator", "Find Chain") not in texts and ("label", "lradius") in texts, texts
