@@ -74,8 +74,15 @@ def reports_errors(execute: Callable) -> Callable:
     return wrapper
 
 
-def _show_chain(obj: bpy.types.Object) -> None:
-    """Keep the panel's list of the chain's bones in step with the chain the operator just used."""
+def _show_chain(obj: bpy.types.Object, *, only_if_missing: bool = False) -> None:
+    """Keep the panel's list of the chain's bones in step with the chain the operator just used.
+
+    ``only_if_missing``: only when nothing is listed yet (Solve Frame runs at every drag step; a change
+    of the chain settings refreshes the list through their update callback anyway).
+    """
+    settings = obj.mocap_ik
+    if only_if_missing and len(settings.chain_bones) and not settings.chain_error:
+        return
     from .blender import rig
 
     rig.describe_chain(obj)
@@ -145,7 +152,7 @@ class MOCAP_IK_OT_solve_frame(bpy.types.Operator):
 
         obj = armature_of(context)
         res = solve.solve_frame(context.scene, obj)
-        _show_chain(obj)
+        _show_chain(obj, only_if_missing=True)
         settings = obj.mocap_ik
         use_orientation = settings.use_orientation and settings.orientation_weight > 0.0
         level = {'INFO'} if res.converged else {'WARNING'}
