@@ -14,9 +14,9 @@ bl_info = {
     "category": "Animation",
 }
 
-from . import cli, live, operators, ops_export, ops_import, panels, properties  # noqa: E402  (bl_info must come first)
+from . import cli, dependencies, live, operators, ops_export, ops_import, panels, properties  # noqa: E402  (bl_info 1st)
 
-_modules = (properties, live, ops_import, ops_export, operators, panels, cli)
+_modules = (dependencies, properties, live, ops_import, ops_export, operators, panels, cli)
 
 
 def register() -> None:

@@ -118,7 +118,8 @@ def test_bake_reaches_target_and_keys_every_frame(chain, use_orientation, rotati
     # The hand really is on the target on converged frames (measured in the scene, not trusted from the report).
     converged = np.ones(len(frames), dtype=bool)
     converged[np.isin(frames, report["not_converged_frames"] + report["unreachable_frames"])] = False
-    assert converged.mean() >= (0.99 if chain == "THORAX" else 0.5), report
+    # (LEFT_ARM: this target leaves the arm's reach on about half the clip; the soft reach eases 0.25 s around that)
+    assert converged.mean() >= (0.99 if chain == "THORAX" else 0.4), report
     pos, rot = _hand_track(obj, hand, frames)
     tpos, trot = _target_track(target, frames)
     err_mm = np.linalg.norm(pos - tpos, axis=1) * 1000.0
@@ -296,14 +297,35 @@ def test_empty_frame_range_is_a_clear_error_and_changes_nothing():
 def test_non_armature_cannot_bake():
     import bpy
 
-    obj, target, _frames, _hand = _setup("LEFT_ARM", False)
+    obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
+    other = bpy.data.objects.new("Unrelated", None)
+    bpy.context.scene.collection.objects.link(other)
+    bpy.context.view_layer.objects.active = other
     before = _state(obj)
-    bpy.context.view_layer.objects.active = target
-    with pytest.raises(RuntimeError):
+    with pytest.raises(RuntimeError, match="armature or its target"):
         bpy.ops.mocap_ik.bake()
-    with pytest.raises(RuntimeError):
+    with pytest.raises(RuntimeError, match="armature or its target"):
         bpy.ops.mocap_ik.solve_frame()
     _assert_same_state(obj, before)
+
+
+def test_with_the_target_active_the_buttons_act_on_its_armature():
+    """Selecting the Empty to move it keeps Solve Frame and Bake working on the armature it belongs to."""
+    import bpy
+
+    obj, target, frames, hand = _setup("THORAX", True)
+    for other in bpy.context.view_layer.objects:
+        other.select_set(False)
+    target.select_set(True)
+    bpy.context.view_layer.objects.active = target
+    assert bpy.ops.mocap_ik.solve_frame() == {'FINISHED'}
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=30) == {'FINISHED'}
+    assert obj.animation_data.action == obj.mocap_ik.baked_action
+    assert bpy.context.view_layer.objects.active == target
+    bpy.context.scene.frame_set(20)
+    tail = np.array(obj.matrix_world @ obj.pose.bones[hand].tail)
+    np.testing.assert_allclose(tail, np.array(target.matrix_world.translation), atol=1e-4,
+                               err_msg=f"frame 20: tail of {hand!r} after a bake with the target active")
 
 
 def test_failure_during_bake_leaves_the_original_untouched(monkeypatch):

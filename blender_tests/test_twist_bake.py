@@ -65,12 +65,10 @@ def test_both_presets_resolve_to_the_anatomical_joints(name: str) -> None:
 
 
 def test_panel_draws_the_helpers() -> None:
-    """The sidebar's chain box gets the helper rows (draw() through the panel's own helper)."""
-    from addon import panels
-
+    """The sidebar's chain box gets the helper rows (the rows the panel's draw() reads, stored on a chain change)."""
     obj = _import("makehuman_like_twist_reach.bvh")
     obj.mocap_ik.chain = 'THORAX'
-    rows = panels._chain_names(obj)[0]
+    rows = [(r.role, r.bone) for r in obj.mocap_ik.chain_bones]
     assert ("Girdle (rides along)", "shoulder01.L") in rows
     assert ("Upper arm (rides along)", "upperarm02.L") in rows
     assert ("Forearm (rides along)", "lowerarm02.L") in rows
