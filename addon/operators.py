@@ -223,16 +223,19 @@ class MOCAP_IK_OT_bake(bpy.types.Operator):
         for warning in report["warnings"]:
             self.report({'WARNING'}, warning)
         failed = report["not_converged_frames"]
+        out = report["unreachable_frames"]
         msg = (f"Baked {report['frames']} frames ({report['converged']} converged), max error "
                f"{report['max_position_error_mm']:.3f} mm")
         if report["max_orientation_error_deg"] is not None:
             msg += f", {report['max_orientation_error_deg']:.3f}°"
         msg += f", {report['seconds']:.2f} s"
-        if not failed:
+        if not failed and not out:
             self.report({'INFO'}, msg)
             return {'FINISHED'}
         # The status bar shows the last report: the one that says what to do comes last.
-        self.report({'WARNING'}, f"{msg}; {len(failed)} frames did not converge (first: {failed[:5]})")
+        missed = (f"{len(failed)} frames did not converge (first: {failed[:5]})" if failed else
+                  f"{len(out)} frames out of reach (first: {out[:5]})")
+        self.report({'WARNING'}, f"{msg}; {missed}")
         if static:
             self.report({'WARNING'}, f"The target {target.name!r} stands still while the hand moves: animate or "
                                      f"parent it, bake a shorter range, or use Add Target > Along the Hand's Path")

@@ -335,6 +335,14 @@ def main() -> None:
         with quiet():
             bpy.ops.mocap_ik.restore_original()
         assert obj.animation_data.action == original
+        # the same at Blender's accuracy: our tolerance 1e-6 m (the default is 1e-5 m)
+        default_tol = obj.mocap_ik.tolerance
+        obj.mocap_ik.tolerance = 1e-6 / (scene.unit_settings.scale_length or 1.0)
+        ours_tight = _our_bakes(obj, args.repeat)
+        tight_err = _hand_errors(scene, obj, rig.hand, empty, frames)
+        with quiet():
+            bpy.ops.mocap_ik.restore_original()
+        obj.mocap_ik.tolerance = default_tol
 
         # --- Blender's IK constraint ------------------------------------------------------------
         elbow_locked, elbow_note, elbow_principal = _hinge_locks(elbow)
@@ -411,6 +419,7 @@ def main() -> None:
         print(f"{'method':<52} {'s total':>8} {'µs/frame':>9} {'max pos mm':>11} {'max ang °':>10} {'speed-up':>9}")
         print("-" * 104)
         rows = [("ours: mocap_ik.bake (THORAX 8 DOF, orientation)", t_ours, our_err),
+                ("ours, tolerance 1e-6 m (Blender's accuracy)", statistics.median(ours_tight), tight_err),
                 ("Blender: IK + nla.bake, 8 DOF (locks as above)", t_theirs, blender_err),
                 ("ours with Blender's 8 DOF (hinges on bone axes)", t_same, same_err),
                 ("Blender: IK + nla.bake, hinges unlocked (12 DOF)", t_free, free_err)]

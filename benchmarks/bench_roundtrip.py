@@ -20,8 +20,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "blender_tests"))
 
-import addon  # noqa: E402
 from roundtrip_cases import CHAINS, SCENARIOS, run  # noqa: E402
+
+import addon  # noqa: E402
 
 
 def main() -> int:

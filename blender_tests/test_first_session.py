@@ -335,7 +335,8 @@ def test_panel_texts_fit_the_default_sidebar_width():
     obj.mocap_ik.target.location.y -= 1.5  # out of reach on every frame: the longest report
     assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
     seen += _texts()
-    assert ("label", "Not converged:") in seen and ("label", "The target stands still") in seen
+    assert ("label", "The target stands still") in seen
+    assert any(kind == "label" and text.startswith("Out of reach: ") for kind, text in seen)
     obj.mocap_ik.chain = 'CUSTOM'
     seen += _texts()
     too_long = sorted({text for _kind, text in seen if len(text) > LINE_CHARS})

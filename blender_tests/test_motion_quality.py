@@ -15,8 +15,21 @@ from roundtrip_cases import CHAINS, SCENARIOS, run
 pytestmark = requires_bpy
 
 FRAMES = 300
+
+
+def _clips() -> list:
+    """Every shared clip under the README's test command (bpy 5.0); one clip on the other Blender versions (the
+    solver is the same numpy code there; what differs, the key and action APIs, one clip exercises)."""
+    files = shared_bvh_files()
+    try:
+        import bpy
+    except ImportError:
+        return []
+    return files if bpy.app.version >= (5, 0, 0) else [p for p in files if p.stem == "snu_trial001"]
+
+
 CASES = [pytest.param(p, chain, scenario, id=f"{p.stem}-{chain}-{scenario}")
-         for p in shared_bvh_files() for chain, _rot in CHAINS for scenario in SCENARIOS]
+         for p in _clips() for chain, _rot in CHAINS for scenario in SCENARIOS]
 
 
 @pytest.mark.parametrize("path,chain,scenario", CASES)

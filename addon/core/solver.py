@@ -39,7 +39,7 @@ them without a flip or a snap.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -75,8 +75,12 @@ PROGRESS_MIN = 1e-4
 MATCH = np.radians(0.05)
 #: a frame whose solution lies farther than this from its left neighbour's carried one on (radians) is a seam
 SEAM = np.radians(1.0)
+#: position tolerance (metres) on frames whose target the soft reach eased (they are reported out of reach)
+EASED_TOLERANCE = 1e-4
+#: iterations of a frame solved warm from its neighbour (seam checks and waves): it starts next to its solution
+WARM_ITERATIONS = 30
 #: rounds of seam detection and healing (a wave that ends on a solution that later pops leaves a seam there)
-ROUNDS = 8
+ROUNDS = 6
 #: a seam wave within this of the solution it runs into (radians) merges with it ...
 MERGE = np.radians(20.0)
 #: ... by this much per frame (radians), or by half of the rest once that is less
@@ -242,14 +246,15 @@ def spd_solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 class _Task(NamedTuple):
-    """B independent problems in metres: chain constants, targets and hinge limits."""
+    """B independent problems in metres: chain constants, targets and position tolerances."""
 
     arrays: ChainArrays
     tp: np.ndarray  # (B, 3)
     tr: np.ndarray | None  # (B, 3, 3)
+    tol: np.ndarray  # (B,) metres
 
     def take(self, idx: np.ndarray) -> _Task:
-        return _Task(self.arrays.take(idx), self.tp[idx], None if self.tr is None else self.tr[idx])
+        return _Task(self.arrays.take(idx), self.tp[idx], None if self.tr is None else self.tr[idx], self.tol[idx])
 
 
 class _State(NamedTuple):
@@ -273,7 +278,7 @@ class _Kernel:
     """The chain's index bookkeeping and the kernel's evaluate / step, shared by every solve of one clip."""
 
     def __init__(self, chain: ArmChain, opts: SolverOptions, use_orientation: bool) -> None:
-        self.chain, self.opts = chain, opts
+        self.chain, self.opts, self.use_orientation = chain, opts, use_orientation
         self.ow = float(opts.orientation_weight) if use_orientation and opts.orientation_weight > 0.0 else None
         self.rows = 3 if self.ow is None else 6
         off = chain.dof_offsets
@@ -286,6 +291,11 @@ class _Kernel:
             lim = np.tile([-np.inf, np.inf], (len(self.hinges), 1))
         self.lo, self.hi = lim[:, 0], lim[:, 1]
         self.redundant = self.rows < chain.n_dof and opts.null_space_gain > 0.0
+
+    def capped(self, iterations: int) -> _Kernel:
+        """The same kernel with at most ``iterations`` iterations per solve."""
+        return _Kernel(self.chain, replace(self.opts, max_iterations=min(self.opts.max_iterations, iterations)),
+                       self.use_orientation)
 
     def evaluate(self, task: _Task, st: _State) -> tuple[ChainPose, np.ndarray, np.ndarray, np.ndarray]:
         """FK and errors: ``(pose, e (B, rows), |e_p| (B,), angle (B,))``."""
@@ -300,8 +310,8 @@ class _Kernel:
             return pose, ep, perr, ang
         return pose, np.concatenate([ep, self.ow * eo], axis=1), perr, ang
 
-    def within(self, perr: np.ndarray, ang: np.ndarray) -> np.ndarray:
-        return (perr <= self.opts.tolerance) & (ang <= self.opts.angle_tolerance)
+    def within(self, task: _Task, perr: np.ndarray, ang: np.ndarray) -> np.ndarray:
+        return (perr <= task.tol) & (ang <= self.opts.angle_tolerance)
 
     def difference(self, st: _State, ref: _State) -> np.ndarray:
         """``(B, n_dof)`` the step that would take ``st`` to ``ref`` (ball: local rotation vector)."""
@@ -374,7 +384,7 @@ def _dls(k: _Kernel, task: _Task, start: _State, pull: _State | None) -> _Solved
     tk, st, pl = task, _State(start.ball.copy(), start.theta.copy()), pull  # st is updated in place
     pose, e, perr, ang = k.evaluate(tk, st)
     energy = np.einsum("br,br->b", e, e)
-    conv = k.within(perr, ang)
+    conv = k.within(tk, perr, ang)
     lam = np.full(b, float(opts.damping))
     scale = np.ones(b)
     settled = np.zeros(b, dtype=np.int64)
@@ -409,8 +419,10 @@ def _dls(k: _Kernel, task: _Task, start: _State, pull: _State | None) -> _Solved
             trial = k.advance(st, dq)
             pose_t, e_t, perr_t, ang_t = k.evaluate(tk, trial)
             energy_t = np.einsum("br,br->b", e_t, e_t)
-            conv_t = k.within(perr_t, ang_t)
+            conv_t = k.within(tk, perr_t, ang_t)
             ok = np.isfinite(energy_t) & ((energy_t < energy) | (conv & conv_t))
+            # an accepted step that gains almost nothing off target: the least-squares pose (out of reach)
+            flat = ok & ~conv_t & (energy - energy_t <= 1e-10 * energy)
             blame = ~ok & (scale > PULL_BLAME) if (k.redundant and pl is not None) else np.zeros(len(ok), bool)
             if ok.any():
                 st.ball[ok], st.theta[ok] = trial.ball[ok], trial.theta[ok]
@@ -423,6 +435,7 @@ def _dls(k: _Kernel, task: _Task, start: _State, pull: _State | None) -> _Solved
                 done |= conv & ((norm < opts.null_space_tolerance) | (settled >= settle_limit))
             else:
                 done |= conv
+            done |= flat
             if (it + 1) % PROGRESS_WINDOW == 0:
                 done |= ~conv & (energy > mark * (1.0 - PROGRESS_MIN))
                 mark = energy.copy()
@@ -496,20 +509,44 @@ def _solve_with_restarts(k: _Kernel, task: _Task, start: _State, pull: _State | 
 # ----------------------------------------------------------------------------- reach
 
 
-def _reach(arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions) -> tuple[np.ndarray, np.ndarray]:
+def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
+    """``(F,)`` how far the end effector gets from the chain's first joint (metres).
+
+    Balls turn freely, so each ball after the first adds its offset's length; the hinges after the last
+    ball (elbow, wrist) are searched on a 24 x 24 grid inside their limits for the longest reach of the
+    end effector from that ball (a straight arm when the limits allow one; less when the elbow cannot
+    straighten or the hand is not in line with the forearm). Other chains: the sum of the lengths.
+    """
+    types = k.chain.joint_types
+    balls = [j for j, t in enumerate(types) if t == BALL]
+    tail = list(range(balls[-1] + 1, len(types))) if balls else []
+    total = np.linalg.norm(arrays.pre_p[:, 1:], axis=-1).sum(axis=1) + float(np.linalg.norm(arrays.end))
+    if not balls or not 1 <= len(tail) <= 2:
+        return total
+    lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)[-len(tail):]
+    hi = np.where(np.isfinite(k.hi), k.hi, np.pi)[-len(tail):]
+    v = np.broadcast_to(arrays.end, arrays.base_p.shape)[:, None, :]  # (F, G, 3): end seen from each hinge
+    for j, h in zip(reversed(tail), reversed(range(len(tail)))):
+        rot = axis_angle_matrix(k.chain.hinge_axes[j], np.linspace(lo[h], hi[h], 24))  # (24, 3, 3)
+        m = np.einsum("fab,fbc,gcd->fgad", arrays.pre_r[:, j], arrays.fixed[:, j], rot)  # (F, 24, 3, 3)
+        v = (np.einsum("fgad,fhd->fgha", m, v) + arrays.pre_p[:, j, None, None, :]).reshape(len(m), -1, 3)
+    far = np.linalg.norm(v.reshape(len(v), -1, 3), axis=-1).max(axis=1)
+    return np.linalg.norm(arrays.pre_p[:, 1:balls[-1] + 1], axis=-1).sum(axis=1) + far
+
+
+def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions) -> tuple[np.ndarray, np.ndarray]:
     """Targets pulled softly inside the chain's reach, and how far beyond the reach each frame's target is.
 
-    The reach is the chain's length from its first joint (an upper bound of how far the end effector
-    gets). Where targets leave it, a ``tanh`` knee over the last ``soft_reach`` of the reach maps every
-    distance inside; the knee fades in and out over ``reach_window`` frames around those frames (a
-    max filter, then a triangle), so the mapped path stays smooth in time and frames far from them keep
-    their exact targets.
+    The reach is :func:`_reach_length` from the chain's first joint. Where targets leave it, a ``tanh``
+    knee over the last ``soft_reach`` of the reach maps every distance inside; the knee fades in and out
+    over ``reach_window`` frames around those frames (a max filter, then a triangle), so the mapped path
+    stays smooth in time and frames far from them keep their exact targets.
 
     Returns:
         ``(targets (F, 3), beyond (F,))`` in metres.
     """
     first = arrays.base_p + np.einsum("fij,fj->fi", arrays.base_r, arrays.pre_p[:, 0])
-    length = np.linalg.norm(arrays.pre_p[:, 1:], axis=-1).sum(axis=1) + float(np.linalg.norm(arrays.end))
+    length = _reach_length(k, arrays)
     v = tp - first
     d = np.linalg.norm(v, axis=1)
     beyond = np.maximum(d - length, 0.0)
@@ -561,7 +598,7 @@ def _validate(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, targ
 
 
 def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np.ndarray,
-              first: _State | None = None) -> _Solved:
+              first: _State | None = None, far: np.ndarray | None = None) -> _Solved:
     """Every frame independently from ``start``, then seams healed by waves carried from the left neighbour.
 
     1. All frames at once from ``start``, the null-space pull aiming at the reference pose (restarts for
@@ -581,14 +618,16 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
     if first is not None:  # frame 0 was solved before (the end of the previous chunk): keep it
         sol.ball[0], sol.theta[0] = first.ball[0], first.theta[0]
 
+    warm = k.capped(WARM_ITERATIONS)
+
     def carry(idx: np.ndarray, base: _State, disp: np.ndarray, factor: float | np.ndarray) -> _Solved:
         """Frames ``idx`` from ``base + disp``, the null-space pull aiming at ``base + factor * disp``; a frame
         that this leaves short of the target (the pull holding it against a limit) goes again without the pull."""
         start_ = _compose(k, base, disp, 1.0)
-        res_ = _dls(k, task.take(idx), start_, _compose(k, base, disp, factor))
+        res_ = _dls(warm, task.take(idx), start_, _compose(k, base, disp, factor))
         bad = np.flatnonzero(~res_.converged & reachable[idx])
         if len(bad):
-            again = _dls(k, task.take(idx[bad]), start_.take(bad), None)
+            again = _dls(warm, task.take(idx[bad]), start_.take(bad), None)
             ok = again.converged
             g = bad[ok]
             res_.state.ball[g], res_.state.theta[g] = again.state.ball[ok], again.state.theta[ok]
@@ -600,14 +639,18 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
         return carry(idx, ref.take(idx), k.difference(ref.take(idx - 1), sol.take(idx - 1)), keep)
 
     idx = np.arange(1, f)
+    seams = f
     for _ in range(ROUNDS):
         # (frames that miss a target within reach are no branch to stay on: no seam there)
+        # (nor between two frames whose targets are both beyond the reach: the arm points at them there)
         settled = conv | ~reachable
-        pairs = idx[settled[idx] & settled[idx - 1]]
+        pairs = idx[settled[idx] & settled[idx - 1] & ~(far[idx] & far[idx - 1])] if far is not None else \
+            idx[settled[idx] & settled[idx - 1]]
         check = along_reference(pairs)
         front = pairs[_distance(k, check.state, sol.take(pairs)) >= SEAM]
-        if not len(front):
+        if not len(front) or len(front) >= seams:  # none left, or the last round healed none
             break
+        seams = len(front)
         merge = np.zeros((len(front), k.chain.n_dof))
         gap = np.full(len(front), np.inf)
         while len(front):
@@ -660,20 +703,23 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     arrays = chain_arrays(chain, frames, scale)
     use_orientation = tr is not None  # (a zero weight still asks for the angle: it is just not steered)
     k = _Kernel(chain, opts, use_orientation)
-    soft_tp, beyond = _reach(arrays, tp * scale, opts)
-    task = _Task(arrays, soft_tp, tr if use_orientation else None)
+    soft_tp, beyond = _reach(k, arrays, tp * scale, opts)
+    # Where the soft reach moved the target the hand is not meant to be on the target: the eased target is
+    # met to EASED_TOLERANCE, not to the tolerance (a nearly straight arm converges slowly there).
+    eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
+    task = _Task(arrays, soft_tp, tr if use_orientation else None,
+                 np.where(eased, max(opts.tolerance, EASED_TOLERANCE), opts.tolerance))
     ref = _state_from_q(k, np.asarray(frames.q_animated, dtype=np.float64))
     ref = _State(ref.ball, np.clip(ref.theta, k.lo, k.hi))
     start = ref
     if opts.start == "rest":
         start = _State(np.broadcast_to(np.eye(3), ref.ball.shape).copy(),
                        np.broadcast_to(np.clip(0.0, k.lo, k.hi), ref.theta.shape).copy())
-    # out of reach, or eased at its edge by the soft reach: the hand is not meant to be on the target there
-    reachable = np.linalg.norm(soft_tp - tp * scale, axis=1) <= opts.tolerance
+    reachable = ~eased  # out of reach, or eased at its edge by the soft reach
     f = frames.frame_count
     if opts.coherence and f > 1:
         given = None if first is None else _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1))
-        res = _coherent(k, task, ref, start, reachable, given)
+        res = _coherent(k, task, ref, start, reachable, given, beyond > opts.tolerance)
     else:
         res = _solve_with_restarts(k, task, start, ref, reachable)
     local = local_rotations(chain, arrays, res.state.ball, res.state.theta)
