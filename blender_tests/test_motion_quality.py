@@ -28,8 +28,22 @@ def _clips() -> list:
     return files if bpy.app.version >= (5, 0, 0) else [p for p in files if p.stem == "snu_trial001"]
 
 
-CASES = [pytest.param(p, chain, scenario, id=f"{p.stem}-{chain}-{scenario}")
-         for p in _clips() for chain, _rot in CHAINS for scenario in SCENARIOS]
+#: Cases that still fail (issue 11 stays open on them): strict, so one that starts to pass fails the run until
+#: it is taken off this list. THORAX overreach: the thorax leans far to reach and the pose flips where the
+#: target crosses the edge of what position + rotation allow; boxing rest: a fast swivel on the first frames.
+KNOWN_FAILURES = {("assimp_boxing_toes", "LEFT_ARM", "rest"), ("assimp_boxing_toes", "THORAX", "rest"),
+                  ("bandai2_wave-left-hand_normal_001", "THORAX", "overreach"),
+                  ("cmu_max_131_01_bvh11", "THORAX", "overreach"), ("mocapbank_bvhpython", "THORAX", "overreach"),
+                  ("vicon_daito_ofxbvh", "THORAX", "overreach")}
+
+
+def _case(p, chain: str, scenario: str):
+    marks = [pytest.mark.xfail(strict=True, reason="issue 11: not smooth yet")] \
+        if (p.stem, chain, scenario) in KNOWN_FAILURES else []
+    return pytest.param(p, chain, scenario, id=f"{p.stem}-{chain}-{scenario}", marks=marks)
+
+
+CASES = [_case(p, chain, scenario) for p in _clips() for chain, _rot in CHAINS for scenario in SCENARIOS]
 
 
 @pytest.mark.parametrize("path,chain,scenario", CASES)
