@@ -218,11 +218,17 @@ def test_out_of_reach_stretches_smoothly_and_is_reported() -> None:
     assert np.isfinite(res.q).all()
     length = np.linalg.norm(arrays.pre_p[0, 1:], axis=-1).sum() + np.linalg.norm(arrays.end)
     beyond = np.linalg.norm(far - shoulder, axis=1) - length
-    np.testing.assert_allclose(res.beyond_reach_m, np.maximum(beyond, 0.0), atol=1e-12)
-    assert (~res.reachable[beyond > 1e-5]).all() and res.reachable[:60].all() and res.reachable[-60:].all()
+    # the reach is the hinges' longest within their limits: at most the sum of the lengths, so a target beyond
+    # the sum is at least that far beyond it; one well inside (5 cm) is not beyond at all
+    assert (res.beyond_reach_m >= np.maximum(beyond, 0.0) - 1e-9).all()
+    assert (res.beyond_reach_m[beyond < -0.05] == 0.0).all() and res.beyond_reach_m.max() > 0.3
+    assert (~res.reachable[beyond > 1e-5]).all() and res.reachable[:45].all() and res.reachable[-45:].all()
     assert any("out of reach" in w for w in res.warnings)
     assert not any("did not converge" in w for w in res.warnings), res.warnings
-    assert (res.position_error_m <= push + 1e-5).all()
+    # never farther from its target than the push (what the unpushed pose misses by), plus at most the soft
+    # knee's easing (the last 5% of the reach) on frames next to those out of reach
+    assert (res.position_error_m <= push + 0.05 * length + 1e-5).all()
+    assert (res.position_error_m[res.reachable] <= 1e-5).all()
     # no flip where the arm straightens and the target leaves its reach (a flip is 60-180 degrees; this synthetic
     # push runs 35 cm out and back within 80 frames, faster than any hand: 3x the path's own largest step)
     ref = _max_jump_deg(locals_from_q(chain, frames, q, "robust"))

@@ -31,10 +31,9 @@ def _clips() -> list:
 #: Cases that still fail (issue 11 stays open on them): strict, so one that starts to pass fails the run until
 #: it is taken off this list. THORAX overreach: the thorax leans far to reach and the pose flips where the
 #: target crosses the edge of what position + rotation allow; boxing rest: a fast swivel on the first frames.
-KNOWN_FAILURES = {("assimp_boxing_toes", "LEFT_ARM", "rest"), ("assimp_boxing_toes", "THORAX", "rest"),
+KNOWN_FAILURES = {("assimp_boxing_toes", "LEFT_ARM", "rest"),
                   ("bandai2_wave-left-hand_normal_001", "THORAX", "overreach"),
-                  ("cmu_max_131_01_bvh11", "THORAX", "overreach"), ("mocapbank_bvhpython", "THORAX", "overreach"),
-                  ("vicon_daito_ofxbvh", "THORAX", "overreach")}
+                  ("cmu_max_131_01_bvh11", "THORAX", "overreach"), ("vicon_daito_ofxbvh", "THORAX", "overreach")}
 
 
 def _case(p, chain: str, scenario: str):

@@ -77,8 +77,11 @@ MATCH = np.radians(0.05)
 SEAM = np.radians(1.0)
 #: position tolerance (metres) on frames whose target the soft reach eased (they are reported out of reach)
 EASED_TOLERANCE = 1e-4
+#: a wave goes on through a frame it misses by less than this (metres, or metres-equivalent with the rotation
+#: rows) where staying on the target would take a jump to another branch
+NEAR_MISS = 0.1
 #: iterations of a frame solved warm from its neighbour (seam checks and waves): it starts next to its solution
-WARM_ITERATIONS = 30
+WARM_ITERATIONS = 12
 #: rounds of seam detection and healing (a wave that ends on a solution that later pops leaves a seam there)
 ROUNDS = 6
 #: a seam wave within this of the solution it runs into (radians) merges with it ...
@@ -513,9 +516,10 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     """``(F,)`` how far the end effector gets from the chain's first joint (metres).
 
     Balls turn freely, so each ball after the first adds its offset's length; the hinges after the last
-    ball (elbow, wrist) are searched on a 24 x 24 grid inside their limits for the longest reach of the
-    end effector from that ball (a straight arm when the limits allow one; less when the elbow cannot
-    straighten or the hand is not in line with the forearm). Other chains: the sum of the lengths.
+    ball (elbow, wrist) are searched inside their limits for the longest reach of the end effector from
+    that ball (a straight arm when the limits allow one; less when the elbow cannot straighten or the hand
+    is not in line with the forearm): a 24-point grid per hinge, then a 9-point one around each frame's
+    best, with a slack of 5e-5 of the length for what the grid misses. Other chains: the sum of the lengths.
     """
     types = k.chain.joint_types
     balls = [j for j, t in enumerate(types) if t == BALL]
@@ -523,14 +527,28 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     total = np.linalg.norm(arrays.pre_p[:, 1:], axis=-1).sum(axis=1) + float(np.linalg.norm(arrays.end))
     if not balls or not 1 <= len(tail) <= 2:
         return total
+    f = len(arrays.base_p)
     lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)[-len(tail):]
     hi = np.where(np.isfinite(k.hi), k.hi, np.pi)[-len(tail):]
-    v = np.broadcast_to(arrays.end, arrays.base_p.shape)[:, None, :]  # (F, G, 3): end seen from each hinge
-    for j, h in zip(reversed(tail), reversed(range(len(tail)))):
-        rot = axis_angle_matrix(k.chain.hinge_axes[j], np.linspace(lo[h], hi[h], 24))  # (24, 3, 3)
-        m = np.einsum("fab,fbc,gcd->fgad", arrays.pre_r[:, j], arrays.fixed[:, j], rot)  # (F, 24, 3, 3)
-        v = (np.einsum("fgad,fhd->fgha", m, v) + arrays.pre_p[:, j, None, None, :]).reshape(len(m), -1, 3)
-    far = np.linalg.norm(v.reshape(len(v), -1, 3), axis=-1).max(axis=1)
+
+    def lengths(angles: list[np.ndarray]) -> np.ndarray:
+        """``(F, G1[, G2])`` reach for per-frame angle grids ``(F, G)`` of each tail hinge."""
+        v = np.broadcast_to(arrays.end, (f, 3))[:, None, :]
+        for j, ang in zip(reversed(tail), reversed(angles)):
+            rot = exp_so3(k.chain.hinge_axes[j] * ang[..., None])  # (F, G, 3, 3)
+            m = np.einsum("fab,fbc,fgcd->fgad", arrays.pre_r[:, j], arrays.fixed[:, j], rot)
+            v = (np.einsum("fgad,fhd->fgha", m, v) + arrays.pre_p[:, j, None, None, :]).reshape(f, -1, 3)
+        return np.linalg.norm(v, axis=-1).reshape((f,) + tuple(a.shape[1] for a in angles))
+
+    coarse = [np.broadcast_to(np.linspace(lo[h], hi[h], 24), (f, 24)) for h in range(len(tail))]
+    d = lengths(coarse)
+    best = np.unravel_index(d.reshape(f, -1).argmax(axis=1), d.shape[1:])
+    fine = []
+    for h in range(len(tail)):
+        step = (hi[h] - lo[h]) / 23.0
+        centre = coarse[h][np.arange(f), best[h]]
+        fine.append(np.clip(centre[:, None] + step * np.linspace(-1.0, 1.0, 9), lo[h], hi[h]))
+    far = lengths(fine).reshape(f, -1).max(axis=1) * (1.0 + 5e-5)
     return np.linalg.norm(arrays.pre_p[:, 1:balls[-1] + 1], axis=-1).sum(axis=1) + far
 
 
@@ -640,12 +658,13 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
 
     idx = np.arange(1, f)
     seams = f
+    # frames whose target moved less than a tenth of the chain's length since the frame before (a smooth path;
+    # a target that jumps may take the pose with it)
+    step = np.r_[0.0, np.linalg.norm(np.diff(task.tp, axis=0), axis=1)]
+    smooth = step <= 0.1 * _reach_length(k, task.arrays)
     for _ in range(ROUNDS):
-        # (frames that miss a target within reach are no branch to stay on: no seam there)
-        # (nor between two frames whose targets are both beyond the reach: the arm points at them there)
-        settled = conv | ~reachable
-        pairs = idx[settled[idx] & settled[idx - 1] & ~(far[idx] & far[idx - 1])] if far is not None else \
-            idx[settled[idx] & settled[idx - 1]]
+        # (no seam between two frames whose targets are both beyond the reach: the arm points at them there)
+        pairs = idx[~(far[idx] & far[idx - 1])] if far is not None else idx
         check = along_reference(pairs)
         front = pairs[_distance(k, check.state, sol.take(pairs)) >= SEAM]
         if not len(front) or len(front) >= seams:  # none left, or the last round healed none
@@ -663,9 +682,13 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
                 new.state.ball[m], new.state.theta[m] = near.state.ball, near.state.theta
                 new.converged[m], new.iterations[m], new.energy[m] = near.converged, near.iterations, near.energy
             gap = _distance(k, new.state, old)
-            # a wave that stops reaching a target within reach ends there (and keeps a solution that reached it)
-            on = new.converged | ~reachable[front]
-            put = on | ~conv[front]
+            # A wave that stops reaching a target within reach where the old solution, near it, reached it ends
+            # there (the hand stays on the target); when the old solution is another branch (farther than MERGE:
+            # the exact pose needs a jump), the wave goes on if it misses by less than NEAR_MISS: a smooth
+            # near miss rather than a pop.
+            miss = (gap >= MERGE) & (new.energy <= NEAR_MISS ** 2) & smooth[front]
+            on = new.converged | ~reachable[front] | ~conv[front] | miss
+            put = on
             g = front[put]
             sol.ball[g], sol.theta[g] = new.state.ball[put], new.state.theta[put]
             conv[g], iters[g], energy[g] = new.converged[put], new.iterations[put], new.energy[put]
