@@ -400,10 +400,11 @@ def check_bad_input(bad: BadCase) -> str:
 
 SOLVER_PROPERTIES: tuple[Property, ...] = (
     # (typical cases take 5-50 ms: a longer deadline than the parser's)
-    Property("solver_robust", lambda: solver_cases(mode="robust"), check_solver, 600, 5000),
-    Property("solver_robust_straight_arm", lambda: solver_cases(mode="robust", straight=True), check_solver, 200,
+    # (CI counts; tools/fuzz.py runs for as long as it is asked)
+    Property("solver_robust", lambda: solver_cases(mode="robust"), check_solver, 300, 5000),
+    Property("solver_robust_straight_arm", lambda: solver_cases(mode="robust", straight=True), check_solver, 100,
              5000),
-    Property("solver_seed", lambda: solver_cases(mode="seed"), check_solver, 300, 5000),
-    Property("solver_bad_inputs", bad_cases, check_bad_input, 100, 5000),
+    Property("solver_seed", lambda: solver_cases(mode="seed"), check_solver, 150, 5000),
+    Property("solver_bad_inputs", bad_cases, check_bad_input, 60, 5000),
 )
 SOLVER_PROPERTIES_BY_NAME = {p.name: p for p in SOLVER_PROPERTIES}
