@@ -531,14 +531,34 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)[-len(tail):]
     hi = np.where(np.isfinite(k.hi), k.hi, np.pi)[-len(tail):]
 
+    def turned(axis: np.ndarray, x: np.ndarray, ang: np.ndarray) -> np.ndarray:
+        """``Rot(axis, ang) x`` ``(F, G, 3)`` for vectors ``x`` ``(F, 3)`` and angles ``(F, G)`` (Rodrigues)."""
+        ax = np.cross(axis, x)
+        return x[:, None] + np.sin(ang)[..., None] * ax[:, None] + (1.0 - np.cos(ang))[..., None] * \
+            np.cross(axis, ax)[:, None]
+
     def lengths(angles: list[np.ndarray]) -> np.ndarray:
-        """``(F, G1[, G2])`` reach for per-frame angle grids ``(F, G)`` of each tail hinge."""
-        v = np.broadcast_to(arrays.end, (f, 3))[:, None, :]
-        for j, ang in zip(reversed(tail), reversed(angles)):
-            rot = exp_so3(k.chain.hinge_axes[j] * ang[..., None])  # (F, G, 3, 3)
-            m = np.einsum("fab,fbc,fgcd->fgad", arrays.pre_r[:, j], arrays.fixed[:, j], rot)
-            v = (np.einsum("fgad,fhd->fgha", m, v) + arrays.pre_p[:, j, None, None, :]).reshape(f, -1, 3)
-        return np.linalg.norm(v, axis=-1).reshape((f,) + tuple(a.shape[1] for a in angles))
+        """``(F, G1[, G2])`` reach for per-frame angle grids ``(F, G)`` of each tail hinge.
+
+        With ``M_j = pre_r_j fixed_j Rot(a_j, theta_j)``: one hinge reaches ``|p_j + M_j e|``; two reach
+        ``|p_1 + M_1 u|`` with ``u = p_2 + M_2 e``, whose square is ``|p_1|^2 + |u|^2 + 2 (M_1^T p_1) . u``.
+        """
+        last = tail[-1]
+        r_last = arrays.pre_r[:, last] @ arrays.fixed[:, last]
+        end = np.broadcast_to(arrays.end, (f, 3))
+        u = np.einsum("fab,fgb->fga", r_last, turned(k.chain.hinge_axes[last], end, angles[-1]))
+        u = u + arrays.pre_p[:, last, None, :]  # (F, G_last, 3), from the last hinge's joint
+        if len(tail) == 1:
+            return np.linalg.norm(u, axis=-1)
+        j = tail[0]
+        r1 = arrays.pre_r[:, j] @ arrays.fixed[:, j]
+        p1 = arrays.pre_p[:, j]
+        # the vector from joint j to the end is p_1 + M_1 u; its length with M_1 = R1 Rot(a, t):
+        # |p1|^2 + |u|^2 + 2 (Rot(a, -t) R1^T p1) . u
+        w = turned(k.chain.hinge_axes[j], np.einsum("fba,fb->fa", r1, p1), -angles[0])  # (F, G1, 3)
+        sq = np.einsum("fa,fa->f", p1, p1)[:, None, None] + np.einsum("fha,fha->fh", u, u)[:, None, :] \
+            + 2.0 * (w @ np.swapaxes(u, 1, 2))
+        return np.sqrt(np.maximum(sq, 0.0))
 
     coarse = [np.broadcast_to(np.linspace(lo[h], hi[h], 24), (f, 24)) for h in range(len(tail))]
     d = lengths(coarse)
@@ -552,7 +572,8 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     return np.linalg.norm(arrays.pre_p[:, 1:balls[-1] + 1], axis=-1).sum(axis=1) + far
 
 
-def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions) -> tuple[np.ndarray, np.ndarray]:
+def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Targets pulled softly inside the chain's reach, and how far beyond the reach each frame's target is.
 
     The reach is :func:`_reach_length` from the chain's first joint. Where targets leave it, a ``tanh``
@@ -561,7 +582,7 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions)
     stays smooth in time and frames far from them keep their exact targets.
 
     Returns:
-        ``(targets (F, 3), beyond (F,))`` in metres.
+        ``(targets (F, 3), beyond (F,), reach (F,))`` in metres.
     """
     first = arrays.base_p + np.einsum("fij,fj->fi", arrays.base_r, arrays.pre_p[:, 0])
     length = _reach_length(k, arrays)
@@ -570,7 +591,7 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions)
     beyond = np.maximum(d - length, 0.0)
     out = beyond > opts.tolerance
     if not out.any() or opts.soft_reach <= 0.0:
-        return tp, beyond
+        return tp, beyond, length
     w = out.astype(np.float64)
     n = int(opts.reach_window)
     if n > 0:
@@ -583,7 +604,7 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions)
     soft = np.where(d > knee, knee + zone * np.tanh((d - knee) / zone), d)
     soft = np.where(w > 0.0, soft, d)
     scale = np.where(d > 0.0, soft / np.where(d > 0.0, d, 1.0), 1.0)
-    return first + v * scale[:, None], beyond
+    return first + v * scale[:, None], beyond, length
 
 
 # ----------------------------------------------------------------------------- the clip
@@ -615,7 +636,7 @@ def _validate(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, targ
     return tp, tr
 
 
-def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np.ndarray,
+def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np.ndarray, reach: np.ndarray,
               first: _State | None = None, far: np.ndarray | None = None) -> _Solved:
     """Every frame independently from ``start``, then seams healed by waves carried from the left neighbour.
 
@@ -661,7 +682,7 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
     # frames whose target moved less than a tenth of the chain's length since the frame before (a smooth path;
     # a target that jumps may take the pose with it)
     step = np.r_[0.0, np.linalg.norm(np.diff(task.tp, axis=0), axis=1)]
-    smooth = step <= 0.1 * _reach_length(k, task.arrays)
+    smooth = step <= 0.1 * reach
     for _ in range(ROUNDS):
         # (no seam between two frames whose targets are both beyond the reach: the arm points at them there)
         pairs = idx[~(far[idx] & far[idx - 1])] if far is not None else idx
@@ -726,7 +747,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     arrays = chain_arrays(chain, frames, scale)
     use_orientation = tr is not None  # (a zero weight still asks for the angle: it is just not steered)
     k = _Kernel(chain, opts, use_orientation)
-    soft_tp, beyond = _reach(k, arrays, tp * scale, opts)
+    soft_tp, beyond, reach = _reach(k, arrays, tp * scale, opts)
     # Where the soft reach moved the target the hand is not meant to be on the target: the eased target is
     # met to EASED_TOLERANCE, not to the tolerance (a nearly straight arm converges slowly there).
     eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
@@ -742,7 +763,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     f = frames.frame_count
     if opts.coherence and f > 1:
         given = None if first is None else _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1))
-        res = _coherent(k, task, ref, start, reachable, given, beyond > opts.tolerance)
+        res = _coherent(k, task, ref, start, reachable, reach, given, beyond > opts.tolerance)
     else:
         res = _solve_with_restarts(k, task, start, ref, reachable)
     local = local_rotations(chain, arrays, res.state.ball, res.state.theta)
