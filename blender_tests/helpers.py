@@ -140,3 +140,33 @@ def run_windowed(cmd: list[str], env: dict[str, str], timeout: float, what: str)
         out, err = proc.communicate()
         pytest.fail(f"{what} did not finish in {timeout} s\n{out[-2000:]}\n{err[-3000:]}")
     return proc.returncode, out, err
+
+
+def run_windowed_check(tmp_path, script: str, expected: tuple[str, ...], *, screen: str, timeout: float) -> None:
+    """Run ``tools/<script>`` in a windowed Blender under Xvfb with the legacy zip installed and assert its
+    JSON report: a window, exit 0, no errors, every ``expected`` check ran and none failed, no traceback."""
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    zpath = build_legacy_zip(tmp_path / "dist")
+    user = tmp_path / "user"
+    user.mkdir()
+    out = tmp_path / f"{Path(script).stem}_report.json"
+    cmd = ["xvfb-run", "-a", "-f", str(tmp_path / "Xauthority"), "-s", f"-screen 0 {screen}",
+           blender_binary(), "--factory-startup", "--python-exit-code", "1",
+           "--python", str(root / "tools" / script), "--",
+           "--zip", str(zpath), "--bvh", str(root / "sample_bvh" / "trial001_like_reach.bvh"),
+           "--out", str(out), "--timeout", str(timeout - 30)]
+    code, stdout, stderr = run_windowed(cmd, windowed_env(user), timeout, Path(script).stem)
+    assert out.exists(), f"no report (exit {code})\n{stdout[-2000:]}\n{stderr[-3000:]}"
+    report = json.loads(out.read_text())
+    detail = json.dumps(report, indent=1)[-4000:] + "\n--- stderr ---\n" + stderr[-3000:]
+    assert not report["background"], "the check must run with a window"
+    assert code == 0 and report["exit_code"] == 0 and not report["errors"], detail
+    checks = {c["name"]: c for c in report["checks"]}
+    missing = [name for name in expected if name not in checks]
+    assert not missing, f"checks that never ran: {missing}\n{detail}"
+    failed = [c for c in report["checks"] if not c["ok"]]
+    assert not failed, json.dumps(failed, indent=1)
+    assert "Traceback" not in stderr, stderr[-3000:]

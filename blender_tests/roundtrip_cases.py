@@ -154,7 +154,7 @@ def run(path: Path, chain: str, scenario: str, max_frames: int = 900, seed: int 
         target = np.array(target)
     finally:
         addon.register()
-    nan = bool(~np.isfinite(got_tail).all() or ~np.isfinite(got_basis).all())
+    nan = not (np.isfinite(got_tail).all() and np.isfinite(got_basis).all())
     err = np.linalg.norm(got_tail - target[:, :3, 3], axis=1)
     ang = _angle_deg(got_rot, _unit_columns(target[:, :3, :3]))
     tol = 1e-4 * height / 1.7

@@ -43,7 +43,7 @@ def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limi
     assert len(plain) >= 7
     for i in plain[np.linspace(0, len(plain) - 1, 7).astype(int)]:
         scene.frame_set(int(frames[i]))
-        one = solve.current_inputs(obj, axes=axes)
+        one = solve.current_inputs(scene, obj, axes=axes)
         np.testing.assert_allclose(one.chain.hinge_axes, batch.chain.hinge_axes, atol=1e-12)
         np.testing.assert_array_equal(one.chain.limits, batch.chain.limits)
         res = solve.solve_frame(scene, obj)

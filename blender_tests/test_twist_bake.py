@@ -13,6 +13,7 @@ import json
 import numpy as np
 import pytest
 from conftest import ROOT, requires_bpy
+from test_bake import _hand_track
 
 pytestmark = requires_bpy
 SAMPLES = ROOT / "sample_bvh"
@@ -73,20 +74,6 @@ def test_panel_draws_the_helpers() -> None:
     assert ("Upper arm (rides along)", "upperarm02.L") in rows
     assert ("Forearm (rides along)", "lowerarm02.L") in rows
     assert ("Shoulder", "upperarm01.L") in rows and ("Elbow", "lowerarm01.L") in rows
-
-
-def _hand_track(obj, hand: str, frames) -> tuple[np.ndarray, np.ndarray]:
-    import bpy
-
-    scene = bpy.context.scene
-    pos, rot = [], []
-    for f in frames:
-        scene.frame_set(int(f))
-        pb = obj.pose.bones[hand]
-        pos.append(np.array(obj.matrix_world @ pb.tail))
-        m = np.array((obj.matrix_world @ pb.matrix).to_3x3())
-        rot.append(m / np.linalg.norm(m, axis=0))
-    return np.array(pos), np.array(rot)
 
 
 def _basis_track(obj, bones, frames) -> np.ndarray:

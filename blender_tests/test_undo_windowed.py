@@ -7,10 +7,7 @@ test_ui_screenshot.py; tools/undo_check.py does the work in the child Blender an
 
 from __future__ import annotations
 
-import json
-
-from conftest import ROOT
-from helpers import blender_binary, build_legacy_zip, requires_blender_and_xvfb, run_windowed, windowed_env
+from helpers import requires_blender_and_xvfb, run_windowed_check
 
 TIMEOUT = 120  # seconds for the whole child run; the script itself gives up after --timeout
 EXPECTED = (
@@ -29,24 +26,4 @@ EXPECTED = (
 
 @requires_blender_and_xvfb
 def test_undo_and_redo_around_import_and_bake(tmp_path):
-    zpath = build_legacy_zip(tmp_path / "dist")
-    user = tmp_path / "user"
-    user.mkdir()
-    out = tmp_path / "undo_report.json"
-    cmd = ["xvfb-run", "-a", "-f", str(tmp_path / "Xauthority"), "-s", "-screen 0 1280x1024x24",
-           blender_binary(), "--factory-startup", "--python-exit-code", "1",
-           "--python", str(ROOT / "tools" / "undo_check.py"), "--",
-           "--zip", str(zpath), "--bvh", str(ROOT / "sample_bvh" / "trial001_like_reach.bvh"),
-           "--out", str(out), "--timeout", str(TIMEOUT - 30)]
-    code, stdout, stderr = run_windowed(cmd, windowed_env(user), TIMEOUT, "undo_check")
-    assert out.exists(), f"no report (exit {code})\n{stdout[-2000:]}\n{stderr[-3000:]}"
-    report = json.loads(out.read_text())
-    detail = json.dumps(report, indent=1)[-4000:] + "\n--- stderr ---\n" + stderr[-3000:]
-    assert not report["background"], "the check must run with a window"
-    assert code == 0 and report["exit_code"] == 0 and not report["errors"], detail
-    checks = {c["name"]: c for c in report["checks"]}
-    missing = [name for name in EXPECTED if name not in checks]
-    assert not missing, f"checks that never ran: {missing}\n{detail}"
-    failed = [c for c in report["checks"] if not c["ok"]]
-    assert not failed, json.dumps(failed, indent=1)
-    assert "Traceback" not in stderr, stderr[-3000:]
+    run_windowed_check(tmp_path, "undo_check.py", EXPECTED, screen="1280x1024x24", timeout=TIMEOUT)

@@ -119,12 +119,15 @@ def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pos
 SWING_PROPERTY = "mocap_ik_hinge_swing"
 
 
-def _rotation_keyed(obj: bpy.types.Object, bone: str) -> bool:
+def _unkeyed_rotations(obj: bpy.types.Object, bones: list[str]) -> list[str]:
+    """Those of ``bones`` without a rotation curve in the armature's action (one pass over its curves)."""
     adt = obj.animation_data
     if adt is None or adt.action is None:
-        return False
-    prefix = f'pose.bones["{bpy.utils.escape_identifier(bone)}"].rotation'
-    return any(fc.data_path.startswith(prefix) for fc in animation.iter_fcurves(obj, adt.action))
+        return list(bones)
+    prefixes = {f'pose.bones["{bpy.utils.escape_identifier(b)}"].rotation': b for b in bones}
+    keyed = {b for fc in animation.iter_fcurves(obj, adt.action) for p, b in prefixes.items()
+             if fc.data_path.startswith(p)}
+    return [b for b in bones if b not in keyed]
 
 
 def _captured_swing(obj: bpy.types.Object, rig: RigChain, frames: np.ndarray) -> dict[int, np.ndarray] | None:
@@ -132,20 +135,24 @@ def _captured_swing(obj: bpy.types.Object, rig: RigChain, frames: np.ndarray) ->
 
     A hinge's kept part (the forearm's twist, the wrist's deviation) comes from its motion; when its keys
     were deleted (a bad capture) it comes from the motion the import saw, frame by frame, so the solved
-    flexion sits on the same forearm twist the target was captured with.
+    flexion sits on the same forearm twist the target was captured with. Only the frames asked for are
+    read from the stored array (a drag solves one frame).
     """
     stored = obj.get(SWING_PROPERTY)
     if stored is None or stored.get("bones") != _hinge_bones(rig):
         return None
-    start = float(stored["start"])
-    quats = np.asarray(stored["quaternions"], dtype=np.float64).reshape(-1, 2, 4)
-    idx = np.clip(np.round(np.asarray(frames, dtype=np.float64) - start).astype(int), 0, len(quats) - 1)
     n = len(rig.ik_bones)
-    out = {}
-    for j, k in enumerate((n - 2, n - 1)):
-        if not _rotation_keyed(obj, rig.ik_bones[k]):
-            out[k] = quaternion_to_matrix(quats[idx, j])
-    return out or None
+    bare = _unkeyed_rotations(obj, [rig.ik_bones[n - 2], rig.ik_bones[n - 1]])
+    if not bare:  # the usual case: the hinges keep their keys and their animated swing
+        return None
+    flat = stored["quaternions"]
+    count = len(flat) // 8
+    idx = np.clip(np.round(np.asarray(frames, dtype=np.float64) - float(stored["start"])).astype(int), 0, count - 1)
+    if len(idx) == 1:
+        quats = np.asarray(flat[8 * idx[0]:8 * idx[0] + 8], dtype=np.float64).reshape(1, 2, 4)
+    else:
+        quats = np.asarray(flat, dtype=np.float64).reshape(-1, 2, 4)[idx]
+    return {k: quaternion_to_matrix(quats[:, j]) for j, k in enumerate((n - 2, n - 1)) if rig.ik_bones[k] in bare}
 
 
 def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarray, *,
@@ -172,7 +179,8 @@ def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarr
     return _build(obj, rig, arm_world, base_pose, path_basis, tgt, axes, frames)
 
 
-def current_inputs(obj: bpy.types.Object, *, axes: dict[str, np.ndarray] | None = None) -> ChainInputs:
+def current_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, *, axes: dict[str, np.ndarray] | None = None
+                   ) -> ChainInputs:
     """The chain's inputs on the current, already evaluated frame (no frame change: fast)."""
     rig = resolve_chain(obj)
     target = check_target(obj)
@@ -181,9 +189,7 @@ def current_inputs(obj: bpy.types.Object, *, axes: dict[str, np.ndarray] | None 
     base_pose = np.array(pose[rig.base].matrix, dtype=np.float64)[None] if rig.base else None
     path_basis = np.array([pose[n].matrix_basis for n in rig.path], dtype=np.float64)[None]
     tgt = np.array(target.matrix_world, dtype=np.float64)[None]
-    scene = obj.users_scene[0] if obj.users_scene else None
-    frame = np.array([float(scene.frame_current if scene is not None else 0)])
-    return _build(obj, rig, arm_world, base_pose, path_basis, tgt, axes, frame)
+    return _build(obj, rig, arm_world, base_pose, path_basis, tgt, axes, np.array([float(scene.frame_current)]))
 
 
 def solver_options(scene: bpy.types.Scene, obj: bpy.types.Object, **overrides: object) -> SolverOptions:
@@ -232,7 +238,13 @@ def ensure_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict[str
         lo, hi = adt.action.frame_range
     else:
         lo = hi = scene.frame_current
-    frames = np.unique(np.round(np.linspace(lo, hi, min(CHUNK_FRAMES, int(hi - lo) + 1))))
+    _derive(scene, obj, rig, np.unique(np.round(np.linspace(lo, hi, min(CHUNK_FRAMES, int(hi - lo) + 1)))), axes)
+    return _hinge_axes(obj, rig)  # type: ignore[return-value]
+
+
+def _derive(scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain, frames: np.ndarray,
+            axes: dict[str, np.ndarray] | None) -> ChainFrames:
+    """Derive the hinge axes and limits from the chain's motion on ``frames``, store them, return the frames."""
     if sampling.object_keys_are_exact(obj):
         basis = sampling.pose_basis_matrices(obj, list(rig.path), frames)
     else:
@@ -240,37 +252,35 @@ def ensure_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict[str
         basis = sampling.sample_scene(scene, frames, [obj], obj, bones)[2]
         basis = basis[:, 1:] if rig.base else basis
     eye = np.broadcast_to(np.eye(4), (len(frames), 4, 4)).copy()
-    chain = _build(obj, rig, eye, eye if rig.base else None, basis, eye, axes).chain
-    n = chain.n_joints
-    s = obj.mocap_ik
+    inputs = _build(obj, rig, eye, eye if rig.base else None, basis, eye, axes)
+    chain, n, s = inputs.chain, inputs.chain.n_joints, obj.mocap_ik
     s.elbow_axis = chain.hinge_axes[n - 2]
     s.wrist_axis = chain.hinge_axes[n - 1]
     s.elbow_limits = chain.limits[-2]
     s.wrist_limits = chain.limits[-1]
     s.hinge_bones = _hinge_bones(rig)
-    return _hinge_axes(obj, rig)  # type: ignore[return-value]
+    return inputs.frames
 
 
 def derive_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object) -> bool:
     """At import: derive and store the hinge axes of ``obj``'s chain from its whole motion, and the hinges'
-    captured swing on every frame (used where their keys are deleted later, see :func:`_captured_swing`).
+    captured swing on every frame (used where their keys are deleted later, see :func:`_captured_swing`),
+    both from one sampling of the keys.
 
     Returns False (nothing stored) when the armature has no arm chain: that is no error for an import.
     """
     try:
-        axes = ensure_hinge_axes(scene, obj)
         rig = resolve_chain(obj)
     except ChainError:
         obj.mocap_ik.resolved_chain = ""
         return False
     adt = obj.animation_data
     if adt is None or adt.action is None or not sampling.object_keys_are_exact(obj):
+        ensure_hinge_axes(scene, obj)
         return True
     lo, hi = adt.action.frame_range
     frames = np.arange(math.floor(lo), math.ceil(hi) + 1, dtype=np.float64)
-    basis = sampling.pose_basis_matrices(obj, list(rig.path), frames)
-    eye = np.broadcast_to(np.eye(4), (len(frames), 4, 4)).copy()
-    fixed = _build(obj, rig, eye, eye if rig.base else None, basis, eye, axes).frames.fixed_rot[:, -2:]
+    fixed = _derive(scene, obj, rig, frames, None).fixed_rot[:, -2:]
     obj[SWING_PROPERTY] = {"bones": _hinge_bones(rig), "start": float(frames[0]),
                            "quaternions": matrix_to_quaternion(fixed).reshape(-1).tolist()}
     return True
@@ -313,7 +323,7 @@ class FrameResult(NamedTuple):
 def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
     """Solve the current frame and pose the chain's bones (no keys), with the bake's own kernel."""
     axes = ensure_hinge_axes(scene, obj)
-    inputs = current_inputs(obj, axes=axes)
+    inputs = current_inputs(scene, obj, axes=axes)
     pos, rot = _targets(inputs, _uses_orientation(obj))
     result = solve_sequence(inputs.chain, inputs.frames, pos, rot, solver_options(scene, obj))
     _write_pose(obj, inputs.rig, result.local_rotations[0])

@@ -646,8 +646,6 @@ class ChainPose(NamedTuple):
 def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """Local rotations ``(B, n, 3, 3)``: a ball's own matrix ``ball[:, i]``, a hinge's ``fixed @ Rot(a, theta)``.
 
-    ``Rot(a, theta) = I + sin(theta) K + (1 - cos(theta)) K^2`` with ``K = [a]x`` (Rodrigues, the axis fixed).
-
     Args:
         ball: ``(B, n_ball, 3, 3)`` ball rotations, chain order.
         theta: ``(B, n_hinge)`` hinge angles, radians.
@@ -659,11 +657,7 @@ def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, thet
             out[:, k] = ball[:, b]
             b += 1
         else:
-            x, y, z = chain.hinge_axes[k]
-            cross = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-            s, c = np.sin(theta[:, h]), 1.0 - np.cos(theta[:, h])
-            rot = np.eye(3) + s[:, None, None] * cross + c[:, None, None] * (cross @ cross)
-            out[:, k] = arrays.fixed[:, k] @ rot
+            out[:, k] = arrays.fixed[:, k] @ axis_angle_matrix(chain.hinge_axes[k], theta[:, h])
             h += 1
     return out
 

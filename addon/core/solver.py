@@ -18,21 +18,19 @@ lengths in metres; a ball turns as ``R <- R exp([dq]x)`` (no gimbal lock), a hin
 outward leaves the Jacobian). Levenberg-Marquardt damping per frame: a step that does not lower
 ``E = |e|^2`` is rejected and lambda grows 4x, an accepted one shrinks it 10x (floor 1e-7). In redundant
 cases (fewer task rows than DOF) a null-space term pulls toward a pose ``r``:
-``dq = z + J^+ (e - J z)``, ``z = s k (r - q)``, with the pull's scale ``s`` halved... see :func:`_dls`.
+``dq = z + J^+ (e - J z)``, ``z = s k (r - q)``; the pull's scale ``s`` doubles on an accepted step and
+shrinks 4x on a rejected one, which while ``s > 0.05`` is blamed on the pull alone (lambda is kept).
 A frame stops when ``|e_p| <= tolerance`` and the angle error ``<= angle_tolerance`` and (redundant) the
 pose has settled, when ``E`` stagnates, or at ``max_iterations``.
 
-Temporal coherence (:func:`solve_sequence`): a smooth target path must give a smooth pose path, also
-where the clip does not guide the solver (its keys deleted, a target out of reach). Each frame is
-solved warm from its solved neighbour: with ``D = q(f-1) - ref(f-1)`` the displacement from the
-reference (animated) motion, frame f starts at ``ref(f) + D`` and its null-space pull aims at
-``ref(f) + (1 - leak) D`` (hierarchical displacement mapping in time: the edit rides on the motion and
-relaxes back toward it where the task allows). The sweep runs in lockstep over independent segments
-(batched), each segment head solved from the reference; every seam is then healed by a wave that carries
-the left segment's solution on until it meets the right one's (within 0.01 degrees). Targets beyond
-the chain's reach are pulled in softly (a tanh knee over the last ``soft_reach`` of the reach, faded in
-and out over ``reach_window`` frames around the frames out of reach), so the arm stretches toward
-them without a flip or a snap.
+Temporal coherence (:func:`_coherent`): a smooth target path must give a smooth pose path, also where
+the clip does not guide the solver (its keys deleted, a target out of reach). Every frame is solved on its
+own from the reference (animated) pose; where a frame's solution lies more than :data:`SEAM` from its left
+neighbour's carried one frame on along the reference motion (``start = ref(f) + D``, ``D = q(f-1) -
+ref(f-1)``, the null-space pull aiming at ``ref(f) + (1 - leak) D``: displacement mapping in time), a wave
+carries the left solution on, all waves batched, until it merges into the solution already there. Targets
+beyond the chain's reach are pulled in softly (:func:`_reach`), so the arm stretches toward them without a
+flip or a snap.
 
 ``seed`` mode is the write-up's loop, kept as a short separate function (:func:`_seed_loop`).
 """
@@ -532,10 +530,8 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     hi = np.where(np.isfinite(k.hi), k.hi, np.pi)[-len(tail):]
 
     def turned(axis: np.ndarray, x: np.ndarray, ang: np.ndarray) -> np.ndarray:
-        """``Rot(axis, ang) x`` ``(F, G, 3)`` for vectors ``x`` ``(F, 3)`` and angles ``(F, G)`` (Rodrigues)."""
-        ax = np.cross(axis, x)
-        return x[:, None] + np.sin(ang)[..., None] * ax[:, None] + (1.0 - np.cos(ang))[..., None] * \
-            np.cross(axis, ax)[:, None]
+        """``Rot(axis, ang) x`` ``(F, G, 3)`` for vectors ``x`` ``(F, 3)`` and angles ``(F, G)``."""
+        return np.einsum("fgab,fb->fga", axis_angle_matrix(axis, ang), x)
 
     def lengths(angles: list[np.ndarray]) -> np.ndarray:
         """``(F, G1[, G2])`` reach for per-frame angle grids ``(F, G)`` of each tail hinge.
@@ -677,6 +673,21 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
         """Frames ``idx`` warm from frame ``idx - 1``'s solution, carried along the reference motion."""
         return carry(idx, ref.take(idx), k.difference(ref.take(idx - 1), sol.take(idx - 1)), keep)
 
+    def wave_step(front: np.ndarray, old: _State, merge: np.ndarray, gap: np.ndarray) -> _Solved:
+        """The wave fronts one frame on: near the old solution (within MERGE) carried along it, its offset
+        shrinking by MERGE_STEP per frame (by half once smaller); else carried along the reference motion."""
+        near = gap < MERGE
+        out = _Solved(_State(np.empty_like(old.ball), np.empty_like(old.theta)), np.empty(len(front), bool),
+                      np.empty(len(front), np.int64), np.empty(len(front)))
+        for sel in (np.flatnonzero(~near), np.flatnonzero(near)):
+            if not len(sel):
+                continue
+            part = carry(front[sel], old.take(sel), merge[sel], np.clip(1.0 - MERGE_STEP / gap[sel], 0.0, 0.5)) \
+                if near[sel[0]] else along_reference(front[sel])
+            out.state.ball[sel], out.state.theta[sel] = part.state.ball, part.state.theta
+            out.converged[sel], out.iterations[sel], out.energy[sel] = part.converged, part.iterations, part.energy
+        return out
+
     idx = np.arange(1, f)
     seams = f
     # frames whose target moved less than a tenth of the chain's length since the frame before (a smooth path;
@@ -695,13 +706,7 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
         gap = np.full(len(front), np.inf)
         while len(front):
             old = sol.take(front)
-            new = along_reference(front)
-            m = np.flatnonzero(gap < MERGE)
-            if len(m):
-                # the offset from the old solution shrinks by MERGE_STEP per frame, by half once it is smaller
-                near = carry(front[m], old.take(m), merge[m], np.clip(1.0 - MERGE_STEP / gap[m], 0.0, 0.5))
-                new.state.ball[m], new.state.theta[m] = near.state.ball, near.state.theta
-                new.converged[m], new.iterations[m], new.energy[m] = near.converged, near.iterations, near.energy
+            new = wave_step(front, old, merge, gap)
             gap = _distance(k, new.state, old)
             # A wave that stops reaching a target within reach where the old solution, near it, reached it ends
             # there (the hand stays on the target); when the old solution is another branch (farther than MERGE:

@@ -223,10 +223,17 @@ def exp_so3(v: np.ndarray) -> np.ndarray:
 
 
 def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """``Rot(a, theta)`` ``(..., 3, 3)`` for unit axes ``(..., 3)`` (or one ``(3,)`` axis) and angles ``(...)``."""
+    """``Rot(a, theta)`` ``(..., 3, 3)`` for unit axes ``(..., 3)`` (or one ``(3,)`` axis) and angles ``(...)``.
+
+    One axis for all angles (a hinge): ``I + sin(theta) K + (1 - cos(theta)) K^2`` with the constant
+    ``K = [a]x`` (three array operations); otherwise :func:`exp_so3` of ``a theta``.
+    """
     a = np.asarray(axis, dtype=np.float64)
     t = np.asarray(angle, dtype=np.float64)
-    return exp_so3(a * t[..., None])
+    if a.shape != (3,):
+        return exp_so3(a * t[..., None])
+    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + np.sin(t)[..., None, None] * k + (1.0 - np.cos(t))[..., None, None] * (k @ k)
 
 
 def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
