@@ -86,6 +86,19 @@ ROUNDS = 6
 MERGE = np.radians(20.0)
 #: ... by this much per frame (radians), or by half of the rest once that is less
 MERGE_STEP = np.radians(0.75)
+# _ease: a step of the pose path faster than EASE_TRIGGER times the speed limit is eased over a window that
+# crosses it at EASE_SHARE of the limit (a smoothstep's steepest step is 1.5x its mean); a re-solved frame
+# is kept where it lands within EASE_SLACK of the limit from its blend; the limit is at least EASE_FLOOR and
+# EASE_FOLLOW times the least joint motion that follows the target
+EASE_TRIGGER = 1.8
+EASE_SHARE = 0.75
+EASE_SLACK = 0.25
+EASE_FLOOR = np.radians(2.0)
+EASE_FOLLOW = 0.0
+EASE_DAMPING = 0.05
+EASE_CONTEXT = 1.5
+EASE_ROUNDS = 3
+EASE_GAIN = 0.9
 
 
 @dataclass(frozen=True)
@@ -724,6 +737,138 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
     return _Solved(sol, conv, iters, energy)
 
 
+def _joint_size(k: _Kernel, dq: np.ndarray) -> np.ndarray:
+    """``(B,)`` the largest joint rotation (radians) in steps ``dq`` ``(B, n_dof)``."""
+    size = np.abs(dq[:, k.hinge_cols]).max(axis=1) if k.hinges else np.zeros(len(dq))
+    if k.balls:
+        size = np.maximum(size, np.linalg.norm(dq[:, k.ball_cols].reshape(len(dq), len(k.balls), 3), axis=2).max(1))
+    return size
+
+
+def _speed_limit(k: _Kernel, task: _Task, ref: _State, sol: _State) -> tuple[np.ndarray, np.ndarray]:
+    """Per step (frame ``i`` to ``i + 1``) how fast the pose path may move (radians per frame) for
+    :func:`_ease`, and which steps that applies to.
+
+    The limit is the larger of the fastest joint rotation of the reference motion over the clip and
+    :data:`EASE_FOLLOW` times the least joint motion that follows the target's motion from the previous
+    frame's pose (one damped least-squares step from it, :data:`EASE_DAMPING`) and :data:`EASE_CONTEXT`
+    times the median step of the solved path around it (half ``reach_window`` each side: a step is a pop
+    only where it stands out of the path's own pace), and at least :data:`EASE_FLOOR`. It applies where the
+    target moves smoothly (less than a tenth of the chain's length per frame): where the target itself
+    jumps, the pose may jump with it.
+    """
+    idx = np.arange(1, len(ref.theta))
+    v = max(float(_distance(k, ref.take(idx - 1), ref.take(idx)).max()), EASE_FLOOR)
+    prev = sol.take(idx - 1)
+    pose, e, _, _ = k.evaluate(task.take(idx), prev)
+    _, e_prev, _, _ = k.evaluate(task.take(idx - 1), prev)
+    # the step that keeps the previous frame's error as the target moves on (the target's own motion)
+    dq, _ = k.step(pose, e - e_prev, prev, None, np.full(len(idx), EASE_DAMPING), np.ones(len(idx)))
+    reach = np.linalg.norm(task.arrays.pre_p[idx], axis=-1).sum(axis=1) + float(np.linalg.norm(task.arrays.end))
+    smooth = np.linalg.norm(np.diff(task.tp, axis=0), axis=1) <= 0.1 * reach
+    steps = _distance(k, prev, sol.take(idx))
+    half = max(4, int(k.opts.reach_window) // 2)
+    around = np.median(np.lib.stride_tricks.sliding_window_view(np.pad(steps, half, mode="edge"), 2 * half + 1),
+                       axis=1)
+    return np.maximum(np.maximum(v, EASE_FOLLOW * _joint_size(k, dq)), EASE_CONTEXT * around), smooth
+
+
+def _ease_windows(jump: np.ndarray, travel, f: int) -> list[tuple[int, int]]:
+    """Frame windows ``(lo, hi)`` around the steps ``jump`` (step i: frame i to i + 1), each grown (and
+    merged with its neighbours) until a smoothstep over it crosses its travel at most ``EASE_SHARE`` of
+    its speed limit per frame (a smoothstep's steepest step is 1.5x its mean); ``travel(lo, hi)`` gives
+    both."""
+    wins = [[int(i), int(i) + 1] for i in jump]
+    for _ in range(8):
+        grown = False
+        for w in wins:
+            dist, limit = travel(w[0], w[1])
+            need = int(np.ceil(1.5 * dist / (EASE_SHARE * limit)))
+            if w[1] - w[0] < need and (w[0] > 0 or w[1] < f - 1):
+                add = need - (w[1] - w[0])
+                w[0], w[1] = max(0, w[0] - (add + 1) // 2), min(f - 1, w[1] + (add + 1) // 2)
+                grown = True
+        wins.sort()
+        merged = [wins[0]]
+        for w in wins[1:]:
+            if w[0] <= merged[-1][1]:
+                merged[-1][1] = max(merged[-1][1], w[1])
+            else:
+                merged.append(w)
+        wins = merged
+        if not grown:
+            break
+    return [(a, b) for a, b in wins]
+
+
+def _ease(k: _Kernel, task: _Task, ref: _State, res: _Solved) -> tuple[np.ndarray, np.ndarray] | None:
+    """No pop: where the pose path still steps faster than :data:`EASE_TRIGGER` times its speed limit
+    (:func:`_speed_limit`) from one frame to the next (a branch that ends, a seam no wave could heal), the
+    displacement from the reference is blended over a window around the step with a smoothstep, the window
+    long enough to cross the change at the limit's pace; each blended frame is then solved again from its
+    blend, the null-space pull aiming at it, and keeps that solution where it converges near the blend.
+
+    Updates ``res`` in place; returns None where no step stands out, else ``(F,)`` masks of the frames left
+    on their blend (near misses) and of the frames it solved again.
+    """
+    f = len(ref.theta)
+    eased = np.zeros(f, dtype=bool)
+    if f < 3:
+        return None
+    sol = res.state
+    limit, smooth = _speed_limit(k, task, ref, sol)
+    idx = np.arange(1, f)
+    jump = np.flatnonzero((_distance(k, sol.take(idx - 1), sol.take(idx)) > EASE_TRIGGER * limit) & smooth)
+    if not len(jump):
+        return None
+    disp = k.difference(ref, sol)
+
+    def travel(a: int, b: int) -> tuple[float, float]:
+        """How far the window's blend goes, and how fast it may go (the largest limit inside it)."""
+        return float(_joint_size(k, disp[b:b + 1] - disp[a:a + 1])[0]), float(limit[a:b].max())
+
+    inside, weight, lo_of, hi_of = [], [], [], []
+    windows = _ease_windows(jump, travel, f)
+    for a, b in windows:
+        fr = np.arange(a + 1, b)
+        t = (fr - a) / float(b - a)
+        inside.append(fr)
+        weight.append(t * t * (3.0 - 2.0 * t))
+        lo_of.append(np.full(len(fr), a))
+        hi_of.append(np.full(len(fr), b))
+    fr = np.concatenate(inside)
+    if not len(fr):
+        return None
+    w = np.concatenate(weight)[:, None]
+    a, b = np.concatenate(lo_of), np.concatenate(hi_of)
+    blend = _compose(k, ref.take(fr), (1.0 - w) * disp[a] + w * disp[b], 1.0)
+    again = _dls(k.capped(WARM_ITERATIONS), task.take(fr), blend, blend)
+    near = again.converged & (_distance(k, again.state, blend) <= EASE_SLACK * limit[np.minimum(fr, f - 2)])
+    chosen = _State(np.where(near[:, None, None, None], again.state.ball, blend.ball),
+                    np.where(near[:, None], again.state.theta, blend.theta))
+    # a window whose eased path steps no slower than before is left as it was
+    before = _State(sol.ball.copy(), sol.theta.copy())
+    sol.ball[fr], sol.theta[fr] = chosen.ball, chosen.theta
+    after = _distance(k, sol.take(idx - 1), sol.take(idx))
+    was = _distance(k, before.take(idx - 1), before.take(idx))
+    keep = np.ones(len(fr), dtype=bool)
+    for lo_, hi_ in windows:
+        if after[lo_:hi_].max() > EASE_GAIN * was[lo_:hi_].max():
+            keep[(fr > lo_) & (fr < hi_)] = False
+            sol.ball[lo_ + 1:hi_], sol.theta[lo_ + 1:hi_] = before.ball[lo_ + 1:hi_], before.theta[lo_ + 1:hi_]
+    fr, near, chosen = fr[keep], near[keep], chosen.take(np.flatnonzero(keep))
+    if not len(fr):
+        return None
+    _, e, perr, ang = k.evaluate(task.take(fr), chosen)
+    res.converged[fr] = k.within(task.take(fr), perr, ang)
+    res.energy[fr] = np.einsum("br,br->b", e, e)
+    res.iterations[fr] = np.where(near, again.iterations, 0)
+    eased[fr] = ~near
+    touched = np.zeros(f, dtype=bool)
+    touched[fr] = True
+    return eased, touched
+
+
 def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
                    options: SolverOptions | None = None, *, first: np.ndarray | None = None) -> IKResult:
     """Solve the chain's IK on every frame of a clip.
@@ -769,8 +914,15 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     if opts.coherence and f > 1:
         given = None if first is None else _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1))
         res = _coherent(k, task, ref, start, reachable, reach, given, beyond > opts.tolerance)
+        blended = np.zeros(f, dtype=bool)
+        for _ in range(EASE_ROUNDS):  # an eased window changes its neighbours' pace: look again
+            more = _ease(k, task, ref, res)
+            if more is None:
+                break
+            blended = (blended & ~more[1]) | more[0]
     else:
         res = _solve_with_restarts(k, task, start, ref, reachable)
+        blended = np.zeros(frames.frame_count, dtype=bool)
     local = local_rotations(chain, arrays, res.state.ball, res.state.theta)
     pose = forward_kinematics(arrays, local)
     perr = np.linalg.norm(tp * scale - pose.end, axis=1)
@@ -778,12 +930,17 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                                                         axis=1)
     conv = (perr <= opts.tolerance) & (ang <= opts.angle_tolerance if use_orientation else True)
     warnings = []
+    if blended.any():
+        bl = np.flatnonzero(blended)
+        warnings.append(f"{len(bl)} of {f} frames ease the arm from one solution branch to another (first: frame "
+                        f"index {int(bl[0])}, the hand up to {float(perr[bl].max()) * 1000.0:.3g} mm off): no "
+                        "smooth pose path reaches the target there")
     if (~reachable).any():
         out = np.flatnonzero(~reachable)
         warnings.append(f"{len(out)} of {f} frames have the target out of reach or at its edge (first: frame index "
                         f"{int(out[0])}, up to {float(beyond.max()) * 1000.0:.3g} mm beyond): the chain stretches "
                         "toward it")
-    stuck = ~conv & reachable
+    stuck = ~conv & reachable & ~blended
     if stuck.any():
         bad = np.flatnonzero(stuck)
         warnings.append(f"{len(bad)} of {f} frames did not converge (first: frame index {int(bad[0])}, "
