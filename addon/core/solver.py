@@ -28,7 +28,9 @@ the clip does not guide the solver (its keys deleted, a target out of reach). Ev
 own from the reference (animated) pose; where a frame's solution lies more than :data:`SEAM` from its left
 neighbour's carried one frame on along the reference motion (``start = ref(f) + D``, ``D = q(f-1) -
 ref(f-1)``, the null-space pull aiming at ``ref(f) + (1 - leak) D``: displacement mapping in time), a wave
-carries the left solution on, all waves batched, until it merges into the solution already there. Targets
+carries the left solution on, all waves batched, until it merges into the solution already there. What the
+waves cannot heal (a branch that ends, a seam whose wave would lead the pose far away) :func:`_ease` blends
+over a window long enough to cross it at the path's own pace, the hand missing the target briefly. Targets
 beyond the chain's reach are pulled in softly (:func:`_reach`), so the arm stretches toward them without a
 flip or a snap.
 
@@ -88,14 +90,13 @@ MERGE = np.radians(20.0)
 MERGE_STEP = np.radians(0.75)
 # _ease: a step of the pose path faster than EASE_TRIGGER times the speed limit is eased over a window that
 # crosses it at EASE_SHARE of the limit (a smoothstep's steepest step is 1.5x its mean); a re-solved frame
-# is kept where it lands within EASE_SLACK of the limit from its blend; the limit is at least EASE_FLOOR and
-# EASE_FOLLOW times the least joint motion that follows the target
+# is kept where it lands within EASE_SLACK of the limit from its blend; the limit is at least EASE_FLOOR, the
+# reference motion's fastest step and EASE_CONTEXT times the path's median step around; EASE_ROUNDS passes;
+# a window whose steepest step does not fall below EASE_GAIN of what it was is left as it was
 EASE_TRIGGER = 1.8
 EASE_SHARE = 0.75
 EASE_SLACK = 0.25
 EASE_FLOOR = np.radians(2.0)
-EASE_FOLLOW = 0.0
-EASE_DAMPING = 0.05
 EASE_CONTEXT = 1.5
 EASE_ROUNDS = 3
 EASE_GAIN = 0.9
@@ -750,27 +751,20 @@ def _speed_limit(k: _Kernel, task: _Task, ref: _State, sol: _State) -> tuple[np.
     :func:`_ease`, and which steps that applies to.
 
     The limit is the larger of the fastest joint rotation of the reference motion over the clip and
-    :data:`EASE_FOLLOW` times the least joint motion that follows the target's motion from the previous
-    frame's pose (one damped least-squares step from it, :data:`EASE_DAMPING`) and :data:`EASE_CONTEXT`
-    times the median step of the solved path around it (half ``reach_window`` each side: a step is a pop
-    only where it stands out of the path's own pace), and at least :data:`EASE_FLOOR`. It applies where the
-    target moves smoothly (less than a tenth of the chain's length per frame): where the target itself
-    jumps, the pose may jump with it.
+    :data:`EASE_CONTEXT` times the median step of the solved path around the step (half ``reach_window``
+    frames each side: a step is a pop only where it stands out of the path's own pace), and at least
+    :data:`EASE_FLOOR`. It applies where the target moves smoothly (less than a tenth of the chain's length
+    per frame): where the target itself jumps, the pose may jump with it.
     """
     idx = np.arange(1, len(ref.theta))
     v = max(float(_distance(k, ref.take(idx - 1), ref.take(idx)).max()), EASE_FLOOR)
-    prev = sol.take(idx - 1)
-    pose, e, _, _ = k.evaluate(task.take(idx), prev)
-    _, e_prev, _, _ = k.evaluate(task.take(idx - 1), prev)
-    # the step that keeps the previous frame's error as the target moves on (the target's own motion)
-    dq, _ = k.step(pose, e - e_prev, prev, None, np.full(len(idx), EASE_DAMPING), np.ones(len(idx)))
     reach = np.linalg.norm(task.arrays.pre_p[idx], axis=-1).sum(axis=1) + float(np.linalg.norm(task.arrays.end))
     smooth = np.linalg.norm(np.diff(task.tp, axis=0), axis=1) <= 0.1 * reach
-    steps = _distance(k, prev, sol.take(idx))
+    steps = _distance(k, sol.take(idx - 1), sol.take(idx))
     half = max(4, int(k.opts.reach_window) // 2)
     around = np.median(np.lib.stride_tricks.sliding_window_view(np.pad(steps, half, mode="edge"), 2 * half + 1),
                        axis=1)
-    return np.maximum(np.maximum(v, EASE_FOLLOW * _joint_size(k, dq)), EASE_CONTEXT * around), smooth
+    return np.maximum(v, EASE_CONTEXT * around), smooth
 
 
 def _ease_windows(jump: np.ndarray, travel, f: int) -> list[tuple[int, int]]:
