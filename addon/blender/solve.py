@@ -21,7 +21,7 @@ from typing import NamedTuple
 import bpy
 import numpy as np
 
-from ..core.chain import ArmChain, ChainFrames, chain_frames_from_pose, pose_matrices
+from ..core.chain import ArmChain, ChainFrames, body_front, chain_frames_from_pose, pose_matrices
 from ..core.errors import ChainError, MocapIKError
 from ..core.solver import IKResult, SolverOptions, solve_sequence
 from ..core.transforms import matrix_to_quaternion, quaternion_to_matrix
@@ -111,8 +111,31 @@ def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pos
     chain, cf = chain_frames_from_pose(base_world, rests, parent_rest, path_basis,
                                        [name in rig.ik_bones for name in rig.path],
                                        np.array([0.0, bones[rig.hand].length, 0.0]), names=rig.ik_bones,
-                                       hinge_axes=hinge_axes, limits=limits, hinge_swing=swing)
+                                       hinge_axes=hinge_axes, limits=limits, hinge_swing=swing,
+                                       front=None if axes is not None else _front(obj, rig, base_world[0], parent_rest))
     return ChainInputs(rig, chain, cf, target)
+
+
+def _front(obj: bpy.types.Object, rig: RigChain, base_world: np.ndarray, parent_rest: np.ndarray | None
+           ) -> np.ndarray | None:
+    """The body's front in the chain's world frame (``base_world``: the chain's parent frame), for hinges the
+    motion does not move (see ``core.chain.body_front``), taken in the rest pose from the root bone's head,
+    the tail of the bone the clavicle hangs from and the shoulder."""
+    bones = obj.data.bones
+    upper = bones[rig.ik_bones[0]] if rig.kind.startswith("THORAX") else bones[rig.base].parent if rig.base else None
+    if upper is None:
+        return None
+    root = upper
+    while root.parent is not None:
+        root = root.parent
+    shoulder = bones[rig.ik_bones[-3]]
+    front = body_front(np.array(root.head_local), np.array(upper.tail_local), np.array(shoulder.head_local),
+                       left="RIGHT" not in rig.kind)
+    if front is None:
+        return None
+    if parent_rest is not None:  # armature space -> the chain parent's bone frame
+        front = np.linalg.solve(parent_rest[:3, :3], front)
+    return base_world[:3, :3] @ front
 
 
 #: Custom property on the armature: the hinges' captured swing per frame (see :func:`derive_hinge_axes`).

@@ -219,6 +219,31 @@ def _geometric_axis(u: np.ndarray, d: np.ndarray) -> np.ndarray:
     return _unit(e - (e @ dd) * dd)  # type: ignore[return-value]
 
 
+def body_front(root: np.ndarray, upper: np.ndarray, shoulder: np.ndarray, *, left: bool = True) -> np.ndarray | None:
+    """The body's front (unit ``(3,)``) from three joint positions: ``up`` from the root (hips) to ``upper``
+    (the joint the clavicle hangs from), the side from ``upper`` to the chain's ``shoulder`` (the left one
+    when ``left``), front = left x up. None where the points are degenerate."""
+    up = _unit(np.asarray(upper, dtype=np.float64) - np.asarray(root, dtype=np.float64), 1e-6)
+    side = np.asarray(shoulder, dtype=np.float64) - np.asarray(upper, dtype=np.float64)
+    if up is None:
+        return None
+    side = _unit(side - (side @ up) * up, 1e-6)
+    if side is None:
+        return None
+    return _unit(np.cross(side, up) if left else np.cross(up, side))
+
+
+def _anatomical_axis(d: np.ndarray, front_loc: np.ndarray) -> np.ndarray | None:
+    """The hinge axis that bends the outgoing limb ``d`` toward the body's front (``d x front``, both in the
+    joint's local frame), or None when the limb points along the front."""
+    dd = _unit(d)
+    return None if dd is None else _unit(np.cross(dd, front_loc), 0.1)
+
+
+#: a static hinge bent less than this (radians) counts as straight: its axis comes from the body's front
+STRAIGHT_BEND = np.radians(10.0)
+
+
 def _straight_angle(u_loc: np.ndarray, d: np.ndarray, axis: np.ndarray) -> np.ndarray | None:
     """Per frame, the hinge angle that makes ``Rot(a, theta) d`` point along ``u_loc`` (straight limb).
 
@@ -291,6 +316,14 @@ def _rotation_part(m: np.ndarray) -> np.ndarray:
     return m[..., :3, :3]
 
 
+def _world_rotation(pre: np.ndarray, anim: np.ndarray, k: int) -> np.ndarray:
+    """Joint ``k``'s local frame in the chain base frame, one frame: ``prod_{j <= k} pre_j anim_j``."""
+    r = np.eye(3)
+    for j in range(k + 1):
+        r = r @ _rotation_part(pre[j]) @ anim[j]
+    return r
+
+
 def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.ndarray,
                       end_offset: np.ndarray, joint_types: Sequence[str], *, names: Sequence[str] | None = None,
                       hinge_roles: Sequence[str] | None = None,
@@ -298,6 +331,7 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
                       limits: np.ndarray | None = None,
                       hinge_ranges: Mapping[str, tuple[float, float]] = DEFAULT_HINGE_RANGES,
                       hinge_swing: Mapping[int, np.ndarray] | None = None,
+                      front: np.ndarray | None = None,
                       ) -> tuple[ArmChain, ChainFrames]:
     """Build a chain from per-frame arrays (any armature, BVH or Blender).
 
@@ -324,6 +358,10 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
         hinge_swing: ``{k: (F, 3, 3)}`` the kept part of hinge k's rotation, replacing the animated one's
             (a hinge whose keys were deleted keeps the swing its motion had at import); its animated angle is
             then the one of ``anim_rot`` measured from that swing.
+        front: ``(3,)`` the body's front in world space (:func:`body_front`). A hinge the motion does not
+            move and whose limb is (nearly, :data:`STRAIGHT_BEND`) straight then flexes toward it (the elbow
+            toward the front, the wrist likewise: the palm-forward anatomical pose), source ``"anatomy"``;
+            without it such a hinge takes the local axis most perpendicular to its limb.
 
     Returns:
         ``(ArmChain, ChainFrames)``.
@@ -389,6 +427,16 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
             else:
                 u_loc = anim[0, k].T @ u_pre[0]
                 a, sources[k] = _geometric_axis(u_loc, d), "geometry"
+                uu, dd = _unit(u_loc), _unit(d)
+                bent = uu is not None and dd is not None and np.arccos(np.clip(uu @ dd, -1.0, 1.0)) >= STRAIGHT_BEND
+                if front is not None:
+                    world_k = _rotation_part(base[0]) @ _world_rotation(pre[0], anim[0], k)
+                    anat = _anatomical_axis(d, np.linalg.solve(world_k, np.asarray(front, dtype=np.float64)))
+                    if anat is not None and not bent:
+                        a, sources[k] = anat, "anatomy"
+                    elif anat is not None and roles[k] != "elbow":
+                        # a bent wrist: the limb plane's normal, signed to flex toward the front
+                        a, sources[k] = (a if a @ anat >= 0.0 else -a), "anatomy"
         sw, theta = swing_twist(anim[:, k], a)
         if hinge_swing is not None and k in hinge_swing:
             sw = np.asarray(hinge_swing[k], dtype=np.float64)
@@ -401,7 +449,7 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
         u_twist = np.einsum("fji,fj->fi", sw, u_pre)
         straight = _straight_angle(u_twist, d, a)
         sign, hl, _ = hinge_limits(theta, straight, roles[k] or "", hinge_ranges)
-        if explicit is not None:
+        if explicit is not None or sources[k] == "anatomy":  # the axis's sign is given: positive = flexion
             sign = 1.0
             sign_, hl, _ = hinge_limits(theta, straight, "", {"": hinge_ranges.get(roles[k], (-180.0, 180.0))})
             del sign_
@@ -550,8 +598,8 @@ def pose_matrices(rests: np.ndarray, basis: np.ndarray) -> np.ndarray:
 def chain_frames_from_pose(base_to_world: np.ndarray, rests: np.ndarray, parent_rest: np.ndarray | None,
                            basis: np.ndarray, is_joint: Sequence[bool], end_offset: np.ndarray, *,
                            names: Sequence[str], hinge_axes: Mapping[int, np.ndarray] | None = None,
-                           limits: np.ndarray | None = None, hinge_swing: Mapping[int, np.ndarray] | None = None
-                           ) -> tuple[ArmChain, ChainFrames]:
+                           limits: np.ndarray | None = None, hinge_swing: Mapping[int, np.ndarray] | None = None,
+                           front: np.ndarray | None = None) -> tuple[ArmChain, ChainFrames]:
     """A chain from a posed rig (a Blender armature): rest matrices and pose-basis matrices per frame.
 
     Per bone of the path, ``rel = rest_parent^-1 @ rest``. A chain joint's ``pre`` is the folded
@@ -571,6 +619,7 @@ def chain_frames_from_pose(base_to_world: np.ndarray, rests: np.ndarray, parent_
         hinge_axes: explicit axes ``{k: (3,)}`` (see :func:`make_chain_frames`).
         limits: ``(n_dof, 2)`` radians (NaN keeps derived values).
         hinge_swing: see :func:`make_chain_frames`.
+        front: the body's front, world space (see :func:`make_chain_frames`).
     """
     basis = np.asarray(basis, dtype=np.float64)
     rests = np.asarray(rests, dtype=np.float64)
@@ -596,7 +645,7 @@ def chain_frames_from_pose(base_to_world: np.ndarray, rests: np.ndarray, parent_
         prev_rest = rests[p]
     types = (BALL,) * (n - 2) + (HINGE, HINGE)
     return make_chain_frames(base_to_world, pre, anim, end_offset, types, names=names, hinge_axes=hinge_axes,
-                             limits=limits, hinge_swing=hinge_swing)
+                             limits=limits, hinge_swing=hinge_swing, front=front)
 
 
 # ----------------------------------------------------------------------------- kinematics the solver uses
