@@ -18,6 +18,8 @@ from bpy.props import (
 CHAIN_ITEMS = (
     ("LEFT_ARM", "Left Arm (5 DOF)", "Shoulder 3 DOF, elbow 1, wrist 1; joints above the shoulder keep their motion"),
     ("THORAX", "Thorax (8 DOF)", "Thorax 3 DOF plus the left arm; the clavicle keeps its motion"),
+    ("RIGHT_ARM", "Right Arm (5 DOF)", "The mirror of Left Arm: right shoulder 3 DOF, elbow 1, wrist 1"),
+    ("THORAX_RIGHT", "Thorax Right (8 DOF)", "The mirror of Thorax: thorax 3 DOF plus the right arm"),
     ("CUSTOM", "Custom", "Pick the chain's bones yourself"),
 )
 

@@ -28,7 +28,7 @@ class RigChain(NamedTuple):
     """A resolved chain on an armature (bone names, never bpy references).
 
     Attributes:
-        kind: ``"LEFT_ARM"`` or ``"THORAX"``.
+        kind: ``"LEFT_ARM"``, ``"THORAX"``, ``"RIGHT_ARM"`` or ``"THORAX_RIGHT"``.
         ik_bones: names of the IK bones, base first (shoulder, elbow, wrist; thorax first for THORAX).
         path: every bone from the first IK bone down to the hand, including fixed ones between
             (the clavicle in THORAX).

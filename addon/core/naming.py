@@ -39,6 +39,9 @@ Helpers (twist, roll and split segments, which ride along with their animated ro
     girdle and the hand, and the twist-named children of the arm joints that hang beside the
     chain (``upperarm_twist_01_l`` under ``upperarm_l``), are listed in ``ChainJoints.helpers``.
 
+Right side: ``RIGHT_ARM`` and ``THORAX_RIGHT`` run the same rules with the side mirrored (``right``/``r``
+tokens, ``rhumerus``; the hierarchy fallback takes the other arm, the one with the smaller x).
+
 Hierarchy fallback (no forearm name found): the thorax is the deepest joint with at least
 three children of which at least two start chains of four or more joints; the left arm is
 the one of those two whose rest position has the larger x (the BVH convention: a
@@ -60,7 +63,12 @@ from .errors import ChainError
 __all__ = ["ChainJoints", "CHAIN_KINDS", "find_chain", "split_name"]
 
 #: Chain kinds and the roles of their IK joints, base first.
-CHAIN_KINDS = {"LEFT_ARM": ("shoulder", "elbow", "wrist"), "THORAX": ("thorax", "shoulder", "elbow", "wrist")}
+CHAIN_KINDS = {"LEFT_ARM": ("shoulder", "elbow", "wrist"), "THORAX": ("thorax", "shoulder", "elbow", "wrist"),
+               "RIGHT_ARM": ("shoulder", "elbow", "wrist"), "THORAX_RIGHT": ("thorax", "shoulder", "elbow", "wrist")}
+#: The side (``split_name``'s letter) each chain kind looks for: the right-side kinds mirror the left ones.
+CHAIN_SIDES = {"LEFT_ARM": "L", "THORAX": "L", "RIGHT_ARM": "R", "THORAX_RIGHT": "R"}
+#: Kinds that need a thorax joint.
+THORAX_KINDS = ("THORAX", "THORAX_RIGHT")
 
 _NOISE = {"def", "org", "mch", "drv", "bip", "bip01", "bip001", "mixamorig", "b", "j", "jnt", "joint", "bn",
           "bone", "ik", "fk", "c", "cc", "base", "sk", "skel"}
@@ -105,10 +113,11 @@ class ChainJoints(NamedTuple):
     helpers: tuple[int, ...] = ()
 
     def ik_joints(self, kind: str) -> tuple[int, ...]:
-        """IK joint indices of ``kind``: LEFT_ARM (shoulder, elbow, wrist) or THORAX (thorax first)."""
+        """IK joint indices of ``kind``: LEFT_ARM/RIGHT_ARM (shoulder, elbow, wrist) or THORAX/THORAX_RIGHT
+        (thorax first)."""
         kind = _check_kind(kind)
-        if kind == "THORAX" and self.thorax < 0:
-            raise ChainError("THORAX chain needs a thorax joint (the clavicle's parent), but none was found")
+        if kind in THORAX_KINDS and self.thorax < 0:
+            raise ChainError(f"{kind} chain needs a thorax joint (the clavicle's parent), but none was found")
         return tuple(getattr(self, role) for role in CHAIN_KINDS[kind])
 
 
@@ -194,8 +203,10 @@ def _topological(parents: Sequence[int]) -> list[int]:
 class _Names:
     """Per-joint name facts of one hierarchy, computed once: side, base and segment key."""
 
-    def __init__(self, names: Sequence[str], parents: Sequence[int], rest_positions: np.ndarray | None) -> None:
+    def __init__(self, names: Sequence[str], parents: Sequence[int], rest_positions: np.ndarray | None,
+                 side: str = "L") -> None:
         self.names = names
+        self.side = side  # the arm looked for: "L", or "R" for the mirrored (right-side) chains
         self.parents = parents
         self.bases = [split_name(n) for n in names]
         self.keys = [_SEGMENT_NOISE.sub("", base) for _, base in self.bases]
@@ -232,9 +243,9 @@ class _Names:
         return not self.known(child) and self.continues(child, parent, below)
 
     def girdle(self, i: int) -> bool:
-        """A shoulder-girdle joint: a left joint or a collar word."""
+        """A shoulder-girdle joint: a joint of the side looked for, or a collar word."""
         side, base = self.bases[i]
-        return side == "L" or _strip_digits(base) in _COLLAR or self.keys[i] in _COLLAR
+        return side == self.side or _strip_digits(base) in _COLLAR or self.keys[i] in _COLLAR
 
 
 def _up_run(i: int, below: int, facts: _Names) -> int:
@@ -263,7 +274,7 @@ def _find_hand(elbow: int, kids: list[list[int]], sizes: list[int], facts: _Name
         nxt = []
         for j, depth in frontier:
             for c in kids[j]:
-                if _strip_digits(bases[c][1]) in _HAND and bases[c][0] in ("L", "") and not facts.twist[c]:
+                if _strip_digits(bases[c][1]) in _HAND and bases[c][0] in (facts.side, "") and not facts.twist[c]:
                     return c
                 step = 0 if facts.rides_along(c, j) else 1  # a forearm segment costs no level
                 if depth + step < 3:
@@ -274,15 +285,16 @@ def _find_hand(elbow: int, kids: list[list[int]], sizes: list[int], facts: _Name
     return max(kids[elbow], key=lambda c: (sizes[c], -c))
 
 
-def _by_names(names: Sequence[str], parents: Sequence[int], rest_positions: np.ndarray | None) -> ChainJoints | None:
-    facts = _Names(names, parents, rest_positions)
+def _by_names(names: Sequence[str], parents: Sequence[int], rest_positions: np.ndarray | None,
+              side: str = "L") -> ChainJoints | None:
+    facts = _Names(names, parents, rest_positions, side)
     bases = facts.bases
     kids = _children_lists(parents)
     sizes = _subtree_sizes(kids, parents)
     candidates = []
     for i, (side, base) in enumerate(bases):
         rank = _FOREARM.get(base, _FOREARM.get(_strip_digits(base), _FOREARM.get(facts.keys[i], 0)))
-        if side == "L" and rank and not facts.twist[i]:
+        if side == facts.side and rank and not facts.twist[i]:
             p = parents[i]
             if p >= 0 and (bases[p] == bases[i] or (facts.keys[p] == facts.keys[i] and bases[p][0] == side)):
                 continue  # a lower segment of the same forearm
@@ -325,7 +337,7 @@ def _helpers(chain: ChainJoints, parents: Sequence[int], kids: list[list[int]], 
 
 
 def _by_hierarchy(names: Sequence[str], parents: Sequence[int],
-                  rest_positions: np.ndarray | None) -> ChainJoints | None:
+                  rest_positions: np.ndarray | None, side: str = "L") -> ChainJoints | None:
     kids = _children_lists(parents)
     sizes = _subtree_sizes(kids, parents)
     depth = [0] * len(parents)
@@ -354,7 +366,8 @@ def _by_hierarchy(names: Sequence[str], parents: Sequence[int],
     if rest_positions is not None:
         pos = np.asarray(rest_positions, dtype=np.float64)
         arms.sort(key=lambda a: -float(pos[a[3], 0]))
-    clavicle, shoulder, elbow, wrist = arms[0]
+    # the left arm has the larger x (or is listed first); the right arm is the other one
+    clavicle, shoulder, elbow, wrist = arms[0 if side == "L" else 1]
     return _finish(thorax, clavicle, shoulder, elbow, wrist, names, "hierarchy")
 
 
@@ -390,12 +403,15 @@ def _custom(names: Sequence[str], parents: Sequence[int], custom: Sequence[str])
 
 def find_chain(names: Sequence[str], parents: Sequence[int], kind: str = "LEFT_ARM", *,
                custom: Sequence[str] | None = None, rest_positions: np.ndarray | None = None) -> ChainJoints:
-    """Find the left arm (and the thorax above it) in a hierarchy.
+    """Find the left arm (and the thorax above it) in a hierarchy, or the right one (its mirror).
 
     Args:
         names: ``(J,)`` joint or bone names.
         parents: ``(J,)`` parent index of each joint, -1 for roots.
         kind: ``"LEFT_ARM"`` or ``"THORAX"``; THORAX additionally requires a thorax joint.
+            ``"RIGHT_ARM"`` and ``"THORAX_RIGHT"`` are their mirrors: the same rules with the side
+            tokens mirrored (``right``/``r``, ``.R``, ``_r``, ``rhumerus``), and the hierarchy fallback
+            takes the arm with the smaller x.
         custom: explicit chain names, ``(shoulder, elbow, wrist)`` or ``(thorax, shoulder, elbow,
             wrist)``; each must be an ancestor of the next. Skips the search.
         rest_positions: optional ``(J, 3)`` rest positions (joint heads), used by the hierarchy
@@ -416,17 +432,21 @@ def find_chain(names: Sequence[str], parents: Sequence[int], kind: str = "LEFT_A
     if custom is not None:
         chain = _custom(names, parents, custom)
     else:
-        found = _by_names(names, parents, rest_positions) or _by_hierarchy(names, parents, rest_positions)
+        side = CHAIN_SIDES[kind]
+        found = _by_names(names, parents, rest_positions, side) or _by_hierarchy(names, parents, rest_positions, side)
         if found is None:
+            word, name_examples = (("left", "'LeftForeArm', 'forearm.L', 'lradius', 'LowerArm_L', 'LeftLowArm', "
+                                    "'LeftElbow', 'Bip01 L Forearm'") if side == "L" else
+                                   ("right", "'RightForeArm', 'forearm.R', 'rradius', 'LowerArm_R', 'RightLowArm', "
+                                    "'RightElbow', 'Bip01 R Forearm'"))
             raise ChainError(
-                "no left-arm chain found: looked for a left forearm joint (names like 'LeftForeArm', "
-                "'forearm.L', 'lradius', 'LowerArm_L', 'LeftLowArm', 'LeftElbow', 'Bip01 L Forearm') with a "
+                f"no {word}-arm chain found: looked for a {word} forearm joint (names like {name_examples}) with a "
                 "parent (upper arm) and a hand child, and for a branch joint with two arm chains of 4 joints; "
                 f"joints: {', '.join(names[:40])}{' ...' if len(names) > 40 else ''}")
         chain = found
-    facts = _Names(names, parents, rest_positions)
+    facts = _Names(names, parents, rest_positions, CHAIN_SIDES[kind])
     chain = chain._replace(helpers=_helpers(chain, parents, _children_lists(parents), facts))
-    if kind == "THORAX" and chain.thorax < 0:
-        raise ChainError(f"THORAX chain: the left arm ({chain.names[2]!r}) has no joint above its clavicle "
+    if kind in THORAX_KINDS and chain.thorax < 0:
+        raise ChainError(f"{kind} chain: the arm ({chain.names[2]!r}) has no joint above its clavicle "
                          "to use as the thorax")
     return chain
