@@ -25,13 +25,15 @@ from .chain import (
     jacobian,
     make_chain_frames,
 )
-from .errors import BvhParseError, ChainError, MocapIKError, SolverError
+from .edits import EditWindow, blend_targets, edit_weights, window_ramp
+from .errors import BvhParseError, ChainError, EditError, MocapIKError, SolverError
 from .naming import ChainJoints, find_chain
 from .skeleton import Joint, Motion, Skeleton, guess_unit, joint_positions, world_transforms
 from .solver import IKResult, SolverOptions, solve_dls, solve_sequence
 
 __all__ = [
-    "MocapIKError", "BvhParseError", "ChainError", "SolverError",
+    "MocapIKError", "BvhParseError", "ChainError", "SolverError", "EditError",
+    "EditWindow", "window_ramp", "edit_weights", "blend_targets",
     "Joint", "Skeleton", "Motion", "world_transforms", "joint_positions", "guess_unit",
     "BvhData", "parse_bvh", "load_bvh", "format_bvh",
     "ChainJoints", "find_chain", "ArmChain", "ChainFrames", "ChainModel", "chain_frames_from_motion",

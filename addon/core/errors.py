@@ -6,7 +6,7 @@ Operators catch :class:`MocapIKError` (and only it) and turn it into an ERROR re
 
 from __future__ import annotations
 
-__all__ = ["MocapIKError", "BvhParseError", "ChainError", "SolverError"]
+__all__ = ["MocapIKError", "BvhParseError", "ChainError", "SolverError", "EditError"]
 
 
 class MocapIKError(Exception):
@@ -35,3 +35,7 @@ class ChainError(MocapIKError):
 
 class SolverError(MocapIKError):
     """Invalid solver input: bad options, NaN/inf targets or offsets, mismatched shapes."""
+
+
+class EditError(MocapIKError):
+    """An edit of the edit stack is invalid: an empty window, a negative blend, blends longer than the window."""
