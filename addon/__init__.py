@@ -14,9 +14,19 @@ bl_info = {
     "category": "Animation",
 }
 
-from . import cli, dependencies, live, operators, ops_export, ops_import, panels, properties  # noqa: E402  (bl_info 1st)
+from . import (  # noqa: E402  (bl_info 1st)
+    cli,
+    dependencies,
+    live,
+    operators,
+    ops_edits,
+    ops_export,
+    ops_import,
+    panels,
+    properties,
+)
 
-_modules = (dependencies, properties, live, ops_import, ops_export, operators, panels, cli)
+_modules = (dependencies, properties, live, ops_import, ops_export, operators, ops_edits, panels, cli)
 
 
 def register() -> None:

@@ -23,8 +23,8 @@ STATIC_HINT_BELOW = 0.5
 
 def armature_of(context: bpy.types.Context) -> bpy.types.Object | None:
     """The armature the sidebar and the operators act on: the active object if it is an armature,
-    else the armature whose target the active object is (so selecting the Empty to move it keeps
-    the chain's buttons working)."""
+    else the armature whose target (or an edit's target) the active object is (so selecting the Empty to move
+    it keeps the chain's buttons working)."""
     obj = context.object
     if obj is None:
         return None
@@ -35,6 +35,9 @@ def armature_of(context: bpy.types.Context) -> bpy.types.Object | None:
         return None
     for other in scene.objects:
         if other.type == 'ARMATURE' and other.mocap_ik.target == obj:
+            return other
+    for other in scene.objects:  # the target of one of its edits (a pin, say)
+        if other.type == 'ARMATURE' and any(edit.target == obj for edit in other.mocap_ik.edits):
             return other
     return None
 
@@ -188,6 +191,31 @@ def store_report(settings, report: dict, *, static_target: bool) -> None:
     out.static_target = static_target
 
 
+def report_bake(op: bpy.types.Operator, report: dict, static: bool = False,
+                target: bpy.types.Object | None = None, *, what: str = "Baked") -> set[str]:
+    """The bake's reports: its warnings, then one summary (a WARNING when frames failed, the hint last)."""
+    for warning in report["warnings"]:
+        op.report({'WARNING'}, warning)
+    failed = report["not_converged_frames"]
+    out = report["unreachable_frames"]
+    msg = (f"{what} {report['frames']} frames ({report['converged']} converged), max error "
+           f"{report['max_position_error_mm']:.3f} mm")
+    if report["max_orientation_error_deg"] is not None:
+        msg += f", {report['max_orientation_error_deg']:.3f}°"
+    msg += f", {report['seconds']:.2f} s"
+    if not failed and not out:
+        op.report({'INFO'}, msg)
+        return {'FINISHED'}
+    # The status bar shows the last report: the one that says what to do comes last.
+    missed = (f"{len(failed)} frames did not converge (first: {failed[:5]})" if failed else
+              f"{len(out)} frames out of reach (first: {out[:5]})")
+    op.report({'WARNING'}, f"{msg}; {missed}")
+    if static and target is not None:
+        op.report({'WARNING'}, f"The target {target.name!r} stands still while the hand moves: animate or "
+                               f"parent it, bake a shorter range, or use Add Target > Along the Hand's Path")
+    return {'FINISHED'}
+
+
 class MOCAP_IK_OT_bake(bpy.types.Operator):
     """Solve every frame of the range and key the chain into a new action (the original is kept)"""
 
@@ -220,49 +248,38 @@ class MOCAP_IK_OT_bake(bpy.types.Operator):
         static = (target is not None and hand_moves and report["converged"] < STATIC_HINT_BELOW * report["frames"]
                   and target_is_static(target))
         store_report(obj.mocap_ik, report, static_target=static)
-        for warning in report["warnings"]:
-            self.report({'WARNING'}, warning)
-        failed = report["not_converged_frames"]
-        out = report["unreachable_frames"]
-        msg = (f"Baked {report['frames']} frames ({report['converged']} converged), max error "
-               f"{report['max_position_error_mm']:.3f} mm")
-        if report["max_orientation_error_deg"] is not None:
-            msg += f", {report['max_orientation_error_deg']:.3f}°"
-        msg += f", {report['seconds']:.2f} s"
-        if not failed and not out:
-            self.report({'INFO'}, msg)
-            return {'FINISHED'}
-        # The status bar shows the last report: the one that says what to do comes last.
-        missed = (f"{len(failed)} frames did not converge (first: {failed[:5]})" if failed else
-                  f"{len(out)} frames out of reach (first: {out[:5]})")
-        self.report({'WARNING'}, f"{msg}; {missed}")
-        if static:
-            self.report({'WARNING'}, f"The target {target.name!r} stands still while the hand moves: animate or "
-                                     f"parent it, bake a shorter range, or use Add Target > Along the Hand's Path")
-        return {'FINISHED'}
+        return report_bake(self, report, static, target)
 
     @staticmethod
     def _bake(context: bpy.types.Context, obj: bpy.types.Object, start: int, end: int) -> dict:
         """Run ``blender.solve.bake`` with progress and live follow suspended; returns its report."""
-        from . import live
         from .blender import solve
 
-        wm = context.window_manager
-        wm.progress_begin(0, 100)
-        last = [-1]
+        return run_bake(context, obj, lambda progress: solve.bake(context.scene, obj, start, end, progress=progress),
+                        long=end - start >= 2000)
 
-        def progress(fraction: float) -> None:
-            wm.progress_update(int(100 * fraction))
-            pct = int(100 * fraction) // 10 * 10
-            if end - start >= 2000 and pct != last[0]:
-                last[0] = pct
-                print(f"Mocap IK bake {obj.name}: {pct}%", flush=True)
 
-        try:
-            with live.suspended():
-                return dataclasses.asdict(solve.bake(context.scene, obj, start, end, progress=progress))
-        finally:
-            wm.progress_end()
+def run_bake(context: bpy.types.Context, obj: bpy.types.Object, bake: Callable, *, long: bool = False) -> dict:
+    """Run ``bake(progress)`` (a ``blender.solve`` bake) with progress shown and live follow suspended; its report
+    as a dict. ``long``: also print the progress every 10% (a headless batch shows it on the console)."""
+    from . import live
+
+    wm = context.window_manager
+    wm.progress_begin(0, 100)
+    last = [-1]
+
+    def progress(fraction: float) -> None:
+        wm.progress_update(int(100 * fraction))
+        pct = int(100 * fraction) // 10 * 10
+        if long and pct != last[0]:
+            last[0] = pct
+            print(f"Mocap IK bake {obj.name}: {pct}%", flush=True)
+
+    try:
+        with live.suspended():
+            return dataclasses.asdict(bake(progress))
+    finally:
+        wm.progress_end()
 
 
 class MOCAP_IK_OT_restore_original(bpy.types.Operator):

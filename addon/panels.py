@@ -163,6 +163,53 @@ class VIEW3D_PT_mocap_ik_solve(_ArmaturePanel, bpy.types.Panel):
             _draw_report(layout, settings.last_bake)
 
 
+class MOCAP_IK_UL_edits(bpy.types.UIList):
+    """The edit stack: target, window and blends per row (later rows apply on top of earlier ones)."""
+
+    def draw_item(self, _context, layout, _data, item, _icon, _active_data, _active_propname, _index=0) -> None:
+        row = layout.row(align=True)
+        row.active = item.influence > 0.0 and item.target is not None
+        target = item.target.name if item.target is not None else "no target"
+        row.label(text=target, icon='EMPTY_AXIS' if item.target is not None else 'ERROR')
+        row.label(text=f"{item.frame_start}-{item.frame_end} ({item.blend_in}/{item.blend_out})")
+
+
+class VIEW3D_PT_mocap_ik_edits(_ArmaturePanel, bpy.types.Panel):
+    """The edit stack: windows that pull the hand to a target, blended in and out, and their bake."""
+
+    bl_label = "Edits"
+    bl_parent_id = "VIEW3D_PT_mocap_ik"
+
+    def draw(self, context: bpy.types.Context) -> None:
+        layout = self.layout
+        obj = armature_of(context)
+        settings = obj.mocap_ik
+        row = layout.row()
+        row.template_list("MOCAP_IK_UL_edits", "", settings, "edits", settings, "active_edit", rows=3)
+        col = row.column(align=True)
+        col.operator("mocap_ik.add_edit", text="", icon='ADD')
+        col.operator("mocap_ik.remove_edit", text="", icon='REMOVE')
+        col.separator()
+        col.operator("mocap_ik.move_edit", text="", icon='TRIA_UP').direction = 'UP'
+        col.operator("mocap_ik.move_edit", text="", icon='TRIA_DOWN').direction = 'DOWN'
+        if 0 <= settings.active_edit < len(settings.edits):
+            edit = settings.edits[settings.active_edit]
+            col = layout.column(align=True)
+            col.prop(edit, "name", text="")
+            col.prop(edit, "target", text="")
+            col = layout.column(align=True)
+            col.prop(edit, "frame_start")
+            col.prop(edit, "frame_end")
+            col = layout.column(align=True)
+            col.prop(edit, "blend_in")
+            col.prop(edit, "blend_out")
+            layout.prop(edit, "influence", slider=True)
+            layout.prop(edit, "use_orientation")
+            layout.operator("mocap_ik.jump_to_edit", icon='TIME').index = settings.active_edit
+        if len(settings.edits):
+            layout.operator("mocap_ik.bake_edits", icon='KEYINGSET')
+
+
 def report_is_current(obj: bpy.types.Object) -> bool:
     """The last bake's report belongs to the action the armature plays now (not after Restore or undo)."""
     baked = obj.mocap_ik.baked_action
@@ -198,6 +245,7 @@ def _draw_report(layout: bpy.types.UILayout, report) -> None:
     op.frame = report.worst_frame
 
 
-classes = (VIEW3D_PT_mocap_ik, VIEW3D_PT_mocap_ik_solver, VIEW3D_PT_mocap_ik_hinges, VIEW3D_PT_mocap_ik_solve)
+classes = (VIEW3D_PT_mocap_ik, VIEW3D_PT_mocap_ik_solver, VIEW3D_PT_mocap_ik_hinges, VIEW3D_PT_mocap_ik_solve,
+           MOCAP_IK_UL_edits, VIEW3D_PT_mocap_ik_edits)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

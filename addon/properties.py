@@ -81,6 +81,44 @@ def _update_live(_self: bpy.types.PropertyGroup, _context: bpy.types.Context) ->
     live.sync_handlers()
 
 
+def _edits_changed(self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:
+    # The timeline markers show each edit's window: keep them where the window is.
+    obj = self.id_data
+    if isinstance(obj, bpy.types.Object) and obj.type == 'ARMATURE':
+        from .blender.markers import sync_edit_markers
+
+        sync_edit_markers(obj)
+
+
+class MOCAP_IK_PG_edit(bpy.types.PropertyGroup):
+    """One edit of the stack: the hand pulled toward ``target`` over a window, blended in and out.
+
+    Its weight on a frame is ``influence`` times a smoothstep ramp: 0 on the window's edges, 1 after
+    ``blend_in`` frames, back to 0 over the last ``blend_out`` frames. A later edit in the list is applied
+    on top of the earlier ones.
+    """
+
+    name: StringProperty(name="Name", description="Name of the edit (its timeline markers carry it)",
+                         default="Edit", update=_edits_changed)
+    target: PointerProperty(name="Target", description="Object the hand is pulled toward in the window "
+                            "(usually an Empty; a still one pins the hand)", type=bpy.types.Object,
+                            poll=_poll_target)
+    frame_start: IntProperty(name="Start", description="First frame of the window (the weight is 0 there when it "
+                             "blends in)", default=1, update=_edits_changed)
+    frame_end: IntProperty(name="End", description="Last frame of the window (the weight is 0 there when it "
+                           "blends out)", default=100, update=_edits_changed)
+    blend_in: IntProperty(name="Blend In", description="Frames over which the edit eases in from the original "
+                          "motion (smoothstep); 0 = a hard edge", default=10, min=0, soft_max=100,
+                          update=_edits_changed)
+    blend_out: IntProperty(name="Blend Out", description="Frames over which the edit eases back out to the "
+                           "original motion (smoothstep); 0 = a hard edge", default=10, min=0, soft_max=100,
+                           update=_edits_changed)
+    use_orientation: BoolProperty(name="Orientation", description="Also turn the hand toward the target's rotation "
+                                  "(slerped by the weight)", default=False)
+    influence: FloatProperty(name="Influence", description="Strength of the edit, 0 to 1 (animatable: key it to "
+                             "shape the hand's path)", default=1.0, min=0.0, max=1.0, subtype='FACTOR')
+
+
 class MOCAP_IK_PG_chain_bone(bpy.types.PropertyGroup):
     """One row of the chain as the panel lists it."""
 
@@ -175,9 +213,14 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     chain_bones: CollectionProperty(name="Chain Bones", description="The resolved chain's bones, as the panel "
                                     "lists them", type=MOCAP_IK_PG_chain_bone)
     chain_error: StringProperty(name="Chain Error", description="Why no chain was found (empty when one was)")
+    edits: CollectionProperty(name="Edits", description="Edit stack: each edit pulls the hand toward its target "
+                              "over a window; later edits apply on top of earlier ones", type=MOCAP_IK_PG_edit)
+    active_edit: IntProperty(name="Active Edit", description="Edit selected in the list", default=0, min=0)
+    edit_markers: StringProperty(name="Edit Markers", description="Timeline markers made for the edits' windows "
+                                 "(JSON: scene, name, frame)", options={'HIDDEN'})
 
 
-classes = (MOCAP_IK_PG_chain_bone, MOCAP_IK_PG_bake_report, MOCAP_IK_PG_settings)
+classes = (MOCAP_IK_PG_edit, MOCAP_IK_PG_chain_bone, MOCAP_IK_PG_bake_report, MOCAP_IK_PG_settings)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 __all__ = ["SLOT_NAME", "uses_slots", "new_action_for", "action_slot_for", "write_curves", "key_transform_path",
            "iter_fcurves",
-           "find_fcurve", "remove_fcurves", "read_curve"]
+           "find_fcurve", "remove_fcurves", "read_curve", "copy_fcurve", "rename_fcurve"]
 
 #: Slot name of actions made here. Blender's own BVH importer uses one fixed name too, so that
 #: actions imported for one character can be swapped while slot auto-assignment keeps working.
@@ -237,3 +237,38 @@ def read_curve(fcurve: bpy.types.FCurve) -> np.ndarray:
     co = np.empty(2 * n, dtype=np.float32)
     fcurve.keyframe_points.foreach_get("co", co)
     return co.reshape(n, 2).astype(np.float64)
+
+
+def copy_fcurve(obj: bpy.types.Object, fcurve: bpy.types.FCurve, action: bpy.types.Action) -> bpy.types.FCurve:
+    """Copy ``fcurve`` (keys, handles, interpolation, easing, extrapolation) into ``obj``'s curves of ``action``,
+    replacing the curve of the same path and index there."""
+    fcurves, bag = _containers(obj, action, create=True)
+    old = fcurves.find(fcurve.data_path, index=fcurve.array_index)
+    if old is not None:
+        remove_fcurves(obj, action, [old])
+    group = fcurve.group.name if fcurve.group is not None else ""
+    fc = _CurveFactory(fcurves, bag).new(fcurve.data_path, fcurve.array_index, group)
+    src, dst = fcurve.keyframe_points, fc.keyframe_points
+    n = len(src)
+    dst.add(n)
+    for attr in ("co", "handle_left", "handle_right"):
+        buf = np.empty(2 * n, dtype=np.float32)
+        src.foreach_get(attr, buf)
+        dst.foreach_set(attr, buf)
+    for attr in ("interpolation", "easing", "handle_left_type", "handle_right_type"):
+        buf = np.empty(n, dtype=np.int32)
+        src.foreach_get(attr, buf)
+        dst.foreach_set(attr, buf)
+    fc.extrapolation = fcurve.extrapolation
+    fc.update()
+    return fc
+
+
+def rename_fcurve(obj: bpy.types.Object, action: bpy.types.Action, data_path: str, new_path: str,
+                  index: int = 0) -> bool:
+    """Give ``obj``'s curve ``(data_path, index)`` in ``action`` the path ``new_path``; False when there is none."""
+    fc = find_fcurve(obj, action, data_path, index)
+    if fc is None:
+        return False
+    fc.data_path = new_path
+    return True

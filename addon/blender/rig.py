@@ -12,7 +12,8 @@ import numpy as np
 from ..core.errors import ChainError, MocapIKError
 from ..core.naming import find_chain
 
-__all__ = ["RigChain", "resolve_chain", "add_target", "check_target", "describe_chain", "hand_path", "target_name"]
+__all__ = ["RigChain", "resolve_chain", "add_target", "add_pin", "check_target", "describe_chain", "hand_path",
+           "target_name"]
 
 _FIXED = " (fixed)"  # suffix of the role of a bone in the path that keeps its motion (the clavicle)
 _ROLE_LABELS = {"thorax": "Thorax", "clavicle": "Clavicle", "shoulder": "Shoulder", "elbow": "Elbow",
@@ -250,6 +251,22 @@ def add_target(obj: bpy.types.Object, chain: RigChain, collection: bpy.types.Col
         empty.location = obj.matrix_world @ pb.tail
     obj.mocap_ik.target = empty
     return empty, reused
+
+
+def add_pin(obj: bpy.types.Object, chain: RigChain, collection: bpy.types.Collection, name: str) -> bpy.types.Object:
+    """A new, unanimated Empty ``name`` in ``collection`` at the hand bone's tail on the current (evaluated) frame,
+    oriented like the hand bone: an edit onto it pins the hand there."""
+    empty = bpy.data.objects.new(name, None)
+    collection.objects.link(empty)
+    empty.empty_display_type = 'SPHERE'
+    forearm = obj.data.bones[chain.ik_bones[-2]].length if len(chain.ik_bones) >= 2 else 0.0
+    size = 0.25 * (forearm or obj.data.bones[chain.hand].length) * obj.matrix_world.median_scale
+    empty.empty_display_size = max(size, 1e-3)
+    pb = obj.pose.bones[chain.hand]
+    rot3 = (obj.matrix_world @ pb.matrix).to_3x3().normalized()
+    empty.matrix_world = rot3.to_4x4()
+    empty.location = obj.matrix_world @ pb.tail
+    return empty
 
 
 def describe_chain(obj: bpy.types.Object) -> None:

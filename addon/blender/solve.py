@@ -22,14 +22,16 @@ import bpy
 import numpy as np
 
 from ..core.chain import ArmChain, ChainFrames, chain_frames_from_pose, pose_matrices
-from ..core.errors import ChainError, MocapIKError
+from ..core.edits import EditWindow, active_runs, animated_hand, blend_targets, edit_weights
+from ..core.errors import ChainError, EditError, MocapIKError
 from ..core.solver import IKResult, SolverOptions, solve_sequence
 from ..core.transforms import matrix_to_quaternion, quaternion_to_matrix
 from . import animation, convert, sampling
 from .rig import RigChain, check_target, resolve_chain
 
 __all__ = ["ChainInputs", "BakeReport", "chain_inputs", "solver_options", "solve_frame", "bake",
-           "restore_original", "ensure_hinge_axes", "derive_hinge_axes", "ERROR_PROPERTY", "CHUNK_FRAMES"]
+           "restore_original", "ensure_hinge_axes", "derive_hinge_axes", "ERROR_PROPERTY", "CHUNK_FRAMES",
+           "bake_edits", "checked_edits", "influence_path"]
 
 #: Custom property on the armature that the bake keys with the per-frame position error (mm).
 ERROR_PROPERTY = "mocap_ik_error_mm"
@@ -156,24 +158,30 @@ def _captured_swing(obj: bpy.types.Object, rig: RigChain, frames: np.ndarray) ->
 
 
 def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarray, *,
-                 axes: dict[str, np.ndarray] | None = None, progress: Callable[[int], None] | None = None
-                 ) -> ChainInputs:
-    """Sample the chain's inputs of ``obj`` on ``frames`` (keys when exact, else ``frame_set``)."""
+                 axes: dict[str, np.ndarray] | None = None, progress: Callable[[int], None] | None = None,
+                 use_target: bool = True) -> ChainInputs:
+    """Sample the chain's inputs of ``obj`` on ``frames`` (keys when exact, else ``frame_set``).
+
+    ``use_target=False``: the chain only (the edit stack brings its own targets); ``target`` is identities then.
+    """
     rig = resolve_chain(obj)
-    target = check_target(obj)
+    target = check_target(obj) if use_target else None
     frames = np.asarray(frames, dtype=np.float64)
     ancestors = _ancestors(obj, rig.base)
-    if _keys_are_exact(obj, ancestors + list(rig.path)) and sampling.object_keys_are_exact(target):
+    if _keys_are_exact(obj, ancestors + list(rig.path)) and (target is None or sampling.object_keys_are_exact(target)):
         arm_world = sampling.object_basis_matrices(obj, frames)
         basis = sampling.pose_basis_matrices(obj, ancestors + list(rig.path), frames)
         rests = np.array([obj.data.bones[n].matrix_local for n in ancestors], dtype=np.float64)
         base_pose = pose_matrices(rests, basis[:, :len(ancestors)])[:, -1] if ancestors else None
         path_basis = basis[:, len(ancestors):]
-        tgt = sampling.object_basis_matrices(target, frames)
+        tgt = (sampling.object_basis_matrices(target, frames) if target is not None
+               else np.broadcast_to(np.eye(4), (len(frames), 4, 4)).copy())
     else:
         bones = ([rig.base] if rig.base else []) + list(rig.path)
-        worlds, pose, basis = sampling.sample_scene(scene, frames, [obj, target], obj, bones, progress=progress)
-        arm_world, tgt = worlds[:, 0], worlds[:, 1]
+        objects = [obj] if target is None else [obj, target]
+        worlds, pose, basis = sampling.sample_scene(scene, frames, objects, obj, bones, progress=progress)
+        arm_world = worlds[:, 0]
+        tgt = worlds[:, 1] if target is not None else np.broadcast_to(np.eye(4), (len(frames), 4, 4)).copy()
         base_pose = pose[:, 0] if rig.base else None
         path_basis = basis[:, 1:] if rig.base else basis
     return _build(obj, rig, arm_world, base_pose, path_basis, tgt, axes, frames)
@@ -375,15 +383,20 @@ def _bone_curves(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray, so
 
 
 def _merge_outside_range(obj: bpy.types.Object, source: bpy.types.Action | None, curves: list[tuple[str, int, str]],
-                         columns: list[np.ndarray], frames: np.ndarray
+                         columns: list[np.ndarray], frames: np.ndarray,
+                         spans: list[tuple[float, float]] | None = None
                          ) -> list[tuple[tuple[str, int, str], np.ndarray, np.ndarray]]:
-    """Per curve ``(spec, frames, values)``: the new keys inside the range, the source's keys outside it."""
-    lo, hi = frames[0], frames[-1]
+    """Per curve ``(spec, frames, values)``: the new keys inside the range (or inside each of ``spans``, the
+    ``(first, last)`` frames of the solved runs), the source's keys, as they are, everywhere else."""
+    spans = [(frames[0], frames[-1])] if spans is None else spans
     out = []
     for spec, values in zip(curves, columns):
         fc = animation.find_fcurve(obj, source, spec[0], spec[1]) if source is not None else None
         k = animation.read_curve(fc) if fc is not None else np.empty((0, 2))
-        outside = k[(k[:, 0] < lo) | (k[:, 0] > hi)]
+        inside = np.zeros(len(k), dtype=bool)
+        for lo, hi in spans:
+            inside |= (k[:, 0] >= lo) & (k[:, 0] <= hi)
+        outside = k[~inside]
         f = np.concatenate([outside[:, 0], frames])
         v = np.concatenate([outside[:, 1], values])
         order = np.argsort(f, kind="stable")
@@ -423,6 +436,8 @@ class BakeReport:
     worst_frame: int
     seconds: float
     warnings: list[str] = field(default_factory=list)
+    #: bake_edits: one entry per edit (name, target, window, blends, orientation, influence, frames solved)
+    edits: list[dict] = field(default_factory=list)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -436,9 +451,18 @@ class BakeReport:
             return None
 
 
+#: ``targets(inputs, idx)``: the hand's ``(F, 3)`` target positions and ``(F, 3, 3)`` rotations (or None) for the
+#: sampled chunk ``inputs`` of the frames ``all_frames[idx]``.
+TargetsFn = Callable[[ChainInputs, np.ndarray], tuple[np.ndarray, "np.ndarray | None"]]
+
+
 def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.ndarray,
-                 progress: Callable[[float], None] | None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Sample and solve ``all_frames`` in chunks: ``(F, n, 3, 3)`` basis rotations and per-frame results."""
+                 progress: Callable[[float], None] | None, *, targets: TargetsFn | None = None
+                 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Sample and solve ``all_frames`` in chunks: ``(F, n, 3, 3)`` basis rotations and per-frame results.
+
+    The targets are the target object's (``obj.mocap_ik.target``), or what ``targets`` makes of each chunk.
+    """
     axes = ensure_hinge_axes(scene, obj)
     opts = solver_options(scene, obj)
     total = len(all_frames)
@@ -451,8 +475,11 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
         # each chunk after the first starts with the previous chunk's last frame, already solved
         lead = 0 if last is None else 1
         chunk = all_frames[start - lead:start + CHUNK_FRAMES]
-        inputs = chain_inputs(scene, obj, chunk, axes=axes)
-        pos, rot = _targets(inputs, _uses_orientation(obj))
+        inputs = chain_inputs(scene, obj, chunk, axes=axes, use_target=targets is None)
+        if targets is None:
+            pos, rot = _targets(inputs, _uses_orientation(obj))
+        else:
+            pos, rot = targets(inputs, np.arange(start - lead, start - lead + len(chunk)))
         result: IKResult = solve_sequence(inputs.chain, inputs.frames, pos, rot, opts, first=last)
         last = result.q[-1]
         if rotations is None:
@@ -469,8 +496,27 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
 def _write_bake(obj: bpy.types.Object, source: bpy.types.Action | None, new_action: bpy.types.Action,
                 rig: RigChain, rotations: np.ndarray, all_frames: np.ndarray, err_mm: np.ndarray) -> list[str]:
     """Key the solved rotations (and the error property) into ``new_action``; frames outside keep the source's."""
-    curves, columns, warnings = _bone_curves(obj, rig, rotations, source, float(all_frames[0]))
-    merged = _merge_outside_range(obj, source, curves, columns, all_frames)
+    return _write_runs(obj, source, new_action, rig, [(all_frames, rotations)], all_frames, err_mm)
+
+
+def _write_runs(obj: bpy.types.Object, source: bpy.types.Action | None, new_action: bpy.types.Action,
+                rig: RigChain, runs: list[tuple[np.ndarray, np.ndarray]], err_frames: np.ndarray,
+                err_mm: np.ndarray) -> list[str]:
+    """Key the solved rotations of each run ``(frames (F_r,), rotations (F_r, n, 3, 3))`` into ``new_action``,
+    each run continuous with the source's key before it; every source key outside the runs is kept as it is.
+    The error property is keyed on ``err_frames``."""
+    warnings: list[str] = []
+    curves: list[tuple[str, int, str]] = []
+    per_run = []
+    for frames_r, rot_r in runs:
+        c, cols, w = _bone_curves(obj, rig, rot_r, source, float(frames_r[0]))
+        curves = curves or c
+        warnings += w
+        per_run.append(cols)
+    all_frames = np.concatenate([f for f, _r in runs])
+    columns = [np.concatenate([cols[k] for cols in per_run]) for k in range(len(curves))]
+    merged = _merge_outside_range(obj, source, curves, columns, all_frames,
+                                  [(float(f[0]), float(f[-1])) for f, _r in runs])
     obj[ERROR_PROPERTY] = 0.0
     total = len(all_frames)
     inside_only = [(spec, v) for spec, f, v in merged if len(f) == total]
@@ -480,7 +526,7 @@ def _write_bake(obj: bpy.types.Object, source: bpy.types.Action | None, new_acti
     for spec, f, v in merged:
         if len(f) != total:
             animation.write_curves(obj, new_action, [spec], f, v[:, None])
-    animation.write_curves(obj, new_action, [(f'["{ERROR_PROPERTY}"]', 0, "Mocap IK")], all_frames, err_mm[:, None])
+    animation.write_curves(obj, new_action, [(f'["{ERROR_PROPERTY}"]', 0, "Mocap IK")], err_frames, err_mm[:, None])
     return warnings
 
 
@@ -496,10 +542,32 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
     """
     if frame_end < frame_start:
         raise MocapIKError(f"empty frame range {frame_start}..{frame_end}: the end must not be before the start")
-    settings = obj.mocap_ik
     rig = resolve_chain(obj)
     check_target(obj)
     t0 = time.perf_counter()
+    all_frames = np.arange(frame_start, frame_end + 1, dtype=np.float64)
+    metres = scene.unit_settings.scale_length or 1.0
+
+    def solve(_source: bpy.types.Action | None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        return _solve_range(scene, obj, all_frames, progress)
+
+    def write(source: bpy.types.Action | None, new_action: bpy.types.Action,
+              solved: tuple[np.ndarray, dict[str, np.ndarray]]) -> list[str]:
+        rotations, res = solved
+        return _write_bake(obj, source, new_action, rig, rotations, all_frames,
+                           res["position_error"] * metres * 1000.0)
+
+    (_rotations, res), warnings = _bake_transaction(obj, solve, write)
+    return _store_report(scene, obj, rig, all_frames, res, warnings, t0, _uses_orientation(obj))
+
+
+def _bake_transaction(obj: bpy.types.Object, solve: Callable[[bpy.types.Action | None], object],
+                      write: Callable[[bpy.types.Action | None, bpy.types.Action, object], list[str]]
+                      ) -> tuple[object, list[str]]:
+    """The bake transaction: ``solve(source)`` with the original motion assigned, then ``write(source, new_action,
+    solved)`` into a copy of it, ``<action>_IK``, which replaces a previous bake. If anything fails, the armature
+    keeps the action it had and nothing new remains. Returns what ``solve`` returned and ``write``'s warnings."""
+    settings = obj.mocap_ik
     adt = obj.animation_data
     had_action = adt.action if adt is not None else None
     had_slot = _slot_identifier(obj)
@@ -509,13 +577,10 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
     if baked_before is not None and had_action == baked_before:
         source = settings.original_action  # re-bake from the original motion, not from the last result
     new_action = None
-    all_frames = np.arange(frame_start, frame_end + 1, dtype=np.float64)
     try:
         if source is not had_action:
             _assign_action(obj, source, had_slot)
-        rotations, res = _solve_range(scene, obj, all_frames, progress)
-        metres = scene.unit_settings.scale_length or 1.0
-        err_mm = res["position_error"] * metres * 1000.0
+        solved = solve(source)
         if baked_before is not None:
             # Free the name for the new result; the previous result is removed once this one is in place.
             baked_before.name = baked_before.name + "~previous"
@@ -527,7 +592,7 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
         _assign_action(obj, new_action, had_slot)
         if animation.uses_slots(new_action) and obj.animation_data.action_slot is None:
             obj.animation_data.action_slot = new_action.slots.new(obj.id_type, animation.SLOT_NAME)
-        warnings = _write_bake(obj, source, new_action, rig, rotations, all_frames, err_mm)
+        warnings = write(source, new_action, solved)
     except BaseException:
         # Leave the armature exactly as it was: its action, and no new action.
         _assign_action(obj, had_action, had_slot)
@@ -544,6 +609,15 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
     settings.baked_action = new_action
     if baked_before is not None and baked_before != new_action and baked_before.users == 0:
         bpy.data.actions.remove(baked_before)
+    return solved, warnings
+
+
+def _store_report(scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain, all_frames: np.ndarray,
+                  res: dict[str, np.ndarray], warnings: list[str], t0: float, use_orientation: bool,
+                  edits: list[dict] | None = None) -> BakeReport:
+    """The :class:`BakeReport` of the solved ``all_frames``, also kept as JSON in ``obj.mocap_ik.report_json``."""
+    metres = scene.unit_settings.scale_length or 1.0
+    err_mm = res["position_error"] * metres * 1000.0
     conv, reach = res["converged"], res["reachable"]
     out = ~reach
     if out.any():
@@ -553,12 +627,13 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
     report = BakeReport(
         chain=rig.kind, frames=len(all_frames), converged=int(conv.sum()),
         max_position_error_mm=float(err_mm.max()), mean_position_error_mm=float(err_mm.mean()),
-        max_orientation_error_deg=float(np.degrees(res["angle_error"].max())) if _uses_orientation(obj) else None,
+        max_orientation_error_deg=float(np.degrees(res["angle_error"].max())) if use_orientation else None,
         not_converged_frames=[int(f) for f in all_frames[~conv & reach]],
         unreachable_frames=[int(f) for f in all_frames[out]],
         max_beyond_reach_mm=float(res["beyond_reach_m"].max() * metres * 1000.0),
-        worst_frame=int(all_frames[int(np.argmax(err_mm))]), seconds=time.perf_counter() - t0, warnings=warnings)
-    settings.report_json = report.to_json()
+        worst_frame=int(all_frames[int(np.argmax(err_mm))]), seconds=time.perf_counter() - t0, warnings=warnings,
+        edits=list(edits or []))
+    obj.mocap_ik.report_json = report.to_json()
     return report
 
 
@@ -575,3 +650,162 @@ def restore_original(obj: bpy.types.Object) -> None:
         del obj[ERROR_PROPERTY]
     if baked.users == 0:
         bpy.data.actions.remove(baked)
+
+
+# ----------------------------------------------------------------------------- the edit stack
+
+
+def influence_path(index: int) -> str:
+    """Data path (on the armature object) of the influence of edit ``index``: what keying it creates."""
+    return f"mocap_ik.edits[{index}].influence"
+
+
+class _EditSpec(NamedTuple):
+    index: int
+    name: str
+    target: bpy.types.Object
+    window: EditWindow
+    use_orientation: bool
+
+
+def checked_edits(obj: bpy.types.Object) -> list[_EditSpec]:
+    """The edits of ``obj``'s stack, checked: at least one, each with a target that exists and a valid window.
+
+    Raises:
+        EditError: no edits, an edit without target (or with a deleted one), a bad window.
+    """
+    edits = obj.mocap_ik.edits
+    if not len(edits):
+        raise EditError(f"{obj.name!r} has no edits: use Add Edit (it pins the hand, or pulls it to the selected "
+                        f"object) first")
+    out = []
+    for i, edit in enumerate(edits):
+        label = f"edit {i + 1} ({edit.name!r})"
+        target = edit.target
+        if target is None:
+            raise EditError(f"{label} has no target: pick an object for it")
+        if bpy.data.objects.get(target.name) != target or not any(target.name in s.objects for s in bpy.data.scenes):
+            raise EditError(f"the target of {label} was deleted or is in no scene")
+        window = EditWindow(edit.frame_start, edit.frame_end, edit.blend_in, edit.blend_out).check(label)
+        out.append(_EditSpec(i, edit.name, target, window, bool(edit.use_orientation)))
+    return out
+
+
+def _sample_influence(obj: bpy.types.Object, specs: list[_EditSpec], frames: np.ndarray
+                      ) -> tuple[np.ndarray, list[bpy.types.FCurve]]:
+    """``(E, F)`` influence of each edit on ``frames``: its curve in the action playing now, else its value;
+    and those curves (the bake carries them into the new action)."""
+    adt = obj.animation_data
+    action = adt.action if adt is not None else None
+    out = np.empty((len(specs), len(frames)))
+    curves = []
+    for e, spec in enumerate(specs):
+        fc = animation.find_fcurve(obj, action, influence_path(spec.index), 0) if action is not None else None
+        if fc is not None and len(fc.keyframe_points):
+            out[e] = sampling.evaluate_fcurve(fc, frames)
+            curves.append(fc)
+        else:
+            out[e] = obj.mocap_ik.edits[spec.index].influence
+    return out, curves
+
+
+def _sample_targets(scene: bpy.types.Scene, targets: list[bpy.types.Object], frames: np.ndarray) -> np.ndarray:
+    """``(E, F, 4, 4)`` world matrices of the edits' targets (keys when exact, else one ``frame_set`` loop)."""
+    out = np.empty((len(targets), len(frames), 4, 4))
+    slow = [e for e, t in enumerate(targets) if not sampling.object_keys_are_exact(t)]
+    for e, t in enumerate(targets):
+        if e not in slow:
+            out[e] = sampling.object_basis_matrices(t, frames)
+    if slow:
+        worlds = sampling.sample_scene(scene, frames, [targets[e] for e in slow])[0]
+        for j, e in enumerate(slow):
+            out[e] = worlds[:, j]
+    return out
+
+
+def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
+               progress: Callable[[float], None] | None = None) -> BakeReport:
+    """Bake ``obj.mocap_ik.edits`` in one pass into the non-destructive ``<action>_IK`` action.
+
+    Only the frames where some edit has a weight > 0 are solved, run by run (each run is one sequence that
+    starts from the original pose); the hand's target there is the original hand moved toward each edit's
+    target by its weight (``core.edits.blend_targets``, in list order). Every other frame keeps the source's
+    keys as they are. A run is solved with orientation when an edit active in it uses orientation (and the
+    orientation weight is > 0); its frames then also hold the hand's original rotation where no orientation
+    edit pulls it. The transaction, report, error curve and restore are :func:`bake`'s.
+
+    Raises:
+        EditError: see :func:`checked_edits`; or no frame with a weight > 0 (every influence 0).
+    """
+    rig = resolve_chain(obj)
+    specs = checked_edits(obj)
+    t0 = time.perf_counter()
+    settings = obj.mocap_ik
+    lo = min(s.window.frame_start for s in specs)
+    hi = max(s.window.frame_end for s in specs)
+    frames = np.arange(lo, hi + 1, dtype=np.float64)
+    influence, influence_curves = _sample_influence(obj, specs, frames)  # from the action the user sees
+    weights = edit_weights([s.window for s in specs], influence, frames)
+    runs = active_runs((weights > 0.0).any(axis=0))
+    if not runs:
+        raise EditError("no frame has an edit weight above 0 (every influence is 0 in its window): nothing to bake")
+    use_rot = np.array([s.use_orientation for s in specs]) & (settings.orientation_weight > 0.0)
+    metres = scene.unit_settings.scale_length or 1.0
+    total = sum(b - a for a, b in runs)
+
+    def solve(_source: bpy.types.Action | None) -> list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]]:
+        world = _sample_targets(scene, [s.target for s in specs], frames)
+        edit_pos = world[..., :3, 3]
+        edit_rot = world[..., :3, :3] / np.linalg.norm(world[..., :3, :3], axis=-2, keepdims=True)
+        solved, done = [], 0
+        for a, b in runs:
+            # orientation is solved on a run when an edit active in it uses orientation
+            oriented = bool((use_rot & (weights[:, a:b] > 0.0).any(axis=1)).any())
+
+            def targets(inputs: ChainInputs, idx: np.ndarray, a: int = a, oriented: bool = oriented
+                        ) -> tuple[np.ndarray, np.ndarray | None]:
+                hand_pos, hand_rot = animated_hand(inputs.chain, inputs.frames)
+                sel = a + idx
+                pos, rot = blend_targets(hand_pos, hand_rot, edit_pos[:, sel], edit_rot[:, sel], weights[:, sel],
+                                         use_rot)
+                return pos, (rot if oriented else None)
+
+            def sub(fraction: float, done: int = done, n: int = b - a) -> None:
+                if progress is not None:
+                    progress((done + fraction * n) / total)
+
+            rotations, res = _solve_range(scene, obj, frames[a:b], sub, targets=targets)
+            res["oriented"] = np.full(b - a, oriented)
+            solved.append((frames[a:b], rotations, res))
+            done += b - a
+        return solved
+
+    def write(source: bpy.types.Action | None, new_action: bpy.types.Action,
+              solved: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]]) -> list[str]:
+        err = np.zeros(len(frames))  # 0 on the frames that keep their keys: the hand is where it was
+        for (a, b), (_f, _r, res) in zip(runs, solved):
+            err[a:b] = res["position_error"] * metres * 1000.0
+        warnings = _write_runs(obj, source, new_action, rig, [(f, r) for f, r, _res in solved], frames, err)
+        for fc in influence_curves:  # keyed influence stays with the action that plays (the copy may lack it)
+            if fc.id_data != new_action:
+                animation.copy_fcurve(obj, fc, new_action)
+        return warnings
+
+    solved, warnings = _bake_transaction(obj, solve, write)
+    res = {k: np.concatenate([r[k] for _f, _rot, r in solved]) for k in solved[0][2]}
+    solved_frames = np.concatenate([f for f, _rot, _r in solved])
+    listed = []
+    for e, spec in enumerate(specs):
+        active = weights[e] > 0.0
+        listed.append({"name": spec.name, "target": spec.target.name, "frame_start": int(spec.window.frame_start),
+                       "frame_end": int(spec.window.frame_end), "blend_in": int(spec.window.blend_in),
+                       "blend_out": int(spec.window.blend_out), "use_orientation": spec.use_orientation,
+                       "influence": "keyed" if any(fc.data_path == influence_path(spec.index)
+                                                   for fc in influence_curves)
+                       else float(settings.edits[spec.index].influence),
+                       "frames_active": int(active.sum()),
+                       "frames_full": int((weights[e] >= 1.0).sum())})
+    if len(runs) > 1:
+        warnings.append(f"solved {len(runs)} separate runs of frames: " +
+                        ", ".join(f"{int(frames[a])}-{int(frames[b - 1])}" for a, b in runs))
+    return _store_report(scene, obj, rig, solved_frames, res, warnings, t0, bool(res["oriented"].any()), listed)
