@@ -238,7 +238,8 @@ class MOCAP_IK_OT_bake_edits(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_edits(cls, context)
+        # not _poll_edits: a script that bakes an empty stack gets the error that says why
+        return _poll_armature(cls, context, need_target=False)
 
     @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:

@@ -1,0 +1,280 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The edit stack through the public operators: windows, blends, influence, pins, the overlap rule, errors.
+
+Every check reads the baked keys back (``frame_set``), on the bundled sample and on ../shared/bvh (skipped
+when absent), with short frame ranges so that each test takes a few seconds.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import ROOT, SHARED_BVH, requires_bpy
+from helpers import count_data
+
+pytestmark = requires_bpy
+SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
+OFFSET = np.array([0.0, -0.05, 0.03])  # metres: the "cup" is 5 cm forward and 3 cm up from the hand path
+#: float32 keys add up to ~1e-6 m to what the solver reached (see the README's demo figures)
+KEY_SLACK_M = 2e-6
+
+
+def _import(path=SAMPLE, chain: str = "THORAX"):
+    import bpy
+
+    assert bpy.ops.mocap_ik.import_bvh(filepath=str(path)) == {'FINISHED'}
+    obj = bpy.context.object
+    obj.mocap_ik.chain = chain
+    return obj
+
+
+def _rig(obj):
+    from addon.blender.rig import resolve_chain
+
+    return resolve_chain(obj)
+
+
+def _track(obj, frames, bones=()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per frame: hand tail ``(F, 3)``, hand rotation ``(F, 3, 3)``, basis rotations of ``bones`` ``(F, B, 3, 3)``
+    and (as the 4th value) the world head of the chain's first bone ``(F, 3)``, via frame_set."""
+    import bpy
+
+    scene = bpy.context.scene
+    rig = _rig(obj)
+    current = scene.frame_current
+    pos, rot, basis, base = [], [], [], []
+    for f in frames:
+        scene.frame_set(int(f))
+        mw = obj.matrix_world
+        pb = obj.pose.bones[rig.hand]
+        pos.append(np.array(mw @ pb.tail))
+        m = np.array((mw @ pb.matrix).to_3x3())
+        rot.append(m / np.linalg.norm(m, axis=0))
+        basis.append([np.array(obj.pose.bones[b].matrix_basis.to_3x3()) for b in bones])
+        base.append(np.array(mw @ obj.pose.bones[rig.path[0]].head))
+    scene.frame_set(current)
+    return np.array(pos), np.array(rot), np.array(basis), np.array(base)
+
+
+def _curves(obj, action) -> dict[tuple[str, int], np.ndarray]:
+    from addon.blender import animation
+
+    return {(fc.data_path, fc.array_index): animation.read_curve(fc) for fc in animation.iter_fcurves(obj, action)}
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    from addon.core.transforms import rotation_angle
+
+    return np.degrees(rotation_angle(a, b))
+
+
+def _keyed_target(name: str, frames, pos, rot):
+    """An Empty keyed on ``frames`` at ``pos`` ``(F, 3)`` and ``rot`` ``(F, 3, 3)``."""
+    import bpy
+
+    from addon.blender import animation
+
+    empty = bpy.data.objects.new(name, None)
+    bpy.context.scene.collection.objects.link(empty)
+    animation.key_transform_path(empty, np.asarray(frames, dtype=np.float64), pos, rot)
+    return empty
+
+
+def _add_edit(obj, target=None, **window):
+    """``add_edit`` with ``target`` selected (None: a pin at the hand on the current frame); returns the edit."""
+    import bpy
+
+    for o in bpy.context.scene.objects:
+        o.select_set(False)
+    if target is not None:
+        target.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.mocap_ik.add_edit(**window) == {'FINISHED'}
+    return obj.mocap_ik.edits[-1]
+
+
+def _weights(obj, frames) -> np.ndarray:
+    """``(E, F)`` the weights the edits should have (core.edits on the settings, influence from its curve)."""
+    from addon.blender import animation
+    from addon.blender.solve import influence_path
+    from addon.core.edits import EditWindow, edit_weights
+
+    action = obj.mocap_ik.original_action or obj.animation_data.action
+    out = []
+    for i, e in enumerate(obj.mocap_ik.edits):
+        fc = animation.find_fcurve(obj, action, influence_path(i), 0)
+        inf = np.array([fc.evaluate(float(f)) for f in frames]) if fc is not None else np.full(len(frames), e.influence)
+        out.append(edit_weights([EditWindow(e.frame_start, e.frame_end, e.blend_in, e.blend_out)], inf[None], frames)[0])
+    return np.array(out)
+
+
+# ----------------------------------------------------------------------------- outside and inside the windows
+
+
+def _cup_and_pin(obj, frames):
+    """Two overlapping edits on the sample: the hand to a keyed "cup" path (hand path + OFFSET, with rotation,
+    influence keyed 0 -> 1 -> 0.4), and a pin later in the list."""
+    import bpy
+
+    scene = bpy.context.scene
+    pos, rot, _b, _h = _track(obj, frames)
+    cup = _keyed_target("cup", frames, pos + OFFSET, rot)
+    edit = _add_edit(obj, cup, frame_start=120, frame_end=180, blend_in=10, blend_out=15)
+    edit.use_orientation = True
+    for frame, value in ((130, 0.0), (150, 1.0), (170, 0.4)):
+        edit.influence = value
+        obj.keyframe_insert(data_path="mocap_ik.edits[0].influence", frame=frame)
+    scene.frame_set(200)
+    _add_edit(obj, None, frame_start=170, frame_end=230, blend_in=10, blend_out=10)
+    return cup
+
+
+def test_outside_the_windows_every_key_is_bit_identical() -> None:
+    import bpy
+
+    obj = _import()
+    frames = np.arange(100, 251)
+    _cup_and_pin(obj, frames)
+    original = obj.animation_data.action
+    before = _curves(obj, original)
+    assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
+    baked = obj.animation_data.action
+    assert baked != original and baked.name == f"{original.name}_IK"
+    untouched = _curves(obj, original)  # the original action is untouched
+    assert untouched.keys() == before.keys() and all(np.array_equal(untouched[k], v) for k, v in before.items())
+    after = _curves(obj, baked)
+    all_frames = np.arange(1, 481)
+    active = (_weights(obj, all_frames) > 0).any(axis=0)
+    keep = all_frames[~active]  # outside every window, and the zero-weight frames at the blends' edges
+    assert keep.min() == 1 and keep.max() == 480 and 120 in keep and 230 in keep
+    rig = _rig(obj)
+    changed = 0
+    for key, keys in before.items():
+        new = after[key]
+        if not any(f'"{b}"' in key[0] for b in rig.ik_bones):
+            np.testing.assert_array_equal(new, keys, err_msg=str(key))  # other bones: the same curve
+            continue
+        old_kept = keys[np.isin(keys[:, 0], keep)]
+        new_kept = new[np.isin(new[:, 0], keep)]
+        np.testing.assert_array_equal(new_kept, old_kept, err_msg=str(key))  # bit-identical
+        inside = np.isin(new[:, 0], all_frames[active])
+        changed += int((new[inside, 1] != keys[np.isin(keys[:, 0], all_frames[active]), 1]).sum())
+    assert changed > 0  # and the windows did change the chain
+    report = json.loads(obj.mocap_ik.report_json)
+    assert report["frames"] == int(active.sum()) and report["converged"] == report["frames"], report
+    assert [e["name"] for e in report["edits"]] == ["cup", "Pin 2"]
+
+
+@pytest.mark.parametrize("chain", ["THORAX", "THORAX_RIGHT"])
+def test_inside_the_hand_is_on_the_blended_target(chain: str) -> None:
+    """Weight 1: on the edit's target; between 0 and 1 (the blends and the keyed influence): on the interpolated
+    pose, both within the solver's tolerance; the later edit (the pin) applies on top where the windows overlap."""
+    import bpy
+
+    from addon.core.edits import blend_targets
+
+    obj = _import(chain=chain)
+    frames = np.arange(100, 251)
+    cup = _cup_and_pin(obj, frames)
+    pin = obj.mocap_ik.edits[1].target
+    hand_pos, hand_rot, _b, _h = _track(obj, frames)
+    cup_pos, cup_rot, _b, _h = (np.array(v) for v in _track_object(cup, frames))
+    pin_pos, pin_rot = np.array(pin.matrix_world.translation), np.array(pin.matrix_world.to_3x3())
+    w = _weights(obj, frames)
+    assert ((w[0] > 0) & (w[0] < 1)).sum() > 20 and (w[0] == 1).any() and (w[1] == 1).any()
+    edit_pos = np.stack([cup_pos, np.broadcast_to(pin_pos, cup_pos.shape)])
+    edit_rot = np.stack([cup_rot, np.broadcast_to(pin_rot, cup_rot.shape)])
+    want_pos, want_rot = blend_targets(hand_pos, hand_rot, edit_pos, edit_rot, w, [True, False])
+    assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
+    got_pos, got_rot, _b, _h = _track(obj, frames)
+    s = obj.mocap_ik
+    err = np.linalg.norm(got_pos - want_pos, axis=1)
+    assert err.max() <= s.tolerance + KEY_SLACK_M, f"frame {frames[np.argmax(err)]}: {err.max() * 1000:.4f} mm"
+    on_cup = w[0] == 1
+    assert np.linalg.norm(got_pos[on_cup & (w[1] == 0)] - cup_pos[on_cup & (w[1] == 0)], axis=1).max() <= \
+        s.tolerance + KEY_SLACK_M
+    full_pin = w[1] == 1
+    assert np.linalg.norm(got_pos[full_pin] - pin_pos, axis=1).max() <= s.tolerance + KEY_SLACK_M
+    active = (w > 0).any(axis=0)
+    ang = _angle_deg(got_rot[active], want_rot[active])
+    assert ang.max() <= np.degrees(s.angle_tolerance) + 1e-3, f"{ang.max():.5f} deg"
+
+
+def _track_object(obj, frames):
+    import bpy
+
+    scene = bpy.context.scene
+    pos, rot = [], []
+    for f in frames:
+        scene.frame_set(int(f))
+        pos.append(np.array(obj.matrix_world.translation))
+        m = np.array(obj.matrix_world.to_3x3())
+        rot.append(m / np.linalg.norm(m, axis=0))
+    return np.array(pos), np.array(rot), None, None
+
+
+# ----------------------------------------------------------------------------- no pop at the window edges
+
+
+def _max_step_deg(basis: np.ndarray) -> float:
+    """Largest frame-to-frame rotation of any bone, degrees, of basis rotations ``(F, B, 3, 3)``."""
+    return float(_angle_deg(basis[:-1], basis[1:]).max())
+
+
+def _pop_ratios(path, chain: str, first: int, window: tuple[int, int], blends: tuple[int, int], offset) -> list:
+    """Bake an edit onto the hand path moved by ``offset`` (with the original rotation) over ``window``, blended,
+    and fully (no blends); per blend: the largest frame-to-frame rotation of any chain bone over its frames
+    against the larger of the original's and the full edit's there."""
+    import bpy
+
+    obj = _import(path, chain)
+    a, b = window
+    frames = np.arange(first, b + 11)
+    bones = list(_rig(obj).path)
+    pos, rot, orig, head = _track(obj, frames, bones)
+    if np.ndim(offset) == 0:  # the arm swung about the shoulder by this many degrees (about world X)
+        from addon.core.transforms import axis_angle_matrix
+
+        swing = axis_angle_matrix(np.array([1.0, 0.0, 0.0]), np.radians(float(offset)))
+        cup = _keyed_target("cup", frames, head + (pos - head) @ swing.T, rot)
+    else:
+        cup = _keyed_target("cup", frames, pos + np.asarray(offset), rot)
+    edit = _add_edit(obj, cup, frame_start=a, frame_end=b, blend_in=0, blend_out=0)
+    edit.use_orientation = chain.startswith("THORAX")
+    assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
+    _p, _r, full, _h = _track(obj, frames, bones)
+    edit.blend_in, edit.blend_out = blends
+    assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
+    report = json.loads(obj.mocap_ik.report_json)
+    assert report["converged"] == report["frames"], report
+    _p, _r, blended, _h = _track(obj, frames, bones)
+    out = []
+    for lo, hi in ((a, a + blends[0]), (b - blends[1], b)):
+        sl = slice(lo - first, hi - first + 1)
+        ref = max(_max_step_deg(orig[sl]), _max_step_deg(full[sl]))
+        out.append((lo, hi, _max_step_deg(blended[sl]), ref))
+    return out
+
+
+POP_CASES = [
+    pytest.param(SAMPLE, "THORAX", 1, (120, 180), (10, 15), (0.0, -0.02, 0.01), id="sample-THORAX"),
+    # the arm alone: swung 3 degrees about the shoulder (the sample's arm is almost straight, so an offset that
+    # shortens it needs a large elbow bend, which no 10-frame blend makes slowly: the swing keeps the reach)
+    pytest.param(SAMPLE, "LEFT_ARM", 1, (120, 180), (10, 15), 3.0, id="sample-LEFT_ARM"),
+    pytest.param(SHARED_BVH / "snu_trial001.bvh", "RIGHT_ARM", 1, (120, 180), (10, 15), 3.0, id="snu-RIGHT_ARM"),
+    pytest.param(SHARED_BVH / "snu_trial001.bvh", "THORAX_RIGHT", 1, (120, 180), (10, 15), (0.0, -0.02, 0.01),
+                 id="snu-THORAX_RIGHT"),
+    pytest.param(SHARED_BVH / "cmu_cgspeed_01_01_delfem2.bvh", "THORAX", 1, (60, 120), (10, 15), (0.0, -0.02, 0.01),
+                 id="cmu-THORAX"),
+]
+
+
+@pytest.mark.parametrize("path,chain,first,window,blends,offset", POP_CASES)
+def test_no_pop_at_the_window_edges(path, chain, first, window, blends, offset) -> None:
+    if not path.exists():
+        pytest.skip(f"{path} not available")
+    for lo, hi, step, ref in _pop_ratios(path, chain, first, window, blends, offset):
+        print(f"{path.stem} {chain} blend {lo}-{hi}: {step:.3f} deg vs {ref:.3f} ({step / ref:.2f}x)")
+        assert step <= 1.5 * ref, f"blend {lo}-{hi}: {step:.3f} deg per frame, 1.5 x {ref:.3f} allowed"
