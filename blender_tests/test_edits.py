@@ -278,3 +278,46 @@ def test_no_pop_at_the_window_edges(path, chain, first, window, blends, offset) 
     for lo, hi, step, ref in _pop_ratios(path, chain, first, window, blends, offset):
         print(f"{path.stem} {chain} blend {lo}-{hi}: {step:.3f} deg vs {ref:.3f} ({step / ref:.2f}x)")
         assert step <= 1.5 * ref, f"blend {lo}-{hi}: {step:.3f} deg per frame, 1.5 x {ref:.3f} allowed"
+
+
+# ----------------------------------------------------------------------------- pins
+
+
+#: (clip, chain, first frame). The arm alone (shoulder fixed) can hold the hand only where the body does not carry
+#: the shoulder away from the pin beyond the arm's reach: those windows are picked where the shoulder comes closer.
+PIN_CASES = [pytest.param(SAMPLE, "LEFT_ARM", 101, id="sample-LEFT_ARM"),
+             pytest.param(SAMPLE, "THORAX", 200, id="sample-THORAX"),
+             pytest.param(SHARED_BVH / "snu_trial001.bvh", "LEFT_ARM", 101, id="snu-LEFT_ARM")] + [
+    pytest.param(SHARED_BVH / "snu_trial001.bvh", chain, 400, id=f"snu-{chain}")
+    for chain in ("THORAX", "RIGHT_ARM", "THORAX_RIGHT")]
+
+
+@pytest.mark.parametrize("path,chain,start", PIN_CASES)
+def test_a_pin_holds_the_hand_still_while_the_body_moves(path, chain, start) -> None:
+    """The demo's pin: the hand held for one second with 10-frame blends, pinned where it is on the first frame."""
+    import bpy
+
+    if not path.exists():
+        pytest.skip(f"{path} not available")
+    obj = _import(path, chain)
+    scene = bpy.context.scene
+    fps = int(round(scene.render.fps / scene.render.fps_base))
+    end = start + fps
+    scene.frame_set(start)
+    edit = _add_edit(obj, None, frame_start=start, frame_end=end, blend_in=10, blend_out=10)
+    assert edit.target.type == 'EMPTY' and edit.target.animation_data is None
+    frames = np.arange(start + 10, end - 10 + 1)  # weight 1
+    _p, _r, _b, base_before = _track(obj, frames)
+    assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
+    report = json.loads(obj.mocap_ik.report_json)
+    assert report["converged"] == report["frames"], report
+    pos, _r, _b, base = _track(obj, frames)
+    np.testing.assert_allclose(base, base_before, atol=1e-6 if chain in ("LEFT_ARM", "RIGHT_ARM") else 1.0)
+    drift = np.linalg.norm(pos - pos[0], axis=1).max()
+    on_pin = np.linalg.norm(pos - np.array(edit.target.matrix_world.translation), axis=1).max()
+    body = np.linalg.norm(base_before - base_before[0], axis=1).max()
+    print(f"{path.stem} {chain}: drift {drift * 1000:.4f} mm, on pin {on_pin * 1000:.4f} mm, body moves "
+          f"{body * 1000:.1f} mm")
+    tol = obj.mocap_ik.tolerance
+    assert drift <= tol + KEY_SLACK_M and on_pin <= tol + KEY_SLACK_M
+    assert body > 0.01, f"the body should move in this window ({body * 1000:.1f} mm)"
