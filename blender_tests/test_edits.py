@@ -321,3 +321,158 @@ def test_a_pin_holds_the_hand_still_while_the_body_moves(path, chain, start) -> 
     tol = obj.mocap_ik.tolerance
     assert drift <= tol + KEY_SLACK_M and on_pin <= tol + KEY_SLACK_M
     assert body > 0.01, f"the body should move in this window ({body * 1000:.1f} mm)"
+
+
+# ----------------------------------------------------------------------------- errors, restore, the list
+
+
+def _state(obj) -> dict:
+    import bpy
+
+    adt = obj.animation_data
+    return dict(count_data(), action=adt.action.name if adt and adt.action else None,
+                actions=sorted(a.name for a in bpy.data.actions), report=obj.mocap_ik.report_json,
+                baked=obj.mocap_ik.baked_action, error="mocap_ik_error_mm" in obj.keys())
+
+
+@pytest.mark.parametrize("break_it,match", [
+    (lambda obj: obj.mocap_ik.edits.clear(), "has no edits"),
+    (lambda obj: setattr(obj.mocap_ik.edits[0], "target", None), "has no target"),
+    (lambda obj: setattr(obj.mocap_ik.edits[0], "frame_end", 100), "before it starts"),
+    (lambda obj: setattr(obj.mocap_ik.edits[0], "blend_out", 50), "longer than the window"),
+    (lambda obj: setattr(obj.mocap_ik.edits[0], "influence", 0.0), "nothing to bake"),
+])
+def test_bad_edits_are_clear_errors_and_change_nothing(break_it, match) -> None:
+    import bpy
+
+    obj = _import()
+    bpy.context.scene.frame_set(150)
+    _add_edit(obj, None, frame_start=150, frame_end=200, blend_in=10, blend_out=10)
+    assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}  # a good bake first: a failed one must keep it
+    break_it(obj)
+    before = _state(obj)
+    with pytest.raises(RuntimeError, match=match):
+        bpy.ops.mocap_ik.bake_edits()
+    assert _state(obj) == before
+
+
+def test_a_deleted_target_and_a_bad_new_window_are_errors() -> None:
+    import bpy
+
+    obj = _import()
+    edit = _add_edit(obj, None, frame_start=10, frame_end=40)
+    pin = edit.target
+    bpy.data.objects.remove(pin)
+    before = _state(obj)
+    with pytest.raises(RuntimeError, match="no target|deleted"):
+        bpy.ops.mocap_ik.bake_edits()
+    assert _state(obj) == before
+    n = len(bpy.data.objects)
+    with pytest.raises(RuntimeError, match="before it starts"):
+        bpy.ops.mocap_ik.add_edit(frame_start=50, frame_end=40)
+    with pytest.raises(RuntimeError, match="longer than the window"):
+        bpy.ops.mocap_ik.add_edit(frame_start=50, frame_end=60, blend_in=8, blend_out=8)
+    assert len(bpy.data.objects) == n and len(obj.mocap_ik.edits) == 1  # no Empty, no edit
+
+
+def test_defaults_restore_rebake_and_one_edit_bake_agree() -> None:
+    """add_edit's defaults (one second from the current frame, 10-frame blends); a bake_edits of one edit with hard
+    edges over a range gives bake's result on it; a second bake_edits starts from the original again; restore."""
+    import bpy
+
+    obj = _import(chain="THORAX")
+    scene = bpy.context.scene
+    frames = np.arange(1, 481)
+    pos, rot, _b, _h = _track(obj, frames)
+    cup = _keyed_target("cup", frames, pos + OFFSET, rot)
+    scene.frame_set(100)
+    edit = _add_edit(obj, cup)
+    assert (edit.frame_start, edit.frame_end, edit.blend_in, edit.blend_out) == (100, 220, 10, 10)
+    assert edit.name == "cup" and edit.target == cup and edit.influence == 1.0
+    edit.blend_in = edit.blend_out = 0
+    original = obj.animation_data.action
+    assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
+    by_edits = _curves(obj, obj.animation_data.action)
+    assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}  # again: from the original, the same result
+    again = _curves(obj, obj.animation_data.action)
+    assert again.keys() == by_edits.keys() and all(np.array_equal(again[k], v) for k, v in by_edits.items())
+    assert len([a for a in bpy.data.actions if a.name.startswith(original.name + "_IK")]) == 1
+    obj.mocap_ik.target = cup
+    assert bpy.ops.mocap_ik.bake(frame_start=100, frame_end=220) == {'FINISHED'}
+    by_bake = _curves(obj, obj.animation_data.action)
+    rig = _rig(obj)
+    for key, keys in by_bake.items():
+        if any(f'"{b}"' in key[0] for b in rig.ik_bones):
+            np.testing.assert_allclose(by_edits[key], keys, atol=1e-6, err_msg=str(key))
+    assert bpy.ops.mocap_ik.restore_original() == {'FINISHED'}
+    assert obj.animation_data.action == original and "mocap_ik_error_mm" not in obj.keys()
+
+
+def test_list_operations_keep_keyed_influence_and_markers_in_step() -> None:
+    import bpy
+
+    obj = _import()
+    scene = bpy.context.scene
+    scene.frame_set(50)
+    a = _add_edit(obj, None, frame_start=50, frame_end=100)
+    scene.frame_set(300)
+    _add_edit(obj, None, frame_start=300, frame_end=360, blend_in=5, blend_out=20)
+    a.influence = 0.25
+    obj.keyframe_insert(data_path="mocap_ik.edits[0].influence", frame=60)
+    markers = sorted((m.name, m.frame) for m in scene.timeline_markers)
+    assert markers == [("Pin 1 ]", 100), ("Pin 2 ]", 360), ("[ Pin 1", 50), ("[ Pin 2", 300)]
+    obj.mocap_ik.active_edit = 0
+    assert bpy.ops.mocap_ik.move_edit(direction='DOWN') == {'FINISHED'}
+    assert [e.name for e in obj.mocap_ik.edits] == ["Pin 2", "Pin 1"] and obj.mocap_ik.active_edit == 1
+    from addon.blender import animation
+
+    action = obj.animation_data.action
+    assert animation.find_fcurve(obj, action, "mocap_ik.edits[1].influence", 0) is not None
+    assert animation.find_fcurve(obj, action, "mocap_ik.edits[0].influence", 0) is None
+    obj.mocap_ik.edits[1].frame_end = 110
+    assert ("Pin 1 ]", 110) in [(m.name, m.frame) for m in scene.timeline_markers]
+    assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
+    report = json.loads(obj.mocap_ik.report_json)
+    assert [e["influence"] for e in report["edits"]] == [1.0, "keyed"]
+    # the keyed influence stays with the action that plays; removing its edit removes the curve
+    baked = obj.animation_data.action
+    assert animation.find_fcurve(obj, baked, "mocap_ik.edits[1].influence", 0) is not None
+    assert bpy.ops.mocap_ik.jump_to_edit(index=1) == {'FINISHED'}
+    assert scene.frame_current == 50 and (scene.frame_preview_start, scene.frame_preview_end) == (50, 110)
+    obj.mocap_ik.active_edit = 1
+    assert bpy.ops.mocap_ik.remove_edit() == {'FINISHED'}
+    assert [e.name for e in obj.mocap_ik.edits] == ["Pin 2"]
+    assert all(animation.find_fcurve(obj, act, "mocap_ik.edits[1].influence", 0) is None
+               for act in (baked, obj.mocap_ik.original_action))
+    assert sorted((m.name, m.frame) for m in scene.timeline_markers) == [("Pin 2 ]", 360), ("[ Pin 2", 300)]
+
+
+def test_the_panel_draws_with_edits() -> None:
+    """The Edits sub-panel and its list are registered and poll with an armature (drawing needs a window)."""
+    import bpy
+
+    assert hasattr(bpy.types, "VIEW3D_PT_mocap_ik_edits") and hasattr(bpy.types, "MOCAP_IK_UL_edits")
+    obj = _import()
+    _add_edit(obj, None, frame_start=10, frame_end=40)
+    assert bpy.types.VIEW3D_PT_mocap_ik_edits.poll(bpy.context)
+
+
+# ----------------------------------------------------------------------------- the right arm in Blender
+
+
+def test_right_chains_resolve_on_every_shared_file(shared_bvh) -> None:
+    import bpy
+    from test_core_right_chains import RIGHT_EXPECTED
+
+    assert sorted(p.name for p in shared_bvh.glob("*.bvh")) == sorted(RIGHT_EXPECTED)
+    for name, (thorax, clavicle, shoulder, elbow, wrist) in sorted(RIGHT_EXPECTED.items()):
+        bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+        obj = _import(shared_bvh / name, "RIGHT_ARM")
+        rig = _rig(obj)
+        assert (rig.kind, rig.ik_bones, rig.base) == ("RIGHT_ARM", (shoulder, elbow, wrist), clavicle), name
+        obj.mocap_ik.chain = "THORAX_RIGHT"
+        rig = _rig(obj)
+        assert rig.ik_bones == (thorax, shoulder, elbow, wrist) and rig.path == (thorax, clavicle, shoulder, elbow,
+                                                                                   wrist), name
+        assert rig.roles == ("Thorax", "Clavicle (fixed)", "Shoulder", "Elbow", "Wrist")
+        assert not obj.mocap_ik.chain_error and [r.bone for r in obj.mocap_ik.chain_bones] == list(rig.path)
