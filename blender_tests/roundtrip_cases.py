@@ -6,9 +6,9 @@ perturbed smoothly (thorax up to 10 deg, shoulder up to 20 deg, 2 s sine waves a
 (b) ``rest``: the rotation keys of the bones the solver drives are deleted (the fixed clavicle keeps its
 own) and the Empty follows the original hand path; (c) ``overreach``: the motion stays; the Empty follows
 the hand path moved 25 cm per 1.7 m of body (world +X 0.15, -Y 0.20), partly out of reach.
-Position-only for LEFT_ARM, position + rotation for THORAX. The baked keys are read back with the add-on
-unregistered. Pass: no NaN; the largest frame-to-frame rotation of any chain bone at most 2x the reference
-motion's (the original; in (a) also the perturbed one); (a), (b): >= 99% of frames within 0.1 mm per
+Position-only for LEFT_ARM (RIGHT_ARM), position + rotation for THORAX (THORAX_RIGHT). The baked keys are read
+back with the add-on unregistered. Pass: no NaN; the largest frame-to-frame rotation of any chain bone at most 2x
+the reference motion's (the original; in (a) also the perturbed one); (a), (b): >= 99% of frames within 0.1 mm per
 1.7 m and 0.05 deg; (c): no frame farther from its target than the original pose (25 cm per 1.7 m).
 
 Used by test_motion_quality.py and benchmarks/bench_roundtrip.py.
@@ -25,6 +25,8 @@ import numpy as np
 
 SCENARIOS = ("edit", "rest", "overreach")
 CHAINS = (("LEFT_ARM", False), ("THORAX", True))
+#: the mirrored chains (the right arm), run on fewer clips in CI
+RIGHT_CHAINS = (("RIGHT_ARM", False), ("THORAX_RIGHT", True))
 #: ball joints perturbed in (a), by chain position from the hand up: shoulder 20 deg, thorax 10 deg
 AMPLITUDE_DEG = {"shoulder": 20.0, "thorax": 10.0}
 
@@ -87,7 +89,7 @@ def run(path: Path, chain: str, scenario: str, max_frames: int = 900, seed: int 
     from addon.blender import animation
     from addon.blender.rig import resolve_chain
 
-    use_rot = chain == "THORAX"
+    use_rot = chain.startswith("THORAX")
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     assert bpy.ops.mocap_ik.import_bvh(filepath=str(path)) == {'FINISHED'}
     obj = bpy.context.object
@@ -107,7 +109,7 @@ def run(path: Path, chain: str, scenario: str, max_frames: int = 900, seed: int 
     if scenario == "edit":
         rng = np.random.default_rng(seed)
         balls = {rig.ik_bones[-3]: AMPLITUDE_DEG["shoulder"]}
-        if chain == "THORAX":
+        if chain.startswith("THORAX"):
             balls[rig.ik_bones[0]] = AMPLITUDE_DEG["thorax"]
         waves = {b: (rng.normal(size=3), rng.uniform(0.0, 2.0 * math.pi), a) for b, a in balls.items()}
         fps = scene.render.fps / scene.render.fps_base

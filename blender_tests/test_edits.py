@@ -106,7 +106,8 @@ def _weights(obj, frames) -> np.ndarray:
     for i, e in enumerate(obj.mocap_ik.edits):
         fc = animation.find_fcurve(obj, action, influence_path(i), 0)
         inf = np.array([fc.evaluate(float(f)) for f in frames]) if fc is not None else np.full(len(frames), e.influence)
-        out.append(edit_weights([EditWindow(e.frame_start, e.frame_end, e.blend_in, e.blend_out)], inf[None], frames)[0])
+        window = EditWindow(e.frame_start, e.frame_end, e.blend_in, e.blend_out)
+        out.append(edit_weights([window], inf[None], frames)[0])
     return np.array(out)
 
 

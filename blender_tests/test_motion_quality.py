@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 from conftest import requires_bpy, shared_bvh_files
-from roundtrip_cases import CHAINS, SCENARIOS, run
+from roundtrip_cases import CHAINS, RIGHT_CHAINS, SCENARIOS, run
 
 pytestmark = requires_bpy
 
@@ -37,12 +37,20 @@ KNOWN_FAILURES = {("assimp_boxing_toes", "LEFT_ARM", "rest"),
 
 
 def _case(p, chain: str, scenario: str):
-    marks = [pytest.mark.xfail(strict=True, reason="issue 11: not smooth yet")] \
+    marks = [pytest.mark.xfail(strict=True, reason="issue 11 (issue 13 for the right arm): not smooth yet")] \
         if (p.stem, chain, scenario) in KNOWN_FAILURES else []
     return pytest.param(p, chain, scenario, id=f"{p.stem}-{chain}-{scenario}", marks=marks)
 
 
+#: The right arm (the mirrored chains) on one clip, to keep CI short: the chain code is the left's, mirrored.
+RIGHT_CLIPS = ("snu_trial001",)
+#: Right-arm cases that fail where the left passes (open, issue 13): THORAX_RIGHT rest start leaves 8 of 300 frames
+#: unconverged and flips the pose there (also on cmu_cgspeed_01_01_delfem2, not run in CI).
+KNOWN_FAILURES |= {("snu_trial001", "THORAX_RIGHT", "rest")}
+
 CASES = [_case(p, chain, scenario) for p in _clips() for chain, _rot in CHAINS for scenario in SCENARIOS]
+CASES += [_case(p, chain, scenario) for p in _clips() if p.stem in RIGHT_CLIPS
+          for chain, _rot in RIGHT_CHAINS for scenario in SCENARIOS]
 
 
 @pytest.mark.parametrize("path,chain,scenario", CASES)
