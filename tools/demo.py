@@ -12,8 +12,13 @@ Imports ``sample_bvh/trial001_like_reach.bvh`` and adds two target Empties:
   (flexion, about the detected hinge axis) on every frame, moved 2 cm forward. It is checked to lie
   inside the arm's reach from the animated shoulder on every frame before anything is baked.
 
-Each chain is baked onto its own target; the demo writes ``DIR/demo.blend`` (THORAX bake assigned,
-the LEFT_ARM bake kept as a fake-user action), ``DIR/demo_report.json`` and ``DIR/demo.png``.
+Each chain is baked onto its own target. Then one edit of the edit stack: a pin (``mocap_ik.add_edit`` on frame
+PIN_START: the left hand held where it is for one second, 10-frame blends in and out), baked with
+``mocap_ik.bake_edits`` on the THORAX chain; the demo checks that the hand stays still where the weight is 1 and
+that every key outside the window is the original's.
+
+The demo writes ``DIR/demo.blend`` (the pin bake assigned, the THORAX and LEFT_ARM bakes kept as fake-user
+actions), ``DIR/demo_report.json`` (with the edit) and ``DIR/demo.png``.
 ``--update-docs`` also copies the picture to ``docs/demo.png``. Nothing else in the repository is
 written; the working directory does not matter.
 """
@@ -37,7 +42,9 @@ BEND_DEG = 30.0  # LEFT_ARM target: the hand path with the elbow flexed this muc
 ARM_OFFSET_M = 0.02  # ... then moved this far forward
 REACH_MARGIN_MM = 10.0  # the LEFT_ARM target must lie at least this far inside the arm's reach
 CHAINS = (("LEFT_ARM", False), ("THORAX", True))
-COLORS = {"original": "#9a9a9a", "LEFT_ARM": "#e07b00", "THORAX": "#1f6fd1"}
+COLORS = {"original": "#9a9a9a", "LEFT_ARM": "#e07b00", "THORAX": "#1f6fd1", "PIN": "#2a9d3c"}
+PIN_START = 200  # the pin: the left hand held from this frame for one second ...
+PIN_BLEND = 10  # ... easing in and out over this many frames
 TARGET_TEXT = {
     "THORAX": f"original left-hand path moved {OFFSET_M * 100:.0f} cm forward, hand's original rotation",
     "LEFT_ARM": f"left-hand path with the elbow flexed {BEND_DEG:.0f}° more on every frame, moved "
@@ -291,19 +298,68 @@ def run(out: Path) -> dict:
                           "empty": empties[chain].name,
                           "pose": _pose_segments(scene, obj, peak_frame),
                           "arm": _pose_segments(scene, obj, peak_frame, arm_bones)}
-        if chain != CHAINS[-1][0]:  # keep this bake for inspection; the next bake replaces the assigned one
-            keep = obj.animation_data.action.copy()
-            keep.name = f"{obj.name}_IK_{chain}"
-            keep.use_fake_user = True
+        # keep this bake for inspection; the next bake replaces the assigned one
+        keep = obj.animation_data.action.copy()
+        keep.name = f"{obj.name}_IK_{chain}"
+        keep.use_fake_user = True
 
+    pin = _pin(bpy, scene, obj, hand, frames, orig_tail)
     scene.frame_set(int(frames[0]))
     out.mkdir(parents=True, exist_ok=True)
     blend = out / "demo.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=False)
     return {"bpy": bpy.app.version_string, "frames": frames, "forward": forward, "left": left,
-            "original": orig_tail, "results": results, "figures": figures, "reach": reach_check,
+            "original": orig_tail, "results": results, "pin": pin, "figures": figures, "reach": reach_check,
             "peak_frame": peak_frame, "rest_frame": rest_frame, "tolerance_mm": obj.mocap_ik.tolerance * 1000.0,
             "fps": scene.render.fps / scene.render.fps_base, "seconds": time.perf_counter() - t_start}
+
+
+def _pin(bpy, scene, obj, hand: str, frames: np.ndarray, orig_tail: np.ndarray) -> dict:
+    """The edit: pin the left hand on PIN_START for one second (PIN_BLEND-frame blends), THORAX, bake_edits."""
+    from addon.blender import animation
+    from addon.blender.solve import ERROR_PROPERTY
+
+    fps = scene.render.fps / scene.render.fps_base
+    start, end = PIN_START, PIN_START + int(round(fps))
+    obj.mocap_ik.chain = "THORAX"
+    obj.mocap_ik.use_orientation = False
+    baked = obj.mocap_ik.baked_action
+    scene.frame_set(start)
+    for o in scene.objects:
+        o.select_set(False)
+    bpy.context.view_layer.objects.active = obj
+    if bpy.ops.mocap_ik.add_edit(frame_start=start, frame_end=end, blend_in=PIN_BLEND, blend_out=PIN_BLEND) \
+            != {'FINISHED'}:
+        raise DemoError("mocap_ik.add_edit failed")
+    edit = obj.mocap_ik.edits[0]
+    original = obj.mocap_ik.original_action
+    if bpy.ops.mocap_ik.bake_edits() != {'FINISHED'}:
+        raise DemoError("mocap_ik.bake_edits failed (see the messages above)")
+    if baked is not None and obj.animation_data.action == baked:
+        raise DemoError("bake_edits did not make a new action")
+    report = json.loads(obj.mocap_ik.report_json)
+    if report["converged"] != report["frames"]:
+        raise DemoError(f"pin: only {report['converged']}/{report['frames']} frames converged")
+    tails, _rots, err = _sample_hand(scene, obj, hand, frames, ERROR_PROPERTY)
+    full = (frames >= start + PIN_BLEND) & (frames <= end - PIN_BLEND)
+    pin_at = np.array(edit.target.matrix_world.translation)
+    drift = float(np.linalg.norm(tails[full] - pin_at, axis=1).max()) * 1000.0
+    tol_mm = obj.mocap_ik.tolerance * 1000.0
+    if drift > tol_mm:
+        raise DemoError(f"pin: the hand drifts {drift:.4f} mm where the pin holds it (tolerance {tol_mm:.3g} mm)")
+    outside = (frames <= start) | (frames >= end)
+    moved = float(np.linalg.norm(tails[outside] - orig_tail[outside], axis=1).max()) * 1000.0
+    for fc in animation.iter_fcurves(obj, original):  # keys outside the window: the original's, exactly
+        new = animation.find_fcurve(obj, obj.animation_data.action, fc.data_path, fc.array_index)
+        old_keys, new_keys = animation.read_curve(fc), animation.read_curve(new)
+        keep_old = (old_keys[:, 0] <= start) | (old_keys[:, 0] >= end)
+        keep_new = (new_keys[:, 0] <= start) | (new_keys[:, 0] >= end)
+        if not np.array_equal(old_keys[keep_old], new_keys[keep_new]):
+            raise DemoError(f"pin: keys of {fc.data_path}[{fc.array_index}] outside the window changed")
+    return {"report": report, "edit": report["edits"][0], "tails": tails, "error_mm": err, "window": (start, end),
+            "blend": PIN_BLEND, "at": pin_at, "drift_mm": drift, "outside_moved_mm": moved,
+            "empty": edit.target.name, "hand_travel_mm": float(np.linalg.norm(orig_tail[full] - pin_at, axis=1).max())
+            * 1000.0}
 
 
 def write_report(data: dict, path: Path) -> dict:
@@ -331,8 +387,14 @@ def write_report(data: dict, path: Path) -> dict:
         "min_margin_inside_reach_mm": round(reach["min_margin_mm"], 2), "at_frame": reach["frame"],
         "animated_elbow_deg": [round(v, 2) for v in reach["elbow_deg"]],
         "elbow_limits_deg": [round(v, 2) for v in reach["elbow_limits_deg"]]}
+    pin = data["pin"]
+    r = pin["report"]
+    edits = [dict(pin["edit"], chain="THORAX", frames_baked=r["frames"], converged=r["converged"],
+                  max_position_error_mm=r["max_position_error_mm"], seconds=r["seconds"],
+                  hand_drift_while_pinned_mm=pin["drift_mm"], original_hand_travel_in_window_mm=pin["hand_travel_mm"],
+                  hand_moved_outside_window_mm=pin["outside_moved_mm"], warnings=r["warnings"])]
     report = {"sample": SAMPLE.name, "blender": data["bpy"],
-              "forward": [round(float(v), 4) for v in data["forward"]], "chains": chains}
+              "forward": [round(float(v), 4) for v in data["forward"]], "chains": chains, "edits": edits}
     path.write_text(json.dumps(report, indent=2, ensure_ascii=False) + "\n")
     return report
 
@@ -376,6 +438,13 @@ def draw(data: dict, path: Path) -> None:
                 label=f"{chain} target: {short[chain]}")
         x, y = _side(res["tails"], fwd)
         ax.plot(x, y, color=COLORS[chain], lw=1.8, label=f"{chain} baked hand ({pose[chain]} at frame {peak}: thin)")
+    pin = data["pin"]
+    (p0, p1), blend = pin["window"], pin["blend"]
+    in_window = (data["frames"] >= p0) & (data["frames"] <= p1)
+    x, y = _side(pin["tails"][in_window], fwd)
+    ax.plot(x, y, color=COLORS["PIN"], lw=2.2, label=f"pin (THORAX, bake_edits): hand held, frames {p0}-{p1}")
+    x, y = _side(pin["at"], fwd)
+    ax.plot([x], [y], marker="o", ms=9, color=COLORS["PIN"], mfc="white", mew=2)
     # "+10 cm": a horizontal arrow from the original path to THORAX's target, a little below the peak.
     orig, thorax_target = data["original"], data["results"]["THORAX"]["target"]
     i = int(np.argmax(orig @ fwd))
@@ -417,6 +486,13 @@ def draw(data: dict, path: Path) -> None:
             label += f", {r['max_orientation_error_deg']:.2g}°"
         label += f", {r['seconds']:.2f} s"
         ex.plot(seconds, np.maximum(res["error_mm"], floor), color=COLORS[chain], lw=2, label=label)
+    fps = data["fps"]
+    ex.axvspan(p0 / fps, p1 / fps, color=COLORS["PIN"], alpha=0.08, lw=0)
+    ex.axvspan((p0 + blend) / fps, (p1 - blend) / fps, color=COLORS["PIN"], alpha=0.10, lw=0)
+    e = pin["edit"]
+    ex.plot(seconds[in_window], np.maximum(pin["error_mm"][in_window], floor), color=COLORS["PIN"], lw=2,
+            label=f"pin window {p0}-{p1} (blends {e['blend_in']}/{e['blend_out']}): keyed error to the blended target, "
+                  f"drift {pin['drift_mm']:.2g} mm")
     ex.set_yscale("log")
     ex.set_xlim(seconds[0], seconds[-1])
     worst = max(float(res["error_mm"].max()) for res in data["results"].values())
@@ -425,7 +501,8 @@ def draw(data: dict, path: Path) -> None:
     ex.set_ylabel("hand-to-target distance (mm)")
     ex.set_title("Position error per frame (baked keys, measured in Blender)")
     ex.grid(alpha=0.25, which="both")
-    ex.legend(loc="upper left", frameon=False, title="each chain on its own target, every frame reached",
+    ex.legend(loc="upper left", frameon=False,
+              title="each chain on its own target, every frame reached; green: the pin",
               title_fontsize=12, alignment="left")
 
     fig.suptitle(f"Mocap IK on {SAMPLE.name}: a reachable target path for each chain, "
@@ -463,6 +540,11 @@ def main(argv: list[str] | None = None) -> int:
         ori = "" if c["max_orientation_error_deg"] is None else f", max {c['max_orientation_error_deg']:.3g} deg"
         print(f"  {chain:8s} {c['converged']}/{c['frames']} frames converged, max {c['max_position_error_mm']:.3g} mm, "
               f"mean {c['mean_position_error_mm']:.3g} mm{ori}, bake {c['seconds']:.2f} s")
+    for e in report["edits"]:
+        print(f"  edit {e['name']!r} ({e['chain']}): frames {e['frame_start']}-{e['frame_end']}, blends "
+              f"{e['blend_in']}/{e['blend_out']}, {e['converged']}/{e['frames_baked']} converged, hand drift "
+              f"{e['hand_drift_while_pinned_mm']:.3g} mm while pinned (the original hand moves "
+              f"{e['original_hand_travel_in_window_mm']:.0f} mm there)")
     print(f"  wrote {out / 'demo.blend'}, {out / 'demo_report.json'}, {out / 'demo.png'}"
           + (f", {DOCS_PNG}" if args.update_docs else "") + f" in {data['seconds']:.1f} s")
     return 0
