@@ -95,6 +95,8 @@ NO_NUMPY = textwrap.dedent("""
     arm.mocap_ik.target = empty
     expect_error("solve_frame", lambda: bpy.ops.mocap_ik.solve_frame())
     expect_error("bake", lambda: bpy.ops.mocap_ik.bake())
+    expect_error("add_edit", lambda: bpy.ops.mocap_ik.add_edit())
+    expect_error("bake_edits", lambda: bpy.ops.mocap_ik.bake_edits())
     arm.mocap_ik.chain = "THORAX"  # the update callback must not need numpy either
     out["chain_error"] = "OK" if "python3-numpy" in arm.mocap_ik.chain_error else "WRONG"
     arm.mocap_ik.use_live = True  # nor live follow
@@ -114,7 +116,7 @@ NO_NUMPY = textwrap.dedent("""
     from addon import dependencies
     dependencies.MOCAP_IK_AP_preferences.draw(types.SimpleNamespace(layout=Layout()), bpy.context)
     out["preferences"] = " | ".join(labels)
-    out["subpanels"] = [cls.poll(bpy.context) for cls in panels.classes[1:]]
+    out["subpanels"] = [cls.poll(bpy.context) for cls in panels.classes[1:] if issubclass(cls, bpy.types.Panel)]
     out["numpy_imported"] = "numpy" in sys.modules
     addon.unregister()
     import json
@@ -130,11 +132,11 @@ def test_without_numpy_the_addon_registers_and_every_entry_point_says_what_to_in
     lines = [line for line in out.stdout.splitlines() if line.startswith("RESULT")]
     assert lines, out.stdout[-3000:] + out.stderr[-3000:]
     result = json.loads(lines[0][len("RESULT"):])
-    for op in ("import_bvh", "add_target", "detect_axes", "solve_frame", "bake"):
+    for op in ("import_bvh", "add_target", "detect_axes", "solve_frame", "bake", "add_edit", "bake_edits"):
         assert result[op] == "OK", f"{op}: {result[op]}"
     assert result["chain_error"] == "OK"
     assert "apt-get install python3-numpy" in result["panel"] and "OPERATOR" not in result["panel"], result["panel"]
-    assert result["subpanels"] == [False, False, False]
+    assert result["subpanels"] == [False, False, False, False]
     assert "apt-get install python3-numpy" in result["preferences"], result["preferences"]  # Preferences > Add-ons
     assert result["numpy_imported"] is False
     # On enable: one clear line on the console, no traceback.

@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import windowed  # noqa: E402  (tools/windowed.py, shared with undo_check.py)
 
 CATEGORY = "Mocap IK"
-PANELS = ("VIEW3D_PT_mocap_ik", "VIEW3D_PT_mocap_ik_solver", "VIEW3D_PT_mocap_ik_solve")
+PANELS = ("VIEW3D_PT_mocap_ik", "VIEW3D_PT_mocap_ik_solver", "VIEW3D_PT_mocap_ik_solve", "VIEW3D_PT_mocap_ik_edits")
 TICK = 0.25  # seconds between timer steps
 DRAG_OFFSETS = (0, -1, 1, -2, 2, -4, 4)  # pixels around the computed edge of the sidebar
 MAX_ERRORS = 20  # draw() exceptions kept in the report (a broken panel raises on every redraw)
@@ -139,6 +139,9 @@ def bake(obj: bpy.types.Object, placement: str, lift: float) -> list[str]:
     results = [bpy.ops.mocap_ik.add_target(placement=placement)]
     obj.mocap_ik.target.delta_location = (0.0, 0.0, lift)  # on top of the keys, if any
     results.append(bpy.ops.mocap_ik.bake())
+    if hasattr(bpy.ops.mocap_ik, "add_edit"):  # one pin in the edit stack, so its list draws a row
+        scene = bpy.context.scene
+        results.append(bpy.ops.mocap_ik.add_edit(frame_start=scene.frame_start, frame_end=scene.frame_start + 40))
     if any(r != {'FINISHED'} for r in results):
         raise RuntimeError(f"add_target/bake returned {results}")
     return [sorted(r)[0] for r in results]
