@@ -21,6 +21,9 @@ EXPECTED = (
     "one undo: no error property", "one undo: the target is still there, moved (only the bake was undone)",
     "redo bake: the baked action is assigned", "redo bake: the baked keys are identical",
     "redo bake: baked/original actions recorded", "redo bake: the original keys are still intact",
+    "add_edit finished", "bake_edits finished", "one undo of bake_edits: the previous bake is back",
+    "one undo of bake_edits: its report is back", "one undo of bake_edits: the edit and its pin stay",
+    "redo bake_edits: the edits' keys are back", "redo bake_edits: its report is back",
 )
 
 

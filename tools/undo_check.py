@@ -15,6 +15,8 @@ argument of ``bpy.ops``), which pushes their undo step as a click in the UI does
 2. add a target, move it (own undo step), bake -> one undo: the original action is assigned again
    with identical keys, the baked action is not used, no error property -> redo: the baked action
    is back with the baked keys.
+3. add an edit (a pin), bake the edits -> one undo: the previous bake and its report are back, the edit
+   stays -> redo: the edits' keys and report are back.
 
 Writes a JSON report (every check with ok/detail) and exits 0 when every check passed, 1 otherwise,
 2 on timeout; a watchdog thread exits 10 s after ``--timeout`` even if the main loop hangs.
@@ -81,7 +83,8 @@ class Checker:
         self.steps: list[Callable[[], None]] = [
             self.do_import, self.undo, self.after_import_undo, self.redo, self.after_import_redo,
             self.add_target, self.move_target, self.bake, self.undo, self.after_bake_undo,
-            self.redo, self.after_bake_redo]
+            self.redo, self.after_bake_redo,
+            self.add_edit, self.bake_edits, self.undo, self.after_edits_undo, self.redo, self.after_edits_redo]
         self.saved: dict[str, Any] = {}
 
     def check(self, name: str, ok: bool, detail: Any = "") -> None:
@@ -230,6 +233,46 @@ class Checker:
         original = bpy.data.actions.get(s["original"])
         self.check("redo bake: the original keys are still intact",
                    original is not None and action_keys(obj, original) == s["original_keys"])
+
+
+    # --- the edit stack ---
+    def add_edit(self) -> None:
+        obj = self.armature()
+        for o in bpy.context.view_layer.objects:
+            o.select_set(False)
+        result = call(bpy.ops.mocap_ik.add_edit, frame_start=BAKE_RANGE[0], frame_end=BAKE_RANGE[0] + 40,
+                      blend_in=5, blend_out=5)
+        self.check("add_edit finished", result == {'FINISHED'}, sorted(result))
+        self.saved.update(edits=len(obj.mocap_ik.edits), pin=obj.mocap_ik.edits[-1].target.name)
+
+    def bake_edits(self) -> None:
+        obj = self.armature()
+        self.saved.update(before_edits=obj.animation_data.action.name,
+                          before_edits_keys=action_keys(obj, obj.animation_data.action),
+                          before_edits_report=obj.mocap_ik.report_json)
+        result = call(bpy.ops.mocap_ik.bake_edits)
+        self.check("bake_edits finished", result == {'FINISHED'}, sorted(result))
+        action = obj.animation_data.action
+        self.saved.update(edits_baked_keys=action_keys(obj, action), edits_report=obj.mocap_ik.report_json)
+
+    def after_edits_undo(self) -> None:
+        s = self.saved
+        obj = self.armature()
+        action = obj.animation_data.action if obj.animation_data else None
+        self.check("one undo of bake_edits: the previous bake is back",
+                   action is not None and action.name == s["before_edits"]
+                   and action_keys(obj, action) == s["before_edits_keys"], getattr(action, "name", None))
+        self.check("one undo of bake_edits: its report is back", obj.mocap_ik.report_json == s["before_edits_report"])
+        self.check("one undo of bake_edits: the edit and its pin stay",
+                   len(obj.mocap_ik.edits) == s["edits"] and s["pin"] in bpy.data.objects)
+
+    def after_edits_redo(self) -> None:
+        s = self.saved
+        obj = self.armature()
+        action = obj.animation_data.action if obj.animation_data else None
+        self.check("redo bake_edits: the edits' keys are back",
+                   action is not None and action_keys(obj, action) == s["edits_baked_keys"])
+        self.check("redo bake_edits: its report is back", obj.mocap_ik.report_json == s["edits_report"])
 
 
 def finish(out: Path, report: dict[str, Any], code: int) -> None:
