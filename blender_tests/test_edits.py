@@ -132,10 +132,14 @@ def _cup_and_pin(obj, frames):
     return cup
 
 
-def test_outside_the_windows_every_key_is_bit_identical() -> None:
+@pytest.mark.parametrize("path", [SAMPLE, SHARED_BVH / "snu_trial001.bvh", SHARED_BVH / "pymo_av8walk.bvh"],
+                         ids=lambda p: p.stem)
+def test_outside_the_windows_every_key_is_bit_identical(path) -> None:
     import bpy
 
-    obj = _import()
+    if not path.exists():
+        pytest.skip(f"{path} not available")
+    obj = _import(path)
     frames = np.arange(100, 251)
     _cup_and_pin(obj, frames)
     original = obj.animation_data.action
@@ -146,10 +150,11 @@ def test_outside_the_windows_every_key_is_bit_identical() -> None:
     untouched = _curves(obj, original)  # the original action is untouched
     assert untouched.keys() == before.keys() and all(np.array_equal(untouched[k], v) for k, v in before.items())
     after = _curves(obj, baked)
-    all_frames = np.arange(1, 481)
+    lo, hi = (int(round(v)) for v in original.frame_range)
+    all_frames = np.arange(lo, hi + 1)
     active = (_weights(obj, all_frames) > 0).any(axis=0)
     keep = all_frames[~active]  # outside every window, and the zero-weight frames at the blends' edges
-    assert keep.min() == 1 and keep.max() == 480 and 120 in keep and 230 in keep
+    assert keep.min() == lo and keep.max() == hi and 120 in keep and 230 in keep
     rig = _rig(obj)
     changed = 0
     for key, keys in before.items():
