@@ -93,11 +93,12 @@ MERGE_STEP = np.radians(0.75)
 # is kept where it lands within EASE_SLACK of the limit from its blend; the limit is at least EASE_FLOOR, the
 # reference motion's fastest step and EASE_CONTEXT times the path's median step around; EASE_ROUNDS passes;
 # a window whose steepest step does not fall below EASE_GAIN of what it was is left as it was
-EASE_TRIGGER = 1.8
+EASE_TRIGGER = 1.9
 EASE_SHARE = 0.75
 EASE_SLACK = 0.25
 EASE_FLOOR = np.radians(2.0)
 EASE_CONTEXT = 1.5
+EASE_AROUND = 12
 EASE_ROUNDS = 3
 EASE_GAIN = 0.9
 
@@ -750,21 +751,31 @@ def _speed_limit(k: _Kernel, task: _Task, ref: _State, sol: _State) -> tuple[np.
     """Per step (frame ``i`` to ``i + 1``) how fast the pose path may move (radians per frame) for
     :func:`_ease`, and which steps that applies to.
 
-    The limit is the larger of the fastest joint rotation of the reference motion over the clip and
+    The limit is the largest of: the fastest joint rotation of the reference motion over the clip;
     :data:`EASE_CONTEXT` times the median step of the solved path around the step (half ``reach_window``
-    frames each side: a step is a pop only where it stands out of the path's own pace), and at least
+    frames each side, at least :data:`EASE_AROUND`: a step is a pop only where it stands out of the path's
+    own pace); the step the target's own motion asks for (its step, position over the reach plus rotation,
+    times the clip's median ratio of pose step to target step: a target that speeds up may take the pose
+    with it); and
     :data:`EASE_FLOOR`. It applies where the target moves smoothly (less than a tenth of the chain's length
     per frame): where the target itself jumps, the pose may jump with it.
     """
     idx = np.arange(1, len(ref.theta))
     v = max(float(_distance(k, ref.take(idx - 1), ref.take(idx)).max()), EASE_FLOOR)
     reach = np.linalg.norm(task.arrays.pre_p[idx], axis=-1).sum(axis=1) + float(np.linalg.norm(task.arrays.end))
-    smooth = np.linalg.norm(np.diff(task.tp, axis=0), axis=1) <= 0.1 * reach
+    move = np.linalg.norm(np.diff(task.tp, axis=0), axis=1)
+    smooth = move <= 0.1 * reach
+    ask = move / reach
+    if task.tr is not None:
+        ask = ask + rotation_angle(task.tr[:-1], task.tr[1:])
     steps = _distance(k, sol.take(idx - 1), sol.take(idx))
-    half = max(4, int(k.opts.reach_window) // 2)
-    around = np.median(np.lib.stride_tricks.sliding_window_view(np.pad(steps, half, mode="edge"), 2 * half + 1),
-                       axis=1)
-    return np.maximum(v, EASE_CONTEXT * around), smooth
+    half = max(EASE_AROUND, int(k.opts.reach_window))
+
+    def around(x: np.ndarray) -> np.ndarray:
+        return np.median(np.lib.stride_tricks.sliding_window_view(np.pad(x, half, mode="edge"), 2 * half + 1), axis=1)
+
+    ratio = float(np.median(steps / np.maximum(ask, 1e-9)))
+    return np.maximum.reduce([np.full(len(idx), v), EASE_CONTEXT * around(steps), EASE_CONTEXT * ratio * ask]), smooth
 
 
 def _ease_windows(jump: np.ndarray, travel, f: int) -> list[tuple[int, int]]:
