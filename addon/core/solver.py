@@ -99,6 +99,7 @@ EASE_SLACK = 0.25
 EASE_FLOOR = np.radians(2.0)
 EASE_CONTEXT = 1.5
 EASE_AROUND = 12
+EASE_UNGUIDED = np.radians(8.0)
 EASE_ROUNDS = 3
 EASE_GAIN = 0.9
 
@@ -756,12 +757,14 @@ def _speed_limit(k: _Kernel, task: _Task, ref: _State, sol: _State) -> tuple[np.
     frames each side, at least :data:`EASE_AROUND`: a step is a pop only where it stands out of the path's
     own pace); the step the target's own motion asks for (its step, position over the reach plus rotation,
     times the clip's median ratio of pose step to target step: a target that speeds up may take the pose
-    with it); and
-    :data:`EASE_FLOOR`. It applies where the target moves smoothly (less than a tenth of the chain's length
-    per frame): where the target itself jumps, the pose may jump with it.
+    with it); and :data:`EASE_FLOOR`, or :data:`EASE_UNGUIDED` where the reference motion stands (nearly)
+    still (its keys deleted: only a larger step counts as a pop there). It applies where the target moves
+    smoothly (less than a tenth of the chain's length per frame): where the target itself jumps, the pose
+    may jump with it.
     """
     idx = np.arange(1, len(ref.theta))
-    v = max(float(_distance(k, ref.take(idx - 1), ref.take(idx)).max()), EASE_FLOOR)
+    v = float(_distance(k, ref.take(idx - 1), ref.take(idx)).max())
+    v = EASE_UNGUIDED if v < EASE_FLOOR else max(v, EASE_FLOOR)  # a still reference says nothing of the pace
     reach = np.linalg.norm(task.arrays.pre_p[idx], axis=-1).sum(axis=1) + float(np.linalg.norm(task.arrays.end))
     move = np.linalg.norm(np.diff(task.tp, axis=0), axis=1)
     smooth = move <= 0.1 * reach
