@@ -31,9 +31,7 @@ def _clips() -> list:
 #: Cases that still fail (issue 11 stays open on them): strict, so one that starts to pass fails the run until
 #: it is taken off this list. THORAX overreach: the thorax leans far to reach and the pose flips where the
 #: target crosses the edge of what position + rotation allow; boxing rest: a fast swivel on the first frames.
-KNOWN_FAILURES = {("assimp_boxing_toes", "LEFT_ARM", "rest"),
-                  ("bandai2_wave-left-hand_normal_001", "THORAX", "overreach"),
-                  ("cmu_max_131_01_bvh11", "THORAX", "overreach"), ("vicon_daito_ofxbvh", "THORAX", "overreach")}
+KNOWN_FAILURES: set[tuple[str, str, str]] = set()
 
 
 def _case(p, chain: str, scenario: str):
@@ -44,9 +42,6 @@ def _case(p, chain: str, scenario: str):
 
 #: The right arm (the mirrored chains) on one clip, to keep CI short: the chain code is the left's, mirrored.
 RIGHT_CLIPS = ("snu_trial001",)
-#: Right-arm cases that fail where the left passes (open, issue 13): THORAX_RIGHT rest start leaves 8 of 300 frames
-#: unconverged and flips the pose there (also on cmu_cgspeed_01_01_delfem2, not run in CI).
-KNOWN_FAILURES |= {("snu_trial001", "THORAX_RIGHT", "rest")}
 
 CASES = [_case(p, chain, scenario) for p in _clips() for chain, _rot in CHAINS for scenario in SCENARIOS]
 CASES += [_case(p, chain, scenario) for p in _clips() if p.stem in RIGHT_CLIPS
