@@ -28,9 +28,8 @@ def _clips() -> list:
     return files if bpy.app.version >= (5, 0, 0) else [p for p in files if p.stem == "snu_trial001"]
 
 
-#: Cases that still fail (issue 11 stays open on them): strict, so one that starts to pass fails the run until
-#: it is taken off this list. THORAX overreach: the thorax leans far to reach and the pose flips where the
-#: target crosses the edge of what position + rotation allow; boxing rest: a fast swivel on the first frames.
+#: Cases that still fail (none now): strict xfail, so one that starts to pass fails the run until it is taken
+#: off this list.
 KNOWN_FAILURES: set[tuple[str, str, str]] = set()
 
 
