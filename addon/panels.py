@@ -112,6 +112,8 @@ class VIEW3D_PT_mocap_ik_solver(_ArmaturePanel, bpy.types.Panel):
         sub.active = settings.use_orientation
         sub.prop(settings, "orientation_weight", text="Weight")
         layout.prop(settings, "use_joint_limits")
+        if settings.chain.startswith("THORAX"):
+            layout.prop(settings, "lean_limit")
 
 
 class VIEW3D_PT_mocap_ik_hinges(_ArmaturePanel, bpy.types.Panel):

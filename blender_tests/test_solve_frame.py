@@ -6,6 +6,7 @@ same hinge axes and limits, same inputs, same solution."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -28,9 +29,11 @@ def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limi
     obj, target, frames, hand = _setup(chain, use_orientation)
     obj.mocap_ik.use_joint_limits = use_joint_limits
     obj.mocap_ik.settle_iterations = settle
+    obj.mocap_ik.lean_limit = math.radians(40.0 + settle)  # Max Lean reaches the solver too
     scene = bpy.context.scene
     opts = solve.solver_options(scene, obj)
     assert opts.settle_iterations == settle and opts.use_limits == use_joint_limits
+    assert abs(opts.lean_limit - math.radians(40.0 + settle)) < 1e-6
     axes = solve.ensure_hinge_axes(scene, obj)
     batch = solve.chain_inputs(scene, obj, frames, axes=axes)  # the bake's sampling, chain build and solve
     pos, rot = solve._targets(batch, use_orientation)

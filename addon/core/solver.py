@@ -133,6 +133,9 @@ class SolverOptions:
             pull gives back, in [0, 1].
         soft_reach: fraction of the chain's reach over which targets beyond it are pulled in softly, [0, 0.5).
         reach_window: frames over which that soft reach fades in and out around frames out of reach, >= 0.
+        lean_limit: radians, in (0, pi]: in chains with more than one ball (THORAX), the farthest the first
+            ball (the thorax) turns from the reference pose; a target the chain reaches only by leaning
+            farther is out of reach (pi: no limit).
     """
 
     mode: str = "robust"
@@ -154,6 +157,7 @@ class SolverOptions:
     leak: float = 0.05
     soft_reach: float = 0.05
     reach_window: int = 24
+    lean_limit: float = float(np.radians(50.0))
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -165,6 +169,7 @@ class SolverOptions:
         for name in ("orientation_weight", "null_space_gain", "null_space_tolerance"):
             _check(name, getattr(self, name), 0.0, np.inf)
         _check("leak", self.leak, 0.0, 1.0)
+        _check("lean_limit", self.lean_limit, 0.0, np.pi, open_low=True)
         _check("soft_reach", self.soft_reach, 0.0, 0.5, open_high=True)
         for name, low in (("max_iterations", 1), ("settle_iterations", 0), ("restarts", 0), ("reach_window", 0)):
             v = getattr(self, name)
@@ -269,9 +274,11 @@ class _Task(NamedTuple):
     tp: np.ndarray  # (B, 3)
     tr: np.ndarray | None  # (B, 3, 3)
     tol: np.ndarray  # (B,) metres
+    lean: np.ndarray | None = None  # (B, 3, 3) the first ball's reference rotation, when its lean is limited
 
     def take(self, idx: np.ndarray) -> _Task:
-        return _Task(self.arrays.take(idx), self.tp[idx], None if self.tr is None else self.tr[idx], self.tol[idx])
+        return _Task(self.arrays.take(idx), self.tp[idx], None if self.tr is None else self.tr[idx], self.tol[idx],
+                     None if self.lean is None else self.lean[idx])
 
 
 class _State(NamedTuple):
@@ -339,11 +346,28 @@ class _Kernel:
         z[:, self.hinge_cols] = ref.theta - st.theta
         return z
 
-    def advance(self, st: _State, dq: np.ndarray) -> _State:
+    def advance(self, st: _State, dq: np.ndarray, task: _Task) -> _State:
         ball = st.ball
         if self.balls:
             ball = st.ball @ exp_so3(dq[:, self.ball_cols].reshape(len(dq), len(self.balls), 3))
+            if task.lean is not None:
+                ball[:, 0] = self.within_lean(ball[:, 0], task.lean)
         return _State(ball, np.clip(st.theta + dq[:, self.hinge_cols], self.lo, self.hi))
+
+    def lean_of(self, first: np.ndarray, lean_ref: np.ndarray) -> np.ndarray:
+        """``(B,)`` how far (radians) the first ball is turned from its reference rotation."""
+        return rotation_angle(lean_ref, first)
+
+    def within_lean(self, first: np.ndarray, lean_ref: np.ndarray) -> np.ndarray:
+        """The first ball's rotations ``(B, 3, 3)`` turned back into ``lean_limit`` of their reference."""
+        v = rotation_log(np.swapaxes(lean_ref, -1, -2) @ first)
+        n = np.linalg.norm(v, axis=1)
+        over = n > self.opts.lean_limit
+        if not over.any():
+            return first
+        out = first.copy()
+        out[over] = lean_ref[over] @ exp_so3(v[over] * (self.opts.lean_limit / n[over])[:, None])
+        return out
 
     def step(self, pose: ChainPose, e: np.ndarray, st: _State, pull: _State | None, lam: np.ndarray,
              scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -433,7 +457,7 @@ def _dls(k: _Kernel, task: _Task, start: _State, pull: _State | None) -> _Solved
                 conv_out[g], iters_out[g], energy_out[g] = conv, it, energy
                 break
             dq, norm = k.step(pose, e, st, pl, lam, scale)
-            trial = k.advance(st, dq)
+            trial = k.advance(st, dq, tk)
             pose_t, e_t, perr_t, ang_t = k.evaluate(tk, trial)
             energy_t = np.einsum("br,br->b", e_t, e_t)
             conv_t = k.within(tk, perr_t, ang_t)
@@ -909,10 +933,12 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     # Where the soft reach moved the target the hand is not meant to be on the target: the eased target is
     # met to EASED_TOLERANCE, not to the tolerance (a nearly straight arm converges slowly there).
     eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
-    task = _Task(arrays, soft_tp, tr if use_orientation else None,
-                 np.where(eased, max(opts.tolerance, EASED_TOLERANCE), opts.tolerance))
     ref = _state_from_q(k, np.asarray(frames.q_animated, dtype=np.float64))
     ref = _State(ref.ball, np.clip(ref.theta, k.lo, k.hi))
+    limited = len(k.balls) > 1 and opts.lean_limit < np.pi
+    task = _Task(arrays, soft_tp, tr if use_orientation else None,
+                 np.where(eased, max(opts.tolerance, EASED_TOLERANCE), opts.tolerance),
+                 ref.ball[:, 0].copy() if limited else None)
     start = ref
     if opts.start == "rest":
         start = _State(np.broadcast_to(np.eye(3), ref.ball.shape).copy(),
@@ -931,6 +957,8 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     else:
         res = _solve_with_restarts(k, task, start, ref, reachable)
         blended = np.zeros(frames.frame_count, dtype=bool)
+    if limited:  # (a blend or a carried start that no step followed may lie a little past the limit)
+        res.state.ball[:, 0] = k.within_lean(res.state.ball[:, 0], task.lean)
     local = local_rotations(chain, arrays, res.state.ball, res.state.theta)
     pose = forward_kinematics(arrays, local)
     perr = np.linalg.norm(tp * scale - pose.end, axis=1)
@@ -938,6 +966,15 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                                                         axis=1)
     conv = (perr <= opts.tolerance) & (ang <= opts.angle_tolerance if use_orientation else True)
     warnings = []
+    if limited:  # held at the lean limit short of the target: out of reach without leaning farther
+        leaning = ~conv & (k.lean_of(res.state.ball[:, 0], task.lean) >= opts.lean_limit - 1e-3)
+        if leaning.any():
+            reachable = reachable & ~leaning
+            beyond = np.where(leaning, np.maximum(beyond, perr), beyond)
+            lf = np.flatnonzero(leaning)
+            warnings.append(f"{len(lf)} of {f} frames reach the target only with the {chain.names[0]} turned more than "
+                            f"{np.degrees(opts.lean_limit):.0f} deg from its motion (first: frame index {int(lf[0])}): "
+                            "held at that limit, the hand up to {:.3g} mm short".format(float(perr[lf].max()) * 1000.0))
     if blended.any():
         bl = np.flatnonzero(blended)
         warnings.append(f"{len(bl)} of {f} frames ease the arm from one solution branch to another (first: frame "
