@@ -64,6 +64,8 @@ MODES = ("robust", "seed")
 STARTS = ("animated", "rest")
 #: lowest Levenberg-Marquardt damping
 LAMBDA_FLOOR = 1e-7
+#: spd_solve: up to this many systems go to LAPACK in one call
+SMALL_BATCH = 16
 #: a rejected step is blamed on the null-space pull (which then shrinks) while the pull's scale exceeds this
 PULL_BLAME = 0.05
 #: in redundant cases the null-space pull also pushes a hinge back from a limit it is closer to than this (rad)
@@ -236,9 +238,15 @@ def spd_solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
     ``linalg.solve`` pays LAPACK's per-matrix overhead and, with a threaded BLAS on two cores, ran 7x
     slower than this (52 ms against 7 ms for 5,000 6x6 systems) while the rest of the process computes.
     A system that is not positive definite (rounding with a tiny damping) gives NaN, which the kernel
-    rejects like any step that does not lower the error.
+    rejects like any step that does not lower the error. A handful of systems (one frame: a live drag) go
+    to LAPACK in one call instead: there the written-out rows' ~60 numpy calls are the cost.
     """
     k = m.shape[-1]
+    if len(m) <= SMALL_BATCH:
+        try:
+            return np.linalg.solve(m, b[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # singular: NaN, rejected like a non positive definite system
+            return np.full(b.shape, np.nan)
     a = np.moveaxis(m, 0, -1)
     low = [[np.empty(0)] * k for _ in range(k)]
     inv = [np.empty(0)] * k
