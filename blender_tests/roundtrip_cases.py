@@ -78,8 +78,28 @@ def _max_jump(basis: np.ndarray) -> float:
     return float(_angle_deg(basis[:-1], basis[1:]).max()) if len(basis) > 1 else 0.0
 
 
-def run(path: Path, chain: str, scenario: str, max_frames: int = 900, seed: int = 7) -> Outcome:
-    """Import ``path``, set up ``scenario`` for ``chain`` through the operators, bake, read the keys back."""
+def judge_bones(obj, empty, chain: str) -> list[str]:
+    """The bones ../shared/tools/roundtrip picks, hand first: the bone whose tail is nearest the Empty and its
+    parents, 2 for LEFT_ARM, 4 for THORAX (on a twist rig these are the twist halves, not the anatomical joints:
+    its "shoulder" (index 2) is the elbow, its "thorax" (index 4) the shoulder and its "clavicle" (index 3) the
+    upper arm's twist half)."""
+    mw = np.array(obj.matrix_world)
+    e = np.array(empty.matrix_world)[:3, 3]
+    end = min(obj.pose.bones, key=lambda b: np.linalg.norm((mw @ np.array([*b.tail, 1.0]))[:3] - e))
+    out = [end.name]
+    for _ in range(2 if chain == "LEFT_ARM" else 4):
+        end = end.parent
+        out.append(end.name)
+    return out
+
+
+def run(path: Path, chain: str, scenario: str, max_frames: int = 900, seed: int = 7, pick: str = "chain") -> Outcome:
+    """Import ``path``, set up ``scenario`` for ``chain`` through the operators, bake, read the keys back.
+
+    ``pick``: ``"chain"`` measures (and in (a) perturbs) the anatomical chain's bones as the add-on resolves
+    them; ``"judge"`` the bones ../shared/tools/roundtrip picks from the hierarchy (:func:`judge_bones`), and
+    deletes the keys it deletes in (b).
+    """
     import bpy
     from mathutils import Matrix
 
@@ -101,14 +121,20 @@ def run(path: Path, chain: str, scenario: str, max_frames: int = 900, seed: int 
     rig = resolve_chain(obj)
     hand = rig.hand
     bones = list(rig.path)  # the anatomical chain, fixed bones between its joints included
+    if pick == "judge":
+        bones = judge_bones(obj, empty, chain)
     height = float(np.ptp(np.array([list(obj.matrix_world @ b.head) for b in obj.pose.bones]), axis=0).max())
     tail, rot, orig = _track(obj, hand, bones, frames)
     ref_jump = _max_jump(orig)
     if scenario == "edit":
         rng = np.random.default_rng(seed)
-        balls = {rig.ik_bones[-3]: AMPLITUDE_DEG["shoulder"]}
-        if chain == "THORAX":
-            balls[rig.ik_bones[0]] = AMPLITUDE_DEG["thorax"]
+        if pick == "judge":  # its "thorax" (index 4) and "shoulder" (index 2)
+            balls = {bones[k]: a for k, a in ((4, AMPLITUDE_DEG["thorax"]), (2, AMPLITUDE_DEG["shoulder"]))
+                     if k < len(bones)}
+        else:
+            balls = {rig.ik_bones[-3]: AMPLITUDE_DEG["shoulder"]}
+            if chain == "THORAX":
+                balls[rig.ik_bones[0]] = AMPLITUDE_DEG["thorax"]
         waves = {b: (rng.normal(size=3), rng.uniform(0.0, 2.0 * math.pi), a) for b, a in balls.items()}
         fps = scene.render.fps / scene.render.fps_base
         tail_, rot_, pert = [], [], []
@@ -129,10 +155,11 @@ def run(path: Path, chain: str, scenario: str, max_frames: int = 900, seed: int 
         ref_jump = max(ref_jump, _max_jump(np.array(pert)))
     elif scenario == "rest":
         action = obj.animation_data.action
-        solved = [f'pose.bones["{b}"].rotation' for b in rig.ik_bones]
+        cleared = list(rig.ik_bones) if pick == "chain" else bones[:3] + bones[4:]  # the judge keeps its "clavicle"
+        solved = [f'pose.bones["{b}"].rotation' for b in cleared]
         curves = [fc for fc in animation.iter_fcurves(obj, action) if any(fc.data_path.startswith(s) for s in solved)]
         animation.remove_fcurves(obj, action, curves)
-        for b in rig.ik_bones:
+        for b in cleared:
             obj.pose.bones[b].matrix_basis.identity()
     offset = np.zeros(3)
     if scenario == "overreach":

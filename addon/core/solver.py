@@ -78,6 +78,8 @@ EASED_TOLERANCE = 1e-4
 #: a wave goes on through a frame it misses by less than this (metres, or metres-equivalent with the rotation
 #: rows) where staying on the target would take a jump to another branch
 NEAR_MISS = 0.1
+#: targets beyond the reach are eased to at most this share of it inside (the knee's asymptote, see :func:`_reach`)
+REACH_MARGIN = 0.003
 #: iterations of a frame solved warm from its neighbour (seam checks and waves): it starts next to its solution
 WARM_ITERATIONS = 12
 #: rounds of seam detection and healing (a wave that ends on a solution that later pops leaves a seam there)
@@ -573,9 +575,10 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
     """Targets pulled softly inside the chain's reach, and how far beyond the reach each frame's target is.
 
     The reach is :func:`_reach_length` from the chain's first joint. Where targets leave it, a ``tanh``
-    knee over the last ``soft_reach`` of the reach maps every distance inside; the knee fades in and out
-    over ``reach_window`` frames around those frames (a max filter, then a triangle), so the mapped path
-    stays smooth in time and frames far from them keep their exact targets.
+    knee over the last ``soft_reach`` of the reach maps every distance inside, at most :data:`REACH_MARGIN` of
+    it short of the reach (a straight arm is singular: its hinges would jitter from frame to frame); the knee
+    fades in and out over ``reach_window`` frames around those frames (a max filter, then a triangle), so the
+    mapped path stays smooth in time and frames far from them keep their exact targets.
 
     Returns:
         ``(targets (F, 3), beyond (F,), reach (F,))`` in metres.
@@ -596,7 +599,9 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
         tri = np.concatenate([np.arange(1, n + 2), np.arange(n, 0, -1)]).astype(np.float64)
         w = np.convolve(np.pad(w, n, mode="edge"), tri / tri.sum(), mode="valid")
     knee = length * (1.0 - opts.soft_reach * w)
-    zone = np.maximum(length - knee, 1e-12)
+    # the knee's asymptote stays REACH_MARGIN inside the reach: at the reach itself the arm is straight, a
+    # singular pose where the hinges wander by degrees from frame to frame within the eased tolerance
+    zone = np.maximum(length * (1.0 - REACH_MARGIN * w) - knee, 1e-12)
     soft = np.where(d > knee, knee + zone * np.tanh((d - knee) / zone), d)
     soft = np.where(w > 0.0, soft, d)
     scale = np.where(d > 0.0, soft / np.where(d > 0.0, d, 1.0), 1.0)
