@@ -112,6 +112,10 @@ class VIEW3D_PT_mocap_ik_solver(_ArmaturePanel, bpy.types.Panel):
         sub.active = settings.use_orientation
         sub.prop(settings, "orientation_weight", text="Weight")
         layout.prop(settings, "use_joint_limits")
+        layout.prop(settings, "use_twist_distribution", text="Forearm Twist")
+        sub = layout.row()
+        sub.active = settings.use_twist_distribution
+        sub.prop(settings, "twist_share", text="Share")
 
 
 class VIEW3D_PT_mocap_ik_hinges(_ArmaturePanel, bpy.types.Panel):

@@ -137,6 +137,16 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     use_joint_limits: BoolProperty(name="Joint Limits",
                                    description="Keep the elbow and wrist hinges from hyperextending",
                                    default=True)
+    use_twist_distribution: BoolProperty(name="Distribute Forearm Twist",
+                                         description="Forearm twist bones between the elbow and the hand (roll "
+                                                     "bones, split forearms) take a share of the solved wrist's "
+                                                     "twist about the forearm; the hand stays where the solver "
+                                                     "put it. Off: they keep their own motion",
+                                         default=False)
+    twist_share: FloatProperty(name="Twist Share",
+                               description="Share of the wrist's twist the forearm twist bones take (split evenly "
+                                           "between them)",
+                               default=0.5, min=0.0, max=1.0, subtype='FACTOR')
     shoulder_bone: StringProperty(name="Shoulder", description="Upper-arm bone (custom chain)", update=_reset_axes)
     elbow_bone: StringProperty(name="Elbow", description="Forearm bone (custom chain)", update=_reset_axes)
     wrist_bone: StringProperty(name="Wrist", description="Hand bone (custom chain); its tail is the end effector",

@@ -25,6 +25,7 @@ from ..core.chain import ArmChain, ChainFrames, chain_frames_from_pose, pose_mat
 from ..core.errors import ChainError, MocapIKError
 from ..core.solver import IKResult, SolverOptions, solve_sequence
 from ..core.transforms import matrix_to_quaternion, quaternion_to_matrix
+from ..core.twist import distribute_forearm_twist
 from . import animation, convert, sampling
 from .rig import RigChain, check_target, resolve_chain
 
@@ -44,6 +45,7 @@ class ChainInputs(NamedTuple):
     chain: ArmChain
     frames: ChainFrames
     target: np.ndarray  # (F, 4, 4) target world matrices
+    path_basis: np.ndarray | None = None  # (F, P, 4, 4) pose-basis matrices of rig.path, as sampled
 
 
 def _ancestors(obj: bpy.types.Object, name: str) -> list[str]:
@@ -112,7 +114,37 @@ def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pos
                                        [name in rig.ik_bones for name in rig.path],
                                        np.array([0.0, bones[rig.hand].length, 0.0]), names=rig.ik_bones,
                                        hinge_axes=hinge_axes, limits=limits, hinge_swing=swing)
-    return ChainInputs(rig, chain, cf, target)
+    return ChainInputs(rig, chain, cf, target, path_basis)
+
+
+def forearm_twist_bones(rig: RigChain) -> tuple[str, ...]:
+    """The twist segments of the chain's path between the elbow and the wrist (``lowerarm02.L``), root first."""
+    path = list(rig.path)
+    elbow, wrist = path.index(rig.ik_bones[-2]), path.index(rig.ik_bones[-1])
+    return tuple(b for b in path[elbow + 1:wrist] if b in rig.helpers)
+
+
+def _distribute_twist(obj: bpy.types.Object, inputs: ChainInputs, rotations: np.ndarray
+                      ) -> tuple[tuple[str, ...], np.ndarray] | None:
+    """With *Distribute Forearm Twist* on and twist segments in the forearm: their basis rotations ``(F, m, 3, 3)``
+    taking the share of the solved wrist's twist, and the wrist's compensated rotation written into ``rotations``
+    (``(F, n, 3, 3)``, changed in place). None when the setting is off or the forearm has no twist segment."""
+    s = obj.mocap_ik
+    rig = inputs.rig
+    names = forearm_twist_bones(rig)
+    if not s.use_twist_distribution or not names or inputs.path_basis is None:
+        return None
+    bones = obj.data.bones
+    chain = list(names) + [rig.hand]
+    rel = np.array([np.linalg.inv(np.array(bones[n].parent.matrix_local)) @ np.array(bones[n].matrix_local)
+                    for n in chain], dtype=np.float64)
+    path = list(rig.path)
+    twist = inputs.path_basis[:, [path.index(n) for n in names], :3, :3]
+    twist = twist / np.linalg.norm(twist, axis=-2, keepdims=True)
+    basis = np.concatenate([twist, rotations[:, -1:]], axis=1)
+    out = distribute_forearm_twist(rel[:, :3, :3], rel[:, :3, 3], basis, s.twist_share)
+    rotations[:, -1] = out[:, -1]
+    return names, out[:, :-1]
 
 
 #: Custom property on the armature: the hinges' captured swing per frame (see :func:`derive_hinge_axes`).
@@ -326,7 +358,13 @@ def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
     inputs = current_inputs(scene, obj, axes=axes)
     pos, rot = _targets(inputs, _uses_orientation(obj))
     result = solve_sequence(inputs.chain, inputs.frames, pos, rot, solver_options(scene, obj))
-    _write_pose(obj, inputs.rig, result.local_rotations[0])
+    rotations = result.local_rotations[:1].copy()
+    twist = _distribute_twist(obj, inputs, rotations)
+    if twist is None:
+        _write_pose(obj, inputs.rig, rotations[0])
+    else:
+        _write_pose(obj, inputs.rig._replace(ik_bones=inputs.rig.ik_bones + twist[0]),
+                    np.concatenate([rotations[0], twist[1][0]]))
     metres = scene.unit_settings.scale_length or 1.0
     return FrameResult(float(result.position_error[0] * metres * 1000.0), float(np.degrees(result.angle_error[0])),
                        bool(result.converged[0]), int(result.iterations[0]), bool(result.reachable[0]),
@@ -437,8 +475,10 @@ class BakeReport:
 
 
 def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.ndarray,
-                 progress: Callable[[float], None] | None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Sample and solve ``all_frames`` in chunks: ``(F, n, 3, 3)`` basis rotations and per-frame results."""
+                 progress: Callable[[float], None] | None) -> tuple[np.ndarray, dict[str, np.ndarray], tuple[str, ...]]:
+    """Sample and solve ``all_frames`` in chunks: ``(F, n + m, 3, 3)`` basis rotations of the IK bones and of the
+    ``m`` forearm twist bones that take a share of the wrist's twist (see :func:`_distribute_twist`; usually
+    none), per-frame results, and those twist bones' names."""
     axes = ensure_hinge_axes(scene, obj)
     opts = solver_options(scene, obj)
     total = len(all_frames)
@@ -447,6 +487,7 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
                                                            ("converged", bool), ("reachable", bool),
                                                            ("beyond_reach_m", float))}
     last = None
+    twist_names: tuple[str, ...] = ()
     for start in range(0, total, CHUNK_FRAMES):
         # each chunk after the first starts with the previous chunk's last frame, already solved
         lead = 0 if last is None else 1
@@ -455,15 +496,20 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
         pos, rot = _targets(inputs, _uses_orientation(obj))
         result: IKResult = solve_sequence(inputs.chain, inputs.frames, pos, rot, opts, first=last)
         last = result.q[-1]
+        local = result.local_rotations.copy()
+        twist = _distribute_twist(obj, inputs, local)  # after the solve: the next chunk starts from its q
+        if twist is not None:
+            twist_names = twist[0]
+            local = np.concatenate([local, twist[1]], axis=1)
         if rotations is None:
-            rotations = np.empty((total,) + result.local_rotations.shape[1:])
+            rotations = np.empty((total,) + local.shape[1:])
         sl = slice(start, start + len(chunk) - lead)
-        rotations[sl] = result.local_rotations[lead:]
+        rotations[sl] = local[lead:]
         for key, arr in per_frame.items():
             arr[sl] = getattr(result, key)[lead:]
         if progress is not None:
             progress(min(1.0, (start + len(chunk) - lead) / total))
-    return rotations, per_frame  # type: ignore[return-value]
+    return rotations, per_frame, twist_names  # type: ignore[return-value]
 
 
 def _write_bake(obj: bpy.types.Object, source: bpy.types.Action | None, new_action: bpy.types.Action,
@@ -513,7 +559,7 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
     try:
         if source is not had_action:
             _assign_action(obj, source, had_slot)
-        rotations, res = _solve_range(scene, obj, all_frames, progress)
+        rotations, res, twist_names = _solve_range(scene, obj, all_frames, progress)
         metres = scene.unit_settings.scale_length or 1.0
         err_mm = res["position_error"] * metres * 1000.0
         if baked_before is not None:
@@ -527,7 +573,11 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
         _assign_action(obj, new_action, had_slot)
         if animation.uses_slots(new_action) and obj.animation_data.action_slot is None:
             obj.animation_data.action_slot = new_action.slots.new(obj.id_type, animation.SLOT_NAME)
-        warnings = _write_bake(obj, source, new_action, rig, rotations, all_frames, err_mm)
+        keyed = rig._replace(ik_bones=rig.ik_bones + twist_names)  # the twist bones' keys too, when distributed
+        warnings = _write_bake(obj, source, new_action, keyed, rotations, all_frames, err_mm)
+        if settings.use_twist_distribution and not twist_names:
+            warnings.append("Distribute Forearm Twist is on, but the forearm has no twist bone between the elbow "
+                            f"({rig.ik_bones[-2]!r}) and the hand ({rig.hand!r}): nothing to distribute")
     except BaseException:
         # Leave the armature exactly as it was: its action, and no new action.
         _assign_action(obj, had_action, had_slot)
