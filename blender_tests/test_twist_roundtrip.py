@@ -1,0 +1,73 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The three round trips of ../shared/DESIGN.md on the twist samples (issue 15), through the public operators.
+
+Two ways of picking the bones, both with the design notes' pass rule (roundtrip_cases.py):
+
+- ``judge``: as ../shared/tools/roundtrip does: the bone whose tail is nearest the Empty and its 2 (LEFT_ARM) or
+  4 (THORAX) parents. On a twist rig those are the twist halves: it perturbs the elbow (``lowerarm01.L``, its
+  index 2) as if it were the shoulder and the shoulder as if it were the thorax, deletes the keys of the wrist,
+  both forearm halves and the shoulder in (b) and keeps the upper arm's twist half as if it were the clavicle,
+  and measures the smoothness of the hand, both forearm halves (and, THORAX, both upper-arm halves).
+- ``chain``: the design notes' own words: the anatomical chain the add-on resolves (thorax, shoulder, elbow,
+  wrist and the fixed bones between them), its ball joints perturbed in (a), its IK bones' keys deleted in (b).
+
+Cases that fail are strict xfail with the reason measured (see the README's Known limits).
+"""
+
+from __future__ import annotations
+
+import pytest
+from conftest import ROOT, requires_bpy
+from roundtrip_cases import SCENARIOS, run
+
+pytestmark = requires_bpy
+
+FRAMES = 300
+SAMPLES = ("makehuman_like_twist_reach", "rigify_like_twist_reach")
+
+#: (pick, chain, scenario) -> why it fails (measured on makehuman_like_twist_reach, 300 frames, bpy 5.0.1)
+KNOWN_FAILURES = {
+    ("judge", "THORAX", "edit"): "the judge perturbs the elbow hinge by a 20 deg 3-axis rotation: with the elbow's "
+                                 "limits (-5..160 deg) 72% of those targets are out of the 8-DOF chain's reach "
+                                 "(all of them without limits, at up to 74 deg of hyperextension)",
+    ("judge", "THORAX", "overreach"): "issue 11: the thorax flips where position + rotation leave what the chain "
+                                      "allows (as on 3 shared clips)",
+    ("chain", "THORAX", "overreach"): "issue 11: the thorax flips where position + rotation leave what the chain "
+                                      "allows (as on 3 shared clips)",
+    ("chain", "THORAX", "rest"): "issue 11: from the rest pose (thorax keys deleted too) the elbow jitters by up "
+                                 "to 3.9 deg per frame where the reference moves 1.2",
+}
+
+
+def _cases() -> list:
+    try:
+        import bpy
+    except ImportError:
+        return []
+    full = bpy.app.version >= (5, 0, 0)  # other versions: the passing judge cases on one sample (same numpy solver)
+    out = []
+    for sample in SAMPLES:
+        for pick in ("judge", "chain"):
+            for chain in ("LEFT_ARM", "THORAX"):
+                for scenario in SCENARIOS:
+                    reason = KNOWN_FAILURES.get((pick, chain, scenario))
+                    if sample != SAMPLES[0] and (reason or pick == "chain"):
+                        continue  # the Rigify twin: its names resolve alike (test_twist_bake); one run of each kind
+                    if not full and (reason or pick == "chain" or sample != SAMPLES[0]):
+                        continue
+                    marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+                    out.append(pytest.param(sample, pick, chain, scenario, marks=marks,
+                                            id=f"{sample}-{pick}-{chain}-{scenario}"))
+    return out
+
+
+@pytest.mark.parametrize("sample,pick,chain,scenario", _cases())
+def test_twist_round_trip(sample: str, pick: str, chain: str, scenario: str) -> None:
+    out = run(ROOT / "sample_bvh" / f"{sample}.bvh", chain, scenario, max_frames=FRAMES, pick=pick)
+    assert not out.nan
+    assert out.max_jump_deg <= 2.0 * out.ref_jump_deg, (
+        f"largest frame-to-frame rotation {out.max_jump_deg:.2f} deg, the reference motion's {out.ref_jump_deg:.2f}")
+    if scenario == "overreach":
+        assert out.ok, out.note
+    else:
+        assert out.within >= 0.99, f"{out.within:.1%} of frames within tolerance (max {out.max_error_mm:.3f} mm)"
