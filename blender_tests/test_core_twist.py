@@ -196,3 +196,72 @@ def test_chain_model_spans_whole_segments_and_keeps_the_twist(kind: str) -> None
     np.testing.assert_allclose(world, ref, atol=1e-9)
     for helper in ("upperarm02.L", "lowerarm02.L"):  # ... and the twist halves do turn in this clip
         assert np.ptp(local_transforms(sk, values)[:, sk.index(helper), :3, :3], axis=0).max() > 0.1, helper
+
+
+# ----------------------------------------------------------------------------- forearm twist distribution
+
+
+def _segment_fk(rel_rot: np.ndarray, rel_pos: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World rotation and head of the last bone of a path (Blender's pose FK, rotations only in the basis)."""
+    rot = np.broadcast_to(np.eye(3), basis.shape[:1] + (3, 3))
+    pos = np.zeros(basis.shape[:1] + (3,))
+    for j in range(len(rel_rot)):
+        pos = pos + np.einsum("fab,b->fa", rot, rel_pos[j])
+        rot = rot @ rel_rot[j] @ basis[:, j]
+    return rot, pos
+
+
+@pytest.mark.parametrize("segments", [1, 2])
+def test_twist_distribution_keeps_the_hand_pose(segments: int) -> None:
+    """Any path (random rests and poses, segments not collinear): the hand's world rotation and head stay exactly
+    where they were for every share, and share 0 changes nothing."""
+    from addon.core.transforms import exp_so3
+    from addon.core.twist import distribute_forearm_twist
+
+    rng = np.random.default_rng(segments)
+    rel_rot = exp_so3(rng.normal(size=(segments + 1, 3)) * 0.4)
+    rel_pos = rng.normal(size=(segments + 1, 3))
+    basis = exp_so3(rng.normal(size=(40, segments + 1, 3)) * 0.6)
+    rot0, pos0 = _segment_fk(rel_rot, rel_pos, basis)
+    np.testing.assert_array_equal(distribute_forearm_twist(rel_rot, rel_pos, basis, 0.0), basis)
+    for share in (0.25, 0.5, 1.0):
+        out = distribute_forearm_twist(rel_rot, rel_pos, basis, share)
+        rot1, pos1 = _segment_fk(rel_rot, rel_pos, out)
+        np.testing.assert_allclose(rot1, rot0, atol=1e-12)
+        np.testing.assert_allclose(pos1, pos0, atol=1e-12)
+        assert np.abs(out[:, :-1] - basis[:, :-1]).max() > 1e-3  # the segments did turn
+
+
+def test_twist_distribution_moves_the_share_about_the_forearm_axis() -> None:
+    """A straight forearm (the twist segment along +Y, the hand beyond it): the segment turns about the forearm
+    axis by ``share`` of the wrist's twist, the wrist keeps the rest of it and all of its swing."""
+    from addon.core.chain import axis_angle_matrix
+    from addon.core.twist import distribute_forearm_twist, wrist_twist
+
+    f = 30
+    twist = np.radians(np.linspace(-70.0, 80.0, f))
+    swing = axis_angle_matrix(np.array([1.0, 0.0, 0.0]), np.radians(np.linspace(0.0, 40.0, f)))  # wrist flexion
+    y = np.array([0.0, 1.0, 0.0])
+    animated = axis_angle_matrix(y, np.radians(np.linspace(5.0, 25.0, f)))  # the segment's own animated twist
+    basis = np.stack([animated, swing @ axis_angle_matrix(y, twist)], axis=1)
+    rel_rot = np.stack([np.eye(3), np.eye(3)])
+    rel_pos = np.array([[0.0, 0.125, 0.0], [0.0, 0.125, 0.0]])
+    np.testing.assert_allclose(wrist_twist(rel_rot[1], rel_pos[1], basis[:, 1]), twist, atol=1e-12)
+    out = distribute_forearm_twist(rel_rot, rel_pos, basis, 0.4)
+    np.testing.assert_allclose(out[:, 0], animated @ axis_angle_matrix(y, 0.4 * twist), atol=1e-12)
+    np.testing.assert_allclose(wrist_twist(rel_rot[1], rel_pos[1], out[:, 1]), 0.6 * twist, atol=1e-12)
+
+
+@pytest.mark.parametrize("bad,match", [
+    (dict(share=1.5), "share"), (dict(rel_pos=np.zeros((2, 3))), "no forearm axis"),
+    (dict(basis=np.full((3, 2, 3, 3), np.nan)), "NaN"), (dict(rel_rot=np.eye(3)[None]), "expected"),
+])
+def test_twist_distribution_rejects_bad_input(bad: dict, match: str) -> None:
+    from addon.core.errors import ChainError
+    from addon.core.twist import distribute_forearm_twist
+
+    args = dict(rel_rot=np.stack([np.eye(3)] * 2), rel_pos=np.array([[0.0, 1.0, 0.0]] * 2),
+                basis=np.broadcast_to(np.eye(3), (3, 2, 3, 3)), share=0.5)
+    args.update(bad)
+    with pytest.raises(ChainError, match=match):
+        distribute_forearm_twist(**args)
