@@ -30,10 +30,6 @@ KNOWN_FAILURES = {
     ("judge", "THORAX", "edit"): "the judge perturbs the elbow hinge by a 20 deg 3-axis rotation: with the elbow's "
                                  "limits (-5..160 deg) 72% of those targets are out of the 8-DOF chain's reach "
                                  "(all of them without limits, at up to 74 deg of hyperextension)",
-    ("judge", "THORAX", "overreach"): "issue 11: the thorax flips where position + rotation leave what the chain "
-                                      "allows (as on 3 shared clips)",
-    ("chain", "THORAX", "overreach"): "issue 11: the thorax flips where position + rotation leave what the chain "
-                                      "allows (as on 3 shared clips)",
     ("chain", "THORAX", "rest"): "issue 11: from the rest pose (thorax keys deleted too) the elbow jitters by up "
                                  "to 3.9 deg per frame where the reference moves 1.2",
 }

@@ -700,7 +700,7 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
     step = np.r_[0.0, np.linalg.norm(np.diff(task.tp, axis=0), axis=1)]
     smooth = step <= 0.1 * reach
     for _ in range(ROUNDS):
-        # (no seam between two frames whose targets are both beyond the reach: the arm points at them there)
+        # (no seam between two frames whose targets stand still beyond the reach: the arm points at them there)
         pairs = idx[~(far[idx] & far[idx - 1])] if far is not None else idx
         check = along_reference(pairs)
         front = pairs[_distance(k, check.state, sol.take(pairs)) >= SEAM]
@@ -773,7 +773,11 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     f = frames.frame_count
     if opts.coherence and f > 1:
         given = None if first is None else _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1))
-        res = _coherent(k, task, ref, start, reachable, reach, given, beyond > opts.tolerance)
+        # frames beyond the reach whose target stands still need no seam healing between them (the arm points at
+        # it; a wave there costs every frame); a target that moves out there is followed smoothly like any other
+        moved = np.r_[np.inf, np.linalg.norm(np.diff(tp, axis=0), axis=1) * scale]
+        still_far = (beyond > opts.tolerance) & (moved <= opts.tolerance)
+        res = _coherent(k, task, ref, start, reachable, reach, given, still_far)
     else:
         res = _solve_with_restarts(k, task, start, ref, reachable)
     local = local_rotations(chain, arrays, res.state.ball, res.state.theta)
