@@ -49,7 +49,8 @@ def _cases() -> list:
                     reason = KNOWN_FAILURES.get((pick, chain, scenario))
                     if sample != SAMPLES[0] and (reason or pick == "chain"):
                         continue  # the Rigify twin: its names resolve alike (test_twist_bake); one run of each kind
-                    if not full and (reason or pick == "chain" or sample != SAMPLES[0]):
+                    if not full and (reason or pick == "chain" or sample != SAMPLES[0]
+                                     or (chain, scenario) == ("THORAX", "overreach")):  # 25 s: bpy 5.0 only
                         continue
                     marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
                     out.append(pytest.param(sample, pick, chain, scenario, marks=marks,
