@@ -33,7 +33,7 @@ def _clips() -> list:
 #: target crosses the edge of what position + rotation allow; boxing rest: a fast swivel on the first frames.
 KNOWN_FAILURES = {("assimp_boxing_toes", "LEFT_ARM", "rest"),
                   ("bandai2_wave-left-hand_normal_001", "THORAX", "overreach"),
-                  ("cmu_max_131_01_bvh11", "THORAX", "overreach"), ("vicon_daito_ofxbvh", "THORAX", "overreach")}
+                  ("cmu_max_131_01_bvh11", "THORAX", "overreach")}
 
 
 def _case(p, chain: str, scenario: str):

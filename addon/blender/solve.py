@@ -475,10 +475,10 @@ class BakeReport:
 
 
 def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.ndarray,
-                 progress: Callable[[float], None] | None) -> tuple[np.ndarray, dict[str, np.ndarray], tuple[str, ...]]:
+                 progress: Callable[[float], None] | None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Sample and solve ``all_frames`` in chunks: ``(F, n + m, 3, 3)`` basis rotations of the IK bones and of the
-    ``m`` forearm twist bones that take a share of the wrist's twist (see :func:`_distribute_twist`; usually
-    none), per-frame results, and those twist bones' names."""
+    ``m`` forearm twist bones that take a share of the wrist's twist (``forearm_twist_bones(rig)[:m]``, see
+    :func:`_distribute_twist`; usually ``m = 0``), and per-frame results."""
     axes = ensure_hinge_axes(scene, obj)
     opts = solver_options(scene, obj)
     total = len(all_frames)
@@ -487,7 +487,6 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
                                                            ("converged", bool), ("reachable", bool),
                                                            ("beyond_reach_m", float))}
     last = None
-    twist_names: tuple[str, ...] = ()
     for start in range(0, total, CHUNK_FRAMES):
         # each chunk after the first starts with the previous chunk's last frame, already solved
         lead = 0 if last is None else 1
@@ -499,7 +498,6 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
         local = result.local_rotations.copy()
         twist = _distribute_twist(obj, inputs, local)  # after the solve: the next chunk starts from its q
         if twist is not None:
-            twist_names = twist[0]
             local = np.concatenate([local, twist[1]], axis=1)
         if rotations is None:
             rotations = np.empty((total,) + local.shape[1:])
@@ -509,7 +507,7 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
             arr[sl] = getattr(result, key)[lead:]
         if progress is not None:
             progress(min(1.0, (start + len(chunk) - lead) / total))
-    return rotations, per_frame, twist_names  # type: ignore[return-value]
+    return rotations, per_frame  # type: ignore[return-value]
 
 
 def _write_bake(obj: bpy.types.Object, source: bpy.types.Action | None, new_action: bpy.types.Action,
@@ -559,7 +557,8 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
     try:
         if source is not had_action:
             _assign_action(obj, source, had_slot)
-        rotations, res, twist_names = _solve_range(scene, obj, all_frames, progress)
+        rotations, res = _solve_range(scene, obj, all_frames, progress)
+        twist_names = forearm_twist_bones(rig)[:rotations.shape[1] - len(rig.ik_bones)]
         metres = scene.unit_settings.scale_length or 1.0
         err_mm = res["position_error"] * metres * 1000.0
         if baked_before is not None:

@@ -659,12 +659,32 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
         sol.ball[0], sol.theta[0] = first.ball[0], first.theta[0]
 
     warm = k.capped(WARM_ITERATIONS)
+    # frames whose target the first pass did not meet: beyond the reach, or position and rotation together out of
+    # what the chain allows
+    hard = ~reachable | ~conv
+
+    def warm_dls(idx: np.ndarray, st: _State, pull: _State) -> _Solved:
+        """Frames ``idx`` solved warm: capped at WARM_ITERATIONS where the first pass met the target; elsewhere (a
+        target not met exactly) on until the error stagnates, so where a frame stops does not depend on where it
+        started."""
+        far_ = np.flatnonzero(hard[idx])
+        if not len(far_):
+            return _dls(warm, task.take(idx), st, pull)
+        near_ = np.flatnonzero(~hard[idx])
+        out = _Solved(_State(np.empty_like(st.ball), np.empty_like(st.theta)), np.empty(len(idx), bool),
+                      np.empty(len(idx), np.int64), np.empty(len(idx)))
+        for sel, kern in ((near_, warm), (far_, k)):
+            if len(sel):
+                part = _dls(kern, task.take(idx[sel]), st.take(sel), pull.take(sel))
+                out.state.ball[sel], out.state.theta[sel] = part.state.ball, part.state.theta
+                out.converged[sel], out.iterations[sel], out.energy[sel] = part.converged, part.iterations, part.energy
+        return out
 
     def carry(idx: np.ndarray, base: _State, disp: np.ndarray, factor: float | np.ndarray) -> _Solved:
         """Frames ``idx`` from ``base + disp``, the null-space pull aiming at ``base + factor * disp``; a frame
         that this leaves short of the target (the pull holding it against a limit) goes again without the pull."""
         start_ = _compose(k, base, disp, 1.0)
-        res_ = _dls(warm, task.take(idx), start_, _compose(k, base, disp, factor))
+        res_ = warm_dls(idx, start_, _compose(k, base, disp, factor))
         bad = np.flatnonzero(~res_.converged & reachable[idx])
         if len(bad):
             again = _dls(warm, task.take(idx[bad]), start_.take(bad), None)
