@@ -114,6 +114,10 @@ class VIEW3D_PT_mocap_ik_solver(_ArmaturePanel, bpy.types.Panel):
         layout.prop(settings, "use_joint_limits")
         if settings.chain.startswith("THORAX"):
             layout.prop(settings, "lean_limit")
+        layout.prop(settings, "use_twist_distribution", text="Forearm Twist")
+        sub = layout.row()
+        sub.active = settings.use_twist_distribution
+        sub.prop(settings, "twist_share", text="Share")
 
 
 class VIEW3D_PT_mocap_ik_hinges(_ArmaturePanel, bpy.types.Panel):

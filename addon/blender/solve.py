@@ -26,6 +26,7 @@ from ..core.edits import EditWindow, active_runs, animated_hand, blend_targets, 
 from ..core.errors import ChainError, EditError, MocapIKError
 from ..core.solver import IKResult, SolverOptions, solve_sequence
 from ..core.transforms import matrix_to_quaternion, quaternion_to_matrix
+from ..core.twist import distribute_forearm_twist
 from . import animation, convert, sampling
 from .rig import RigChain, check_target, resolve_chain
 
@@ -46,6 +47,7 @@ class ChainInputs(NamedTuple):
     chain: ArmChain
     frames: ChainFrames
     target: np.ndarray  # (F, 4, 4) target world matrices
+    path_basis: np.ndarray | None = None  # (F, P, 4, 4) pose-basis matrices of rig.path, as sampled
 
 
 def _ancestors(obj: bpy.types.Object, name: str) -> list[str]:
@@ -115,7 +117,37 @@ def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pos
                                        np.array([0.0, bones[rig.hand].length, 0.0]), names=rig.ik_bones,
                                        hinge_axes=hinge_axes, limits=limits, hinge_swing=swing,
                                        front=None if axes is not None else _front(obj, rig, base_world[0], parent_rest))
-    return ChainInputs(rig, chain, cf, target)
+    return ChainInputs(rig, chain, cf, target, path_basis)
+
+
+def forearm_twist_bones(rig: RigChain) -> tuple[str, ...]:
+    """The twist segments of the chain's path between the elbow and the wrist (``lowerarm02.L``), root first."""
+    path = list(rig.path)
+    elbow, wrist = path.index(rig.ik_bones[-2]), path.index(rig.ik_bones[-1])
+    return tuple(b for b in path[elbow + 1:wrist] if b in rig.helpers)
+
+
+def _distribute_twist(obj: bpy.types.Object, inputs: ChainInputs, rotations: np.ndarray
+                      ) -> tuple[tuple[str, ...], np.ndarray] | None:
+    """With *Distribute Forearm Twist* on and twist segments in the forearm: their basis rotations ``(F, m, 3, 3)``
+    taking the share of the solved wrist's twist, and the wrist's compensated rotation written into ``rotations``
+    (``(F, n, 3, 3)``, changed in place). None when the setting is off or the forearm has no twist segment."""
+    s = obj.mocap_ik
+    rig = inputs.rig
+    names = forearm_twist_bones(rig)
+    if not s.use_twist_distribution or not names or inputs.path_basis is None:
+        return None
+    bones = obj.data.bones
+    chain = list(names) + [rig.hand]
+    rel = np.array([np.linalg.inv(np.array(bones[n].parent.matrix_local)) @ np.array(bones[n].matrix_local)
+                    for n in chain], dtype=np.float64)
+    path = list(rig.path)
+    twist = inputs.path_basis[:, [path.index(n) for n in names], :3, :3]
+    twist = twist / np.linalg.norm(twist, axis=-2, keepdims=True)
+    basis = np.concatenate([twist, rotations[:, -1:]], axis=1)
+    out = distribute_forearm_twist(rel[:, :3, :3], rel[:, :3, 3], basis, s.twist_share)
+    rotations[:, -1] = out[:, -1]
+    return names, out[:, :-1]
 
 
 def _front(obj: bpy.types.Object, rig: RigChain, base_world: np.ndarray, parent_rest: np.ndarray | None
@@ -357,7 +389,13 @@ def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
     inputs = current_inputs(scene, obj, axes=axes)
     pos, rot = _targets(inputs, _uses_orientation(obj))
     result = solve_sequence(inputs.chain, inputs.frames, pos, rot, solver_options(scene, obj))
-    _write_pose(obj, inputs.rig, result.local_rotations[0])
+    rotations = result.local_rotations[:1].copy()
+    twist = _distribute_twist(obj, inputs, rotations)
+    if twist is None:
+        _write_pose(obj, inputs.rig, rotations[0])
+    else:
+        _write_pose(obj, inputs.rig._replace(ik_bones=inputs.rig.ik_bones + twist[0]),
+                    np.concatenate([rotations[0], twist[1][0]]))
     metres = scene.unit_settings.scale_length or 1.0
     return FrameResult(float(result.position_error[0] * metres * 1000.0), float(np.degrees(result.angle_error[0])),
                        bool(result.converged[0]), int(result.iterations[0]), bool(result.reachable[0]),
@@ -482,7 +520,9 @@ TargetsFn = Callable[[ChainInputs, np.ndarray], tuple[np.ndarray, "np.ndarray | 
 def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.ndarray,
                  progress: Callable[[float], None] | None, *, targets: TargetsFn | None = None
                  ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Sample and solve ``all_frames`` in chunks: ``(F, n, 3, 3)`` basis rotations and per-frame results.
+    """Sample and solve ``all_frames`` in chunks: ``(F, n + m, 3, 3)`` basis rotations of the IK bones and of the
+    ``m`` forearm twist bones that take a share of the wrist's twist (``forearm_twist_bones(rig)[:m]``, see
+    :func:`_distribute_twist`; usually ``m = 0``), and per-frame results.
 
     The targets are the target object's (``obj.mocap_ik.target``), or what ``targets`` makes of each chunk.
     """
@@ -505,10 +545,14 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
             pos, rot = targets(inputs, np.arange(start - lead, start - lead + len(chunk)))
         result: IKResult = solve_sequence(inputs.chain, inputs.frames, pos, rot, opts, first=last)
         last = result.q[-1]
+        local = result.local_rotations.copy()
+        twist = _distribute_twist(obj, inputs, local)  # after the solve: the next chunk starts from its q
+        if twist is not None:
+            local = np.concatenate([local, twist[1]], axis=1)
         if rotations is None:
-            rotations = np.empty((total,) + result.local_rotations.shape[1:])
+            rotations = np.empty((total,) + local.shape[1:])
         sl = slice(start, start + len(chunk) - lead)
-        rotations[sl] = result.local_rotations[lead:]
+        rotations[sl] = local[lead:]
         for key, arr in per_frame.items():
             arr[sl] = getattr(result, key)[lead:]
         if progress is not None:
@@ -577,11 +621,23 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
     def write(source: bpy.types.Action | None, new_action: bpy.types.Action,
               solved: tuple[np.ndarray, dict[str, np.ndarray]]) -> list[str]:
         rotations, res = solved
-        return _write_bake(obj, source, new_action, rig, rotations, all_frames,
-                           res["position_error"] * metres * 1000.0)
+        keyed, notes = _keyed_rig(obj, rig, rotations)
+        return _write_bake(obj, source, new_action, keyed, rotations, all_frames,
+                           res["position_error"] * metres * 1000.0) + notes
 
     (_rotations, res), warnings = _bake_transaction(obj, solve, write)
     return _store_report(scene, obj, rig, all_frames, res, warnings, t0, _uses_orientation(obj))
+
+
+def _keyed_rig(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray) -> tuple[RigChain, list[str]]:
+    """The bones a bake keys (the IK bones, then the forearm twist bones that took a share of the wrist's twist:
+    the columns of ``rotations`` past the IK bones'), and a note when the distribution found no twist bone."""
+    twist_names = forearm_twist_bones(rig)[:rotations.shape[1] - len(rig.ik_bones)]
+    notes = []
+    if obj.mocap_ik.use_twist_distribution and not twist_names:
+        notes.append("Distribute Forearm Twist is on, but the forearm has no twist bone between the elbow "
+                     f"({rig.ik_bones[-2]!r}) and the hand ({rig.hand!r}): nothing to distribute")
+    return rig._replace(ik_bones=rig.ik_bones + twist_names), notes
 
 
 def _bake_transaction(obj: bpy.types.Object, solve: Callable[[bpy.types.Action | None], object],
@@ -808,7 +864,8 @@ def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
         err = np.zeros(len(frames))  # 0 on the frames that keep their keys: the hand is where it was
         for (a, b), (_f, _r, res) in zip(runs, solved):
             err[a:b] = res["position_error"] * metres * 1000.0
-        warnings = _write_runs(obj, source, new_action, rig, [(f, r) for f, r, _res in solved], frames, err)
+        keyed, notes = _keyed_rig(obj, rig, solved[0][1])
+        warnings = _write_runs(obj, source, new_action, keyed, [(f, r) for f, r, _res in solved], frames, err) + notes
         for fc in influence_curves:  # keyed influence stays with the action that plays (the copy may lack it)
             if fc.id_data != new_action:
                 animation.copy_fcurve(obj, fc, new_action)

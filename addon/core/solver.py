@@ -82,6 +82,8 @@ EASED_TOLERANCE = 1e-4
 #: a wave goes on through a frame it misses by less than this (metres, or metres-equivalent with the rotation
 #: rows) where staying on the target would take a jump to another branch
 NEAR_MISS = 0.1
+#: targets beyond the reach are eased to at most this share of it inside (the knee's asymptote, see :func:`_reach`)
+REACH_MARGIN = 0.003
 #: iterations of a frame solved warm from its neighbour (seam checks and waves): it starts next to its solution
 WARM_ITERATIONS = 12
 #: rounds of seam detection and healing (a wave that ends on a solution that later pops leaves a seam there)
@@ -621,9 +623,10 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
     """Targets pulled softly inside the chain's reach, and how far beyond the reach each frame's target is.
 
     The reach is :func:`_reach_length` from the chain's first joint. Where targets leave it, a ``tanh``
-    knee over the last ``soft_reach`` of the reach maps every distance inside; the knee fades in and out
-    over ``reach_window`` frames around those frames (a max filter, then a triangle), so the mapped path
-    stays smooth in time and frames far from them keep their exact targets.
+    knee over the last ``soft_reach`` of the reach maps every distance inside, at most :data:`REACH_MARGIN` of
+    it short of the reach (a straight arm is singular: its hinges would jitter from frame to frame); the knee
+    fades in and out over ``reach_window`` frames around those frames (a max filter, then a triangle), so the
+    mapped path stays smooth in time and frames far from them keep their exact targets.
 
     Returns:
         ``(targets (F, 3), beyond (F,), reach (F,))`` in metres.
@@ -644,7 +647,9 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
         tri = np.concatenate([np.arange(1, n + 2), np.arange(n, 0, -1)]).astype(np.float64)
         w = np.convolve(np.pad(w, n, mode="edge"), tri / tri.sum(), mode="valid")
     knee = length * (1.0 - opts.soft_reach * w)
-    zone = np.maximum(length - knee, 1e-12)
+    # the knee's asymptote stays REACH_MARGIN inside the reach: at the reach itself the arm is straight, a
+    # singular pose where the hinges wander by degrees from frame to frame within the eased tolerance
+    zone = np.maximum(length * (1.0 - REACH_MARGIN * w) - knee, 1e-12)
     soft = np.where(d > knee, knee + zone * np.tanh((d - knee) / zone), d)
     soft = np.where(w > 0.0, soft, d)
     scale = np.where(d > 0.0, soft / np.where(d > 0.0, d, 1.0), 1.0)
@@ -702,12 +707,32 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
         sol.ball[0], sol.theta[0] = first.ball[0], first.theta[0]
 
     warm = k.capped(WARM_ITERATIONS)
+    # frames whose target the first pass did not meet: beyond the reach, or position and rotation together out of
+    # what the chain allows
+    hard = ~reachable | ~conv
+
+    def warm_dls(idx: np.ndarray, st: _State, pull: _State) -> _Solved:
+        """Frames ``idx`` solved warm: capped at WARM_ITERATIONS where the first pass met the target; elsewhere (a
+        target not met exactly) on until the error stagnates, so where a frame stops does not depend on where it
+        started."""
+        far_ = np.flatnonzero(hard[idx])
+        if not len(far_):
+            return _dls(warm, task.take(idx), st, pull)
+        near_ = np.flatnonzero(~hard[idx])
+        out = _Solved(_State(np.empty_like(st.ball), np.empty_like(st.theta)), np.empty(len(idx), bool),
+                      np.empty(len(idx), np.int64), np.empty(len(idx)))
+        for sel, kern in ((near_, warm), (far_, k)):
+            if len(sel):
+                part = _dls(kern, task.take(idx[sel]), st.take(sel), pull.take(sel))
+                out.state.ball[sel], out.state.theta[sel] = part.state.ball, part.state.theta
+                out.converged[sel], out.iterations[sel], out.energy[sel] = part.converged, part.iterations, part.energy
+        return out
 
     def carry(idx: np.ndarray, base: _State, disp: np.ndarray, factor: float | np.ndarray) -> _Solved:
         """Frames ``idx`` from ``base + disp``, the null-space pull aiming at ``base + factor * disp``; a frame
         that this leaves short of the target (the pull holding it against a limit) goes again without the pull."""
         start_ = _compose(k, base, disp, 1.0)
-        res_ = _dls(warm, task.take(idx), start_, _compose(k, base, disp, factor))
+        res_ = warm_dls(idx, start_, _compose(k, base, disp, factor))
         bad = np.flatnonzero(~res_.converged & reachable[idx])
         if len(bad):
             again = _dls(warm, task.take(idx[bad]), start_.take(bad), None)
@@ -743,7 +768,7 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
     step = np.r_[0.0, np.linalg.norm(np.diff(task.tp, axis=0), axis=1)]
     smooth = step <= 0.1 * reach
     for _ in range(ROUNDS):
-        # (no seam between two frames whose targets are both beyond the reach: the arm points at them there)
+        # (no seam between two frames whose targets stand still beyond the reach: the arm points at them there)
         pairs = idx[~(far[idx] & far[idx - 1])] if far is not None else idx
         check = along_reference(pairs)
         front = pairs[_distance(k, check.state, sol.take(pairs)) >= SEAM]
@@ -955,7 +980,11 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     f = frames.frame_count
     if opts.coherence and f > 1:
         given = None if first is None else _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1))
-        res = _coherent(k, task, ref, start, reachable, reach, given, beyond > opts.tolerance)
+        # frames beyond the reach whose target stands still need no seam healing between them (the arm points at
+        # it; a wave there costs every frame); a target that moves out there is followed smoothly like any other
+        moved = np.r_[np.inf, np.linalg.norm(np.diff(tp, axis=0), axis=1) * scale]
+        still_far = (beyond > opts.tolerance) & (moved <= opts.tolerance)
+        res = _coherent(k, task, ref, start, reachable, reach, given, still_far)
         blended = np.zeros(f, dtype=bool)
         for _ in range(EASE_ROUNDS):  # an eased window changes its neighbours' pace: look again
             more = _ease(k, task, ref, res)
