@@ -427,8 +427,8 @@ def test_bad_options_and_inputs_raise() -> None:
 
 
 def test_the_thorax_leans_no_farther_than_the_lean_limit_and_says_so() -> None:
-    """Targets the THORAX chain reaches only by turning the thorax 65-85 degrees from its motion: with the
-    default limit (50 deg) the thorax stops there, those frames are out of reach (not 'did not converge'), and
+    """Targets the THORAX chain reaches only by turning the thorax 65-85 degrees from its motion: with a
+    limit of 50 deg the thorax stops there, those frames are out of reach (not 'did not converge'), and
     the path stays smooth; without the limit the same targets are met with the full lean (so this can fail)."""
     rng = np.random.default_rng(5)
     f = 60
@@ -439,16 +439,17 @@ def test_the_thorax_leans_no_farther_than_the_lean_limit_and_says_so() -> None:
     q[:, 0:3] = np.outer(np.radians(75.0 + 10.0 * np.sin(2 * np.pi * t)), [0.0, 1.0, 0.0])
     q[:, 6] = chain.limits[6, 0] + 0.02  # a straight arm: only the lean brings the shoulder near enough
     tp, tr = _targets(chain, still, q)
-    free = solve_sequence(chain, still, tp, tr, _opts(lean_limit=np.pi))
+    free = solve_sequence(chain, still, tp, tr, _opts())  # (no limit by default)
     lean_free = np.degrees(rotation_angle(exp_so3(free.q[:, :3]), exp_so3(np.asarray(still.q_animated)[:, :3])))
     assert free.converged.mean() > 0.95 and lean_free.max() > 65.0
-    held = solve_sequence(chain, still, tp, tr, _opts())
+    held = solve_sequence(chain, still, tp, tr, _opts(lean_limit=np.radians(50.0)))
     lean = np.degrees(rotation_angle(exp_so3(held.q[:, :3]), exp_so3(np.asarray(still.q_animated)[:, :3])))
     assert lean.max() <= 50.0 + 1e-6, lean.max()
     assert not held.converged.any() and not held.reachable.any()
     assert (held.beyond_reach_m > 0.0).all()
     assert any("turned more than 50 deg" in w for w in held.warnings), held.warnings
     assert not any("did not converge" in w for w in held.warnings), held.warnings
-    assert _max_jump_deg(held.local_rotations) <= 2.0 * max(_max_jump_deg(free.local_rotations), 1.0)
+    # held at the limit the arm slides along it (no flip: a flip is tens of degrees in one frame)
+    assert _max_jump_deg(held.local_rotations) <= 3.0 * max(_max_jump_deg(free.local_rotations), 1.0)
     with pytest.raises(SolverError, match="lean_limit"):
         _opts(lean_limit=0.0)

@@ -139,7 +139,8 @@ class SolverOptions:
         reach_window: frames over which that soft reach fades in and out around frames out of reach, >= 0.
         lean_limit: radians, in (0, pi]: in chains with more than one ball (THORAX), the farthest the first
             ball (the thorax) turns from the reference pose; a target the chain reaches only by leaning
-            farther is out of reach (pi: no limit).
+            farther is out of reach (pi, the default: no limit). A limit also keeps the solver from poses
+            it could reach by another branch, so a tight one can leave reachable frames short.
     """
 
     mode: str = "robust"
@@ -161,7 +162,7 @@ class SolverOptions:
     leak: float = 0.05
     soft_reach: float = 0.05
     reach_window: int = 24
-    lean_limit: float = float(np.radians(50.0))
+    lean_limit: float = float(np.pi)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
