@@ -768,14 +768,22 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
     # a target that jumps may take the pose with it)
     step = np.r_[0.0, np.linalg.norm(np.diff(task.tp, axis=0), axis=1)]
     smooth = step <= 0.1 * reach
+    # (no seam between two frames whose targets stand still beyond the reach: the arm points at them there)
+    pairs = idx[~(far[idx] & far[idx - 1])] if far is not None else idx
+    # a seam between frames i - 1 and i depends on their two solutions only: after the first round only the
+    # pairs next to a frame a wave rewrote are checked again
+    seam = np.zeros(f, dtype=bool)
+    changed = np.ones(f, dtype=bool)
     for _ in range(ROUNDS):
-        # (no seam between two frames whose targets stand still beyond the reach: the arm points at them there)
-        pairs = idx[~(far[idx] & far[idx - 1])] if far is not None else idx
-        check = along_reference(pairs)
-        front = pairs[_distance(k, check.state, sol.take(pairs)) >= SEAM]
+        recheck = pairs[changed[pairs] | changed[pairs - 1]]
+        if len(recheck):
+            check = along_reference(recheck)
+            seam[recheck] = _distance(k, check.state, sol.take(recheck)) >= SEAM
+        front = pairs[seam[pairs]]
         if not len(front) or len(front) >= seams:  # none left, or the last round healed none
             break
         seams = len(front)
+        changed[:] = False
         merge = np.zeros((len(front), k.chain.n_dof))
         gap = np.full(len(front), np.inf)
         while len(front):
@@ -792,6 +800,7 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
             g = front[put]
             sol.ball[g], sol.theta[g] = new.state.ball[put], new.state.theta[put]
             conv[g], iters[g], energy[g] = new.converged[put], new.iterations[put], new.energy[put]
+            changed[g] = True
             merge = k.difference(old, new.state)
             alive = on & (gap >= MATCH) & (front + 1 < f)
             front, merge, gap = front[alive] + 1, merge[alive], gap[alive]
