@@ -36,7 +36,7 @@ KNOWN_FAILURES = {("assimp_boxing_toes", "LEFT_ARM", "rest")}
 
 
 def _case(p, chain: str, scenario: str):
-    marks = [pytest.mark.xfail(strict=True, reason="issue 11 (issue 13 for the right arm): not smooth yet")] \
+    marks = [pytest.mark.xfail(strict=True, reason="a known failure: see KNOWN_FAILURES")] \
         if (p.stem, chain, scenario) in KNOWN_FAILURES else []
     return pytest.param(p, chain, scenario, id=f"{p.stem}-{chain}-{scenario}", marks=marks)
 
