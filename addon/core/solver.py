@@ -686,7 +686,7 @@ def _validate(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, targ
     return tp, tr
 
 
-def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np.ndarray, reach: np.ndarray,
+def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np.ndarray, smooth: np.ndarray,
               first: _State | None = None, far: np.ndarray | None = None) -> _Solved:
     """Every frame independently from ``start``, then seams healed by waves carried from the left neighbour.
 
@@ -764,10 +764,6 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
 
     idx = np.arange(1, f)
     seams = f
-    # frames whose target moved less than a tenth of the chain's length since the frame before (a smooth path;
-    # a target that jumps may take the pose with it)
-    step = np.r_[0.0, np.linalg.norm(np.diff(task.tp, axis=0), axis=1)]
-    smooth = step <= 0.1 * reach
     # (no seam between two frames whose targets stand still beyond the reach: the arm points at them there)
     pairs = idx[~(far[idx] & far[idx - 1])] if far is not None else idx
     # a seam between frames i - 1 and i depends on their two solutions only: after the first round only the
@@ -815,37 +811,35 @@ def _joint_size(k: _Kernel, dq: np.ndarray) -> np.ndarray:
     return size
 
 
-def _speed_limit(k: _Kernel, task: _Task, ref: _State, sol: _State) -> tuple[np.ndarray, np.ndarray]:
-    """Per step (frame ``i`` to ``i + 1``) how fast the pose path may move (radians per frame) for
-    :func:`_ease`, and which steps that applies to.
+def _smooth_steps(tp: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    """``(F,)`` frames whose target moved less than a tenth of the chain's reach since the frame before (frame 0:
+    True): a smooth path. A target that jumps may take the pose with it (no wave, no easing across it)."""
+    return np.r_[True, np.linalg.norm(np.diff(tp, axis=0), axis=1) <= 0.1 * reach[1:]]
+
+
+def _speed_limit(k: _Kernel, task: _Task, ref: _State, reach: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """Per step (frame ``i`` to ``i + 1``; ``steps`` ``(F - 1,)`` the solved path's, radians) how fast the pose
+    path may move (radians per frame) for :func:`_ease`.
 
     The limit is the largest of: the fastest joint rotation of the reference motion over the clip;
-    :data:`EASE_CONTEXT` times the median step of the solved path around the step (half ``reach_window``
-    frames each side, at least :data:`EASE_AROUND`: a step is a pop only where it stands out of the path's
-    own pace); the step the target's own motion asks for (its step, position over the reach plus rotation,
-    times the clip's median ratio of pose step to target step: a target that speeds up may take the pose
-    with it); and :data:`EASE_FLOOR`, or :data:`EASE_UNGUIDED` where the reference motion stands (nearly)
-    still (its keys deleted: only a larger step counts as a pop there). It applies where the target moves
-    smoothly (less than a tenth of the chain's length per frame): where the target itself jumps, the pose
-    may jump with it.
+    :data:`EASE_CONTEXT` times the median step of the solved path around the step (``reach_window`` frames
+    each side, at least :data:`EASE_AROUND`: a step is a pop only where it stands out of the path's own pace);
+    the step the target's own motion asks for (its step, position over the reach plus rotation, times the
+    clip's median ratio of pose step to target step: a target that speeds up may take the pose with it); and
+    :data:`EASE_FLOOR`, or :data:`EASE_UNGUIDED` where the reference motion stands (nearly) still (its keys
+    deleted: only a larger step counts as a pop there).
     """
     idx = np.arange(1, len(ref.theta))
     v = float(_distance(k, ref.take(idx - 1), ref.take(idx)).max())
     v = EASE_UNGUIDED if v < EASE_FLOOR else max(v, EASE_FLOOR)  # a still reference says nothing of the pace
-    reach = np.linalg.norm(task.arrays.pre_p[idx], axis=-1).sum(axis=1) + float(np.linalg.norm(task.arrays.end))
-    move = np.linalg.norm(np.diff(task.tp, axis=0), axis=1)
-    smooth = move <= 0.1 * reach
-    ask = move / reach
+    ask = np.linalg.norm(np.diff(task.tp, axis=0), axis=1) / reach[1:]
     if task.tr is not None:
         ask = ask + rotation_angle(task.tr[:-1], task.tr[1:])
-    steps = _distance(k, sol.take(idx - 1), sol.take(idx))
     half = max(EASE_AROUND, int(k.opts.reach_window))
-
-    def around(x: np.ndarray) -> np.ndarray:
-        return np.median(np.lib.stride_tricks.sliding_window_view(np.pad(x, half, mode="edge"), 2 * half + 1), axis=1)
-
+    around = np.median(np.lib.stride_tricks.sliding_window_view(np.pad(steps, half, mode="edge"), 2 * half + 1),
+                       axis=1)
     ratio = float(np.median(steps / np.maximum(ask, 1e-9)))
-    return np.maximum.reduce([np.full(len(idx), v), EASE_CONTEXT * around(steps), EASE_CONTEXT * ratio * ask]), smooth
+    return np.maximum.reduce([np.full(len(idx), v), EASE_CONTEXT * around, EASE_CONTEXT * ratio * ask])
 
 
 def _ease_windows(jump: np.ndarray, travel, f: int) -> list[tuple[int, int]]:
@@ -876,7 +870,8 @@ def _ease_windows(jump: np.ndarray, travel, f: int) -> list[tuple[int, int]]:
     return [(a, b) for a, b in wins]
 
 
-def _ease(k: _Kernel, task: _Task, ref: _State, res: _Solved) -> tuple[np.ndarray, np.ndarray] | None:
+def _ease(k: _Kernel, task: _Task, ref: _State, res: _Solved, reach: np.ndarray, smooth: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray] | None:
     """No pop: where the pose path still steps faster than :data:`EASE_TRIGGER` times its speed limit
     (:func:`_speed_limit`) from one frame to the next (a branch that ends, a seam no wave could heal), the
     displacement from the reference is blended over a window around the step with a smoothstep, the window
@@ -891,9 +886,10 @@ def _ease(k: _Kernel, task: _Task, ref: _State, res: _Solved) -> tuple[np.ndarra
     if f < 3:
         return None
     sol = res.state
-    limit, smooth = _speed_limit(k, task, ref, sol)
     idx = np.arange(1, f)
-    jump = np.flatnonzero((_distance(k, sol.take(idx - 1), sol.take(idx)) > EASE_TRIGGER * limit) & smooth)
+    was = _distance(k, sol.take(idx - 1), sol.take(idx))  # the path's steps
+    limit = _speed_limit(k, task, ref, reach, was)
+    jump = np.flatnonzero((was > EASE_TRIGGER * limit) & smooth[1:])
     if not len(jump):
         return None
     disp = k.difference(ref, sol)
@@ -922,22 +918,23 @@ def _ease(k: _Kernel, task: _Task, ref: _State, res: _Solved) -> tuple[np.ndarra
     chosen = _State(np.where(near[:, None, None, None], again.state.ball, blend.ball),
                     np.where(near[:, None], again.state.theta, blend.theta))
     # a window whose eased path steps no slower than before is left as it was
-    before = _State(sol.ball.copy(), sol.theta.copy())
+    before = sol.take(fr)
     sol.ball[fr], sol.theta[fr] = chosen.ball, chosen.theta
     after = _distance(k, sol.take(idx - 1), sol.take(idx))
-    was = _distance(k, before.take(idx - 1), before.take(idx))
     keep = np.ones(len(fr), dtype=bool)
     for lo_, hi_ in windows:
         if after[lo_:hi_].max() > EASE_GAIN * was[lo_:hi_].max():
-            keep[(fr > lo_) & (fr < hi_)] = False
-            sol.ball[lo_ + 1:hi_], sol.theta[lo_ + 1:hi_] = before.ball[lo_ + 1:hi_], before.theta[lo_ + 1:hi_]
-    fr, near, chosen = fr[keep], near[keep], chosen.take(np.flatnonzero(keep))
+            keep &= ~((fr > lo_) & (fr < hi_))
+    back = np.flatnonzero(~keep)
+    sol.ball[fr[back]], sol.theta[fr[back]] = before.ball[back], before.theta[back]
+    kept = np.flatnonzero(keep)
+    fr, near, chosen, spent = fr[kept], near[kept], chosen.take(kept), again.iterations[kept]
     if not len(fr):
         return None
     _, e, perr, ang = k.evaluate(task.take(fr), chosen)
     res.converged[fr] = k.within(task.take(fr), perr, ang)
     res.energy[fr] = np.einsum("br,br->b", e, e)
-    res.iterations[fr] = np.where(near, again.iterations, 0)
+    res.iterations[fr] = np.where(near, spent, 0)
     eased[fr] = ~near
     touched = np.zeros(f, dtype=bool)
     touched[fr] = True
@@ -994,10 +991,11 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         # it; a wave there costs every frame); a target that moves out there is followed smoothly like any other
         moved = np.r_[np.inf, np.linalg.norm(np.diff(tp, axis=0), axis=1) * scale]
         still_far = (beyond > opts.tolerance) & (moved <= opts.tolerance)
-        res = _coherent(k, task, ref, start, reachable, reach, given, still_far)
+        smooth = _smooth_steps(task.tp, reach)
+        res = _coherent(k, task, ref, start, reachable, smooth, given, still_far)
         blended = np.zeros(f, dtype=bool)
         for _ in range(EASE_ROUNDS):  # an eased window changes its neighbours' pace: look again
-            more = _ease(k, task, ref, res)
+            more = _ease(k, task, ref, res, reach, smooth)
             if more is None:
                 break
             blended = (blended & ~more[1]) | more[0]
