@@ -18,29 +18,36 @@ pytestmark = [requires_bpy, pytest.mark.usefixtures("empty_scene")]
 FRONT = np.array([0.0, -1.0, 0.0])
 
 
-def _one_frame_file(tmp_path, name: str, values: str | None) -> str:
-    """The sample's hierarchy with one frame: all channels zero (its rest pose, a T-pose) or the sample's
-    first frame when ``values`` is None."""
+def _one_frame_file(tmp_path, name: str, zeros: bool) -> str:
+    """The sample's hierarchy with one frame: all channels zero (its rest pose, a T-pose) or, without
+    ``zeros``, the sample's first frame."""
     text = SAMPLE.read_text()
     head, motion = text.split("MOTION", 1)
     rows = [r for r in motion.strip().splitlines()[2:] if r.strip()]
-    row = rows[0] if values is None else " ".join(["0"] * len(rows[0].split()))
+    row = " ".join(["0"] * len(rows[0].split())) if zeros else rows[0]
     path = tmp_path / f"{name}.bvh"
     path.write_text(f"{head}MOTION\nFrames: 1\nFrame Time: 0.008333\n{row}\n")
     return str(path)
 
 
-def _flexion_moves_toward_front(obj, bone: str, axis_local: np.ndarray, tip: np.ndarray) -> float:
-    """How far (metres, along the front) +30 degrees about the stored hinge axis moves ``tip``."""
-    pb = obj.pose.bones[bone]
-    m = np.array(obj.matrix_world @ pb.matrix)
-    rot = m[:3, :3] / np.linalg.norm(m[:3, :3], axis=0)
+def _bone_frame(obj, bone: str) -> tuple[np.ndarray, np.ndarray]:
+    """World rotation (scale divided out) and head of a pose bone."""
+    m = np.array(obj.matrix_world @ obj.pose.bones[bone].matrix)
+    return m[:3, :3] / np.linalg.norm(m[:3, :3], axis=0), m[:3, 3]
+
+
+def _turned(obj, bone: str, axis_local: np.ndarray, tip: np.ndarray, degrees: float) -> np.ndarray:
+    """``tip`` turned about the bone's head by ``degrees`` about the hinge axis ``axis_local`` (Rodrigues)."""
+    rot, head = _bone_frame(obj, bone)
     a = rot @ axis_local
     a /= np.linalg.norm(a)
-    v = tip - m[:3, 3]
-    t = math.radians(30.0)
-    turned = v * math.cos(t) + np.cross(a, v) * math.sin(t) + a * (a @ v) * (1.0 - math.cos(t))
-    return float((turned - v) @ FRONT)
+    v, t = tip - head, math.radians(degrees)
+    return head + v * math.cos(t) + np.cross(a, v) * math.sin(t) + a * (a @ v) * (1.0 - math.cos(t))
+
+
+def _flexion_moves_toward_front(obj, bone: str, axis_local: np.ndarray, tip: np.ndarray) -> float:
+    """How far (metres, along the front) +30 degrees about the stored hinge axis moves ``tip``."""
+    return float((_turned(obj, bone, axis_local, tip, 30.0) - tip) @ FRONT)
 
 
 @pytest.mark.parametrize("pose", ["t_pose", "first_frame"])
@@ -50,7 +57,7 @@ def test_a_static_arm_flexes_toward_the_front(tmp_path, pose: str, chain: str) -
 
     from addon.blender.rig import resolve_chain
 
-    path = _one_frame_file(tmp_path, pose, "0" if pose == "t_pose" else None)
+    path = _one_frame_file(tmp_path, pose, zeros=pose == "t_pose")
     assert bpy.ops.mocap_ik.import_bvh(filepath=path) == {'FINISHED'}
     obj = bpy.context.object
     obj.mocap_ik.chain = chain
@@ -70,12 +77,7 @@ def test_a_static_arm_flexes_toward_the_front(tmp_path, pose: str, chain: str) -
     assert _flexion_moves_toward_front(obj, wrist_bone, wrist, hand_tail) > 0.1 * obj.pose.bones[rig.hand].length
     # and the chain solves: a target where the hand is with the elbow flexed 20 degrees more is reached
     assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
-    pb = obj.pose.bones[elbow_bone]
-    m = np.array(obj.matrix_world @ pb.matrix)
-    rot = m[:3, :3] / np.linalg.norm(m[:3, :3], axis=0)
-    a = rot @ elbow / np.linalg.norm(rot @ elbow)
-    v, t = hand_tail - m[:3, 3], math.radians(20.0)
-    goal = m[:3, 3] + v * math.cos(t) + np.cross(a, v) * math.sin(t) + a * (a @ v) * (1.0 - math.cos(t))
+    goal = _turned(obj, elbow_bone, elbow, hand_tail, 20.0)
     mw = s.target.matrix_world.copy()
     mw.translation = tuple(goal)
     s.target.matrix_world = mw
