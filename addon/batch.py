@@ -51,29 +51,77 @@ def _hand_path(obj: bpy.types.Object, frames: np.ndarray) -> tuple[np.ndarray, n
     return tail[:, :3], rot
 
 
-def _key_target(scene, obj, target, frames: np.ndarray, opts: dict, clip: Path) -> None:
+def _clip_path(template: str, clip: Path) -> Path:
+    """``template`` with ``{clip}`` replaced by the clip's name."""
+    return Path(str(template).replace("{clip}", clip.name[:-4] if clip.suffix.lower() == ".bvh" else clip.name))
+
+
+def _key_csv(target, template: str, clip: Path, use_rot: bool) -> None:
+    """Key ``target`` along the ``frame,x,y,z[,qw,qx,qy,qz]`` CSV ``template`` names for ``clip``."""
     from .blender import animation
     from .core.batch import parse_target_csv
     from .core.errors import MocapIKError
     from .core.transforms import quaternion_to_matrix
 
+    path = _clip_path(template, clip)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except OSError as err:
+        raise MocapIKError(f"cannot read the target path {path}: {err.strerror or err}") from err
+    track = parse_target_csv(text, source=path.name)
+    if use_rot and track.quaternions is None:
+        raise MocapIKError(f"{path.name}: orientation is on but the CSV has no qw,qx,qy,qz columns")
+    rot = quaternion_to_matrix(track.quaternions) if use_rot else None
+    animation.key_transform_path(target, track.frames, track.positions, rot, name=f"{target.name}_path")
+
+
+def _key_target(scene, obj, target, frames: np.ndarray, opts: dict, clip: Path) -> None:
+    from .blender import animation
+
     use_rot = bool(obj.mocap_ik.use_orientation)
     if opts.get("target_path"):
-        path = Path(str(opts["target_path"]).replace("{clip}", clip.name[:-4] if clip.suffix.lower() == ".bvh"
-                                                     else clip.name))
-        try:
-            text = path.read_text(encoding="utf-8-sig")
-        except OSError as err:
-            raise MocapIKError(f"cannot read the target path {path}: {err.strerror or err}") from err
-        track = parse_target_csv(text, source=path.name)
-        if use_rot and track.quaternions is None:
-            raise MocapIKError(f"{path.name}: orientation is on but the CSV has no qw,qx,qy,qz columns")
-        rot = quaternion_to_matrix(track.quaternions) if use_rot else None
-        animation.key_transform_path(target, track.frames, track.positions, rot, name=f"{target.name}_path")
+        _key_csv(target, opts["target_path"], clip, use_rot)
         return
     pos, rot = _hand_path(obj, frames)
     offset = np.asarray(opts.get("target_offset") or (0.0, 0.0, 0.0), dtype=np.float64)
     animation.key_transform_path(target, frames, pos + offset, rot if use_rot else None, name=f"{target.name}_path")
+
+
+def _add_edits(scene, obj, edits: list[dict], clip: Path) -> None:
+    """The ``--edits`` list on ``obj``'s stack through Add Edit: each edit's target made as it asks (the hand
+    path moved by an offset over its window, a pin on a frame, a CSV path), its influence set."""
+    from .blender import animation
+    from .core.errors import MocapIKError
+
+    first, last = scene.frame_start, scene.frame_end
+    settings = obj.mocap_ik
+    for i, edit in enumerate(edits, start=1):
+        start, end = edit["frame_start"], edit["frame_end"]
+        if end < first or start > last:
+            raise MocapIKError(f"edit {i} ({edit['name']!r}): frames {start}-{end} are outside the clip "
+                               f"(frames {first}..{last})")
+        use_rot = settings.use_orientation if edit["use_orientation"] is None else edit["use_orientation"]
+        for o in bpy.context.view_layer.objects:
+            o.select_set(False)
+        if edit["kind"] == "pin":
+            scene.frame_set(int(edit["pin"]))
+        else:
+            target = bpy.data.objects.new(f"{obj.name}_{edit['name']}", None)
+            scene.collection.objects.link(target)
+            if edit["kind"] == "offset":
+                frames = np.arange(max(start, first), min(end, last) + 1, dtype=np.float64)
+                pos, rot = _hand_path(obj, frames)
+                animation.key_transform_path(target, frames, pos + np.asarray(edit["offset"]),
+                                             rot if use_rot else None, name=f"{target.name}_path")
+            else:
+                _key_csv(target, edit["path"], clip, use_rot)
+            target.select_set(True)
+        bpy.context.view_layer.objects.active = obj
+        bpy.ops.mocap_ik.add_edit(frame_start=start, frame_end=end, blend_in=edit["blend_in"],
+                                  blend_out=edit["blend_out"], use_orientation=use_rot)
+        settings.edits[-1].name = edit["name"]
+        settings.edits[-1].influence = edit["influence"]
+    scene.frame_set(first)
 
 
 def _save_blend_atomic(path: Path) -> None:
@@ -94,7 +142,8 @@ def bake_clip(clip: Path, opts: dict) -> dict:
     Args:
         clip: the BVH file.
         opts: ``chain``, ``settings`` ({name: value} for ``obj.mocap_ik``), ``target_offset`` (3 floats,
-            metres) or ``target_path`` (CSV; ``{clip}`` is replaced by the clip name), ``frames``
+            metres) or ``target_path`` (CSV; ``{clip}`` is replaced by the clip name) or ``edits`` (an edit list,
+            ``core.batch.parse_edits``: baked with Bake Edits), ``frames``
             (``[start, end]``, either may be None), ``output`` (folder), ``formats``.
 
     Returns:
@@ -135,11 +184,16 @@ def bake_clip(clip: Path, opts: dict) -> dict:
         if end < start:
             raise MocapIKError(f"--frames {opts['frames'][0]}:{opts['frames'][1]} is outside the clip "
                                f"(frames {first}..{last})")
-        bpy.ops.mocap_ik.add_target()
-        target = settings.target
-        _key_target(scene, obj, target, np.arange(start, end + 1, dtype=np.float64), opts, clip)
-        lap("target_s")
-        bpy.ops.mocap_ik.bake(frame_start=start, frame_end=end)
+        if opts.get("edits"):
+            _add_edits(scene, obj, opts["edits"], clip)
+            lap("target_s")
+            bpy.ops.mocap_ik.bake_edits()
+        else:
+            bpy.ops.mocap_ik.add_target()
+            target = settings.target
+            _key_target(scene, obj, target, np.arange(start, end + 1, dtype=np.float64), opts, clip)
+            lap("target_s")
+            bpy.ops.mocap_ik.bake(frame_start=start, frame_end=end)
         result["report"] = json.loads(settings.report_json)
         lap("bake_s")
         outputs = output_paths(Path(opts["output"]), clip, tuple(opts.get("formats") or ("bvh", "json")))

@@ -71,6 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
     target.add_argument("--target-path", metavar="CSV",
                         help="target = world positions per frame from a CSV of frame,x,y,z[,qw,qx,qy,qz] "
                              "(metres); {clip} in the name is replaced by each clip's name")
+    target.add_argument("--edits", metavar="JSON",
+                        help="an edit list instead of one target: windows with blends, each pulling the hand to "
+                             "its own target (the original hand moved by an offset, pinned on a frame, or a CSV "
+                             "path); see the README")
     bake.add_argument("--frames", metavar="START:END", help="frames to bake (default: the whole clip)")
     bake.add_argument("--orientation", dest="use_orientation", action="store_true", default=None,
                       help="also match the target's rotation (the original hand rotation with --target-offset)")
@@ -134,10 +138,20 @@ def _convert_setting(name: str, text: str, types: dict) -> object:
 
 def _options(args: argparse.Namespace) -> dict:
     """The per-clip options (JSON-serialisable, sent to the workers) from parsed arguments."""
-    from .core.batch import UsageError, parse_formats, parse_frames, parse_vector
+    from .core.batch import UsageError, parse_edits, parse_formats, parse_frames, parse_vector
 
-    if args.target_offset is None and args.target_path is None:
-        raise UsageError("give the target: --target-offset X,Y,Z or --target-path CSV")
+    if args.target_offset is None and args.target_path is None and args.edits is None:
+        raise UsageError("give the target: --target-offset X,Y,Z, --target-path CSV or --edits JSON")
+    edits = None
+    if args.edits is not None:
+        if args.frames:
+            raise UsageError("--frames is not used with --edits: the edits' windows say which frames are baked")
+        path = Path(args.edits)
+        try:
+            text = path.read_text(encoding="utf-8-sig")
+        except OSError as err:
+            raise UsageError(f"--edits: cannot read {args.edits}: {err.strerror or err}") from None
+        edits = parse_edits(text, source=path.name, base=path.absolute().parent)
     if args.jobs < 0:
         raise UsageError("--jobs must be 0 (this process) or more")
     if args.clips_per_process < 0:
@@ -171,6 +185,7 @@ def _options(args: argparse.Namespace) -> dict:
         "settings": settings,
         "target_offset": parse_vector(args.target_offset) if args.target_offset is not None else None,
         "target_path": target_path,
+        "edits": edits,
         "frames": list(parse_frames(args.frames)) if args.frames else None,
         "output": str(Path(args.output).absolute()),
         "formats": list(parse_formats(args.format)),

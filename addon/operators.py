@@ -326,7 +326,7 @@ class MOCAP_IK_OT_detect_axes(bpy.types.Operator):
         obj = armature_of(context)
         forget_derived(obj.mocap_ik)
         refresh_chain(obj)
-        axes = solve.ensure_hinge_axes(context.scene, obj)
+        axes = solve.ensure_hinge_axes(context.scene, obj, fresh=True)
         fmt = ", ".join
         self.report({'INFO'}, f"Elbow axis ({fmt(f'{v:.3f}' for v in axes['elbow'])}), "
                               f"wrist axis ({fmt(f'{v:.3f}' for v in axes['wrist'])})")

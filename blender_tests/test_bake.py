@@ -561,6 +561,45 @@ def test_hinge_axes_come_from_the_import_and_outlive_deleted_keys():
     assert forget == {'FINISHED'} and np.linalg.norm(np.array(s.elbow_axis)) == pytest.approx(1.0, abs=1e-5)
 
 
+def test_import_keeps_the_hinge_axes_of_both_arms():
+    """The import derives the hinge axes of every arm of the rig from the whole motion: switching to the right
+    arm after its keys were deleted bends it about its motion's axes, not about axes found in a still arm; and
+    switching back gives the left arm its own again."""
+    import bpy
+
+    from addon.blender import animation
+    from addon.blender.solve import HINGE_PROPERTY
+
+    obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
+    s = obj.mocap_ik
+    left = np.array(s.elbow_axis), np.array(s.wrist_axis), np.array(s.elbow_limits)
+    store = obj[HINGE_PROPERTY]
+    assert set(store.keys()) == {"lradius|lhand", "rradius|rhand"}, list(store.keys())
+    right_axis = np.array(store["rradius|rhand"]["elbow_axis"])
+    assert np.linalg.norm(right_axis) == pytest.approx(1.0, abs=1e-6)
+    lo, hi = store["rradius|rhand"]["elbow_limits"]
+    assert hi > lo, "the right elbow's limits come from its motion too"
+    s.chain = 'RIGHT_ARM'
+    assert bpy.ops.mocap_ik.detect_axes() == {'FINISHED'}  # from the motion, all keys still there
+    motion = np.array(s.elbow_axis), np.array(s.wrist_axis)
+    np.testing.assert_allclose(motion[0], right_axis, atol=1e-9)
+    action = obj.animation_data.action
+    arm = [fc for fc in animation.iter_fcurves(obj, action)
+           if any(f'"{b}"].rotation' in fc.data_path for b in ("rhumerus", "rradius", "rhand"))]
+    assert animation.remove_fcurves(obj, action, arm) == len(arm) > 0
+    s.chain = 'LEFT_ARM'
+    s.chain = 'RIGHT_ARM'  # settings changed after the keys went: the stored axes stay the motion's
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=60) == {'FINISHED'}
+    assert s.hinge_bones == "rradius|rhand"
+    np.testing.assert_allclose(np.array(s.elbow_axis), motion[0], atol=1e-9)
+    np.testing.assert_allclose(np.array(s.wrist_axis), motion[1], atol=1e-9)
+    s.chain = 'THORAX'  # the left arm's elbow and wrist again: the import's axes, as they were
+    assert bpy.ops.mocap_ik.solve_frame() == {'FINISHED'}
+    assert s.hinge_bones == "lradius|lhand"
+    for got, want in zip((s.elbow_axis, s.wrist_axis, s.elbow_limits), left):
+        np.testing.assert_allclose(np.array(got), want, atol=1e-9)
+
+
 def test_bake_honours_target_parents_and_constraints():
     import bpy
 

@@ -174,6 +174,55 @@ def test_target_path_csv(tmp_path):
     assert "qw,qx,qy,qz" in reason
 
 
+def test_edit_list(tmp_path):
+    """``--edits``: the hand pulled by an offset over one window (blended in and out) and pinned over another;
+    outside the windows the clip's own hand path, on the windows the edits' targets."""
+    offset = np.array(OFFSET)
+    edits = tmp_path / "edits.json"
+    edits.write_text(json.dumps([
+        {"name": "reach", "frame_start": 100, "frame_end": 160, "blend_in": 10, "blend_out": 10,
+         "offset": list(offset)},
+        {"name": "hold", "frame_start": 200, "frame_end": 260, "pin": 200, "blend_in": 5, "blend_out": 5},
+    ]))
+    out = tmp_path / "out"
+    assert _main(["bake", SAMPLE, "--chain", "THORAX", "--edits", edits, "--output", out, "--jobs", "0"]) == 0
+    result = json.loads((out / "trial001_like_reach.json").read_text())
+    report = result["report"]
+    assert [e["name"] for e in report["edits"]] == ["reach", "hold"], report["edits"]
+    assert report["frames"] == report["converged"] == (160 - 100 - 1) + (260 - 200 - 1), report
+    outside = np.r_[np.arange(1, 100, 9), np.arange(161, 200, 7), np.arange(261, 481, 20)]
+    full_reach, full_hold = np.arange(110, 151, 8), np.arange(205, 256, 10)
+    frames = np.r_[outside, full_reach, full_hold]
+    got = _hand_path(out / "trial001_like_reach.bvh", frames)
+    orig = _hand_path(SAMPLE, frames)
+    n, m = len(outside), len(full_reach)
+    np.testing.assert_allclose(got[:n], orig[:n], atol=1e-5)
+    np.testing.assert_allclose(got[n:n + m], orig[n:n + m] + offset, atol=1e-5)
+    pin = _hand_path(SAMPLE, [200])[0]
+    np.testing.assert_allclose(got[n + m:], np.broadcast_to(pin, (len(full_hold), 3)), atol=1e-5)
+
+
+@pytest.mark.parametrize("edits, message", [
+    ("[", "not valid JSON"),
+    ("{}", "a JSON list of edits"),
+    ('[{"frame_start": 10, "frame_end": 20}]', "exactly one target"),
+    ('[{"frame_start": 10, "frame_end": 20, "pin": 10, "offset": [0, 0, 0]}]', "got offset, pin"),
+    ('[{"frame_start": 30, "frame_end": 20, "pin": 10}]', "before frame_start"),
+    ('[{"frame_start": 10, "frame_end": 20, "blend_in": 8, "blend_out": 8, "pin": 10}]', "do not fit"),
+    ('[{"frame_start": 10, "frame_end": 20, "offset": [0, 0]}]', "three finite numbers"),
+    ('[{"frame_start": 10, "frame_end": 20, "pin": 10, "influense": 1}]', "unknown key 'influense'"),
+    ('[{"frame_start": 10, "frame_end": 20, "pin": 10, "influence": 2}]', "from 0 to 1"),
+    ('[{"frame_start": 10, "frame_end": 20, "path": "nowhere.csv"}]', "is not a file"),
+])
+def test_bad_edit_lists_are_usage_errors(edits, message, tmp_path, capsys):
+    path = tmp_path / "edits.json"
+    path.write_text(edits)
+    assert _main(["bake", SAMPLE, "--edits", path, "--output", tmp_path / "out"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "edits.json" in err, err
+    assert not (tmp_path / "out" / "summary.json").exists()
+
+
 def test_worker_processes_and_a_crash_loses_one_clip(tmp_path, monkeypatch, capsys):
     """--jobs 2: clips run in worker processes; a worker that dies fails only its clip and is replaced."""
     from addon import cli

@@ -208,6 +208,35 @@ def test_inside_the_hand_is_on_the_blended_target(chain: str) -> None:
     assert ang.max() <= np.degrees(s.angle_tolerance) + 1e-3, f"{ang.max():.5f} deg"
 
 
+def test_a_driven_influence_is_read_as_blender_evaluates_it() -> None:
+    """An influence with a driver (no keys) shapes the hand path as it plays: the hand is on the target blended by
+    the driver's value on every frame; the report says the influence was animated."""
+    import bpy
+
+    from addon.core.edits import blend_targets
+
+    obj = _import(chain="THORAX")
+    frames = np.arange(100, 201)
+    pos, rot, _b, _h = _track(obj, frames)
+    cup = _keyed_target("cup", frames, pos + OFFSET, rot)
+    _add_edit(obj, cup, frame_start=100, frame_end=200, blend_in=0, blend_out=0)
+    driver = obj.driver_add("mocap_ik.edits[0].influence").driver
+    driver.type = 'SCRIPTED'
+    driver.expression = "min(max((frame - 120) / 40, 0), 1)"  # a simple expression: no Python needed
+    driven = np.clip((frames - 120) / 40.0, 0.0, 1.0)
+    bpy.context.scene.frame_set(140)
+    assert obj.mocap_ik.edits[0].influence == pytest.approx(0.5)
+    assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
+    got, _r, _b, _h = _track(obj, frames)
+    want, _rot = blend_targets(pos, rot, (pos + OFFSET)[None], rot[None], driven[None], [False])
+    err = np.linalg.norm(got - want, axis=1)
+    assert err.max() <= obj.mocap_ik.tolerance + KEY_SLACK_M, f"frame {frames[np.argmax(err)]}: {err.max():.2e} m"
+    np.testing.assert_allclose(got[frames < 120], pos[frames < 120], atol=1e-6)  # influence 0 there
+    report = json.loads(obj.mocap_ik.report_json)
+    assert report["edits"][0]["influence"] == "animated" and report["edits"][0]["frames_active"] == 80, report
+    assert bpy.context.scene.frame_current == 140, "the frame the user was on"
+
+
 def _track_object(obj, frames):
     import bpy
 

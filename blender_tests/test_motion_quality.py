@@ -32,7 +32,11 @@ def _clips() -> list:
 #: Boxing, LEFT_ARM, rest start, first 300 frames: a 26.7 deg change of branch on frame 186 against a reference
 #: that moves at most 5.6 deg a frame on these frames (17.4 over the first 900, where the judged round trip
 #: passes); eased, it would leave 9 frames off the target (97% within tolerance).
-KNOWN_FAILURES = {("assimp_boxing_toes", "LEFT_ARM", "rest")}
+#: RIGHT_ARM rest start, first 300 frames: boxing (13.7 deg against the reference's 6.6; passes over the judged
+#: 900 frames, whose reference moves 30.1 deg a frame) and pymo_av8walk (5.8 deg against 1.6: a near-straight
+#: elbow where waves from a run of seams leave one null-space step; 10.6 against 3.8 over 900 frames).
+KNOWN_FAILURES = {("assimp_boxing_toes", "LEFT_ARM", "rest"), ("assimp_boxing_toes", "RIGHT_ARM", "rest"),
+                  ("pymo_av8walk", "RIGHT_ARM", "rest")}
 
 
 def _case(p, chain: str, scenario: str):
@@ -41,12 +45,13 @@ def _case(p, chain: str, scenario: str):
     return pytest.param(p, chain, scenario, id=f"{p.stem}-{chain}-{scenario}", marks=marks)
 
 
-#: The right arm (the mirrored chains) on one clip, to keep CI short: the chain code is the left's, mirrored.
+#: The right arm (the mirrored chains): the rest start on every clip (the hinge axes of both arms come from the
+#: import), the other two round trips on one clip, to keep CI short: the chain code is the left's, mirrored.
 RIGHT_CLIPS = ("snu_trial001",)
 
 CASES = [_case(p, chain, scenario) for p in _clips() for chain, _rot in CHAINS for scenario in SCENARIOS]
-CASES += [_case(p, chain, scenario) for p in _clips() if p.stem in RIGHT_CLIPS
-          for chain, _rot in RIGHT_CHAINS for scenario in SCENARIOS]
+CASES += [_case(p, chain, scenario) for p in _clips() for chain, _rot in RIGHT_CHAINS for scenario in SCENARIOS
+          if scenario == "rest" or p.stem in RIGHT_CLIPS]
 
 
 @pytest.mark.parametrize("path,chain,scenario", CASES)

@@ -12,8 +12,8 @@ import numpy as np
 from ..core.errors import ChainError, MocapIKError
 from ..core.naming import find_chain
 
-__all__ = ["RigChain", "resolve_chain", "add_target", "add_pin", "check_target", "describe_chain", "hand_path",
-           "target_name"]
+__all__ = ["RigChain", "resolve_chain", "resolve_preset", "add_target", "add_pin", "check_target", "describe_chain",
+           "hand_path", "target_name"]
 
 _FIXED = " (fixed)"  # suffix of the role of a bone in the path that keeps its motion (the clavicle)
 _ROLE_LABELS = {"thorax": "Thorax", "clavicle": "Clavicle", "shoulder": "Shoulder", "elbow": "Elbow",
@@ -108,12 +108,22 @@ def resolve_chain(obj: bpy.types.Object, *, remember: bool = True) -> RigChain:
     return chain
 
 
-def _resolve(obj: bpy.types.Object) -> RigChain:
+def resolve_preset(obj: bpy.types.Object, kind: str) -> RigChain:
+    """Resolve the preset ``kind`` (``"LEFT_ARM"``, ``"RIGHT_ARM"``, ...) on ``obj`` whatever its chain setting
+    is, without remembering it (the import derives the hinge axes of every arm the rig has).
+
+    Raises:
+        ChainError: no such chain on ``obj``.
+    """
+    return _resolve(obj, kind)
+
+
+def _resolve(obj: bpy.types.Object, kind: str | None = None) -> RigChain:
     settings = obj.mocap_ik
     names, parents = _bone_parents(obj.data)
     if not names:
         raise ChainError(f"armature {obj.name!r} has no bones")
-    kind = settings.chain
+    kind = kind or settings.chain
     custom = None
     if kind == 'CUSTOM':
         custom = [settings.shoulder_bone, settings.elbow_bone, settings.wrist_bone]

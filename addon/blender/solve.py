@@ -28,11 +28,11 @@ from ..core.solver import IKResult, SolverOptions, solve_sequence
 from ..core.transforms import matrix_to_quaternion, quaternion_to_matrix
 from ..core.twist import distribute_forearm_twist
 from . import animation, convert, sampling
-from .rig import RigChain, check_target, resolve_chain
+from .rig import RigChain, check_target, resolve_chain, resolve_preset
 
 __all__ = ["ChainInputs", "BakeReport", "chain_inputs", "solver_options", "solve_frame", "bake",
-           "restore_original", "ensure_hinge_axes", "derive_hinge_axes", "ERROR_PROPERTY", "CHUNK_FRAMES",
-           "bake_edits", "checked_edits", "influence_path"]
+           "restore_original", "ensure_hinge_axes", "derive_hinge_axes", "HINGE_PROPERTY", "ERROR_PROPERTY",
+           "CHUNK_FRAMES", "bake_edits", "checked_edits", "influence_path"]
 
 #: Custom property on the armature that the bake keys with the per-frame position error (mm).
 ERROR_PROPERTY = "mocap_ik_error_mm"
@@ -77,22 +77,59 @@ def _hinge_bones(rig: RigChain) -> str:
 
 
 def _hinge_axes(obj: bpy.types.Object, rig: RigChain) -> dict[str, np.ndarray] | None:
-    """Stored hinge axes and limits keyed by role (``elbow``, ``wrist``, ``elbow_limits``, ...), or None.
-
-    None also when they were derived for other elbow and wrist bones than ``rig``'s (another chain preset).
+    """Hinge axes and limits of ``rig``'s elbow and wrist keyed by role (``elbow``, ``wrist``, ``elbow_limits``,
+    ...), or None: the ones in ``obj.mocap_ik`` when they belong to these bones (or were set by hand), else the
+    ones the import stored for these bones (:data:`HINGE_PROPERTY`: every arm of the rig, so switching to the
+    other arm after its keys were deleted still bends it about its motion's axes).
     """
     s = obj.mocap_ik
-    if s.hinge_bones and s.hinge_bones != _hinge_bones(rig):
+    key = _hinge_bones(rig)
+    if s.hinge_bones == key or (not s.hinge_bones and np.linalg.norm(np.array(s.elbow_axis)) > 1e-6):
+        return _axes(s.elbow_axis, s.wrist_axis, s.elbow_limits, s.wrist_limits)
+    entry = _stored_hinges(obj, key)
+    if entry is None or "elbow_axis" not in entry:
         return None
-    elbow, wrist = np.array(s.elbow_axis, dtype=np.float64), np.array(s.wrist_axis, dtype=np.float64)
+    return _axes(entry["elbow_axis"], entry["wrist_axis"], entry["elbow_limits"], entry["wrist_limits"])
+
+
+def _axes(elbow, wrist, elbow_limits, wrist_limits) -> dict[str, np.ndarray] | None:
+    elbow, wrist = np.array(elbow, dtype=np.float64), np.array(wrist, dtype=np.float64)
     if np.linalg.norm(elbow) < 1e-6 or np.linalg.norm(wrist) < 1e-6:
         return None
     out = {"elbow": elbow, "wrist": wrist}
-    for role in ("elbow", "wrist"):
-        lo, hi = getattr(s, f"{role}_limits")
+    for role, (lo, hi) in (("elbow", elbow_limits), ("wrist", wrist_limits)):
         if hi > lo:
-            out[f"{role}_limits"] = np.array([lo, hi])
+            out[f"{role}_limits"] = np.array([lo, hi], dtype=np.float64)
     return out
+
+
+#: Custom property on the armature: per elbow|wrist bone pair (``"lradius|lhand"``), the hinge axes and limits
+#: derived at import (``elbow_axis``, ``wrist_axis``, ``elbow_limits``, ``wrist_limits``) and the hinges'
+#: captured swing per frame (``start``, ``quaternions``: 2 x 4 per frame), for every arm of the rig.
+HINGE_PROPERTY = "mocap_ik_hinges"
+#: The same for one pair only, as files saved by earlier versions hold it (read, never written).
+SWING_PROPERTY = "mocap_ik_hinge_swing"
+
+
+def _stored_hinges(obj: bpy.types.Object, key: str):
+    """The import's record for the elbow|wrist pair ``key`` (an ID property group), or None."""
+    store = obj.get(HINGE_PROPERTY)
+    if store is not None and key in store:
+        return store[key]
+    legacy = obj.get(SWING_PROPERTY)
+    if legacy is not None and legacy.get("bones") == key:
+        return legacy
+    return None
+
+
+def _store_hinges(obj: bpy.types.Object, key: str, **values: object) -> None:
+    """Merge ``values`` into the record of ``key`` in :data:`HINGE_PROPERTY`."""
+    if obj.get(HINGE_PROPERTY) is None:
+        obj[HINGE_PROPERTY] = {}
+    store = obj[HINGE_PROPERTY]
+    entry = store[key].to_dict() if key in store else {}
+    entry.update(values)
+    store[key] = entry
 
 
 def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pose: np.ndarray | None,
@@ -172,10 +209,6 @@ def _front(obj: bpy.types.Object, rig: RigChain, base_world: np.ndarray, parent_
     return base_world[:3, :3] @ front
 
 
-#: Custom property on the armature: the hinges' captured swing per frame (see :func:`derive_hinge_axes`).
-SWING_PROPERTY = "mocap_ik_hinge_swing"
-
-
 def _unkeyed_rotations(obj: bpy.types.Object, bones: list[str]) -> list[str]:
     """Those of ``bones`` without a rotation curve in the armature's action (one pass over its curves)."""
     adt = obj.animation_data
@@ -195,8 +228,8 @@ def _captured_swing(obj: bpy.types.Object, rig: RigChain, frames: np.ndarray) ->
     flexion sits on the same forearm twist the target was captured with. Only the frames asked for are
     read from the stored array (a drag solves one frame).
     """
-    stored = obj.get(SWING_PROPERTY)
-    if stored is None or stored.get("bones") != _hinge_bones(rig):
+    stored = _stored_hinges(obj, _hinge_bones(rig))
+    if stored is None or "quaternions" not in stored:
         return None
     n = len(rig.ik_bones)
     bare = _unkeyed_rotations(obj, [rig.ik_bones[n - 2], rig.ik_bones[n - 1]])
@@ -285,16 +318,19 @@ def _targets(inputs: ChainInputs, use_orientation: bool) -> tuple[np.ndarray, np
     return pos, (rot / np.linalg.norm(rot, axis=-2, keepdims=True)) if use_orientation else None
 
 
-def ensure_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict[str, np.ndarray]:
+def ensure_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object, *, fresh: bool = False
+                      ) -> dict[str, np.ndarray]:
     """Hinge axes of the chain, derived once from the armature's whole motion and kept in ``obj.mocap_ik``.
 
-    The import derives them (:func:`derive_hinge_axes`: the motion is all there then); stored axes (set
-    there, by Detect Hinge Axes or by the user) are used as given, so a one-frame solve and a bake bend the
-    elbow about the same axis, and deleting the arm's keys later does not change them.
+    The import derives them for every arm of the rig (:func:`derive_hinge_axes`: the motion is all there
+    then); stored axes (set there, by Detect Hinge Axes or by the user) are used as given, so a one-frame
+    solve and a bake bend the elbow about the same axis, and deleting the arm's keys later does not change
+    them. ``fresh``: derive them again from the motion as it is now (Detect Hinge Axes).
     """
     rig = resolve_chain(obj)
-    axes = _hinge_axes(obj, rig)
+    axes = None if fresh else _hinge_axes(obj, rig)
     if axes is not None and "elbow_limits" in axes and "wrist_limits" in axes:
+        _show(obj, rig, axes)
         return axes
     adt = obj.animation_data
     if adt is not None and adt.action is not None:
@@ -305,9 +341,24 @@ def ensure_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object) -> dict[str
     return _hinge_axes(obj, rig)  # type: ignore[return-value]
 
 
+def _show(obj: bpy.types.Object, rig: RigChain, axes: dict[str, np.ndarray]) -> None:
+    """Put the stored axes of ``rig``'s hinges into ``obj.mocap_ik`` (what the panel shows and the user edits),
+    keeping the ones shown so far with the import's record of their own bones."""
+    s, key = obj.mocap_ik, _hinge_bones(rig)
+    if s.hinge_bones == key:
+        return
+    if s.hinge_bones:
+        _store_hinges(obj, s.hinge_bones, elbow_axis=list(s.elbow_axis), wrist_axis=list(s.wrist_axis),
+                      elbow_limits=list(s.elbow_limits), wrist_limits=list(s.wrist_limits))
+    s.elbow_axis, s.wrist_axis = axes["elbow"], axes["wrist"]
+    s.elbow_limits, s.wrist_limits = axes["elbow_limits"], axes["wrist_limits"]
+    s.hinge_bones = key
+
+
 def _derive(scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain, frames: np.ndarray,
-            axes: dict[str, np.ndarray] | None) -> ChainFrames:
-    """Derive the hinge axes and limits from the chain's motion on ``frames``, store them, return the frames."""
+            axes: dict[str, np.ndarray] | None, *, show: bool = True) -> ChainFrames:
+    """Derive the hinge axes and limits from the chain's motion on ``frames``, store them (in ``obj.mocap_ik``
+    with ``show``, and in the record of their bones), return the chain's frames."""
     if sampling.object_keys_are_exact(obj):
         basis = sampling.pose_basis_matrices(obj, list(rig.path), frames)
     else:
@@ -316,19 +367,27 @@ def _derive(scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain, frames
         basis = basis[:, 1:] if rig.base else basis
     eye = np.broadcast_to(np.eye(4), (len(frames), 4, 4)).copy()
     inputs = _build(obj, rig, eye, eye if rig.base else None, basis, eye, axes)
-    chain, n, s = inputs.chain, inputs.chain.n_joints, obj.mocap_ik
-    s.elbow_axis = chain.hinge_axes[n - 2]
-    s.wrist_axis = chain.hinge_axes[n - 1]
-    s.elbow_limits = chain.limits[-2]
-    s.wrist_limits = chain.limits[-1]
-    s.hinge_bones = _hinge_bones(rig)
+    chain, n = inputs.chain, inputs.chain.n_joints
+    values = dict(elbow_axis=chain.hinge_axes[n - 2].tolist(), wrist_axis=chain.hinge_axes[n - 1].tolist(),
+                  elbow_limits=chain.limits[-2].tolist(), wrist_limits=chain.limits[-1].tolist())
+    _store_hinges(obj, _hinge_bones(rig), **values)
+    if show:
+        s = obj.mocap_ik
+        for name, value in values.items():
+            setattr(s, name, value)
+        s.hinge_bones = _hinge_bones(rig)
     return inputs.frames
 
 
+#: The presets whose hinges the import derives (the thorax chains share their arm's elbow and wrist).
+_ARMS = ("LEFT_ARM", "RIGHT_ARM", "THORAX", "THORAX_RIGHT")
+
+
 def derive_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object) -> bool:
-    """At import: derive and store the hinge axes of ``obj``'s chain from its whole motion, and the hinges'
-    captured swing on every frame (used where their keys are deleted later, see :func:`_captured_swing`),
-    both from one sampling of the keys.
+    """At import: derive and store the hinge axes of every arm of ``obj`` from its whole motion, and the
+    hinges' captured swing on every frame (used where their keys are deleted later, see
+    :func:`_captured_swing`), from one sampling of the keys per arm; the chain set in ``obj.mocap_ik`` shows
+    its own (the others are used when the user switches to them, :func:`_hinge_axes`).
 
     Returns False (nothing stored) when the armature has no arm chain: that is no error for an import.
     """
@@ -343,9 +402,18 @@ def derive_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object) -> bool:
         return True
     lo, hi = adt.action.frame_range
     frames = np.arange(math.floor(lo), math.ceil(hi) + 1, dtype=np.float64)
-    fixed = _derive(scene, obj, rig, frames, None).fixed_rot[:, -2:]
-    obj[SWING_PROPERTY] = {"bones": _hinge_bones(rig), "start": float(frames[0]),
-                           "quaternions": matrix_to_quaternion(fixed).reshape(-1).tolist()}
+    others = {}
+    for kind in _ARMS:
+        try:
+            other = resolve_preset(obj, kind)
+        except ChainError:
+            continue
+        others.setdefault(_hinge_bones(other), other)
+    others.pop(_hinge_bones(rig), None)
+    for key, other in [*others.items(), (_hinge_bones(rig), rig)]:
+        fixed = _derive(scene, obj, other, frames, None, show=other is rig).fixed_rot[:, -2:]
+        _store_hinges(obj, key, start=float(frames[0]),
+                      quaternions=matrix_to_quaternion(fixed).reshape(-1).tolist())
     return True
 
 
@@ -770,22 +838,42 @@ def checked_edits(obj: bpy.types.Object) -> list[_EditSpec]:
     return out
 
 
-def _sample_influence(obj: bpy.types.Object, specs: list[_EditSpec], frames: np.ndarray
-                      ) -> tuple[np.ndarray, list[bpy.types.FCurve]]:
-    """``(E, F)`` influence of each edit on ``frames``: its curve in the action playing now, else its value;
-    and those curves (the bake carries them into the new action)."""
+def _sample_influence(scene: bpy.types.Scene, obj: bpy.types.Object, specs: list[_EditSpec], frames: np.ndarray
+                      ) -> tuple[np.ndarray, list[bpy.types.FCurve], set[int]]:
+    """``(E, F)`` influence of each edit on ``frames``; the curves of the action playing now that it came from
+    (the bake carries them into the new action); and the edits whose influence was evaluated frame by frame.
+
+    A curve in the active action alone is read from its keys; an influence with a driver, or on an armature
+    whose NLA tracks play (their strips may hold it, or blend with the action), is read as Blender evaluates it,
+    with one ``frame_set`` per frame; else the value as set.
+    """
     adt = obj.animation_data
     action = adt.action if adt is not None else None
+    nla = adt is not None and any(not t.mute and len(t.strips) for t in adt.nla_tracks)
     out = np.empty((len(specs), len(frames)))
-    curves = []
+    curves, evaluated = [], set()
     for e, spec in enumerate(specs):
-        fc = animation.find_fcurve(obj, action, influence_path(spec.index), 0) if action is not None else None
+        path = influence_path(spec.index)
+        fc = animation.find_fcurve(obj, action, path, 0) if action is not None else None
         if fc is not None and len(fc.keyframe_points):
-            out[e] = sampling.evaluate_fcurve(fc, frames)
             curves.append(fc)
+        if nla or (adt is not None and adt.drivers.find(path) is not None):
+            evaluated.add(e)
+        elif fc is not None and len(fc.keyframe_points):
+            out[e] = sampling.evaluate_fcurve(fc, frames)
         else:
             out[e] = obj.mocap_ik.edits[spec.index].influence
-    return out, curves
+    if evaluated:
+        edits = obj.mocap_ik.edits
+        current = (scene.frame_current, scene.frame_subframe)
+        try:
+            for j, frame in enumerate(frames):
+                scene.frame_set(int(math.floor(frame)), subframe=float(frame - math.floor(frame)))
+                for e in evaluated:
+                    out[e, j] = edits[specs[e].index].influence
+        finally:
+            scene.frame_set(current[0], subframe=current[1])
+    return np.clip(out, 0.0, 1.0), curves, evaluated
 
 
 def _sample_targets(scene: bpy.types.Scene, targets: list[bpy.types.Object], frames: np.ndarray) -> np.ndarray:
@@ -823,7 +911,7 @@ def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
     lo = min(s.window.frame_start for s in specs)
     hi = max(s.window.frame_end for s in specs)
     frames = np.arange(lo, hi + 1, dtype=np.float64)
-    influence, influence_curves = _sample_influence(obj, specs, frames)  # from the action the user sees
+    influence, influence_curves, evaluated = _sample_influence(scene, obj, specs, frames)  # as the user sees it
     weights = edit_weights([s.window for s in specs], influence, frames)
     runs = active_runs((weights > 0.0).any(axis=0))
     if not runs:
@@ -880,8 +968,8 @@ def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
         listed.append({"name": spec.name, "target": spec.target.name, "frame_start": int(spec.window.frame_start),
                        "frame_end": int(spec.window.frame_end), "blend_in": int(spec.window.blend_in),
                        "blend_out": int(spec.window.blend_out), "use_orientation": spec.use_orientation,
-                       "influence": "keyed" if any(fc.data_path == influence_path(spec.index)
-                                                   for fc in influence_curves)
+                       "influence": "animated" if e in evaluated
+                       else "keyed" if any(fc.data_path == influence_path(spec.index) for fc in influence_curves)
                        else float(settings.edits[spec.index].influence),
                        "frames_active": int(active.sum()),
                        "frames_full": int((weights[e] >= 1.0).sum())})

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import glob
 import io
+import json
 import os
 from pathlib import Path
 from typing import NamedTuple
@@ -18,7 +19,7 @@ import numpy as np
 
 from .errors import MocapIKError
 
-__all__ = ["FORMATS", "UsageError", "parse_vector", "parse_frames", "parse_formats", "expand_inputs",
+__all__ = ["FORMATS", "UsageError", "parse_edits", "parse_vector", "parse_frames", "parse_formats", "expand_inputs",
            "clip_name", "output_paths", "is_up_to_date", "TargetPath", "parse_target_csv", "format_table",
            "count_statuses", "parse_shard", "shard", "merge_summaries"]
 
@@ -173,6 +174,95 @@ def parse_target_csv(text: str, *, source: str = "target CSV") -> TargetPath:
             raise MocapIKError(f"{source}: a quaternion of zero length (row {int(np.argmin(norm)) + 1})")
         quats = quats / norm[:, None]
     return TargetPath(frames, data[:, 1:4], quats)
+
+
+#: Keys of one edit in an ``--edits`` file; exactly one of TARGET_KINDS says where its target is.
+EDIT_KEYS = {"name", "frame_start", "frame_end", "blend_in", "blend_out", "use_orientation", "influence",
+             "offset", "pin", "path"}
+TARGET_KINDS = ("offset", "pin", "path")
+#: Blend frames of an edit that does not give them (as Add Edit: less in a short window).
+DEFAULT_BLEND = 10
+
+
+def parse_edits(text: str, *, source: str = "edits JSON", base: Path | None = None) -> list[dict]:
+    """Read an edit list: a JSON array of objects, each a window and where its target is.
+
+    Each edit: ``frame_start``, ``frame_end`` (scene frames, integers), optional ``blend_in``, ``blend_out``
+    (frames; default 10, less in a short window), ``use_orientation`` (default: the ``--orientation``
+    setting), ``influence`` (0-1, default 1), ``name``; and exactly one target: ``"offset": [x, y, z]`` (the
+    clip's hand path over the window moved by this world offset, metres), ``"pin": frame`` (the hand held
+    where it is on that frame; ``true``: on ``frame_start``) or ``"path": "file.csv"`` (a ``--target-path``
+    CSV, ``{clip}`` replaced by each clip's name; relative to ``base``, the JSON file's folder).
+
+    Returns:
+        The edits as plain dicts with every key set (JSON-serialisable, paths absolute).
+
+    Raises:
+        UsageError: not JSON, not a non-empty list of objects, an unknown key, a missing or bad value, a
+            window whose blends do not fit, none or several targets (each message names the edit).
+    """
+    try:
+        data = json.loads(text)
+    except ValueError as err:
+        raise UsageError(f"{source}: not valid JSON: {err}") from None
+    if not isinstance(data, list) or not data:
+        raise UsageError(f"{source}: expected a JSON list of edits, got {type(data).__name__}")
+    out = []
+    for i, edit in enumerate(data, start=1):
+        label = f"{source}: edit {i}"
+        if not isinstance(edit, dict):
+            raise UsageError(f"{label}: expected an object, got {type(edit).__name__}")
+        unknown = sorted(set(edit) - EDIT_KEYS)
+        if unknown:
+            raise UsageError(f"{label}: unknown key {unknown[0]!r} (known: {', '.join(sorted(EDIT_KEYS))})")
+
+        def integer(key: str, default: int | None = None, edit: dict = edit, label: str = label) -> int:
+            value = edit.get(key, default)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
+                raise UsageError(f"{label}: {key!r} must be a whole number of frames, got {value!r}")
+            return int(value)
+
+        start, end = integer("frame_start"), integer("frame_end")
+        if end < start:
+            raise UsageError(f"{label}: frame_end {end} is before frame_start {start}")
+        room = (end - start) // 2
+        blend_in = integer("blend_in", min(DEFAULT_BLEND, room))
+        blend_out = integer("blend_out", min(DEFAULT_BLEND, room))
+        if blend_in < 0 or blend_out < 0 or blend_in + blend_out > end - start:
+            raise UsageError(f"{label}: blends {blend_in} + {blend_out} frames do not fit the window {start}-{end}")
+        influence = edit.get("influence", 1.0)
+        if isinstance(influence, bool) or not isinstance(influence, (int, float)) or not 0.0 <= influence <= 1.0:
+            raise UsageError(f"{label}: 'influence' must be a number from 0 to 1, got {influence!r}")
+        orient = edit.get("use_orientation")
+        if orient is not None and not isinstance(orient, bool):
+            raise UsageError(f"{label}: 'use_orientation' must be true or false, got {orient!r}")
+        kinds = [k for k in TARGET_KINDS if k in edit]
+        if len(kinds) != 1:
+            raise UsageError(f"{label}: give exactly one target: 'offset': [x, y, z], 'pin': frame or "
+                             f"'path': 'file.csv'" + (f" (got {', '.join(kinds)})" if kinds else ""))
+        kind, value = kinds[0], edit[kinds[0]]
+        if kind == "offset":
+            if (not isinstance(value, list) or len(value) != 3
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+                    or not np.isfinite(value).all()):
+                raise UsageError(f"{label}: 'offset' must be three finite numbers [x, y, z], got {value!r}")
+            value = [float(v) for v in value]
+        elif kind == "pin":
+            value = start if value is True else integer("pin")
+        else:
+            if not isinstance(value, str) or not value.strip():
+                raise UsageError(f"{label}: 'path' must be a file name, got {value!r}")
+            path = Path(value)
+            value = str(path if path.is_absolute() else (base or Path.cwd()) / path)
+            if "{clip}" not in value and not Path(value).is_file():
+                raise UsageError(f"{label}: 'path' {value} is not a file")
+        name = edit.get("name", f"Edit {i}")
+        if not isinstance(name, str) or not name:
+            raise UsageError(f"{label}: 'name' must be a text, got {name!r}")
+        out.append({"name": name, "frame_start": start, "frame_end": end, "blend_in": blend_in,
+                    "blend_out": blend_out, "use_orientation": orient, "influence": float(influence),
+                    "kind": kind, kind: value})
+    return out
 
 
 def _cell(value, fmt: str) -> str:
