@@ -460,12 +460,14 @@ SAMPLE_FILES = {
     "cmu_like_tpose_reach.bvh": (31, "ZYX", "LeftHandIndex1", "CMU"),
     "makehuman_like_twist_reach.bvh": (30, "ZXY", "wrist.L", "cm"),
     "rigify_like_twist_reach.bvh": (30, "XYZ", "DEF-hand.L", "cm"),
+    "game_like_twist_reach.bvh": (26, "ZXY", "hand_l", "cm"),
 }
 #: The toe joints of each sample (they stay planted).
 SAMPLE_TOES = {"trial001_like_reach.bvh": ("ltoes", "rtoes"),
                "cmu_like_tpose_reach.bvh": ("LeftToeBase", "RightToeBase"),
                "makehuman_like_twist_reach.bvh": ("toe1-1.L", "toe1-1.R"),
-               "rigify_like_twist_reach.bvh": ("DEF-toe.L", "DEF-toe.R")}
+               "rigify_like_twist_reach.bvh": ("DEF-toe.L", "DEF-toe.R"),
+               "game_like_twist_reach.bvh": ("ball_l", "ball_r")}
 
 
 @pytest.fixture(scope="module")

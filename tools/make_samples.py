@@ -15,7 +15,15 @@ Run from anywhere: ``python tools/make_samples.py`` rewrites
   about their bone axis, the clavicle and the shoulder blade lift;
 * ``sample_bvh/rigify_like_twist_reach.bvh``: the same clip with Rigify deform-bone names
   (``DEF-shoulder.L > DEF-shoulder_blade.L > DEF-upper_arm.L > DEF-upper_arm.L.001 >
-  DEF-forearm.L > DEF-forearm.L.001 > DEF-hand.L``) and XYZ channels.
+  DEF-forearm.L > DEF-forearm.L.001 > DEF-hand.L``) and XYZ channels;
+* ``sample_bvh/game_like_twist_reach.bvh``: a game-rig (Unreal-mannequin style) 26-joint T-pose skeleton
+  whose twist bones hang *beside* the arm: ``clavicle_l > upperarm_l > lowerarm_l > hand_l``, with
+  ``upperarm_twist_01_l`` a child of ``upperarm_l`` (5 cm below the shoulder, along the upper arm) and
+  ``lowerarm_twist_01_l`` a child of ``lowerarm_l`` (halfway down the forearm, a sibling of ``hand_l``);
+  both arms (ZXY channels, centimetres, 120 fps, 4 s). The hand carries the forearm's pronation (its
+  twist about the forearm axis); the capture's twist bones carry a share of twist as game rigs drive
+  them: the forearm's takes half of the hand's twist, the upper arm's the counter-twist, minus half of
+  the upper arm's swing-twist twist about its own axis.
 
 Both clips show a person standing, breathing, shifting weight from foot to foot (feet stay
 planted: the legs tilt to follow the pelvis), with a smooth left-arm reach forward (+Z) and
@@ -39,15 +47,20 @@ if str(ROOT) not in sys.path:  # allow "python tools/make_samples.py" from any d
     sys.path.insert(0, str(ROOT))
 
 from addon.core.bvh import format_bvh  # noqa: E402
+from addon.core.chain import swing_twist  # noqa: E402
 from addon.core.skeleton import Joint, Motion, Skeleton  # noqa: E402
 from addon.core.transforms import axis_rotation, matrix_to_euler  # noqa: E402
 
-__all__ = ["snu_skeleton", "cmu_skeleton", "twist_skeleton", "make_motion", "make_clip", "write_samples", "SAMPLES",
+__all__ = ["snu_skeleton", "cmu_skeleton", "twist_skeleton", "game_skeleton", "make_motion", "make_clip", "write_samples", "SAMPLES",
            "RIGIFY_NAMES"]
 
 #: File name -> skeleton kind of the committed samples.
 SAMPLES = (("trial001_like_reach.bvh", "snu"), ("cmu_like_tpose_reach.bvh", "cmu"),
-           ("makehuman_like_twist_reach.bvh", "makehuman"), ("rigify_like_twist_reach.bvh", "rigify"))
+           ("makehuman_like_twist_reach.bvh", "makehuman"), ("rigify_like_twist_reach.bvh", "rigify"),
+           ("game_like_twist_reach.bvh", "game"))
+#: The game rig's share of twist in the capture: the forearm twist bone's of the hand's twist, and the upper
+#: arm twist bone's counter-twist share of the upper arm's twist.
+GAME_TWIST_SHARE = 0.5
 
 FPS = 120
 SECONDS = 4.0
@@ -178,6 +191,37 @@ def twist_skeleton(names: str = "makehuman") -> Skeleton:
     return _build(spec, "ZXY" if names == "makehuman" else "XYZ")
 
 
+def game_skeleton() -> Skeleton:
+    """A game-rig (Unreal-mannequin style) T-pose skeleton whose twist bones hang beside the arm chain.
+
+    ``pelvis > spine_01 > spine_02 > spine_03 > clavicle_l > upperarm_l > lowerarm_l > hand_l``, with
+    ``upperarm_twist_01_l`` under ``upperarm_l`` and ``lowerarm_twist_01_l`` under ``lowerarm_l`` (listed after
+    the chain's child, so the importer's bone tails follow the chain), both along their parent's axis; the right
+    side mirrored (``_r``). 26 joints, ZXY channels, centimetres, Y up, facing +Z, left arm along +X.
+    """
+    leg = [("thigh_l", "pelvis", (10.0, -5.0, 0.0), None), ("calf_l", "thigh_l", (0.0, -42.0, 0.0), None),
+           ("foot_l", "calf_l", (0.0, -40.0, 0.0), None), ("ball_l", "foot_l", (0.0, -6.0, 12.0), (0.0, 0.0, 5.0))]
+    trunk = [("spine_01", "pelvis", (0.0, 8.0, 0.0), None), ("spine_02", "spine_01", (0.0, 18.0, -1.0), None),
+             ("spine_03", "spine_02", (0.0, 20.0, 1.0), None), ("neck_01", "spine_03", (0.0, 12.0, 0.0), None),
+             ("head", "neck_01", (0.0, 10.0, 2.0), (0.0, 15.0, 0.0))]
+    arm = [("clavicle_l", "spine_03", (2.0, 7.0, 3.0), None),
+           ("upperarm_l", "clavicle_l", (16.8, 0.0, -4.2), None),
+           ("lowerarm_l", "upperarm_l", (28.0, 0.0, 0.0), None),
+           ("hand_l", "lowerarm_l", (25.0, 0.0, 0.0), (9.0, 0.0, 0.0)),
+           ("lowerarm_twist_01_l", "lowerarm_l", (12.5, 0.0, 0.0), (10.0, 0.0, 0.0)),
+           ("upperarm_twist_01_l", "upperarm_l", (5.0, 0.0, 0.0), (9.0, 0.0, 0.0))]
+
+    def flip(name: str) -> str:
+        return name[:-2] + "_r" if name.endswith("_l") else name
+
+    def mirror(rows: list) -> list:
+        return [(flip(name), flip(parent), (-offset[0], offset[1], offset[2]),
+                 None if end is None else (-end[0], end[1], end[2])) for name, parent, offset, end in rows]
+
+    spec = [("pelvis", None, (0.0, 0.0, 0.0), None)] + leg + mirror(leg) + trunk + arm + mirror(arm)
+    return _build(spec, "ZXY")
+
+
 def _smootherstep(t: np.ndarray, t0: float, t1: float) -> np.ndarray:
     """0 before t0, 1 after t1, C2-smooth in between (6x^5 - 15x^4 + 10x^3)."""
     x = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
@@ -201,7 +245,7 @@ def make_motion(skeleton: Skeleton, kind: str, frames: int, fps: float = FPS) ->
 
     Args:
         skeleton: :func:`snu_skeleton` or :func:`cmu_skeleton` output.
-        kind: ``"snu"``, ``"cmu"``, ``"makehuman"`` or ``"rigify"`` (which joint names and arm rest
+        kind: ``"snu"``, ``"cmu"``, ``"makehuman"``, ``"rigify"`` or ``"game"`` (which joint names and arm rest
             direction to use).
         frames: number of frames; the 4 s reach cycle repeats for longer clips.
         fps: frames per second.
@@ -211,8 +255,10 @@ def make_motion(skeleton: Skeleton, kind: str, frames: int, fps: float = FPS) ->
     """
     if kind in ("makehuman", "rigify"):
         return _columns(skeleton, *_twist_rotations(frames, fps), RIGIFY_NAMES if kind == "rigify" else None, fps)
+    if kind == "game":
+        return _columns(skeleton, *_game_rotations(frames, fps), None, fps)
     if kind not in ("snu", "cmu"):
-        raise ValueError(f"kind must be 'snu', 'cmu', 'makehuman' or 'rigify', got {kind!r}")
+        raise ValueError(f"kind must be 'snu', 'cmu', 'makehuman', 'rigify' or 'game', got {kind!r}")
     t = np.arange(frames) / fps
     cycle = np.mod(t, SECONDS)
     unit = 1.0 if kind == "snu" else 1.0 / CM_PER_CMU  # file units per centimetre
@@ -361,6 +407,64 @@ def _twist_rotations(frames: int, fps: float) -> tuple[dict[str, np.ndarray], np
     return rot, root_pos
 
 
+def _game_rotations(frames: int, fps: float) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Local rotations and root position (cm) of the game rig's reach clip (:func:`game_skeleton`).
+
+    The same standing, weight-shifting, left-reaching person as :func:`_twist_rotations`: the shoulder ball joint
+    ``upperarm_l`` (with a humeral twist about its axis), the elbow hinge ``lowerarm_l`` (local Y, palms down), the
+    wrist ``hand_l``: the forearm's pronation about the forearm axis (local X), then its hinge (local Y). The twist
+    bones beside the arm turn about their axis only, as a game rig drives them: ``lowerarm_twist_01`` by
+    :data:`GAME_TWIST_SHARE` of the hand's twist, ``upperarm_twist_01`` by minus that share of the upper arm's
+    twist (swing-twist about the upper arm's rest axis, in the clavicle's frame).
+    """
+    t = np.arange(frames) / fps
+    cycle = np.mod(t, SECONDS)
+    one = np.ones(frames)
+    shift = 2.5 * np.sin(2 * np.pi * 0.25 * t) + 0.4 * np.sin(2 * np.pi * 0.61 * t + 0.7)
+    breath = np.sin(2 * np.pi * 0.3 * t)
+    reach = _smootherstep(cycle, 0.8, 1.8) - _smootherstep(cycle, 2.4, 3.4)
+    rot = {name: np.broadcast_to(np.eye(3), (frames, 3, 3)).copy() for name in game_skeleton().names}
+
+    leg_len = 42.0 + 40.0
+    phi = -np.degrees(np.arcsin(shift / leg_len))  # feet planted, as in make_motion
+    for side in ("l", "r"):
+        rot[f"thigh_{side}"] = _rz(phi)
+        rot[f"foot_{side}"] = _rz(-phi)
+    root_pos = np.stack([shift, 93.0 - leg_len * (1.0 - np.cos(np.radians(phi))), 1.5 * one], axis=-1)
+
+    trunk = ("spine_01", "spine_02", "spine_03")
+    lean = (1.0 * breath + 7.0 * reach) / len(trunk)
+    turn = -6.0 * reach / len(trunk)
+    for name in trunk:
+        rot[name] = _ry(turn) @ _rx(lean) @ _rz(-0.3 * shift / len(trunk))
+    rot["neck_01"] = _ry(10.0 * reach) @ _rx(9.0 * reach - 0.8 * breath)
+    sway = 4.0 * np.sin(2 * np.pi * 0.25 * t + 1.3)
+    for side, sign, b in (("l", 1.0, _rz(-90.0)), ("r", -1.0, _rz(90.0))):
+        left = side == "l"
+        lift = 0.8 * breath + (3.0 * reach if left else 0.0)
+        rot[f"clavicle_{side}"] = _rz(sign * 1.5 * lift) @ _ry(-sign * 2.0 * reach)
+        if left:
+            flexion = 78.0 * reach + 2.0 * breath
+            abduction = 7.0 + 5.0 * reach
+            elbow = 22.0 - 14.0 * reach
+            wrist = -6.0 + 16.0 * reach
+            arm_twist = 12.0 * reach + 2.0 * breath
+            pronation = 35.0 * reach + 3.0 * np.sin(2 * np.pi * 0.4 * t)
+        else:
+            flexion, abduction = sway, 7.0 + 0.5 * breath
+            elbow = 18.0 + 3.0 * np.sin(2 * np.pi * 0.25 * t + 2.0)
+            wrist, arm_twist, pronation = -6.0 * one, 2.0 * breath, 5.0 + 2.0 * breath
+        upper = _rx(-flexion) @ _rz(sign * abduction) @ b @ _rx(sign * arm_twist)  # b: see make_motion
+        rot[f"upperarm_{side}"] = upper
+        rot[f"lowerarm_{side}"] = b.T @ _rx(-elbow) @ b
+        rot[f"hand_{side}"] = _rx(sign * pronation) @ b.T @ _rx(-wrist) @ b  # twist about X: sign * pronation
+        rot[f"lowerarm_twist_01_{side}"] = _rx(sign * GAME_TWIST_SHARE * pronation)
+        # the upper arm's twist about its rest axis (+-X, the joints' frames are world-aligned in a BVH)
+        twist = swing_twist(upper, np.array([sign, 0.0, 0.0]))[1]
+        rot[f"upperarm_twist_01_{side}"] = _rx(-sign * np.degrees(GAME_TWIST_SHARE * twist))
+    return rot, root_pos
+
+
 def _skeleton(kind: str) -> Skeleton:
     if kind == "snu":
         return snu_skeleton()
@@ -368,7 +472,9 @@ def _skeleton(kind: str) -> Skeleton:
         return cmu_skeleton()
     if kind in ("makehuman", "rigify"):
         return twist_skeleton(kind)
-    raise ValueError(f"skeleton must be 'snu', 'cmu', 'makehuman' or 'rigify', got {kind!r}")
+    if kind == "game":
+        return game_skeleton()
+    raise ValueError(f"skeleton must be 'snu', 'cmu', 'makehuman', 'rigify' or 'game', got {kind!r}")
 
 
 def make_clip(frames: int = 10000, skeleton: str = "cmu", *, precision: int = 6) -> str:
@@ -377,7 +483,7 @@ def make_clip(frames: int = 10000, skeleton: str = "cmu", *, precision: int = 6)
     Args:
         frames: number of frames (>= 1).
         skeleton: ``"cmu"`` (31 joints, 96 channels), ``"snu"`` (19 joints, 60 channels), or the twist rig
-            ``"makehuman"`` / ``"rigify"`` (30 joints, 93 channels).
+            ``"makehuman"`` / ``"rigify"`` (30 joints, 93 channels), the game rig ``"game"`` (26 joints, 81 channels).
         precision: decimals written per value.
 
     Returns:
