@@ -185,7 +185,10 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
                                          description="Forearm twist bones between the elbow and the hand (roll "
                                                      "bones, split forearms) take a share of the solved wrist's "
                                                      "twist about the forearm; the hand stays where the solver "
-                                                     "put it. Off: they keep their own motion",
+                                                     "put it. Twist bones beside the arm (game rigs) follow: the "
+                                                     "forearm's takes the share of the wrist's twist, the upper "
+                                                     "arm's the counter-share of the upper arm's. Off: they keep "
+                                                     "their own motion",
                                          default=False)
     twist_share: FloatProperty(name="Twist Share",
                                description="Share of the wrist's twist the forearm twist bones take (split evenly "

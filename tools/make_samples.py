@@ -51,8 +51,8 @@ from addon.core.chain import swing_twist  # noqa: E402
 from addon.core.skeleton import Joint, Motion, Skeleton  # noqa: E402
 from addon.core.transforms import axis_rotation, matrix_to_euler  # noqa: E402
 
-__all__ = ["snu_skeleton", "cmu_skeleton", "twist_skeleton", "game_skeleton", "make_motion", "make_clip", "write_samples", "SAMPLES",
-           "RIGIFY_NAMES"]
+__all__ = ["snu_skeleton", "cmu_skeleton", "twist_skeleton", "game_skeleton", "make_motion", "make_clip",
+           "write_samples", "SAMPLES", "RIGIFY_NAMES", "GAME_TWIST_SHARE"]
 
 #: File name -> skeleton kind of the committed samples.
 SAMPLES = (("trial001_like_reach.bvh", "snu"), ("cmu_like_tpose_reach.bvh", "cmu"),

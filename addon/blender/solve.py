@@ -26,7 +26,7 @@ from ..core.edits import EditWindow, active_runs, animated_hand, blend_targets, 
 from ..core.errors import ChainError, EditError, MocapIKError
 from ..core.solver import IKResult, SolverOptions, solve_sequence
 from ..core.transforms import matrix_to_quaternion, quaternion_to_matrix
-from ..core.twist import distribute_forearm_twist
+from ..core.twist import distribute_forearm_twist, follow_twist, joint_twist
 from . import animation, convert, sampling
 from .rig import RigChain, check_target, resolve_chain, resolve_preset
 
@@ -48,6 +48,9 @@ class ChainInputs(NamedTuple):
     frames: ChainFrames
     target: np.ndarray  # (F, 4, 4) target world matrices
     path_basis: np.ndarray | None = None  # (F, P, 4, 4) pose-basis matrices of rig.path, as sampled
+    #: (F, K, 4, 4) pose-basis matrices of the K twist bones beside the arm (side_twist_bones), sampled only with
+    #: Distribute Forearm Twist on; else None
+    side_basis: np.ndarray | None = None
 
 
 def _ancestors(obj: bpy.types.Object, name: str) -> list[str]:
@@ -134,7 +137,7 @@ def _store_hinges(obj: bpy.types.Object, key: str, **values: object) -> None:
 
 def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pose: np.ndarray | None,
            path_basis: np.ndarray, target: np.ndarray, axes: dict[str, np.ndarray] | None,
-           frames: np.ndarray | None = None) -> ChainInputs:
+           frames: np.ndarray | None = None, side_basis: np.ndarray | None = None) -> ChainInputs:
     """Hand the sampled arrays to ``core.chain_frames_from_pose`` (``(F, 4, 4)``, ``(F, P, 4, 4)`` inputs)."""
     bones = obj.data.bones
     rests = np.array([bones[n].matrix_local for n in rig.path], dtype=np.float64)
@@ -154,7 +157,7 @@ def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pos
                                        np.array([0.0, bones[rig.hand].length, 0.0]), names=rig.ik_bones,
                                        hinge_axes=hinge_axes, limits=limits, hinge_swing=swing,
                                        front=None if axes is not None else _front(obj, rig, base_world[0], parent_rest))
-    return ChainInputs(rig, chain, cf, target, path_basis)
+    return ChainInputs(rig, chain, cf, target, path_basis, side_basis)
 
 
 def forearm_twist_bones(rig: RigChain) -> tuple[str, ...]:
@@ -164,16 +167,95 @@ def forearm_twist_bones(rig: RigChain) -> tuple[str, ...]:
     return tuple(b for b in path[elbow + 1:wrist] if b in rig.helpers)
 
 
+def side_twist_bones(obj: bpy.types.Object, rig: RigChain) -> tuple[tuple[str, str], ...]:
+    """The twist bones hanging beside the arm (game rigs: ``upperarm_twist_01_l``, ``lowerarm_twist_01_l``), each
+    with the part it follows: ``"upper"`` (its parent on the path from the shoulder to the elbow) or ``"forearm"``
+    (from the elbow to the wrist); in the order of ``rig.helpers``."""
+    path = list(rig.path)
+    shoulder, elbow, wrist = (path.index(b) for b in rig.ik_bones[-3:])
+    out = []
+    for name in rig.helpers:
+        bone = obj.data.bones.get(name)
+        if name in path or bone is None or bone.parent is None or bone.parent.name not in path:
+            continue
+        p = path.index(bone.parent.name)
+        if shoulder <= p < elbow:
+            out.append((name, "upper"))
+        elif elbow <= p < wrist:
+            out.append((name, "forearm"))
+    return tuple(out)
+
+
+def distributed_twist_bones(obj: bpy.types.Object, rig: RigChain) -> tuple[str, ...]:
+    """The bones *Distribute Forearm Twist* keys besides the IK bones, in the order of :func:`_distribute_twist`'s
+    columns: the forearm's twist segments in the path, then the twist bones beside the arm."""
+    return forearm_twist_bones(rig) + tuple(name for name, _part in side_twist_bones(obj, rig))
+
+
+def _sampled_side_bones(obj: bpy.types.Object, rig: RigChain) -> list[str]:
+    """The side twist bones a sample reads (only with the distribution on: off, nothing changes for them)."""
+    if not obj.mocap_ik.use_twist_distribution:
+        return []
+    return [name for name, _part in side_twist_bones(obj, rig)]
+
+
+def _rest(obj: bpy.types.Object, name: str) -> np.ndarray:
+    return np.array(obj.data.bones[name].matrix_local, dtype=np.float64)
+
+
+def _rel_rest(obj: bpy.types.Object, name: str) -> np.ndarray:
+    """``rest_parent^-1 @ rest`` (``(4, 4)``) of a bone (its armature-space rest for a root bone)."""
+    parent = obj.data.bones[name].parent
+    rest = _rest(obj, name)
+    return rest if parent is None else np.linalg.inv(_rest(obj, parent.name)) @ rest
+
+
+def _axis(obj: bpy.types.Object, frame: str, toward: str) -> np.ndarray:
+    """The direction from bone ``frame``'s head to bone ``toward``'s head, in ``frame``'s rest frame."""
+    bones = obj.data.bones
+    d = np.array(bones[toward].head_local, dtype=np.float64) - np.array(bones[frame].head_local, dtype=np.float64)
+    return _rest(obj, frame)[:3, :3].T @ d
+
+
+def _follow_side_twist(obj: bpy.types.Object, rig: RigChain, side_basis: np.ndarray, rotations: np.ndarray,
+                       share: float) -> np.ndarray:
+    """``(F, K, 3, 3)`` basis rotations of the twist bones beside the arm: each keeps its animated swing and takes,
+    about its parent's axis toward the next joint, ``share`` of the solved wrist's twist about the forearm (a
+    forearm side bone) or ``-share`` of the solved shoulder's twist about the upper arm (an upper-arm side bone,
+    the counter-twist). ``rotations``: ``(F, n, 3, 3)`` the solved IK bones' basis rotations."""
+    shoulder, elbow, wrist = rig.ik_bones[-3:]
+    rw, rs = _rel_rest(obj, wrist), _rel_rest(obj, shoulder)
+    phi = {"forearm": joint_twist(rw[:3, :3], rw[:3, 3], rotations[:, -1]),
+           "upper": -joint_twist(rs[:3, :3], rs[:3, :3] @ _axis(obj, shoulder, elbow), rotations[:, -3])}
+    out = np.empty(side_basis.shape[:2] + (3, 3))
+    for k, (name, part) in enumerate(side_twist_bones(obj, rig)):
+        rel = _rel_rest(obj, name)
+        basis = side_basis[:, k, :3, :3] / np.linalg.norm(side_basis[:, k, :3, :3], axis=-2, keepdims=True)
+        axis = _axis(obj, obj.data.bones[name].parent.name, wrist if part == "forearm" else elbow)
+        out[:, k] = follow_twist(rel[:3, :3], axis, basis, share * phi[part])
+    return out
+
+
 def _distribute_twist(obj: bpy.types.Object, inputs: ChainInputs, rotations: np.ndarray
                       ) -> tuple[tuple[str, ...], np.ndarray] | None:
-    """With *Distribute Forearm Twist* on and twist segments in the forearm: their basis rotations ``(F, m, 3, 3)``
-    taking the share of the solved wrist's twist, and the wrist's compensated rotation written into ``rotations``
-    (``(F, n, 3, 3)``, changed in place). None when the setting is off or the forearm has no twist segment."""
+    """With *Distribute Forearm Twist* on: the basis rotations ``(F, m + K, 3, 3)`` of the bones that follow the
+    solved twist (:func:`distributed_twist_bones`), and the wrist's compensated rotation written into
+    ``rotations`` (``(F, n, 3, 3)``, changed in place). None when the setting is off or there is no such bone.
+
+    The forearm's twist segments in the path take the share of the wrist's twist and the wrist is compensated
+    (``core.twist.distribute_forearm_twist``); the twist bones beside the arm follow the solved joints
+    (:func:`_follow_side_twist`, from the wrist's twist before that compensation): nothing hangs from them."""
     s = obj.mocap_ik
     rig = inputs.rig
-    names = forearm_twist_bones(rig)
-    if not s.use_twist_distribution or not names or inputs.path_basis is None:
+    if not s.use_twist_distribution or inputs.path_basis is None:
         return None
+    names = forearm_twist_bones(rig)
+    side = side_twist_bones(obj, rig) if inputs.side_basis is not None else ()
+    if not names and not side:
+        return None
+    side_rot = _follow_side_twist(obj, rig, inputs.side_basis, rotations, s.twist_share) if side else None
+    if not names:
+        return tuple(n for n, _p in side), side_rot
     bones = obj.data.bones
     chain = list(names) + [rig.hand]
     rel = np.array([np.linalg.inv(np.array(bones[n].parent.matrix_local)) @ np.array(bones[n].matrix_local)
@@ -184,7 +266,9 @@ def _distribute_twist(obj: bpy.types.Object, inputs: ChainInputs, rotations: np.
     basis = np.concatenate([twist, rotations[:, -1:]], axis=1)
     out = distribute_forearm_twist(rel[:, :3, :3], rel[:, :3, 3], basis, s.twist_share)
     rotations[:, -1] = out[:, -1]
-    return names, out[:, :-1]
+    if side_rot is None:
+        return names, out[:, :-1]
+    return names + tuple(n for n, _p in side), np.concatenate([out[:, :-1], side_rot], axis=1)
 
 
 def _front(obj: bpy.types.Object, rig: RigChain, base_world: np.ndarray, parent_rest: np.ndarray | None
@@ -256,23 +340,28 @@ def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarr
     target = check_target(obj) if use_target else None
     frames = np.asarray(frames, dtype=np.float64)
     ancestors = _ancestors(obj, rig.base)
-    if _keys_are_exact(obj, ancestors + list(rig.path)) and (target is None or sampling.object_keys_are_exact(target)):
+    side = _sampled_side_bones(obj, rig)
+    p = len(rig.path)
+    if _keys_are_exact(obj, ancestors + list(rig.path) + side) and (target is None
+                                                                   or sampling.object_keys_are_exact(target)):
         arm_world = sampling.object_basis_matrices(obj, frames)
-        basis = sampling.pose_basis_matrices(obj, ancestors + list(rig.path), frames)
+        basis = sampling.pose_basis_matrices(obj, ancestors + list(rig.path) + side, frames)
         rests = np.array([obj.data.bones[n].matrix_local for n in ancestors], dtype=np.float64)
         base_pose = pose_matrices(rests, basis[:, :len(ancestors)])[:, -1] if ancestors else None
-        path_basis = basis[:, len(ancestors):]
+        path_basis = basis[:, len(ancestors):len(ancestors) + p]
         tgt = (sampling.object_basis_matrices(target, frames) if target is not None
                else np.broadcast_to(np.eye(4), (len(frames), 4, 4)).copy())
     else:
-        bones = ([rig.base] if rig.base else []) + list(rig.path)
+        bones = ([rig.base] if rig.base else []) + list(rig.path) + side
         objects = [obj] if target is None else [obj, target]
         worlds, pose, basis = sampling.sample_scene(scene, frames, objects, obj, bones, progress=progress)
         arm_world = worlds[:, 0]
         tgt = worlds[:, 1] if target is not None else np.broadcast_to(np.eye(4), (len(frames), 4, 4)).copy()
         base_pose = pose[:, 0] if rig.base else None
-        path_basis = basis[:, 1:] if rig.base else basis
-    return _build(obj, rig, arm_world, base_pose, path_basis, tgt, axes, frames)
+        lead = 1 if rig.base else 0
+        path_basis = basis[:, lead:lead + p]
+    side_basis = basis[:, basis.shape[1] - len(side):] if side else None
+    return _build(obj, rig, arm_world, base_pose, path_basis, tgt, axes, frames, side_basis)
 
 
 def current_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, *, axes: dict[str, np.ndarray] | None = None
@@ -284,8 +373,11 @@ def current_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, *, axes: dict[
     arm_world = np.array(obj.matrix_world, dtype=np.float64)[None]
     base_pose = np.array(pose[rig.base].matrix, dtype=np.float64)[None] if rig.base else None
     path_basis = np.array([pose[n].matrix_basis for n in rig.path], dtype=np.float64)[None]
+    side = _sampled_side_bones(obj, rig)
+    side_basis = np.array([pose[n].matrix_basis for n in side], dtype=np.float64)[None] if side else None
     tgt = np.array(target.matrix_world, dtype=np.float64)[None]
-    return _build(obj, rig, arm_world, base_pose, path_basis, tgt, axes, np.array([float(scene.frame_current)]))
+    return _build(obj, rig, arm_world, base_pose, path_basis, tgt, axes, np.array([float(scene.frame_current)]),
+                  side_basis)
 
 
 def solver_options(scene: bpy.types.Scene, obj: bpy.types.Object, **overrides: object) -> SolverOptions:
@@ -589,7 +681,7 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
                  progress: Callable[[float], None] | None, *, targets: TargetsFn | None = None
                  ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Sample and solve ``all_frames`` in chunks: ``(F, n + m, 3, 3)`` basis rotations of the IK bones and of the
-    ``m`` forearm twist bones that take a share of the wrist's twist (``forearm_twist_bones(rig)[:m]``, see
+    ``m`` twist bones that follow the solved twist (``distributed_twist_bones(obj, rig)[:m]``, see
     :func:`_distribute_twist`; usually ``m = 0``), and per-frame results.
 
     The targets are the target object's (``obj.mocap_ik.target``), or what ``targets`` makes of each chunk.
@@ -698,13 +790,15 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
 
 
 def _keyed_rig(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray) -> tuple[RigChain, list[str]]:
-    """The bones a bake keys (the IK bones, then the forearm twist bones that took a share of the wrist's twist:
-    the columns of ``rotations`` past the IK bones'), and a note when the distribution found no twist bone."""
-    twist_names = forearm_twist_bones(rig)[:rotations.shape[1] - len(rig.ik_bones)]
+    """The bones a bake keys (the IK bones, then the twist bones that follow the solved twist: the columns of
+    ``rotations`` past the IK bones', see :func:`distributed_twist_bones`), and a note when the distribution
+    found no twist bone."""
+    twist_names = distributed_twist_bones(obj, rig)[:rotations.shape[1] - len(rig.ik_bones)]
     notes = []
     if obj.mocap_ik.use_twist_distribution and not twist_names:
         notes.append("Distribute Forearm Twist is on, but the forearm has no twist bone between the elbow "
-                     f"({rig.ik_bones[-2]!r}) and the hand ({rig.hand!r}): nothing to distribute")
+                     f"({rig.ik_bones[-2]!r}) and the hand ({rig.hand!r}) and no twist bone hangs beside the arm: "
+                     "nothing to distribute")
     return rig._replace(ik_bones=rig.ik_bones + twist_names), notes
 
 

@@ -14,6 +14,14 @@ is compensated exactly, so the hand's world rotation and position do not change:
 with ``X_i`` the rotation from ``T_i``'s posed frame to the wrist's parent frame (the segments below
 ``T_i``, rest and pose) and ``a_i`` the direction from ``T_i``'s head to the wrist's head in ``T_i``'s
 frame: the wrist's head lies on that axis, so it stays where it is.
+
+Game rigs (Unreal-mannequin style) hang their twist bones *beside* the chain instead: ``lowerarm_twist_01_l``
+a child of the forearm (a sibling of the hand), ``upperarm_twist_01_l`` a child of the upper arm. Nothing
+hangs from them, so :func:`follow_twist` sets their twist outright, keeping their swing: a side bone's rotation
+``D_T`` (in its parent's frame) becomes ``swing(D_T) @ Rot(a_T, factor * phi_J)``, with ``phi_J`` the twist of
+a chain joint ``J`` about its axis: ``factor = share`` of the wrist's twist for the forearm's side bone, and
+``factor = -share`` of the shoulder's twist about the upper arm for the upper arm's (the counter-twist game rigs
+drive there, so the skin near the shoulder turns by only ``1 - share`` of the arm's twist).
 """
 
 from __future__ import annotations
@@ -24,7 +32,7 @@ from .chain import swing_twist
 from .errors import ChainError
 from .transforms import axis_angle_matrix
 
-__all__ = ["distribute_forearm_twist", "wrist_twist"]
+__all__ = ["distribute_forearm_twist", "wrist_twist", "joint_twist", "follow_twist"]
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -43,6 +51,63 @@ def _check(rel_rot: np.ndarray, rel_pos: np.ndarray, basis: np.ndarray) -> None:
             raise ChainError(f"twist distribution: {name} contains NaN or inf")
     if np.linalg.norm(rel_pos[-1]) <= 0.0:
         raise ChainError("twist distribution: the wrist's head coincides with its parent's: no forearm axis")
+
+
+def joint_twist(rel_rot: np.ndarray, axis: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """``(F,)`` a joint's twist (radians, continuous over frames) about ``axis``, in its parent's frame.
+
+    Args:
+        rel_rot: ``(3, 3)`` the joint's rest rotation relative to its parent (``rest_parent^-1 @ rest``).
+        axis: ``(3,)`` the twist axis in the parent's frame (any length > 0).
+        basis: ``(F, 3, 3)`` the joint's pose-basis rotations.
+
+    Raises:
+        ChainError: bad shapes, NaN/inf, a zero axis.
+    """
+    rel_rot = np.asarray(rel_rot, dtype=np.float64)
+    axis = np.asarray(axis, dtype=np.float64)
+    basis = np.asarray(basis, dtype=np.float64)
+    if rel_rot.shape != (3, 3) or axis.shape != (3,) or basis.ndim != 3 or basis.shape[1:] != (3, 3):
+        raise ChainError(f"twist: expected rel_rot (3, 3), axis (3,) and basis (F, 3, 3); got {rel_rot.shape}, "
+                         f"{axis.shape}, {basis.shape}")
+    for name, arr in (("rel_rot", rel_rot), ("axis", axis), ("basis", basis)):
+        if not np.isfinite(arr).all():
+            raise ChainError(f"twist: {name} contains NaN or inf")
+    if np.linalg.norm(axis) <= 0.0:
+        raise ChainError("twist: zero twist axis")
+    return swing_twist(rel_rot @ basis @ rel_rot.T, _unit(axis))[1]
+
+
+def follow_twist(rel_rot: np.ndarray, axis: np.ndarray, basis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Set a bone's twist about ``axis`` (its parent's frame) to ``angle``, keeping its swing.
+
+    The bone's rotation in its parent's frame ``D = rel @ B @ rel^T`` is split ``D = S @ Rot(a, theta)``
+    (:func:`addon.core.chain.swing_twist`) and becomes ``S @ Rot(a, angle)``; its twist measured by
+    :func:`joint_twist` is then ``angle``. For twist bones hanging beside a chain (nothing below them to
+    compensate): ``angle = factor * joint_twist(...)`` of the chain joint they follow.
+
+    Args:
+        rel_rot: ``(3, 3)`` the bone's rest rotation relative to its parent.
+        axis: ``(3,)`` the twist axis in the parent's frame (any length > 0).
+        basis: ``(F, 3, 3)`` the bone's pose-basis rotations (its animated ones: their swing is kept).
+        angle: ``(F,)`` the twist to set, radians.
+
+    Returns:
+        ``(F, 3, 3)`` the new pose-basis rotations.
+
+    Raises:
+        ChainError: bad shapes, NaN/inf, a zero axis.
+    """
+    basis = np.asarray(basis, dtype=np.float64)
+    angle = np.asarray(angle, dtype=np.float64)
+    joint_twist(rel_rot, axis, basis)  # validates
+    if angle.shape != basis.shape[:1] or not np.isfinite(angle).all():
+        raise ChainError(f"twist: expected {basis.shape[0]} finite angles, got shape {angle.shape}")
+    rel_rot = np.asarray(rel_rot, dtype=np.float64)
+    a = _unit(np.asarray(axis, dtype=np.float64))
+    swing, _theta = swing_twist(rel_rot @ basis @ rel_rot.T, a)
+    d = swing @ axis_angle_matrix(a, angle)
+    return rel_rot.T @ d @ rel_rot
 
 
 def wrist_twist(rel_rot: np.ndarray, rel_pos: np.ndarray, wrist_basis: np.ndarray) -> np.ndarray:
