@@ -265,3 +265,38 @@ def test_twist_distribution_rejects_bad_input(bad: dict, match: str) -> None:
     args.update(bad)
     with pytest.raises(ChainError, match=match):
         distribute_forearm_twist(**args)
+
+
+def test_follow_twist_sets_the_twist_and_keeps_the_swing() -> None:
+    """A twist bone beside the chain (random rest and pose): after ``follow_twist`` its twist about the axis, as
+    ``joint_twist`` measures it, is the angle asked for, and its swing is the one it had."""
+    from addon.core.chain import swing_twist
+    from addon.core.transforms import exp_so3
+    from addon.core.twist import follow_twist, joint_twist
+
+    rng = np.random.default_rng(3)
+    rel = exp_so3(rng.normal(size=3) * 0.5)
+    axis = rng.normal(size=3)
+    basis = exp_so3(rng.normal(size=(25, 3)) * 0.5)
+    angle = np.radians(np.linspace(-100.0, 120.0, 25))
+    out = follow_twist(rel, axis, basis, angle)
+    np.testing.assert_allclose(joint_twist(rel, axis, out), angle, atol=1e-12)
+    unit = axis / np.linalg.norm(axis)
+    np.testing.assert_allclose(swing_twist(rel @ out @ rel.T, unit)[0], swing_twist(rel @ basis @ rel.T, unit)[0],
+                               atol=1e-12)
+    np.testing.assert_allclose(out @ np.swapaxes(out, -1, -2), np.broadcast_to(np.eye(3), out.shape), atol=1e-12)
+
+
+@pytest.mark.parametrize("bad,match", [
+    (dict(axis=np.zeros(3)), "zero twist axis"), (dict(angle=np.zeros(2)), "angles"),
+    (dict(basis=np.full((3, 3, 3), np.nan)), "NaN"), (dict(rel_rot=np.eye(4)), "expected"),
+])
+def test_follow_twist_rejects_bad_input(bad: dict, match: str) -> None:
+    from addon.core.errors import ChainError
+    from addon.core.twist import follow_twist
+
+    args = dict(rel_rot=np.eye(3), axis=np.array([0.0, 1.0, 0.0]), basis=np.broadcast_to(np.eye(3), (3, 3, 3)),
+                angle=np.zeros(3))
+    args.update(bad)
+    with pytest.raises(ChainError, match=match):
+        follow_twist(**args)

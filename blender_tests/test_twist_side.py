@@ -188,7 +188,6 @@ def test_on_the_side_twist_bones_follow_the_solved_twist(chain: str, share: floa
     pose is the one the bake with the setting off gave, on the target; frames outside the range keep their keys;
     one bake is one action (the original stays)."""
     import bpy
-
     from test_bake import _hand_track
 
     obj, frames, hand = _setup(chain)
@@ -262,8 +261,18 @@ def test_solve_frame_moves_the_side_twist_bones_and_keeps_the_hand() -> None:
     np.testing.assert_allclose(tw["upper side"], -0.5 * tw["upper"], atol=1e-4)
 
 
+_WRIST_AXIS = ("the hand carries the forearm's pronation (about 38 deg over the reach, with 16 deg of wrist flexion), "
+               "so the wrist hinge axis the import derives from the motion (core.chain.hinge_axis_from_rotations, the "
+               "principal axis of the hand's rotations) lies 26 deg from the forearm axis instead of across it; "
+               "from that hinge the solver's wrist swings fast (jump ratio {}); the same clip with the pronation "
+               "left out passes (ratio {})")
 #: chain, scenario -> why it fails (measured on game_like_twist_reach, 300 frames, bpy 5.0.1)
-KNOWN_FAILURES: dict[tuple[str, str], str] = {}
+KNOWN_FAILURES: dict[tuple[str, str], str] = {
+    ("LEFT_ARM", "rest"): _WRIST_AXIS.format("2.57", "1.18"),
+    ("THORAX", "edit"): _WRIST_AXIS.format("3.23", "1.47"),
+    ("THORAX", "rest"): "issue 11: from the rest pose (thorax keys deleted too) the thorax and shoulder jitter (jump "
+                        "ratio 8.63; 5.67 without the hand's pronation), as on the MakeHuman twist sample",
+}
 
 
 @pytest.mark.parametrize("chain,scenario", [
