@@ -1,0 +1,118 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The chain's reach per frame and targets beyond it pulled in softly (:func:`_reach`), so the arm stretches
+toward them without a flip or a snap; and which target steps are smooth (:func:`_smooth_steps`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .chain import BALL, ChainArrays
+from .kernel import _Kernel
+from .options import SolverOptions
+from .transforms import axis_angle_matrix
+
+#: targets beyond the reach are eased to at most this share of it inside (the knee's asymptote, see :func:`_reach`)
+REACH_MARGIN = 0.003
+
+
+def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
+    """``(F,)`` how far the end effector gets from the chain's first joint (metres).
+
+    Balls turn freely, so each ball after the first adds its offset's length; the hinges after the last
+    ball (elbow, wrist) are searched inside their limits for the longest reach of the end effector from
+    that ball (a straight arm when the limits allow one; less when the elbow cannot straighten or the hand
+    is not in line with the forearm): a 24-point grid per hinge, then a 9-point one around each frame's
+    best, with a slack of 5e-5 of the length for what the grid misses. Other chains: the sum of the lengths.
+    """
+    types = k.chain.joint_types
+    balls = [j for j, t in enumerate(types) if t == BALL]
+    tail = list(range(balls[-1] + 1, len(types))) if balls else []
+    total = np.linalg.norm(arrays.pre_p[:, 1:], axis=-1).sum(axis=1) + float(np.linalg.norm(arrays.end))
+    if not balls or not 1 <= len(tail) <= 2:
+        return total
+    f = len(arrays.base_p)
+    lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)[-len(tail):]
+    hi = np.where(np.isfinite(k.hi), k.hi, np.pi)[-len(tail):]
+
+    def turned(axis: np.ndarray, x: np.ndarray, ang: np.ndarray) -> np.ndarray:
+        """``Rot(axis, ang) x`` ``(F, G, 3)`` for vectors ``x`` ``(F, 3)`` and angles ``(F, G)``."""
+        return np.einsum("fgab,fb->fga", axis_angle_matrix(axis, ang), x)
+
+    def lengths(angles: list[np.ndarray]) -> np.ndarray:
+        """``(F, G1[, G2])`` reach for per-frame angle grids ``(F, G)`` of each tail hinge.
+
+        With ``M_j = pre_r_j fixed_j Rot(a_j, theta_j)``: one hinge reaches ``|p_j + M_j e|``; two reach
+        ``|p_1 + M_1 u|`` with ``u = p_2 + M_2 e``, whose square is ``|p_1|^2 + |u|^2 + 2 (M_1^T p_1) . u``.
+        """
+        last = tail[-1]
+        r_last = arrays.pre_r[:, last] @ arrays.fixed[:, last]
+        end = np.broadcast_to(arrays.end, (f, 3))
+        u = np.einsum("fab,fgb->fga", r_last, turned(k.chain.hinge_axes[last], end, angles[-1]))
+        u = u + arrays.pre_p[:, last, None, :]  # (F, G_last, 3), from the last hinge's joint
+        if len(tail) == 1:
+            return np.linalg.norm(u, axis=-1)
+        j = tail[0]
+        r1 = arrays.pre_r[:, j] @ arrays.fixed[:, j]
+        p1 = arrays.pre_p[:, j]
+        # the vector from joint j to the end is p_1 + M_1 u; its length with M_1 = R1 Rot(a, t):
+        # |p1|^2 + |u|^2 + 2 (Rot(a, -t) R1^T p1) . u
+        w = turned(k.chain.hinge_axes[j], np.einsum("fba,fb->fa", r1, p1), -angles[0])  # (F, G1, 3)
+        sq = np.einsum("fa,fa->f", p1, p1)[:, None, None] + np.einsum("fha,fha->fh", u, u)[:, None, :] \
+            + 2.0 * (w @ np.swapaxes(u, 1, 2))
+        return np.sqrt(np.maximum(sq, 0.0))
+
+    coarse = [np.broadcast_to(np.linspace(lo[h], hi[h], 24), (f, 24)) for h in range(len(tail))]
+    d = lengths(coarse)
+    best = np.unravel_index(d.reshape(f, -1).argmax(axis=1), d.shape[1:])
+    fine = []
+    for h in range(len(tail)):
+        step = (hi[h] - lo[h]) / 23.0
+        centre = coarse[h][np.arange(f), best[h]]
+        fine.append(np.clip(centre[:, None] + step * np.linspace(-1.0, 1.0, 9), lo[h], hi[h]))
+    far = lengths(fine).reshape(f, -1).max(axis=1) * (1.0 + 5e-5)
+    return np.linalg.norm(arrays.pre_p[:, 1:balls[-1] + 1], axis=-1).sum(axis=1) + far
+
+
+def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Targets pulled softly inside the chain's reach, and how far beyond the reach each frame's target is.
+
+    The reach is :func:`_reach_length` from the chain's first joint. Where targets leave it, a ``tanh``
+    knee over the last ``soft_reach`` of the reach maps every distance inside, at most :data:`REACH_MARGIN` of
+    it short of the reach (a straight arm is singular: its hinges would jitter from frame to frame); the knee
+    fades in and out over ``reach_window`` frames around those frames (a max filter, then a triangle), so the
+    mapped path stays smooth in time and frames far from them keep their exact targets.
+
+    Returns:
+        ``(targets (F, 3), beyond (F,), reach (F,))`` in metres.
+    """
+    first = arrays.base_p + np.einsum("fij,fj->fi", arrays.base_r, arrays.pre_p[:, 0])
+    length = _reach_length(k, arrays)
+    v = tp - first
+    d = np.linalg.norm(v, axis=1)
+    beyond = np.maximum(d - length, 0.0)
+    out = beyond > opts.tolerance
+    if not out.any() or opts.soft_reach <= 0.0:
+        return tp, beyond, length
+    w = out.astype(np.float64)
+    n = int(opts.reach_window)
+    if n > 0:
+        pad = np.pad(w, n)
+        w = np.lib.stride_tricks.sliding_window_view(pad, 2 * n + 1).max(axis=1)
+        tri = np.concatenate([np.arange(1, n + 2), np.arange(n, 0, -1)]).astype(np.float64)
+        w = np.convolve(np.pad(w, n, mode="edge"), tri / tri.sum(), mode="valid")
+    knee = length * (1.0 - opts.soft_reach * w)
+    # the knee's asymptote stays REACH_MARGIN inside the reach: at the reach itself the arm is straight, a
+    # singular pose where the hinges wander by degrees from frame to frame within the eased tolerance
+    zone = np.maximum(length * (1.0 - REACH_MARGIN * w) - knee, 1e-12)
+    soft = np.where(d > knee, knee + zone * np.tanh((d - knee) / zone), d)
+    soft = np.where(w > 0.0, soft, d)
+    scale = np.where(d > 0.0, soft / np.where(d > 0.0, d, 1.0), 1.0)
+    return first + v * scale[:, None], beyond, length
+
+
+
+def _smooth_steps(tp: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    """``(F,)`` frames whose target moved less than a tenth of the chain's reach since the frame before (frame 0:
+    True): a smooth path. A target that jumps may take the pose with it (no wave, no easing across it)."""
+    return np.r_[True, np.linalg.norm(np.diff(tp, axis=0), axis=1) <= 0.1 * reach[1:]]
