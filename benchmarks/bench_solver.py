@@ -33,11 +33,9 @@ from addon.core.chain import (  # noqa: E402  # noqa: E402
     BALL,
     HINGE,
     axis_angle_matrix,
-    chain_arrays,
-    forward_kinematics,
-    local_rotations,
     make_chain_frames,
 )
+from addon.core.kinematics import chain_arrays, forward_kinematics, local_rotations  # noqa: E402
 from addon.core.solver import SolverOptions, solve_dls, solve_sequence  # noqa: E402
 from addon.core.transforms import (  # noqa: E402
     euler_to_matrix,

@@ -12,14 +12,13 @@ from addon.core.chain import (
     BALL,
     HINGE,
     axis_angle_matrix,
-    chain_arrays,
     chain_frames_from_motion,
-    forward_kinematics,
     hinge_axis_from_rotations,
     make_chain_frames,
     swing_twist,
 )
 from addon.core.errors import ChainError
+from addon.core.kinematics import chain_arrays, forward_kinematics
 from addon.core.naming import find_chain, split_name
 from addon.core.skeleton import Joint, Skeleton, joint_positions
 

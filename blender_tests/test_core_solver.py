@@ -14,17 +14,9 @@ from chain_cases import human_chain as _human_chain
 from chain_cases import random_q_inside as _random_q_inside
 from fuzz_solver_strategies import chain_fk, locals_from_q
 
-from addon.core.chain import (
-    BALL,
-    ChainFrames,
-    ChainPose,
-    axis_angle_matrix,
-    chain_arrays,
-    forward_kinematics,
-    jacobian,
-    local_rotations,
-)
+from addon.core.chain import BALL, ChainFrames, axis_angle_matrix
 from addon.core.errors import SolverError
+from addon.core.kinematics import ChainPose, chain_arrays, forward_kinematics, jacobian, local_rotations
 from addon.core.solver import SolverOptions, solve_dls, solve_sequence
 from addon.core.transforms import euler_to_matrix, exp_so3, matrix_to_euler, rotation_angle, rotation_log
 

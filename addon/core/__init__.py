@@ -21,12 +21,11 @@ from .chain import (
     ChainModel,
     chain_frames_from_motion,
     chain_frames_from_pose,
-    forward_kinematics,
-    jacobian,
     make_chain_frames,
 )
 from .edits import EditWindow, blend_targets, edit_weights, window_ramp
 from .errors import BvhParseError, ChainError, EditError, MocapIKError, SolverError
+from .kinematics import forward_kinematics, jacobian
 from .naming import ChainJoints, find_chain
 from .skeleton import Joint, Motion, Skeleton, guess_unit, joint_positions, world_transforms
 from .solver import IKResult, SolverOptions, solve_dls, solve_sequence

@@ -22,6 +22,8 @@ Hinges keep the animated rotation's other components: the animated local rotatio
 Hinge axes are found from the motion (:func:`hinge_axis_from_rotations`), else from the
 geometry, or given explicitly; their sign is chosen so that positive is flexion where the
 data tells (see :func:`hinge_limits`).
+
+Forward kinematics and the Jacobian the solver uses, on these chains: :mod:`addon.core.kinematics`.
 """
 
 from __future__ import annotations
@@ -646,114 +648,3 @@ def chain_frames_from_pose(base_to_world: np.ndarray, rests: np.ndarray, parent_
     types = (BALL,) * (n - 2) + (HINGE, HINGE)
     return make_chain_frames(base_to_world, pre, anim, end_offset, types, names=names, hinge_axes=hinge_axes,
                              limits=limits, hinge_swing=hinge_swing, front=front)
-
-
-# ----------------------------------------------------------------------------- kinematics the solver uses
-
-
-class ChainArrays(NamedTuple):
-    """A chain's per-frame constants for B problems, lengths in solver units (metres), frames first.
-
-    Attributes:
-        base_r: ``(B, 3, 3)`` and base_p ``(B, 3)``: the chain base frame.
-        pre_r: ``(B, n, 3, 3)`` and pre_p ``(B, n, 3)``: each joint's ``pre`` transform.
-        fixed: ``(B, n, 3, 3)``: the kept part of each hinge's rotation (identity for balls).
-        end: ``(3,)`` end effector in the last joint's frame.
-    """
-
-    base_r: np.ndarray
-    base_p: np.ndarray
-    pre_r: np.ndarray
-    pre_p: np.ndarray
-    fixed: np.ndarray
-    end: np.ndarray
-
-    def take(self, idx: np.ndarray) -> ChainArrays:
-        """The problems ``idx`` (an index array)."""
-        return ChainArrays(self.base_r[idx], self.base_p[idx], self.pre_r[idx], self.pre_p[idx], self.fixed[idx],
-                           self.end)
-
-
-def chain_arrays(chain: ArmChain, frames: ChainFrames, scale: float = 1.0) -> ChainArrays:
-    """:class:`ChainArrays` of every frame, lengths multiplied by ``scale`` (metres per chain unit)."""
-    base = np.asarray(frames.base_to_world, dtype=np.float64)
-    pre = np.asarray(frames.pre, dtype=np.float64)
-    return ChainArrays(base[:, :3, :3], base[:, :3, 3] * scale, pre[..., :3, :3], pre[..., :3, 3] * scale,
-                       np.asarray(frames.fixed_rot, dtype=np.float64),
-                       np.asarray(chain.end_offset, dtype=np.float64) * scale)
-
-
-class ChainPose(NamedTuple):
-    """World frames of a posed chain (B problems): ``rot`` ``(B, n, 3, 3)`` joint rotations after their own
-    rotation, ``pos`` ``(B, n, 3)`` joint positions, ``end`` ``(B, 3)`` end effector."""
-
-    rot: np.ndarray
-    pos: np.ndarray
-    end: np.ndarray
-
-
-def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """Local rotations ``(B, n, 3, 3)``: a ball's own matrix ``ball[:, i]``, a hinge's ``fixed @ Rot(a, theta)``.
-
-    Args:
-        ball: ``(B, n_ball, 3, 3)`` ball rotations, chain order.
-        theta: ``(B, n_hinge)`` hinge angles, radians.
-    """
-    out = np.empty(arrays.fixed.shape)
-    b = h = 0
-    for k, t in enumerate(chain.joint_types):
-        if t == BALL:
-            out[:, k] = ball[:, b]
-            b += 1
-        else:
-            out[:, k] = arrays.fixed[:, k] @ axis_angle_matrix(chain.hinge_axes[k], theta[:, h])
-            h += 1
-    return out
-
-
-def forward_kinematics(arrays: ChainArrays, local: np.ndarray) -> ChainPose:
-    """``joint_to_world_k = base @ pre_0 @ L_0 @ ... @ pre_k @ L_k`` for local rotations ``(B, n, 3, 3)``."""
-    n = local.shape[1]
-    rot = np.empty(local.shape)
-    pos = np.empty(local.shape[:2] + (3,))
-    r, p = arrays.base_r, arrays.base_p
-    for k in range(n):
-        p = p + np.einsum("bij,bj->bi", r, arrays.pre_p[:, k])
-        r = r @ arrays.pre_r[:, k] @ local[:, k]
-        rot[:, k], pos[:, k] = r, p
-    return ChainPose(rot, pos, p + r @ arrays.end)
-
-
-def world_axes(chain: ArmChain, pose: ChainPose) -> np.ndarray:
-    """``(B, n_dof, 3)`` world axis of every DOF: a ball's three local axes, a hinge's axis."""
-    out = np.empty((len(pose.end), chain.n_dof, 3))
-    col = 0
-    for k, t in enumerate(chain.joint_types):
-        if t == BALL:
-            out[:, col:col + 3] = np.swapaxes(pose.rot[:, k], -1, -2)
-            col += 3
-        else:
-            out[:, col] = pose.rot[:, k] @ chain.hinge_axes[k]
-            col += 1
-    return out
-
-
-def jacobian(chain: ArmChain, pose: ChainPose, orientation_weight: float | None) -> np.ndarray:
-    """The task Jacobian ``(B, rows, n_dof)`` the solver uses: columns ``[w_i x (p_end - p_i) ; w_o w_i]``.
-
-    ``w_i`` is DOF i's world axis (a ball's local axes: the ball turns as ``R <- R exp([dq]x)``),
-    ``p_i`` its joint's position. Without an orientation weight (None) only the 3 position rows.
-    """
-    w = world_axes(chain, pose)
-    joint = np.repeat(np.arange(chain.n_joints), chain.dof_counts)
-    lever = pose.end[:, None, :] - pose.pos[:, joint]
-    rows = 3 if orientation_weight is None else 6
-    out = np.empty((len(w), rows, chain.n_dof))
-    wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
-    lx, ly, lz = lever[..., 0], lever[..., 1], lever[..., 2]
-    out[:, 0] = wy * lz - wz * ly
-    out[:, 1] = wz * lx - wx * lz
-    out[:, 2] = wx * ly - wy * lx
-    if orientation_weight is not None:
-        out[:, 3:] = orientation_weight * np.swapaxes(w, 1, 2)
-    return out

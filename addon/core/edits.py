@@ -26,8 +26,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .chain import ArmChain, ChainFrames, chain_arrays, forward_kinematics
+from .chain import ArmChain, ChainFrames
 from .errors import EditError
+from .kinematics import chain_arrays, forward_kinematics
 from .transforms import exp_so3, rotation_log
 
 __all__ = ["EditWindow", "smoothstep", "window_ramp", "edit_weights", "blend_targets", "active_runs",

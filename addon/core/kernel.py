@@ -5,7 +5,7 @@ Model: see :mod:`addon.core.chain`. Per frame the task error is
 
     e = [p_target - p_end ; w_o * log(R_target @ R_end^T)]        (6,)  or  (3,) position only
 
-and the Jacobian (:func:`addon.core.chain.jacobian`) has the columns ``[w_i x (p_end - p_i) ; w_o w_i]``.
+and the Jacobian (:func:`addon.core.kinematics.jacobian`) has the columns ``[w_i x (p_end - p_i) ; w_o w_i]``.
 A step is
 
     dq = (J^T J + lambda^2 I)^-1 J^T e     (n_dof <= rows)   or   dq = J^T (J J^T + lambda^2 I)^-1 e   (else),
@@ -35,7 +35,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .chain import BALL, ArmChain, ChainArrays, ChainPose, forward_kinematics, jacobian, local_rotations
+from .chain import BALL, ArmChain
+from .kinematics import ChainArrays, ChainPose, forward_kinematics, jacobian, local_rotations
 from .options import SolverOptions
 from .transforms import exp_so3, rotation_angle, rotation_log
 

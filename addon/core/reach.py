@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .chain import BALL, ChainArrays
+from .chain import BALL
 from .kernel import _Kernel
+from .kinematics import ChainArrays
 from .options import SolverOptions
 from .transforms import axis_angle_matrix
 

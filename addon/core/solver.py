@@ -18,10 +18,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .chain import BALL, ArmChain, ChainArrays, ChainFrames, chain_arrays, forward_kinematics, local_rotations
+from .chain import BALL, ArmChain, ChainFrames
 from .coherence import _coherent, _ease_rounds
 from .errors import SolverError
 from .kernel import _Kernel, _q_from_state, _solve_with_restarts, _State, _state_from_q, _Task, spd_solve
+from .kinematics import ChainArrays, chain_arrays, forward_kinematics, local_rotations
 from .options import MODES, STARTS, SolverOptions
 from .reach import _reach, _smooth_steps
 from .transforms import axis_angle_matrix, euler_to_matrix, matrix_to_euler, rotation_log
