@@ -326,6 +326,59 @@ def _world_rotation(pre: np.ndarray, anim: np.ndarray, k: int) -> np.ndarray:
     return r
 
 
+def _checked_inputs(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.ndarray, end_offset: np.ndarray,
+                    joint_types: Sequence[str]
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
+    """:func:`make_chain_frames`'s inputs as float64 arrays ``(base, pre, anim, end, types)``, shapes and values
+    checked (``ChainError``)."""
+    base = np.asarray(base_to_world, dtype=np.float64)
+    pre = np.asarray(pre, dtype=np.float64)
+    anim = np.asarray(anim_rot, dtype=np.float64)
+    end = np.asarray(end_offset, dtype=np.float64).reshape(3)
+    types = tuple(str(t).upper() for t in joint_types)
+    n = len(types)
+    f = base.shape[0] if base.ndim == 3 else -1
+    if base.shape != (f, 4, 4) or pre.shape != (f, n, 4, 4) or anim.shape != (f, n, 3, 3) or f < 1:
+        raise ChainError(f"chain frames: expected base (F,4,4), pre (F,{n},4,4), anim_rot (F,{n},3,3); got "
+                         f"{base.shape}, {pre.shape}, {anim.shape}")
+    if any(t not in (BALL, HINGE) for t in types):
+        raise ChainError(f"joint types must be BALL or HINGE, got {types}")
+    for label, arr in (("base_to_world", base), ("pre", pre), ("anim_rot", anim), ("end_offset", end)):
+        if not np.isfinite(arr).all():
+            raise ChainError(f"chain frames: {label} contains NaN or inf")
+    return base, pre, anim, end, types
+
+
+def _hinge_axis(k: int, names: Sequence[str], roles: Sequence[str], explicit: np.ndarray | None, base: np.ndarray,
+                pre: np.ndarray, anim: np.ndarray, u_pre: np.ndarray, d: np.ndarray, front: np.ndarray | None
+                ) -> tuple[np.ndarray, str]:
+    """Hinge ``k``'s unit axis in its local frame and its source, before :func:`hinge_limits` picks the sign:
+    ``explicit`` (given), else from the motion, else from the geometry (``u_pre`` ``(F, 3)`` the incoming limb in
+    the joint's pre-rotation frame, ``d`` the outgoing one), turned toward ``front`` where the limb is straight
+    (see :func:`make_chain_frames`)."""
+    if explicit is not None:
+        a = _unit(np.asarray(explicit, dtype=np.float64).reshape(3))
+        if a is None:
+            raise ChainError(f"hinge axis of {names[k]!r} is zero or not finite")
+        return a, "explicit"
+    found = hinge_axis_from_rotations(anim[:, k])
+    if found is not None:
+        return found[0], "motion"
+    u_loc = anim[0, k].T @ u_pre[0]
+    a, source = _geometric_axis(u_loc, d), "geometry"
+    uu, dd = _unit(u_loc), _unit(d)
+    bent = uu is not None and dd is not None and np.arccos(np.clip(uu @ dd, -1.0, 1.0)) >= STRAIGHT_BEND
+    if front is not None:
+        world_k = _rotation_part(base[0]) @ _world_rotation(pre[0], anim[0], k)
+        anat = _anatomical_axis(d, np.linalg.solve(world_k, np.asarray(front, dtype=np.float64)))
+        if anat is not None and not bent:
+            a, source = anat, "anatomy"
+        elif anat is not None and roles[k] != "elbow":
+            # a bent wrist: the limb plane's normal, signed to flex toward the front
+            a, source = (a if a @ anat >= 0.0 else -a), "anatomy"
+    return a, source
+
+
 def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.ndarray,
                       end_offset: np.ndarray, joint_types: Sequence[str], *, names: Sequence[str] | None = None,
                       hinge_roles: Sequence[str] | None = None,
@@ -371,21 +424,8 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
     Raises:
         ChainError: inconsistent shapes, non-finite values, unknown joint types, zero axes.
     """
-    base = np.asarray(base_to_world, dtype=np.float64)
-    pre = np.asarray(pre, dtype=np.float64)
-    anim = np.asarray(anim_rot, dtype=np.float64)
-    end = np.asarray(end_offset, dtype=np.float64).reshape(3)
-    types = tuple(str(t).upper() for t in joint_types)
-    n = len(types)
-    f = base.shape[0] if base.ndim == 3 else -1
-    if base.shape != (f, 4, 4) or pre.shape != (f, n, 4, 4) or anim.shape != (f, n, 3, 3) or f < 1:
-        raise ChainError(f"chain frames: expected base (F,4,4), pre (F,{n},4,4), anim_rot (F,{n},3,3); got "
-                         f"{base.shape}, {pre.shape}, {anim.shape}")
-    if any(t not in (BALL, HINGE) for t in types):
-        raise ChainError(f"joint types must be BALL or HINGE, got {types}")
-    for label, arr in (("base_to_world", base), ("pre", pre), ("anim_rot", anim), ("end_offset", end)):
-        if not np.isfinite(arr).all():
-            raise ChainError(f"chain frames: {label} contains NaN or inf")
+    base, pre, anim, end, types = _checked_inputs(base_to_world, pre, anim_rot, end_offset, joint_types)
+    n, f = len(types), len(base)
     names = tuple(names) if names is not None else tuple(f"joint{k}" for k in range(n))
     if hinge_roles is None:
         hinge_idx = [k for k, t in enumerate(types) if t == HINGE]
@@ -417,28 +457,7 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
         u_pre = np.einsum("fji,fj->fi", _rotation_part(pre[:, k]), pre[:, k, :3, 3])
         d = pre[0, k + 1, :3, 3] if k + 1 < n else end
         explicit = hinge_axes.get(k) if hinge_axes else None
-        if explicit is not None:
-            a = _unit(np.asarray(explicit, dtype=np.float64).reshape(3))
-            if a is None:
-                raise ChainError(f"hinge axis of {names[k]!r} is zero or not finite")
-            sources[k] = "explicit"
-        else:
-            found = hinge_axis_from_rotations(anim[:, k])
-            if found is not None:
-                a, sources[k] = found[0], "motion"
-            else:
-                u_loc = anim[0, k].T @ u_pre[0]
-                a, sources[k] = _geometric_axis(u_loc, d), "geometry"
-                uu, dd = _unit(u_loc), _unit(d)
-                bent = uu is not None and dd is not None and np.arccos(np.clip(uu @ dd, -1.0, 1.0)) >= STRAIGHT_BEND
-                if front is not None:
-                    world_k = _rotation_part(base[0]) @ _world_rotation(pre[0], anim[0], k)
-                    anat = _anatomical_axis(d, np.linalg.solve(world_k, np.asarray(front, dtype=np.float64)))
-                    if anat is not None and not bent:
-                        a, sources[k] = anat, "anatomy"
-                    elif anat is not None and roles[k] != "elbow":
-                        # a bent wrist: the limb plane's normal, signed to flex toward the front
-                        a, sources[k] = (a if a @ anat >= 0.0 else -a), "anatomy"
+        a, sources[k] = _hinge_axis(k, names, roles, explicit, base, pre, anim, u_pre, d, front)
         sw, theta = swing_twist(anim[:, k], a)
         if hinge_swing is not None and k in hinge_swing:
             sw = np.asarray(hinge_swing[k], dtype=np.float64)
