@@ -22,6 +22,8 @@ Hinges keep the animated rotation's other components: the animated local rotatio
 Hinge axes are found from the motion (:func:`hinge_axis_from_rotations`), else from the
 geometry, or given explicitly; their sign is chosen so that positive is flexion where the
 data tells (see :func:`hinge_limits`).
+
+Forward kinematics and the Jacobian the solver uses, on these chains: :mod:`addon.core.kinematics`.
 """
 
 from __future__ import annotations
@@ -324,6 +326,59 @@ def _world_rotation(pre: np.ndarray, anim: np.ndarray, k: int) -> np.ndarray:
     return r
 
 
+def _checked_inputs(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.ndarray, end_offset: np.ndarray,
+                    joint_types: Sequence[str]
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
+    """:func:`make_chain_frames`'s inputs as float64 arrays ``(base, pre, anim, end, types)``, shapes and values
+    checked (``ChainError``)."""
+    base = np.asarray(base_to_world, dtype=np.float64)
+    pre = np.asarray(pre, dtype=np.float64)
+    anim = np.asarray(anim_rot, dtype=np.float64)
+    end = np.asarray(end_offset, dtype=np.float64).reshape(3)
+    types = tuple(str(t).upper() for t in joint_types)
+    n = len(types)
+    f = base.shape[0] if base.ndim == 3 else -1
+    if base.shape != (f, 4, 4) or pre.shape != (f, n, 4, 4) or anim.shape != (f, n, 3, 3) or f < 1:
+        raise ChainError(f"chain frames: expected base (F,4,4), pre (F,{n},4,4), anim_rot (F,{n},3,3); got "
+                         f"{base.shape}, {pre.shape}, {anim.shape}")
+    if any(t not in (BALL, HINGE) for t in types):
+        raise ChainError(f"joint types must be BALL or HINGE, got {types}")
+    for label, arr in (("base_to_world", base), ("pre", pre), ("anim_rot", anim), ("end_offset", end)):
+        if not np.isfinite(arr).all():
+            raise ChainError(f"chain frames: {label} contains NaN or inf")
+    return base, pre, anim, end, types
+
+
+def _hinge_axis(k: int, names: Sequence[str], roles: Sequence[str], explicit: np.ndarray | None, base: np.ndarray,
+                pre: np.ndarray, anim: np.ndarray, u_pre: np.ndarray, d: np.ndarray, front: np.ndarray | None
+                ) -> tuple[np.ndarray, str]:
+    """Hinge ``k``'s unit axis in its local frame and its source, before :func:`hinge_limits` picks the sign:
+    ``explicit`` (given), else from the motion, else from the geometry (``u_pre`` ``(F, 3)`` the incoming limb in
+    the joint's pre-rotation frame, ``d`` the outgoing one), turned toward ``front`` where the limb is straight
+    (see :func:`make_chain_frames`)."""
+    if explicit is not None:
+        a = _unit(np.asarray(explicit, dtype=np.float64).reshape(3))
+        if a is None:
+            raise ChainError(f"hinge axis of {names[k]!r} is zero or not finite")
+        return a, "explicit"
+    found = hinge_axis_from_rotations(anim[:, k])
+    if found is not None:
+        return found[0], "motion"
+    u_loc = anim[0, k].T @ u_pre[0]
+    a, source = _geometric_axis(u_loc, d), "geometry"
+    uu, dd = _unit(u_loc), _unit(d)
+    bent = uu is not None and dd is not None and np.arccos(np.clip(uu @ dd, -1.0, 1.0)) >= STRAIGHT_BEND
+    if front is not None:
+        world_k = _rotation_part(base[0]) @ _world_rotation(pre[0], anim[0], k)
+        anat = _anatomical_axis(d, np.linalg.solve(world_k, np.asarray(front, dtype=np.float64)))
+        if anat is not None and not bent:
+            a, source = anat, "anatomy"
+        elif anat is not None and roles[k] != "elbow":
+            # a bent wrist: the limb plane's normal, signed to flex toward the front
+            a, source = (a if a @ anat >= 0.0 else -a), "anatomy"
+    return a, source
+
+
 def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.ndarray,
                       end_offset: np.ndarray, joint_types: Sequence[str], *, names: Sequence[str] | None = None,
                       hinge_roles: Sequence[str] | None = None,
@@ -369,21 +424,8 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
     Raises:
         ChainError: inconsistent shapes, non-finite values, unknown joint types, zero axes.
     """
-    base = np.asarray(base_to_world, dtype=np.float64)
-    pre = np.asarray(pre, dtype=np.float64)
-    anim = np.asarray(anim_rot, dtype=np.float64)
-    end = np.asarray(end_offset, dtype=np.float64).reshape(3)
-    types = tuple(str(t).upper() for t in joint_types)
-    n = len(types)
-    f = base.shape[0] if base.ndim == 3 else -1
-    if base.shape != (f, 4, 4) or pre.shape != (f, n, 4, 4) or anim.shape != (f, n, 3, 3) or f < 1:
-        raise ChainError(f"chain frames: expected base (F,4,4), pre (F,{n},4,4), anim_rot (F,{n},3,3); got "
-                         f"{base.shape}, {pre.shape}, {anim.shape}")
-    if any(t not in (BALL, HINGE) for t in types):
-        raise ChainError(f"joint types must be BALL or HINGE, got {types}")
-    for label, arr in (("base_to_world", base), ("pre", pre), ("anim_rot", anim), ("end_offset", end)):
-        if not np.isfinite(arr).all():
-            raise ChainError(f"chain frames: {label} contains NaN or inf")
+    base, pre, anim, end, types = _checked_inputs(base_to_world, pre, anim_rot, end_offset, joint_types)
+    n, f = len(types), len(base)
     names = tuple(names) if names is not None else tuple(f"joint{k}" for k in range(n))
     if hinge_roles is None:
         hinge_idx = [k for k, t in enumerate(types) if t == HINGE]
@@ -415,28 +457,7 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
         u_pre = np.einsum("fji,fj->fi", _rotation_part(pre[:, k]), pre[:, k, :3, 3])
         d = pre[0, k + 1, :3, 3] if k + 1 < n else end
         explicit = hinge_axes.get(k) if hinge_axes else None
-        if explicit is not None:
-            a = _unit(np.asarray(explicit, dtype=np.float64).reshape(3))
-            if a is None:
-                raise ChainError(f"hinge axis of {names[k]!r} is zero or not finite")
-            sources[k] = "explicit"
-        else:
-            found = hinge_axis_from_rotations(anim[:, k])
-            if found is not None:
-                a, sources[k] = found[0], "motion"
-            else:
-                u_loc = anim[0, k].T @ u_pre[0]
-                a, sources[k] = _geometric_axis(u_loc, d), "geometry"
-                uu, dd = _unit(u_loc), _unit(d)
-                bent = uu is not None and dd is not None and np.arccos(np.clip(uu @ dd, -1.0, 1.0)) >= STRAIGHT_BEND
-                if front is not None:
-                    world_k = _rotation_part(base[0]) @ _world_rotation(pre[0], anim[0], k)
-                    anat = _anatomical_axis(d, np.linalg.solve(world_k, np.asarray(front, dtype=np.float64)))
-                    if anat is not None and not bent:
-                        a, sources[k] = anat, "anatomy"
-                    elif anat is not None and roles[k] != "elbow":
-                        # a bent wrist: the limb plane's normal, signed to flex toward the front
-                        a, sources[k] = (a if a @ anat >= 0.0 else -a), "anatomy"
+        a, sources[k] = _hinge_axis(k, names, roles, explicit, base, pre, anim, u_pre, d, front)
         sw, theta = swing_twist(anim[:, k], a)
         if hinge_swing is not None and k in hinge_swing:
             sw = np.asarray(hinge_swing[k], dtype=np.float64)
@@ -646,114 +667,3 @@ def chain_frames_from_pose(base_to_world: np.ndarray, rests: np.ndarray, parent_
     types = (BALL,) * (n - 2) + (HINGE, HINGE)
     return make_chain_frames(base_to_world, pre, anim, end_offset, types, names=names, hinge_axes=hinge_axes,
                              limits=limits, hinge_swing=hinge_swing, front=front)
-
-
-# ----------------------------------------------------------------------------- kinematics the solver uses
-
-
-class ChainArrays(NamedTuple):
-    """A chain's per-frame constants for B problems, lengths in solver units (metres), frames first.
-
-    Attributes:
-        base_r: ``(B, 3, 3)`` and base_p ``(B, 3)``: the chain base frame.
-        pre_r: ``(B, n, 3, 3)`` and pre_p ``(B, n, 3)``: each joint's ``pre`` transform.
-        fixed: ``(B, n, 3, 3)``: the kept part of each hinge's rotation (identity for balls).
-        end: ``(3,)`` end effector in the last joint's frame.
-    """
-
-    base_r: np.ndarray
-    base_p: np.ndarray
-    pre_r: np.ndarray
-    pre_p: np.ndarray
-    fixed: np.ndarray
-    end: np.ndarray
-
-    def take(self, idx: np.ndarray) -> ChainArrays:
-        """The problems ``idx`` (an index array)."""
-        return ChainArrays(self.base_r[idx], self.base_p[idx], self.pre_r[idx], self.pre_p[idx], self.fixed[idx],
-                           self.end)
-
-
-def chain_arrays(chain: ArmChain, frames: ChainFrames, scale: float = 1.0) -> ChainArrays:
-    """:class:`ChainArrays` of every frame, lengths multiplied by ``scale`` (metres per chain unit)."""
-    base = np.asarray(frames.base_to_world, dtype=np.float64)
-    pre = np.asarray(frames.pre, dtype=np.float64)
-    return ChainArrays(base[:, :3, :3], base[:, :3, 3] * scale, pre[..., :3, :3], pre[..., :3, 3] * scale,
-                       np.asarray(frames.fixed_rot, dtype=np.float64),
-                       np.asarray(chain.end_offset, dtype=np.float64) * scale)
-
-
-class ChainPose(NamedTuple):
-    """World frames of a posed chain (B problems): ``rot`` ``(B, n, 3, 3)`` joint rotations after their own
-    rotation, ``pos`` ``(B, n, 3)`` joint positions, ``end`` ``(B, 3)`` end effector."""
-
-    rot: np.ndarray
-    pos: np.ndarray
-    end: np.ndarray
-
-
-def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """Local rotations ``(B, n, 3, 3)``: a ball's own matrix ``ball[:, i]``, a hinge's ``fixed @ Rot(a, theta)``.
-
-    Args:
-        ball: ``(B, n_ball, 3, 3)`` ball rotations, chain order.
-        theta: ``(B, n_hinge)`` hinge angles, radians.
-    """
-    out = np.empty(arrays.fixed.shape)
-    b = h = 0
-    for k, t in enumerate(chain.joint_types):
-        if t == BALL:
-            out[:, k] = ball[:, b]
-            b += 1
-        else:
-            out[:, k] = arrays.fixed[:, k] @ axis_angle_matrix(chain.hinge_axes[k], theta[:, h])
-            h += 1
-    return out
-
-
-def forward_kinematics(arrays: ChainArrays, local: np.ndarray) -> ChainPose:
-    """``joint_to_world_k = base @ pre_0 @ L_0 @ ... @ pre_k @ L_k`` for local rotations ``(B, n, 3, 3)``."""
-    n = local.shape[1]
-    rot = np.empty(local.shape)
-    pos = np.empty(local.shape[:2] + (3,))
-    r, p = arrays.base_r, arrays.base_p
-    for k in range(n):
-        p = p + np.einsum("bij,bj->bi", r, arrays.pre_p[:, k])
-        r = r @ arrays.pre_r[:, k] @ local[:, k]
-        rot[:, k], pos[:, k] = r, p
-    return ChainPose(rot, pos, p + r @ arrays.end)
-
-
-def world_axes(chain: ArmChain, pose: ChainPose) -> np.ndarray:
-    """``(B, n_dof, 3)`` world axis of every DOF: a ball's three local axes, a hinge's axis."""
-    out = np.empty((len(pose.end), chain.n_dof, 3))
-    col = 0
-    for k, t in enumerate(chain.joint_types):
-        if t == BALL:
-            out[:, col:col + 3] = np.swapaxes(pose.rot[:, k], -1, -2)
-            col += 3
-        else:
-            out[:, col] = pose.rot[:, k] @ chain.hinge_axes[k]
-            col += 1
-    return out
-
-
-def jacobian(chain: ArmChain, pose: ChainPose, orientation_weight: float | None) -> np.ndarray:
-    """The task Jacobian ``(B, rows, n_dof)`` the solver uses: columns ``[w_i x (p_end - p_i) ; w_o w_i]``.
-
-    ``w_i`` is DOF i's world axis (a ball's local axes: the ball turns as ``R <- R exp([dq]x)``),
-    ``p_i`` its joint's position. Without an orientation weight (None) only the 3 position rows.
-    """
-    w = world_axes(chain, pose)
-    joint = np.repeat(np.arange(chain.n_joints), chain.dof_counts)
-    lever = pose.end[:, None, :] - pose.pos[:, joint]
-    rows = 3 if orientation_weight is None else 6
-    out = np.empty((len(w), rows, chain.n_dof))
-    wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
-    lx, ly, lz = lever[..., 0], lever[..., 1], lever[..., 2]
-    out[:, 0] = wy * lz - wz * ly
-    out[:, 1] = wz * lx - wx * lz
-    out[:, 2] = wx * ly - wy * lx
-    if orientation_weight is not None:
-        out[:, 3:] = orientation_weight * np.swapaxes(w, 1, 2)
-    return out
