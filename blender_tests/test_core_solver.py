@@ -418,10 +418,12 @@ def test_bad_options_and_inputs_raise() -> None:
     assert dataclasses.replace(SolverOptions(), damping=0.5).damping == 0.5
 
 
-def test_the_thorax_leans_no_farther_than_the_lean_limit_and_says_so() -> None:
-    """Targets the THORAX chain reaches only by turning the thorax 65-85 degrees from its motion: with a
-    limit of 50 deg the thorax stops there, those frames are out of reach (not 'did not converge'), and
-    the path stays smooth; without the limit the same targets are met with the full lean (so this can fail)."""
+def test_the_thorax_leans_no_farther_than_the_lean_limit_out_of_reach_and_says_so() -> None:
+    """Max Lean (default 20 deg) holds where the target is out of reach: targets the THORAX chain reaches only by
+    turning the thorax 65-85 deg from its motion are still met (within reach, however far it turns); the same
+    path moved 80 cm farther out is chased with the thorax at most 20 deg from its motion, those frames reported
+    as held there (not 'did not converge'), never farther from the target than the motion, and smooth; without
+    the limit the thorax leans much farther (so this can fail)."""
     rng = np.random.default_rng(5)
     f = 60
     chain, frames = _human_chain("THORAX", f, rng)
@@ -431,16 +433,25 @@ def test_the_thorax_leans_no_farther_than_the_lean_limit_and_says_so() -> None:
     q[:, 0:3] = np.outer(np.radians(75.0 + 10.0 * np.sin(2 * np.pi * t)), [0.0, 1.0, 0.0])
     q[:, 6] = chain.limits[6, 0] + 0.02  # a straight arm: only the lean brings the shoulder near enough
     tp, tr = _targets(chain, still, q)
-    free = solve_sequence(chain, still, tp, tr, _opts())  # (no limit by default)
-    lean_free = np.degrees(rotation_angle(exp_so3(free.q[:, :3]), exp_so3(np.asarray(still.q_animated)[:, :3])))
-    assert free.converged.mean() > 0.95 and lean_free.max() > 65.0
-    held = solve_sequence(chain, still, tp, tr, _opts(lean_limit=np.radians(50.0)))
-    lean = np.degrees(rotation_angle(exp_so3(held.q[:, :3]), exp_so3(np.asarray(still.q_animated)[:, :3])))
-    assert lean.max() <= 50.0 + 1e-6, lean.max()
-    assert not held.converged.any() and not held.reachable.any()
-    assert (held.beyond_reach_m > 0.0).all()
-    assert any("turned more than 50 deg" in w for w in held.warnings), held.warnings
+    reach = solve_sequence(chain, still, tp, tr, _opts())  # within reach: the default limit does not hold
+    assert reach.converged.mean() > 0.95 and reach.reachable.all(), reach.warnings
+
+    def lean_deg(res):
+        return np.degrees(rotation_angle(exp_so3(res.q[:, :3]), exp_so3(np.asarray(still.q_animated)[:, :3])))
+
+    root = (np.asarray(still.base_to_world) @ np.asarray(still.pre)[:, 0])[:, :3, 3]  # the thorax joint
+    away = (tp - root) / np.linalg.norm(tp - root, axis=1, keepdims=True)
+    far = tp + 0.8 * away  # beyond the reach (about 1 m from the thorax joint) on every frame
+    free = solve_sequence(chain, still, far, tr, _opts(lean_limit=np.pi))
+    assert lean_deg(free).max() > 40.0 and not free.reachable.any()
+    held = solve_sequence(chain, still, far, tr, _opts())
+    assert SolverOptions().lean_limit == pytest.approx(np.radians(20.0))
+    assert lean_deg(held).max() <= 20.0 + 1e-6, lean_deg(held).max()
+    assert not held.reachable.any() and (held.beyond_reach_m > 0.0).all()
+    assert any("turned more than 20 deg" in w and "Max Lean" in w for w in held.warnings), held.warnings
     assert not any("did not converge" in w for w in held.warnings), held.warnings
+    _, hand, _ = chain_fk(chain, still, locals_from_q(chain, still, np.asarray(still.q_animated), "robust"))
+    assert (held.position_error <= np.linalg.norm(far - hand, axis=1) + 1e-9).all()  # never worse than the motion
     # held at the limit the arm slides along it (no flip: a flip is tens of degrees in one frame)
     assert _max_jump_deg(held.local_rotations) <= 3.0 * max(_max_jump_deg(free.local_rotations), 1.0)
     with pytest.raises(SolverError, match="lean_limit"):

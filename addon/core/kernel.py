@@ -107,10 +107,13 @@ class _Task(NamedTuple):
     tr: np.ndarray | None  # (B, 3, 3)
     tol: np.ndarray  # (B,) metres
     lean: np.ndarray | None = None  # (B, 3, 3) the first ball's reference rotation, when its lean is limited
+    cap: np.ndarray | None = None  # (B,) how far it may turn from it (radians; pi: free)
+    wo: np.ndarray | None = None  # (B,) a factor on the orientation weight (0 on frames held out of reach)
 
     def take(self, idx: np.ndarray) -> _Task:
         return _Task(self.arrays.take(idx), self.tp[idx], None if self.tr is None else self.tr[idx], self.tol[idx],
-                     None if self.lean is None else self.lean[idx])
+                     None if self.lean is None else self.lean[idx], None if self.cap is None else self.cap[idx],
+                     None if self.wo is None else self.wo[idx])
 
 
 class _State(NamedTuple):
@@ -164,7 +167,8 @@ class _Kernel:
         ang = np.linalg.norm(eo, axis=1)
         if self.ow is None:  # a rotation target with weight 0: measured (convergence asks for it), not steered
             return pose, ep, perr, ang
-        return pose, np.concatenate([ep, self.ow * eo], axis=1), perr, ang
+        wo = self.ow if task.wo is None else self.ow * task.wo[:, None]
+        return pose, np.concatenate([ep, wo * eo], axis=1), perr, ang
 
     def within(self, task: _Task, perr: np.ndarray, ang: np.ndarray) -> np.ndarray:
         return (perr <= task.tol) & (ang <= self.opts.angle_tolerance)
@@ -183,28 +187,28 @@ class _Kernel:
         if self.balls:
             ball = st.ball @ exp_so3(dq[:, self.ball_cols].reshape(len(dq), len(self.balls), 3))
             if task.lean is not None:
-                ball[:, 0] = self.within_lean(ball[:, 0], task.lean)
+                ball[:, 0] = self.within_lean(ball[:, 0], task.lean, task.cap)
         return _State(ball, np.clip(st.theta + dq[:, self.hinge_cols], self.lo, self.hi))
 
-    def lean_of(self, first: np.ndarray, lean_ref: np.ndarray) -> np.ndarray:
-        """``(B,)`` how far (radians) the first ball is turned from its reference rotation."""
-        return rotation_angle(lean_ref, first)
-
-    def within_lean(self, first: np.ndarray, lean_ref: np.ndarray) -> np.ndarray:
-        """The first ball's rotations ``(B, 3, 3)`` turned back into ``lean_limit`` of their reference."""
+    @staticmethod
+    def within_lean(first: np.ndarray, lean_ref: np.ndarray, cap: np.ndarray) -> np.ndarray:
+        """The first ball's rotations ``(B, 3, 3)`` turned back into ``cap`` ``(B,)`` radians of their reference."""
         v = rotation_log(np.swapaxes(lean_ref, -1, -2) @ first)
         n = np.linalg.norm(v, axis=1)
-        over = n > self.opts.lean_limit
+        over = n > cap
         if not over.any():
             return first
         out = first.copy()
-        out[over] = lean_ref[over] @ exp_so3(v[over] * (self.opts.lean_limit / n[over])[:, None])
+        out[over] = lean_ref[over] @ exp_so3(v[over] * (cap[over] / n[over])[:, None])
         return out
 
     def step(self, pose: ChainPose, e: np.ndarray, st: _State, pull: _State | None, lam: np.ndarray,
-             scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The damped step ``dq`` ``(B, n_dof)`` and its norm (before the ``max_step`` clamp)."""
+             scale: np.ndarray, wo: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The damped step ``dq`` ``(B, n_dof)`` and its norm (before the ``max_step`` clamp); ``wo`` ``(B,)``
+        scales each problem's orientation rows (:attr:`_Task.wo`)."""
         jac = jacobian(self.chain, pose, self.ow)
+        if wo is not None and self.rows == 6:
+            jac[:, 3:] *= wo[:, None, None]
         grad = np.einsum("bri,br->bi", jac, e)[:, self.hinge_cols]
         blocked = ((st.theta <= self.lo) & (grad < 0.0)) | ((st.theta >= self.hi) & (grad > 0.0))
         if blocked.any():
@@ -288,7 +292,7 @@ def _dls(k: _Kernel, task: _Task, start: _State, pull: _State | None) -> _Solved
                 out.ball[g], out.theta[g] = st.ball, st.theta
                 conv_out[g], iters_out[g], energy_out[g] = conv, it, energy
                 break
-            dq, norm = k.step(pose, e, st, pl, lam, scale)
+            dq, norm = k.step(pose, e, st, pl, lam, scale, tk.wo)
             trial = k.advance(st, dq, tk)
             pose_t, e_t, perr_t, ang_t = k.evaluate(tk, trial)
             energy_t = np.einsum("br,br->b", e_t, e_t)

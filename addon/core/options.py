@@ -45,9 +45,11 @@ class SolverOptions:
         soft_reach: fraction of the chain's reach over which targets beyond it are pulled in softly, [0, 0.5).
         reach_window: frames over which that soft reach fades in and out around frames out of reach, >= 0.
         lean_limit: radians, in (0, pi]: in chains with more than one ball (THORAX), the farthest the first
-            ball (the thorax) turns from the reference pose; a target the chain reaches only by leaning
-            farther is out of reach (pi, the default: no limit). A limit also keeps the solver from poses
-            it could reach by another branch, so a tight one can leave reachable frames short.
+            ball (the thorax) turns from the reference pose where the target is out of the chain's reach: the
+            hand stops short with the body near its motion instead of leaning far to gain a few centimetres
+            (default 20 deg; pi: no limit). The limit fades in and out with the soft reach, over
+            ``reach_window`` frames around those frames; a target within reach elsewhere is met however far
+            the thorax turns.
     """
 
     mode: str = "robust"
@@ -69,7 +71,7 @@ class SolverOptions:
     leak: float = 0.05
     soft_reach: float = 0.05
     reach_window: int = 24
-    lean_limit: float = float(np.pi)
+    lean_limit: float = float(np.radians(20.0))
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from .chain import BALL
-from .kernel import _Kernel
-from .kinematics import ChainArrays
+from .kernel import _Kernel, _State
+from .kinematics import ChainArrays, forward_kinematics, local_rotations
 from .options import SolverOptions
 from .transforms import axis_angle_matrix
 
@@ -75,7 +75,7 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
 
 
 def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Targets pulled softly inside the chain's reach, and how far beyond the reach each frame's target is.
 
     The reach is :func:`_reach_length` from the chain's first joint. Where targets leave it, a ``tanh``
@@ -85,7 +85,8 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
     mapped path stays smooth in time and frames far from them keep their exact targets.
 
     Returns:
-        ``(targets (F, 3), beyond (F,), reach (F,))`` in metres.
+        ``(targets (F, 3), beyond (F,), reach (F,), fade (F,))``: metres, and the knee's weight per frame (1 on
+        and next to frames out of reach, fading to 0 over ``reach_window`` frames; 0 where all is within reach).
     """
     first = arrays.base_p + np.einsum("fij,fj->fi", arrays.base_r, arrays.pre_p[:, 0])
     length = _reach_length(k, arrays)
@@ -93,8 +94,8 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
     d = np.linalg.norm(v, axis=1)
     beyond = np.maximum(d - length, 0.0)
     out = beyond > opts.tolerance
-    if not out.any() or opts.soft_reach <= 0.0:
-        return tp, beyond, length
+    if not out.any():
+        return tp, beyond, length, np.zeros(len(d))
     w = out.astype(np.float64)
     n = int(opts.reach_window)
     if n > 0:
@@ -102,6 +103,8 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
         w = np.lib.stride_tricks.sliding_window_view(pad, 2 * n + 1).max(axis=1)
         tri = np.concatenate([np.arange(1, n + 2), np.arange(n, 0, -1)]).astype(np.float64)
         w = np.convolve(np.pad(w, n, mode="edge"), tri / tri.sum(), mode="valid")
+    if opts.soft_reach <= 0.0:
+        return tp, beyond, length, w
     knee = length * (1.0 - opts.soft_reach * w)
     # the knee's asymptote stays REACH_MARGIN inside the reach: at the reach itself the arm is straight, a
     # singular pose where the hinges wander by degrees from frame to frame within the eased tolerance
@@ -109,7 +112,45 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
     soft = np.where(d > knee, knee + zone * np.tanh((d - knee) / zone), d)
     soft = np.where(w > 0.0, soft, d)
     scale = np.where(d > 0.0, soft / np.where(d > 0.0, d, 1.0), 1.0)
-    return first + v * scale[:, None], beyond, length
+    return first + v * scale[:, None], beyond, length, w
+
+
+def _lean_reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, soft_tp: np.ndarray, ref: _State,
+                length: np.ndarray, fade: np.ndarray, opts: SolverOptions
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """With a lean limit (THORAX): targets pulled inside what the chain reaches with its first ball (the
+    thorax) at most ``cap`` radians from the reference pose, ``cap`` going from ``lean_limit`` where
+    :func:`_reach` eases fully (``fade`` 1) to pi (free) where it does not (``fade`` 0).
+
+    Turning the thorax by at most ``cap`` moves the shoulder (the last ball) on a cap of the sphere about the
+    thorax joint; the shoulder nearest the target is the reference one turned toward it by up to ``cap``, and
+    the arm reaches ``length`` minus the thorax-to-shoulder distance from there. Targets beyond that are
+    mapped inside with :func:`_reach`'s knee (about that shoulder, with the same fade), so the solver meets
+    them without leaning past the cap; with ``cap`` pi this is the whole chain's reach. Frames that
+    :func:`_reach` leaves alone keep ``soft_tp``.
+
+    Returns:
+        ``(targets (F, 3), beyond (F,) metres past the capped reach, cap (F,))``.
+    """
+    cap = np.pi - (np.pi - opts.lean_limit) * fade
+    pose = forward_kinematics(arrays, local_rotations(k.chain, arrays, ref.ball, ref.theta))
+    joint, shoulder = pose.pos[:, 0], pose.pos[:, k.balls[-1]]
+    u, v = shoulder - joint, tp - joint
+    arm = length - np.linalg.norm(u, axis=1)
+    axis = np.cross(u, v)
+    n = np.linalg.norm(axis, axis=1)
+    ang = np.arctan2(n, np.einsum("fi,fi->f", u, v))
+    axis = np.where(n[:, None] > 1e-12, axis / np.where(n > 1e-12, n, 1.0)[:, None], 0.0)
+    best = joint + np.einsum("fij,fj->fi", axis_angle_matrix(axis, np.minimum(ang, cap)), u)
+    w = tp - best
+    d = np.linalg.norm(w, axis=1)
+    knee = arm * (1.0 - opts.soft_reach * fade)
+    zone = np.maximum(arm * (1.0 - REACH_MARGIN * fade) - knee, 1e-12)
+    soft = np.where(d > knee, knee + zone * np.tanh((d - knee) / zone), d)
+    scale = np.where(d > 0.0, soft / np.where(d > 0.0, d, 1.0), 1.0)
+    held = (fade > 0.0) & (d > knee)
+    out = np.where(held[:, None], best + w * scale[:, None], soft_tp)
+    return out, np.where(fade > 0.0, np.maximum(d - arm, 0.0), 0.0), cap
 
 
 

@@ -24,7 +24,7 @@ from .errors import SolverError
 from .kernel import _Kernel, _q_from_state, _solve_with_restarts, _State, _state_from_q, _Task, spd_solve
 from .kinematics import ChainArrays, chain_arrays, forward_kinematics, local_rotations
 from .options import MODES, STARTS, SolverOptions
-from .reach import _reach, _smooth_steps
+from .reach import _lean_reach, _reach, _smooth_steps
 from .transforms import axis_angle_matrix, euler_to_matrix, matrix_to_euler, rotation_log
 
 __all__ = ["SolverOptions", "IKResult", "solve_sequence", "solve_dls", "MODES", "STARTS"]
@@ -123,16 +123,27 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     arrays = chain_arrays(chain, frames, scale)
     use_orientation = tr is not None  # (a zero weight still asks for the angle: it is just not steered)
     k = _Kernel(chain, opts, use_orientation)
-    soft_tp, beyond, reach = _reach(k, arrays, tp * scale, opts)
+    soft_tp, beyond, reach, fade = _reach(k, arrays, tp * scale, opts)
     # Where the soft reach moved the target the hand is not meant to be on the target: the eased target is
     # met to EASED_TOLERANCE, not to the tolerance (a nearly straight arm converges slowly there).
     eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
     ref = _state_from_q(k, np.asarray(frames.q_animated, dtype=np.float64))
     ref = _State(ref.ball, np.clip(ref.theta, k.lo, k.hi))
-    limited = len(k.balls) > 1 and opts.lean_limit < np.pi
+    # the lean limit holds where the target is out of reach, fading in and out with the soft reach: the targets
+    # there are pulled inside what the chain reaches with the thorax within the limit
+    limited = len(k.balls) > 1 and opts.lean_limit < np.pi and bool((fade > 0.0).any())
+    held = cap = over = None
+    if limited:
+        soft_tp, over, cap = _lean_reach(k, arrays, tp * scale, soft_tp, ref, reach, fade, opts)
+        held = over > opts.tolerance
+        beyond = np.maximum(beyond, over)
+        eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
     task = _Task(arrays, soft_tp, tr if use_orientation else None,
                  np.where(eased, max(opts.tolerance, EASED_TOLERANCE), opts.tolerance),
-                 ref.ball[:, 0].copy() if limited else None)
+                 ref.ball[:, 0].copy() if limited else None, cap,
+                 # chasing a target out of reach the hand points at it: the farther beyond, the less its rotation
+                 # counts (none from OUT_OF_REACH_FREE on), so the position is not traded for it
+                 _free_rotation(over) if limited and use_orientation else None)
     start = ref
     if opts.start == "rest":
         start = _State(np.broadcast_to(np.eye(3), ref.ball.shape).copy(),
@@ -152,7 +163,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         res = _solve_with_restarts(k, task, start, ref, reachable)
         blended = np.zeros(frames.frame_count, dtype=bool)
     if limited:  # (a blend or a carried start that no step followed may lie a little past the limit)
-        res.state.ball[:, 0] = k.within_lean(res.state.ball[:, 0], task.lean)
+        res.state.ball[:, 0] = k.within_lean(res.state.ball[:, 0], task.lean, cap)
     local = local_rotations(chain, arrays, res.state.ball, res.state.theta)
     pose = forward_kinematics(arrays, local)
     perr = np.linalg.norm(tp * scale - pose.end, axis=1)
@@ -160,15 +171,14 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                                                         axis=1)
     conv = (perr <= opts.tolerance) & (ang <= opts.angle_tolerance if use_orientation else True)
     warnings = []
-    if limited:  # held at the lean limit short of the target: out of reach without leaning farther
-        leaning = ~conv & (k.lean_of(res.state.ball[:, 0], task.lean) >= opts.lean_limit - 1e-3)
+    if limited:  # held within the lean limit short of the target: out of reach without leaning farther
+        leaning = ~conv & held
         if leaning.any():
-            reachable = reachable & ~leaning
-            beyond = np.where(leaning, np.maximum(beyond, perr), beyond)
             lf = np.flatnonzero(leaning)
-            warnings.append(f"{len(lf)} of {f} frames reach the target only with the {chain.names[0]} turned more than "
-                            f"{np.degrees(opts.lean_limit):.0f} deg from its motion (first: frame index {int(lf[0])}): "
-                            "held at that limit, the hand up to {:.3g} mm short".format(float(perr[lf].max()) * 1000.0))
+            warnings.append(f"{len(lf)} of {f} frames would need the {chain.names[0]} turned more than "
+                            f"{np.degrees(opts.lean_limit):.0f} deg from its motion to chase a target out of reach "
+                            f"(first: frame index {int(lf[0])}): held within that limit (Max Lean), the hand up to "
+                            "{:.3g} mm short".format(float(perr[lf].max()) * 1000.0))
     if blended.any():
         bl = np.flatnonzero(blended)
         warnings.append(f"{len(bl)} of {f} frames ease the arm from one solution branch to another (first: frame "
@@ -186,6 +196,17 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                         f"max position error {float(perr[bad].max()) * 1000.0:.3g} mm)")
     return IKResult(_q_from_state(k, res.state), local, conv, res.iterations, perr / scale, perr, ang,
                     pose.end / scale, pose.rot[:, -1], reachable, beyond, tuple(warnings))
+
+
+#: how far beyond the reach (metres) a target held by the lean limit has its rotation counting for nothing
+OUT_OF_REACH_FREE = 0.05
+
+
+def _free_rotation(over: np.ndarray) -> np.ndarray:
+    """``(F,)`` the factor on the orientation weight of targets ``over`` metres beyond the reach: 1 within it,
+    falling smoothly to 0 at :data:`OUT_OF_REACH_FREE`."""
+    t = np.clip(over / OUT_OF_REACH_FREE, 0.0, 1.0)
+    return 1.0 - t * t * (3.0 - 2.0 * t)
 
 
 def solve_dls(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
