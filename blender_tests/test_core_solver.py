@@ -419,8 +419,9 @@ def test_bad_options_and_inputs_raise() -> None:
 
 
 def test_the_thorax_leans_no_farther_than_the_lean_limit_out_of_reach_and_says_so() -> None:
-    """Max Lean (default 20 deg) holds where the target is out of reach: targets the THORAX chain reaches only by
-    turning the thorax 65-85 deg from its motion are still met (within reach, however far it turns); the same
+    """Max Lean (20 deg here; off by default) holds where the target is out of reach: targets the THORAX chain
+    reaches only by turning the thorax 65-85 deg from its motion are still met (within reach, however far it
+    turns); the same
     path moved 80 cm farther out is chased with the thorax at most 20 deg from its motion, those frames reported
     as held there (not 'did not converge'), never farther from the target than the motion, and smooth; without
     the limit the thorax leans much farther (so this can fail)."""
@@ -433,7 +434,7 @@ def test_the_thorax_leans_no_farther_than_the_lean_limit_out_of_reach_and_says_s
     q[:, 0:3] = np.outer(np.radians(75.0 + 10.0 * np.sin(2 * np.pi * t)), [0.0, 1.0, 0.0])
     q[:, 6] = chain.limits[6, 0] + 0.02  # a straight arm: only the lean brings the shoulder near enough
     tp, tr = _targets(chain, still, q)
-    reach = solve_sequence(chain, still, tp, tr, _opts())  # within reach: the default limit does not hold
+    reach = solve_sequence(chain, still, tp, tr, _opts(lean_limit=np.radians(20.0)))  # within reach: no hold
     assert reach.converged.mean() > 0.95 and reach.reachable.all(), reach.warnings
 
     def lean_deg(res):
@@ -444,8 +445,8 @@ def test_the_thorax_leans_no_farther_than_the_lean_limit_out_of_reach_and_says_s
     far = tp + 0.8 * away  # beyond the reach (about 1 m from the thorax joint) on every frame
     free = solve_sequence(chain, still, far, tr, _opts(lean_limit=np.pi))
     assert lean_deg(free).max() > 40.0 and not free.reachable.any()
-    held = solve_sequence(chain, still, far, tr, _opts())
-    assert SolverOptions().lean_limit == pytest.approx(np.radians(20.0))
+    held = solve_sequence(chain, still, far, tr, _opts(lean_limit=np.radians(20.0)))
+    assert SolverOptions().lean_limit == pytest.approx(np.pi)  # off by default
     assert lean_deg(held).max() <= 20.0 + 1e-6, lean_deg(held).max()
     assert not held.reachable.any() and (held.beyond_reach_m > 0.0).all()
     assert any("turned more than 20 deg" in w and "Max Lean" in w for w in held.warnings), held.warnings

@@ -112,15 +112,20 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
 
     def wave_step(front: np.ndarray, old: _State, merge: np.ndarray, gap: np.ndarray) -> _Solved:
         """The wave fronts one frame on: near the old solution (within MERGE) carried along it, its offset
-        shrinking by MERGE_STEP per frame (by half once smaller); else carried along the reference motion."""
+        shrinking by MERGE_STEP per frame (by half once smaller; by half at once on frames the first pass did not
+        meet); else carried along the reference motion."""
         near = gap < MERGE
         out = _Solved(_State(np.empty_like(old.ball), np.empty_like(old.theta)), np.empty(len(front), bool),
                       np.empty(len(front), np.int64), np.empty(len(front)))
         for sel in (np.flatnonzero(~near), np.flatnonzero(near)):
             if not len(sel):
                 continue
-            part = carry(front[sel], old.take(sel), merge[sel], np.clip(1.0 - MERGE_STEP / gap[sel], 0.0, 0.5)) \
-                if near[sel[0]] else along_reference(front[sel])
+            # the share of the offset the pull keeps: 1 - MERGE_STEP / gap (the offset shrinks by MERGE_STEP),
+            # at least half (by half once smaller); where the first pass did not meet the target (beyond the
+            # reach) at most half: the wave there merges at once rather than dragging a long tail of hard frames
+            hd = hard[front[sel]]
+            share = np.clip(1.0 - MERGE_STEP / gap[sel], np.where(hd, 0.0, 0.5), np.where(hd, 0.5, 1.0))
+            part = carry(front[sel], old.take(sel), merge[sel], share) if near[sel[0]] else along_reference(front[sel])
             out.state.ball[sel], out.state.theta[sel] = part.state.ball, part.state.theta
             out.converged[sel], out.iterations[sel], out.energy[sel] = part.converged, part.iterations, part.energy
         return out
