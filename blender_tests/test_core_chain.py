@@ -13,11 +13,10 @@ from addon.core.chain import (
     HINGE,
     axis_angle_matrix,
     chain_frames_from_motion,
-    hinge_axis_from_rotations,
     make_chain_frames,
-    swing_twist,
 )
 from addon.core.errors import ChainError
+from addon.core.hinges import hinge_axis_from_rotations, swing_twist
 from addon.core.kinematics import chain_arrays, forward_kinematics
 from addon.core.naming import find_chain, split_name
 from addon.core.skeleton import Joint, Skeleton, joint_positions

@@ -270,7 +270,7 @@ def test_twist_distribution_rejects_bad_input(bad: dict, match: str) -> None:
 def test_follow_twist_sets_the_twist_and_keeps_the_swing() -> None:
     """A twist bone beside the chain (random rest and pose): after ``follow_twist`` its twist about the axis, as
     ``joint_twist`` measures it, is the angle asked for, and its swing is the one it had."""
-    from addon.core.chain import swing_twist
+    from addon.core.hinges import swing_twist
     from addon.core.transforms import exp_so3
     from addon.core.twist import follow_twist, joint_twist
 

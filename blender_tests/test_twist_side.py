@@ -93,7 +93,7 @@ def _twists(obj, s: str, frames) -> dict[str, np.ndarray]:
 
 def _swing_angle(obj, name: str, basis: np.ndarray) -> np.ndarray:
     """Per frame, the angle (radians) of a side bone's swing about its parent's axis toward the next joint."""
-    from addon.core.chain import swing_twist
+    from addon.core.hinges import swing_twist
     from addon.core.transforms import rotation_angle
 
     parent = obj.data.bones[name].parent.name
@@ -262,7 +262,7 @@ def test_solve_frame_moves_the_side_twist_bones_and_keeps_the_hand() -> None:
 
 
 _WRIST_AXIS = ("the hand carries the forearm's pronation (about 38 deg over the reach, with 16 deg of wrist flexion), "
-               "so the wrist hinge axis the import derives from the motion (core.chain.hinge_axis_from_rotations, the "
+               "so the wrist hinge axis the import derives from the motion (core.hinges.hinge_axis_from_rotations, the "
                "principal axis of the hand's rotations) lies 26 deg from the forearm axis instead of across it; "
                "from that hinge the solver's wrist swings fast (jump ratio {}); the same clip with the pronation "
                "left out passes (ratio {})")

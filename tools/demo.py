@@ -120,7 +120,7 @@ def _bent_elbow_path(bpy, scene, obj, rig, frames: np.ndarray) -> dict:
     """
     from mathutils import Matrix
 
-    from addon.core.chain import swing_twist
+    from addon.core.hinges import swing_twist
 
     if bpy.ops.mocap_ik.detect_axes() != {'FINISHED'}:
         raise DemoError("mocap_ik.detect_axes failed")

@@ -21,9 +21,10 @@ from typing import NamedTuple
 import bpy
 import numpy as np
 
-from ..core.chain import ArmChain, ChainFrames, body_front, chain_frames_from_pose, pose_matrices
+from ..core.chain import ArmChain, ChainFrames, chain_frames_from_pose, pose_matrices
 from ..core.edits import EditWindow, active_runs, animated_hand, blend_targets, edit_weights
 from ..core.errors import ChainError, EditError, MocapIKError
+from ..core.hinges import body_front
 from ..core.solver import IKResult, SolverOptions, solve_sequence
 from ..core.transforms import matrix_to_quaternion, quaternion_to_matrix
 from ..core.twist import distribute_forearm_twist, follow_twist, joint_twist
@@ -274,7 +275,7 @@ def _distribute_twist(obj: bpy.types.Object, inputs: ChainInputs, rotations: np.
 def _front(obj: bpy.types.Object, rig: RigChain, base_world: np.ndarray, parent_rest: np.ndarray | None
            ) -> np.ndarray | None:
     """The body's front in the chain's world frame (``base_world``: the chain's parent frame), for hinges the
-    motion does not move (see ``core.chain.body_front``), taken in the rest pose from the root bone's head,
+    motion does not move (see ``core.hinges.body_front``), taken in the rest pose from the root bone's head,
     the tail of the bone the clavicle hangs from and the shoulder."""
     bones = obj.data.bones
     upper = bones[rig.ik_bones[0]] if rig.kind.startswith("THORAX") else bones[rig.base].parent if rig.base else None

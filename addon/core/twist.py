@@ -4,7 +4,7 @@
 Rigs with roll or twist bones between the elbow and the hand (MakeHuman ``lowerarm02.L``, Rigify
 ``DEF-forearm.L.001``) expect the forearm's twist to be spread along it rather than all at the wrist.
 After a solve, the wrist's local rotation ``D`` expressed in its parent segment's frame is split
-(swing-twist, :func:`addon.core.chain.swing_twist`) about the forearm axis ``a`` (the direction from
+(swing-twist, :func:`addon.core.hinges.swing_twist`) about the forearm axis ``a`` (the direction from
 that segment's head to the wrist's head): ``D = S @ Rot(a, phi)``. A share ``s`` of ``phi`` moves onto
 the twist segments ``T_1 .. T_m`` (``s phi / m`` each, nearest the wrist first) and the wrist's rotation
 is compensated exactly, so the hand's world rotation and position do not change:
@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .chain import swing_twist
 from .errors import ChainError
+from .hinges import swing_twist
 from .transforms import axis_angle_matrix
 
 __all__ = ["distribute_forearm_twist", "wrist_twist", "joint_twist", "follow_twist"]
@@ -82,7 +82,7 @@ def follow_twist(rel_rot: np.ndarray, axis: np.ndarray, basis: np.ndarray, angle
     """Set a bone's twist about ``axis`` (its parent's frame) to ``angle``, keeping its swing.
 
     The bone's rotation in its parent's frame ``D = rel @ B @ rel^T`` is split ``D = S @ Rot(a, theta)``
-    (:func:`addon.core.chain.swing_twist`) and becomes ``S @ Rot(a, angle)``; its twist measured by
+    (:func:`addon.core.hinges.swing_twist`) and becomes ``S @ Rot(a, angle)``; its twist measured by
     :func:`joint_twist` is then ``angle``. For twist bones hanging beside a chain (nothing below them to
     compensate): ``angle = factor * joint_twist(...)`` of the chain joint they follow.
 
