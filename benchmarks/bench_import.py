@@ -64,7 +64,8 @@ def _clip_text(frames: int, all_moving: bool) -> str:
     text = make_clip(frames, skeleton="cmu")
     if not all_moving:
         return text
-    from addon.core.bvh import format_bvh, parse_bvh
+    from addon.core.bvh import parse_bvh
+    from addon.core.bvh_writer import format_bvh
     from addon.core.skeleton import Motion
 
     data = parse_bvh(text)

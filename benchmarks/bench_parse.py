@@ -6,7 +6,7 @@ three runs of :func:`addon.core.bvh.parse_bvh` on the text (the text is generate
 :func:`tools.make_samples.make_clip`; reading the file from disk is not timed), the same with the
 vectorised number reader switched off (the general per-token path, which every block falls
 back to for exponents, NaN or errors; the two must give identical arrays, which is checked), and
-:func:`~addon.core.bvh.format_bvh` for reference. This is a script, not a timed test.
+:func:`~addon.core.bvh_writer.format_bvh` for reference. This is a script, not a timed test.
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ if str(ROOT) not in sys.path:  # allow "python benchmarks/bench_parse.py" from a
     sys.path.insert(0, str(ROOT))
 
 from addon.core import bvh  # noqa: E402
-from addon.core.bvh import format_bvh, parse_bvh  # noqa: E402
+from addon.core.bvh import parse_bvh  # noqa: E402
+from addon.core.bvh_writer import format_bvh  # noqa: E402
 from tools.make_samples import make_clip  # noqa: E402
 
 
@@ -43,13 +44,13 @@ def main(frames: int = 10000) -> float:
     data = parse_bvh(text)
     sk, motion = data.skeleton, data.motion
     parse_s = median_seconds(lambda: parse_bvh(text))
-    plain_values = bvh._plain_values
-    bvh._plain_values = lambda *_args: False  # every block through the general path
+    plain_values = bvh.plain_values
+    bvh.plain_values = lambda *_args: False  # every block through the general path
     try:
         general = parse_bvh(text)
         general_s = median_seconds(lambda: parse_bvh(text))
     finally:
-        bvh._plain_values = plain_values
+        bvh.plain_values = plain_values
     if not (np.array_equal(general.motion.values, motion.values)
             and np.array_equal(np.signbit(general.motion.values), np.signbit(motion.values))):
         raise SystemExit("the vectorised and the general path disagree")

@@ -30,7 +30,8 @@ import numpy as np
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
-from addon.core.bvh import MAX_DEPTH, BvhData, format_bvh, load_bvh, parse_bvh
+from addon.core.bvh import MAX_DEPTH, BvhData, load_bvh, parse_bvh
+from addon.core.bvh_writer import format_bvh
 from addon.core.errors import BvhParseError
 from addon.core.skeleton import CHANNEL_NAMES, Joint, Motion, Skeleton
 

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from addon.core.bvh import MAX_DEPTH, BvhData, format_bvh, load_bvh, parse_bvh
+from addon.core.bvh import MAX_DEPTH, BvhData, load_bvh, parse_bvh
+from addon.core.bvh_writer import format_bvh
 from addon.core.errors import BvhParseError
 from addon.core.skeleton import (
     CHANNEL_NAMES,
@@ -551,7 +552,7 @@ def test_samples_match_the_generator(samples: dict[str, BvhData]) -> None:
 
 def test_fast_number_path_gives_the_same_doubles_as_float():
     """The vectorised MOTION reader must agree bit for bit with float() on plain decimals."""
-    from addon.core.bvh import _plain_values
+    from addon.core.bvh_numbers import plain_values
 
     rng = np.random.default_rng(7)
     accepted = 0
@@ -570,7 +571,7 @@ def test_fast_number_path_gives_the_same_doubles_as_float():
         lines = [" ".join(tokens[r * width:(r + 1) * width]) for r in range(rows)]
         text = ("\n".join(lines) + "\n").encode("ascii")
         out = np.empty(rows * width)
-        if _plain_values(np.frombuffer(text, dtype=np.uint8), width, out):  # when it takes the text, it is exact
+        if plain_values(np.frombuffer(text, dtype=np.uint8), width, out):  # when it takes the text, it is exact
             accepted += 1
             expected = np.array([float(t) for t in tokens])
             assert np.array_equal(out, expected) and np.array_equal(np.signbit(out), np.signbit(expected)), trial
@@ -580,11 +581,11 @@ def test_fast_number_path_gives_the_same_doubles_as_float():
         values = rng.uniform(-5000, 5000, (40, 9))
         text = "".join(" ".join(f"{v:.{decimals}f}" for v in row) + "\n" for row in values).encode("ascii")
         out = np.empty(values.size)
-        assert _plain_values(np.frombuffer(text, dtype=np.uint8), 9, out), decimals
+        assert plain_values(np.frombuffer(text, dtype=np.uint8), 9, out), decimals
         np.testing.assert_array_equal(out, [float(f"{v:.{decimals}f}") for v in values.ravel()])
     # Anything unusual falls back to the general path (which reports errors with line numbers).
     for bad in (b"1e5 2\n", b"nan 1\n", b"1 2 3\n", b"1.2.3 4\n", b"- 1\n"):
-        assert not _plain_values(np.frombuffer(bad, dtype=np.uint8), 2, np.empty(2)), bad
+        assert not plain_values(np.frombuffer(bad, dtype=np.uint8), 2, np.empty(2)), bad
 
 
 def test_twist_samples_are_the_same_clip_under_two_namings(samples: dict[str, BvhData]) -> None:

@@ -23,7 +23,8 @@ hypothesis = pytest.importorskip("hypothesis")
 import fuzz_strategies as fs  # noqa: E402
 from hypothesis import given  # noqa: E402
 
-from addon.core.bvh import MAX_DEPTH, format_bvh, parse_bvh  # noqa: E402
+from addon.core.bvh import MAX_DEPTH, parse_bvh  # noqa: E402
+from addon.core.bvh_writer import format_bvh  # noqa: E402
 from addon.core.errors import BvhParseError  # noqa: E402
 
 

@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:  # allow "python tools/make_samples.py" from any directory
     sys.path.insert(0, str(ROOT))
 
-from addon.core.bvh import format_bvh  # noqa: E402
+from addon.core.bvh_writer import format_bvh  # noqa: E402
 from addon.core.hinges import swing_twist  # noqa: E402
 from addon.core.skeleton import Joint, Motion, Skeleton  # noqa: E402
 from addon.core.transforms import axis_rotation, matrix_to_euler  # noqa: E402

@@ -33,7 +33,8 @@ import bpy
 import numpy as np
 
 from ..core import bvh_export
-from ..core.bvh import format_bvh, parse_bvh
+from ..core.bvh import parse_bvh
+from ..core.bvh_writer import format_bvh
 from ..core.errors import MocapIKError
 from ..core.skeleton import Joint, Motion, Skeleton, tree_diameter
 from ..core.transforms import make_euler_continuous, matrix_to_euler

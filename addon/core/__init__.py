@@ -14,7 +14,8 @@ Conventions (used by every module of the core):
       ``Rz @ Rx @ Ry``, which Blender calls ``'YXZ'``.
 """
 
-from .bvh import BvhData, format_bvh, load_bvh, parse_bvh
+from .bvh import BvhData, load_bvh, parse_bvh
+from .bvh_writer import format_bvh
 from .chain import (
     ArmChain,
     ChainFrames,

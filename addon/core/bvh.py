@@ -1,11 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""BVH (Biovision Hierarchy) reading and writing, numpy only.
+"""BVH (Biovision Hierarchy) reading, numpy only (writing: :mod:`addon.core.bvh_writer`).
 
 The HIERARCHY is read by a small hand-written tokenizer that keeps line numbers, so every
 error names the 1-based line and what was expected there. The MOTION rows are converted to
 floats in bulk with numpy, a block of rows at a time, into one preallocated ``(F, C)`` array:
 memory stays near ``frames x channels x 8`` bytes plus one block's temporaries. Plain decimals
-(the usual case) are parsed by a vectorised byte-level reader (:func:`_plain_values`); a block
+(the usual case) are parsed by a vectorised byte-level reader (:func:`addon.core.bvh_numbers.plain_values`); a block
 it does not handle (exponents, NaN, unusual characters, errors) goes through Python's string
 split and numpy's string-to-float conversion, which also names the exact line of any error.
 
@@ -29,10 +29,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .bvh_numbers import plain_values
 from .errors import BvhParseError
 from .skeleton import CHANNEL_NAMES, Joint, Motion, Skeleton
 
-__all__ = ["BvhData", "parse_bvh", "load_bvh", "format_bvh", "MAX_DEPTH"]
+__all__ = ["BvhData", "parse_bvh", "load_bvh", "MAX_DEPTH"]
 
 #: Deepest allowed nesting of ROOT / JOINT / End Site blocks.
 MAX_DEPTH = 256
@@ -107,121 +108,6 @@ def _gib(n: float) -> str:
     if n >= 1 << 1050:  # a 'Frames:' count with hundreds of digits: n / 2**30 would overflow a float
         return f"more than {2.0 ** 1020:.1e} GiB"
     return f"{n / (1 << 30):.2f} GiB"
-
-
-_MAX_DIGITS = 15  # digits per token on the vectorised path: the mantissa stays below 2**53
-
-
-def _plain_values(c: np.ndarray, width: int, out: np.ndarray) -> bool:
-    """Parse LF-separated rows of ``width`` plain decimals each into ``out``, vectorised; False if it cannot.
-
-    ``c`` is the ASCII text as ``uint8``; lines without tokens (blank) are skipped, every other line
-    must hold ``width`` tokens, and ``out`` (1-D) receives the values of all rows in order.
-
-    Handles the usual MOTION text: tokens of the form ``[+-]digits[.digits]`` (``1.``, ``.5``
-    included) with at most :data:`_MAX_DIGITS` digits, no exponents. Each token is parsed as an
-    exact integer mantissa (digits combined in small integer types, at most 15 digits, so below
-    2**53) divided by an exact power of ten: IEEE division rounds correctly, so the result is the
-    same double as ``float(token)``. Anything else (exponents, NaN, other characters, long
-    mantissas, a row of the wrong length, a malformed token) returns False, and the caller uses
-    the general per-token path, which also finds the exact error.
-
-    Works on the bytes: token edges from whitespace transitions, the dot of every token located
-    from its end (one pass per distinct number of decimals), then the digits gathered into
-    ``(digits, tokens)`` rows aligned on the dot.
-    """
-    if not c.size:
-        return False
-    n_minus = np.count_nonzero(c == 45)
-    n_plus = np.count_nonzero(c == 43)
-    dots = np.count_nonzero(c == 46)
-    n_other = (np.count_nonzero((c - np.uint8(48)) < 10) + np.count_nonzero(c == 32)
-               + np.count_nonzero((c - np.uint8(9)) < 4))  # digits, spaces, \t \n \v \f
-    if n_minus + n_plus + dots + n_other != c.size:
-        return False
-    tok = c > 32
-    edges = np.flatnonzero(tok[1:] != tok[:-1]) + 1
-    if tok[0]:
-        edges = np.concatenate(([0], edges))
-    if tok[-1]:
-        edges = np.concatenate((edges, [c.size]))
-    s, e = edges[0::2], edges[1::2]
-    t = s.size
-    if t != out.size:
-        return False
-    per_line = np.diff(np.searchsorted(s, np.flatnonzero(c == 10)), prepend=0, append=t)
-    if not ((per_line == width) | (per_line == 0)).all():
-        return False
-    first = c[s]
-    neg = first == 45
-    signed = neg | (first == 43)
-    if np.count_nonzero(signed) != n_minus + n_plus:
-        return False
-    length = e - s
-    if dots:
-        # Dot position per token: try the first token's number of decimals for all tokens at once
-        # (fixed-format files need no second pass), then every other count on the tokens left.
-        lead = c[s[0]:e[0]].tobytes().rfind(b".")
-        f0 = int(e[0] - 1 - s[0] - lead) if lead >= 0 else 0
-        pos = e - (1 + f0)
-        hit = (length > f0) & (c[np.maximum(pos, 0)] == 46)
-        found = int(np.count_nonzero(hit))
-        q = np.where(hit, pos, e)
-        if found != dots:
-            rem = np.flatnonzero(~hit)
-            for f in range(int(length.max())):
-                if f == f0:
-                    continue
-                pos = e[rem] - (1 + f)
-                hit = (length[rem] > f) & (c[np.maximum(pos, 0)] == 46)
-                nh = int(np.count_nonzero(hit))
-                if nh:
-                    q[rem[hit]] = pos[hit]
-                    found += nh
-                    if found == dots:
-                        break
-                    rem = rem[~hit]
-            if found != dots:
-                return False
-    else:
-        q = e
-    ip = q - s - signed
-    fp = e - q - (q < e)
-    if (ip + fp < 1).any():
-        return False
-    a, fm = int(ip.max()), int(fp.max())
-    n = a + fm
-    if n > _MAX_DIGITS:
-        return False
-    rows = np.arange(n + 1)
-    idx = (q - a)[None, :] + rows[:, None]
-    g = np.take(c, idx, mode="clip")  # (n + 1, t): row a holds the dot
-    ip8, fp8 = ip.astype(np.int8), fp.astype(np.int8)
-    m = 16 if n > 8 else 8 if n > 4 else 4
-    d = np.zeros((m, t), dtype=np.uint8)
-    lo = d[m - n:m - n + a]
-    np.subtract(g[:a], 48, out=lo)
-    lo *= ip8[None, :] >= (a - rows[:a])[:, None]
-    hi = d[m - fm:] if fm else d[m:]
-    np.subtract(g[a + 1:], 48, out=hi)
-    if fp.min() < fm:  # (fixed-format rows all have fm decimals)
-        hi *= fp8[None, :] >= (rows[a + 1:] - a)[:, None]
-    # Tree of base-10 combines in small integer types: pairs, quads, octets.
-    x = d[0::2] * np.uint8(10) + d[1::2]  # uint8 <= 99
-    x = x.astype(np.uint16)
-    if x.shape[0] > 1:
-        x = x[0::2] * np.uint16(100) + x[1::2]  # <= 9999
-    x = x.astype(np.uint32)
-    if x.shape[0] > 1:
-        x = x[0::2] * np.uint32(10000) + x[1::2]  # <= 99999999
-    if x.shape[0] > 1:
-        mant = x[0].astype(np.float64) * 1e8 + x[1]
-    else:
-        mant = x[0].astype(np.float64)
-    np.divide(mant, 10.0 ** fm, out=out)
-    if n_minus:
-        out *= 1.0 - 2.0 * neg
-    return True
 
 
 class _Parser:
@@ -505,7 +391,7 @@ class _Parser:
             block = rows[r0:r0 + step]
             # Vectorised path on the block's rows as fresh (cache-resident) ASCII bytes.
             text = "\n".join([lines[n] for n in block])
-            if text.isascii() and _plain_values(np.frombuffer(text.encode("ascii"), dtype=np.uint8), width,
+            if text.isascii() and plain_values(np.frombuffer(text.encode("ascii"), dtype=np.uint8), width,
                                                 out[r0:r0 + len(block)].reshape(-1)):
                 continue
             # General path (exponents, NaN, non-ASCII, ...) and the exact error messages.
@@ -612,73 +498,3 @@ def load_bvh(path: str | os.PathLike[str], *, memory_limit: int | None = None) -
     text, warnings = _decode(data, source)
     data = parse_bvh(text, source=source, memory_limit=limit)
     return data._replace(warnings=warnings + data.warnings) if warnings else data
-
-
-def _number(x: float, precision: int | None) -> str:
-    if precision is None:
-        return repr(float(x))
-    return f"{x:.{precision}f}"
-
-
-def format_bvh(skeleton: Skeleton, motion: Motion, *, precision: int | None = None) -> str:
-    """Write a skeleton and motion as BVH text.
-
-    Joints are written depth first from each root (children in index order); the motion
-    columns are permuted to match when the skeleton is not already in that order.
-
-    Args:
-        skeleton: the hierarchy (parents before children).
-        motion: ``(F, C)`` values matching ``skeleton.channel_count``.
-        precision: decimals for offsets and motion values; ``None`` (default) writes the
-            shortest text that reads back to the identical float (``repr``), so
-            ``parse_bvh(format_bvh(s, m))`` reproduces the values exactly. The frame time is
-            always written exactly.
-
-    Returns:
-        The BVH text, LF line endings, ending with a newline.
-
-    Raises:
-        ValueError: mismatched shapes, or a joint listed before its parent.
-    """
-    values = np.asarray(motion.values, dtype=np.float64)
-    if values.ndim != 2 or values.shape[1] != skeleton.channel_count:
-        raise ValueError(f"motion values have shape {values.shape}, expected (F, {skeleton.channel_count})")
-    children: list[list[int]] = [[] for _ in skeleton.joints]
-    for i, j in enumerate(skeleton.joints):
-        if j.parent >= i:
-            raise ValueError(f"joint {j.name!r} (index {i}) comes before its parent {j.parent}")
-        if j.parent >= 0:
-            children[j.parent].append(i)
-    out: list[str] = ["HIERARCHY"]
-    order: list[int] = []
-
-    def vec(v: np.ndarray) -> str:
-        return " ".join(_number(x, precision) for x in np.asarray(v, dtype=np.float64))
-
-    def write(i: int, depth: int) -> None:
-        j = skeleton.joints[i]
-        pad = "\t" * depth
-        order.append(i)
-        out.append(f"{pad}{'ROOT' if j.parent < 0 else 'JOINT'} {j.name}")
-        out.append(pad + "{")
-        out.append(f"{pad}\tOFFSET {vec(j.offset)}")
-        out.append(f"{pad}\tCHANNELS {len(j.channels)}" + "".join(" " + c for c in j.channels))
-        for c in children[i]:
-            write(c, depth + 1)
-        if j.end_site is not None:
-            out.extend([f"{pad}\tEnd Site", pad + "\t{", f"{pad}\t\tOFFSET {vec(j.end_site)}", pad + "\t}"])
-        out.append(pad + "}")
-
-    for i, j in enumerate(skeleton.joints):
-        if j.parent < 0:
-            write(i, 0)
-    columns = [skeleton.channel_start(i) + k for i in order for k in range(len(skeleton.joints[i].channels))]
-    if columns != list(range(values.shape[1])):
-        values = values[:, columns]
-    out += ["MOTION", f"Frames: {len(values)}", f"Frame Time: {float(motion.frame_time)!r}"]
-    if precision is None:
-        out += [" ".join(map(repr, row)) for row in values.tolist()]
-    else:
-        fmt = f"%.{int(precision)}f"
-        out += [" ".join([fmt % x for x in row]) for row in values.tolist()]
-    return "\n".join(out) + "\n"
