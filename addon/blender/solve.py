@@ -300,8 +300,12 @@ def _unkeyed_rotations(obj: bpy.types.Object, bones: list[str]) -> list[str]:
     if adt is None or adt.action is None:
         return list(bones)
     prefixes = {f'pose.bones["{bpy.utils.escape_identifier(b)}"].rotation': b for b in bones}
-    keyed = {b for fc in animation.iter_fcurves(obj, adt.action) for p, b in prefixes.items()
-             if fc.data_path.startswith(p)}
+    starts = tuple(prefixes)
+    keyed = set()
+    for fc in animation.iter_fcurves(obj, adt.action):
+        path = fc.data_path  # (read once: a property access per curve is this loop's cost)
+        if path.startswith(starts):
+            keyed.update(b for p, b in prefixes.items() if path.startswith(p))
     return [b for b in bones if b not in keyed]
 
 
@@ -365,10 +369,11 @@ def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarr
     return _build(obj, rig, arm_world, base_pose, path_basis, tgt, axes, frames, side_basis)
 
 
-def current_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, *, axes: dict[str, np.ndarray] | None = None
-                   ) -> ChainInputs:
-    """The chain's inputs on the current, already evaluated frame (no frame change: fast)."""
-    rig = resolve_chain(obj)
+def current_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, *, axes: dict[str, np.ndarray] | None = None,
+                   rig: RigChain | None = None) -> ChainInputs:
+    """The chain's inputs on the current, already evaluated frame (no frame change: fast); ``rig``: the
+    resolved chain when the caller has it."""
+    rig = resolve_chain(obj) if rig is None else rig
     target = check_target(obj)
     pose = obj.pose.bones
     arm_world = np.array(obj.matrix_world, dtype=np.float64)[None]
@@ -411,16 +416,17 @@ def _targets(inputs: ChainInputs, use_orientation: bool) -> tuple[np.ndarray, np
     return pos, (rot / np.linalg.norm(rot, axis=-2, keepdims=True)) if use_orientation else None
 
 
-def ensure_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object, *, fresh: bool = False
-                      ) -> dict[str, np.ndarray]:
+def ensure_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object, *, fresh: bool = False,
+                      rig: RigChain | None = None) -> dict[str, np.ndarray]:
     """Hinge axes of the chain, derived once from the armature's whole motion and kept in ``obj.mocap_ik``.
 
     The import derives them for every arm of the rig (:func:`derive_hinge_axes`: the motion is all there
     then); stored axes (set there, by Detect Hinge Axes or by the user) are used as given, so a one-frame
     solve and a bake bend the elbow about the same axis, and deleting the arm's keys later does not change
-    them. ``fresh``: derive them again from the motion as it is now (Detect Hinge Axes).
+    them. ``fresh``: derive them again from the motion as it is now (Detect Hinge Axes). ``rig``: the resolved
+    chain when the caller has it.
     """
-    rig = resolve_chain(obj)
+    rig = resolve_chain(obj) if rig is None else rig
     axes = None if fresh else _hinge_axes(obj, rig)
     if axes is not None and "elbow_limits" in axes and "wrist_limits" in axes:
         _show(obj, rig, axes)
@@ -546,8 +552,9 @@ class FrameResult(NamedTuple):
 
 def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
     """Solve the current frame and pose the chain's bones (no keys), with the bake's own kernel."""
-    axes = ensure_hinge_axes(scene, obj)
-    inputs = current_inputs(scene, obj, axes=axes)
+    rig = resolve_chain(obj)
+    axes = ensure_hinge_axes(scene, obj, rig=rig)
+    inputs = current_inputs(scene, obj, axes=axes, rig=rig)
     pos, rot = _targets(inputs, _uses_orientation(obj))
     result = solve_sequence(inputs.chain, inputs.frames, pos, rot, solver_options(scene, obj))
     rotations = result.local_rotations[:1].copy()

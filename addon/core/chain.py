@@ -46,7 +46,7 @@ from .hinges import (
 )
 from .naming import ChainJoints, find_chain
 from .skeleton import Skeleton, local_transforms, world_transforms
-from .transforms import axis_angle_matrix, rotation_log
+from .transforms import axis_angle_matrix, matrix_to_quaternion, rotation_log
 
 __all__ = [
     "BALL", "HINGE", "ArmChain", "ChainFrames", "ChainModel", "ChainJoints", "find_chain",
@@ -279,10 +279,14 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
         user = np.asarray(limits, dtype=np.float64)
         if user.shape != (n_dof, 2):
             raise ChainError(f"limits must have shape ({n_dof}, 2), got {user.shape}")
+    balls = [k for k, t in enumerate(types) if t == BALL]
+    ball_q = rotation_log(anim[:, balls]) if balls else None  # (F, n_ball, 3): every ball in one call
+    hinges = [k for k, t in enumerate(types) if t == HINGE]
+    hinge_quat = matrix_to_quaternion(anim[:, hinges]) if hinges else None  # (F, n_hinge, 4), for swing_twist
     col = 0
     for k, t in enumerate(types):
         if t == BALL:
-            q_anim[:, col:col + 3] = rotation_log(anim[:, k])
+            q_anim[:, col:col + 3] = ball_q[:, balls.index(k)]
             col += 3
             continue
         # incoming limb direction u (from the previous joint to this one) in this joint's pre-rotation frame
@@ -290,7 +294,8 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
         d = pre[0, k + 1, :3, 3] if k + 1 < n else end
         explicit = hinge_axes.get(k) if hinge_axes else None
         a, sources[k] = _hinge_axis(k, names, roles, explicit, base, pre, anim, u_pre, d, front)
-        sw, theta = swing_twist(anim[:, k], a)
+        quat = hinge_quat[:, hinges.index(k)]
+        sw, theta = swing_twist(anim[:, k], a, quaternion=quat)
         if hinge_swing is not None and k in hinge_swing:
             sw = np.asarray(hinge_swing[k], dtype=np.float64)
             theta = swing_twist(np.swapaxes(sw, -1, -2) @ anim[:, k], a)[1]
@@ -308,7 +313,7 @@ def make_chain_frames(base_to_world: np.ndarray, pre: np.ndarray, anim_rot: np.n
             del sign_
         if sign < 0:
             a = -a
-            sw, theta = swing_twist(anim[:, k], a)
+            sw, theta = swing_twist(anim[:, k], a, quaternion=quat)
         axes[k] = a
         fixed[:, k] = sw
         q_anim[:, col] = theta

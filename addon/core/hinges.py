@@ -24,7 +24,8 @@ __all__ = ["swing_twist", "hinge_axis_from_rotations", "body_front", "hinge_limi
 DEFAULT_HINGE_RANGES = {"elbow": (-5.0, 160.0), "wrist": (-80.0, 80.0)}
 
 
-def swing_twist(rot: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def swing_twist(rot: np.ndarray, axis: np.ndarray, *, quaternion: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
     """Split rotations as ``R = R_swing @ Rot(a, theta)`` (twist about the local axis ``a``).
 
     With ``q = (w, v)`` the quaternion of ``R``, ``theta = 2 atan2(v . a, w)`` and
@@ -34,12 +35,13 @@ def swing_twist(rot: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarr
     Args:
         rot: ``(F, 3, 3)`` rotations.
         axis: ``(3,)`` unit axis.
+        quaternion: ``matrix_to_quaternion(rot)`` when the caller has it (a chain converts all its hinges at once).
 
     Returns:
         ``(R_swing (F, 3, 3), theta (F,))``.
     """
     a = np.asarray(axis, dtype=np.float64)
-    q = matrix_to_quaternion(rot)
+    q = matrix_to_quaternion(rot) if quaternion is None else quaternion
     theta = 2.0 * np.arctan2(q[..., 1:] @ a, q[..., 0])
     if theta.ndim == 1 and theta.size > 1:
         theta = np.unwrap(theta)

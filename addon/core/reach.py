@@ -14,6 +14,13 @@ from .transforms import axis_angle_matrix
 
 #: targets beyond the reach are eased to at most this share of it inside (the knee's asymptote, see :func:`_reach`)
 REACH_MARGIN = 0.003
+#: a one-frame solve (a live drag) reuses the previous one-frame reach while every input of its grid search
+#: (rotation entries, lengths in metres) is within this of the one it was computed from: writing the solved pose
+#: rounds the hinges' kept swing by ~1e-7 per drag step, and 1e-6 moves the reach by about 1e-6 of the arm's
+#: length, far below the 5e-5 slack the grid already allows (a clip never reuses a reach)
+REUSE_TOLERANCE = 1e-6
+#: ``[(inputs, reach)]``: the last one-frame grid search (see :data:`REUSE_TOLERANCE`)
+_last_single: list[tuple[np.ndarray, np.ndarray]] = []
 
 
 def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
@@ -34,6 +41,13 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     f = len(arrays.base_p)
     lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)[-len(tail):]
     hi = np.where(np.isfinite(k.hi), k.hi, np.pi)[-len(tail):]
+    key = None
+    if f == 1:
+        key = np.concatenate([arrays.pre_p.ravel(), arrays.pre_r[:, tail].ravel(), arrays.fixed[:, tail].ravel(),
+                              arrays.end, k.chain.hinge_axes[tail].ravel(), lo, hi])
+        if _last_single and _last_single[0][0].shape == key.shape \
+                and np.abs(_last_single[0][0] - key).max() <= REUSE_TOLERANCE:
+            return _last_single[0][1].copy()
 
     def turned(axis: np.ndarray, x: np.ndarray, ang: np.ndarray) -> np.ndarray:
         """``Rot(axis, ang) x`` ``(F, G, 3)`` for vectors ``x`` ``(F, 3)`` and angles ``(F, G)``."""
@@ -71,7 +85,10 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
         centre = coarse[h][np.arange(f), best[h]]
         fine.append(np.clip(centre[:, None] + step * np.linspace(-1.0, 1.0, 9), lo[h], hi[h]))
     far = lengths(fine).reshape(f, -1).max(axis=1) * (1.0 + 5e-5)
-    return np.linalg.norm(arrays.pre_p[:, 1:balls[-1] + 1], axis=-1).sum(axis=1) + far
+    out = np.linalg.norm(arrays.pre_p[:, 1:balls[-1] + 1], axis=-1).sum(axis=1) + far
+    if key is not None:
+        _last_single[:] = [(key, out.copy())]
+    return out
 
 
 def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions

@@ -208,18 +208,24 @@ def exp_so3(v: np.ndarray) -> np.ndarray:
     ts = np.where(small, 1.0, t)
     a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
     b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / (ts * ts))
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    # the nine entries as array operations over their index lists (one frame: a live drag pays per operation),
+    # each entry computed exactly as written out: 1 - b (y y + z z), b x y - a z, b x y + a z, ...
+    sq = v * v
     out = np.empty(v.shape[:-1] + (3, 3))
-    out[..., 0, 0] = 1.0 - b * (y * y + z * z)
-    out[..., 1, 1] = 1.0 - b * (x * x + z * z)
-    out[..., 2, 2] = 1.0 - b * (x * x + y * y)
-    out[..., 0, 1] = b * x * y - a * z
-    out[..., 1, 0] = b * x * y + a * z
-    out[..., 0, 2] = b * x * z + a * y
-    out[..., 2, 0] = b * x * z - a * y
-    out[..., 1, 2] = b * y * z - a * x
-    out[..., 2, 1] = b * y * z + a * x
+    out[..., _DIAG, _DIAG] = 1.0 - b[..., None] * (sq[..., _SQ_A] + sq[..., _SQ_B])
+    bvv = b[..., None] * v[..., _PAIR_A] * v[..., _PAIR_B]  # b x y, b x z, b y z
+    av = a[..., None] * v[..., _OTHER]  # a z, a y, a x
+    out[..., _MINUS_R, _MINUS_C] = bvv - av  # (0, 1) b x y - a z, (2, 0) b x z - a y, (1, 2) b y z - a x
+    out[..., _PLUS_R, _PLUS_C] = bvv + av  # (1, 0), (0, 2), (2, 1)
     return out
+
+
+_DIAG = np.arange(3)
+_SQ_A, _SQ_B = np.array([1, 0, 0]), np.array([2, 2, 1])
+_PAIR_A, _PAIR_B = np.array([0, 0, 1]), np.array([1, 2, 2])
+_OTHER = np.array([2, 1, 0])
+_MINUS_R, _MINUS_C = np.array([0, 2, 1]), np.array([1, 0, 2])
+_PLUS_R, _PLUS_C = np.array([1, 0, 2]), np.array([0, 2, 1])
 
 
 def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
