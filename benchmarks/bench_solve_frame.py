@@ -6,6 +6,8 @@
 ``static``: the target is where the hand already is (0 iterations: the fixed per-call cost).
 ``drag``: before each call the target moves 2-5 mm (the view layer is updated outside the timed
 region), as when the user drags the Empty with live follow on: a few solver iterations.
+``--parts``: also the median time of each stage of one drag solve (the stages' own functions timed in place,
+nested: ``_build`` is inside ``current_inputs``, the kernel inside ``solve_sequence``).
 """
 
 from __future__ import annotations
@@ -83,13 +85,55 @@ def bench(chain: str, n: int = 200) -> dict[str, float]:
     return out
 
 
+#: (module, function) pairs --parts times, in the order of a solve
+PARTS = (("addon.blender.solve", "ensure_hinge_axes"), ("addon.blender.solve", "current_inputs"),
+         ("addon.blender.solve", "_build"), ("addon.blender.solve", "_captured_swing"),
+         ("addon.blender.solve", "chain_frames_from_pose"), ("addon.blender.solve", "solver_options"),
+         ("addon.blender.solve", "solve_sequence"), ("addon.core.solver", "_reach"),
+         ("addon.core.solver", "_solve_with_restarts"), ("addon.blender.solve", "_write_pose"))
+
+
+def parts(chain: str, n: int = 200) -> dict[str, float]:
+    """Median microseconds of each of :data:`PARTS` in a drag solve (the functions wrapped in place)."""
+    import importlib
+
+    obj, target = _setup(chain)
+    rng = np.random.default_rng(0)
+    times: dict[str, list[float]] = {}
+    saved = []
+    for mod_name, name in PARTS:
+        mod = importlib.import_module(mod_name)
+        fn = getattr(mod, name)
+        saved.append((mod, name, fn))
+
+        def timed(*args, _fn=fn, _name=name, **kwargs):
+            t0 = time.perf_counter()
+            out = _fn(*args, **kwargs)
+            times.setdefault(_name, []).append(time.perf_counter() - t0)
+            return out
+        setattr(mod, name, timed)
+    try:
+        for _ in range(n):
+            step = rng.normal(size=3)
+            target.location = np.array(target.location) + step * (0.003 / np.linalg.norm(step))
+            bpy.context.view_layer.update()
+            solve.solve_frame(bpy.context.scene, obj)
+    finally:
+        for mod, name, fn in saved:
+            setattr(mod, name, fn)
+    return {f"part {name}": float(np.median(ts) * 1e6) for name, ts in times.items()}
+
+
 def main() -> None:
     chains = [a for a in sys.argv[1:] if not a.startswith("-")] or ["THORAX", "LEFT_ARM"]
     addon.register()
     for chain in chains:
-        for k, v in bench(chain).items():
+        out = bench(chain)
+        if "--parts" in sys.argv[1:]:
+            out.update(parts(chain))
+        for k, v in out.items():
             unit = "" if "iterations" in k or "converged" in k else " us"
-            print(f"{chain:9s} orient={int(CASES.get(chain, False))} {k:26s} {v:9.1f}{unit}")
+            print(f"{chain:9s} orient={int(CASES.get(chain, False))} {k:38s} {v:9.1f}{unit}")
 
 
 if __name__ == "__main__":
