@@ -29,14 +29,10 @@ def _clips() -> list:
 
 
 #: Cases that still fail: strict xfail, so one that starts to pass fails the run until it is taken off this list.
-#: Boxing, LEFT_ARM, rest start, first 300 frames: a 26.7 deg change of branch on frame 186 against a reference
-#: that moves at most 5.6 deg a frame on these frames (17.4 over the first 900, where the judged round trip
-#: passes); eased, it would leave 9 frames off the target (97% within tolerance).
-#: RIGHT_ARM rest start, first 300 frames: boxing (13.7 deg against the reference's 6.6; passes over the judged
-#: 900 frames, whose reference moves 30.1 deg a frame) and pymo_av8walk (5.8 deg against 1.6: a near-straight
-#: elbow where waves from a run of seams leave one null-space step; 10.6 against 3.8 over 900 frames).
-KNOWN_FAILURES = {("assimp_boxing_toes", "LEFT_ARM", "rest"), ("assimp_boxing_toes", "RIGHT_ARM", "rest"),
-                  ("pymo_av8walk", "RIGHT_ARM", "rest")}
+#: Boxing, THORAX, rest start, first 300 frames: an 11.4 deg step against a reference that moves at most 5.6 deg a
+#: frame on these frames (ratio 2.04; 99.3% of frames within tolerance); over the judged 900 frames, whose reference
+#: moves 17.4 deg a frame, it passes (16.4 deg, ratio 0.94).
+KNOWN_FAILURES = {("assimp_boxing_toes", "THORAX", "rest")}
 
 
 def _case(p, chain: str, scenario: str):

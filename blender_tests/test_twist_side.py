@@ -261,18 +261,9 @@ def test_solve_frame_moves_the_side_twist_bones_and_keeps_the_hand() -> None:
     np.testing.assert_allclose(tw["upper side"], -0.5 * tw["upper"], atol=1e-4)
 
 
-_WRIST_AXIS = ("the hand carries the forearm's pronation (about 38 deg over the reach, with 16 deg of wrist flexion), "
-               "so the wrist hinge axis the import derives from the motion (core.hinges.hinge_axis_from_rotations, the "
-               "principal axis of the hand's rotations) lies 26 deg from the forearm axis instead of across it; "
-               "from that hinge the solver's wrist swings fast (jump ratio {}); the same clip with the pronation "
-               "left out passes (ratio {})")
-#: chain, scenario -> why it fails (measured on game_like_twist_reach, 300 frames, bpy 5.0.1)
-KNOWN_FAILURES: dict[tuple[str, str], str] = {
-    ("LEFT_ARM", "rest"): _WRIST_AXIS.format("2.57", "1.18"),
-    ("THORAX", "edit"): _WRIST_AXIS.format("3.23", "1.47"),
-    ("THORAX", "rest"): "issue 11: from the rest pose (thorax keys deleted too) the thorax and shoulder jitter (jump "
-                        "ratio 8.63; 5.67 without the hand's pronation), as on the MakeHuman twist sample",
-}
+#: chain, scenario -> why it fails (measured on game_like_twist_reach, 300 frames, bpy 5.0.1); none since the
+#: waves merge at 0.75 deg a frame (LEFT_ARM rest, THORAX edit and rest failed on jumps before)
+KNOWN_FAILURES: dict[tuple[str, str], str] = {}
 
 
 @pytest.mark.parametrize("chain,scenario", [
