@@ -168,6 +168,15 @@ def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np
             merge = k.difference(old, new.state)
             alive = on & (gap >= MATCH) & (front + 1 < f)
             front, merge, gap = front[alive] + 1, merge[alive], gap[alive]
+    if first is None and f > 1 and not hard[0]:
+        # the clip's first frame has no left neighbour for a wave to carry: it is carried back from frame 1, and
+        # takes that solution where it meets the target and sits nearer frame 1 (one null-space branch from the start)
+        back = carry(np.array([0]), ref.take(np.array([0])),
+                     k.difference(ref.take(np.array([1])), sol.take(np.array([1]))), keep)
+        one = sol.take(np.array([1]))
+        if back.converged[0] and _distance(k, back.state, one)[0] < _distance(k, sol.take(np.array([0])), one)[0]:
+            sol.ball[0], sol.theta[0] = back.state.ball[0], back.state.theta[0]
+            conv[0], iters[0], energy[0] = True, back.iterations[0], back.energy[0]
     return _Solved(sol, conv, iters, energy)
 
 
