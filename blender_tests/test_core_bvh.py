@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -545,9 +546,14 @@ def test_samples_match_the_generator(samples: dict[str, BvhData]) -> None:
     from tools.make_samples import SAMPLES as GENERATED
     from tools.make_samples import make_clip
 
+    def zeros(text: str) -> str:
+        # the sign of a value that prints as zero (+-1e-17) follows the last bit of the platform's libm and numpy
+        # (the game sample differs there between pip numpy 1.26 and Debian's): that sign is not compared
+        return re.sub(r"(?<![\d.])-(0\.0+)(?![\d])", r"\1", text)
+
     for name, kind in GENERATED:
         data = samples[name]
-        assert (SAMPLES / name).read_text(encoding="utf-8") == make_clip(data.motion.frame_count, kind)
+        assert zeros((SAMPLES / name).read_text(encoding="utf-8")) == zeros(make_clip(data.motion.frame_count, kind))
 
 
 def test_fast_number_path_gives_the_same_doubles_as_float():
