@@ -266,10 +266,20 @@ def test_solve_frame_moves_the_side_twist_bones_and_keeps_the_hand() -> None:
 KNOWN_FAILURES: dict[tuple[str, str], str] = {}
 
 
-@pytest.mark.parametrize("chain,scenario", [
-    pytest.param(c, s, marks=[pytest.mark.xfail(strict=True, reason=KNOWN_FAILURES[(c, s)])]
-                 if (c, s) in KNOWN_FAILURES else [], id=f"{c}-{s}")
-    for c in ("LEFT_ARM", "THORAX") for s in SCENARIOS])
+def _round_trips() -> list:
+    """Both chains x the three round trips under bpy 5.0; one (LEFT_ARM edit) on the other versions, to keep CI short:
+    the solver is the same numpy code there, and the distribution tests above cover their key and action APIs."""
+    try:
+        import bpy
+    except ImportError:
+        return []
+    full = bpy.app.version >= (5, 0, 0)
+    return [pytest.param(c, s, marks=[pytest.mark.xfail(strict=True, reason=KNOWN_FAILURES[(c, s)])]
+                         if (c, s) in KNOWN_FAILURES else [], id=f"{c}-{s}")
+            for c in ("LEFT_ARM", "THORAX") for s in SCENARIOS if full or (c, s) == ("LEFT_ARM", "edit")]
+
+
+@pytest.mark.parametrize("chain,scenario", _round_trips())
 def test_side_twist_round_trip(chain: str, scenario: str) -> None:
     out = run(SAMPLE, chain, scenario, max_frames=FRAMES)
     print(f"game_like_twist_reach {chain} {scenario}: within {out.within:.1%}, jump {out.max_jump_deg:.2f} deg "
