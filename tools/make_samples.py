@@ -86,12 +86,14 @@ def _build(spec: list[tuple[str, str | None, tuple[float, float, float], tuple[f
     return Skeleton(tuple(joints))
 
 
-def _mirror(spec: list, renames: tuple[tuple[str, str], ...]) -> list:
-    """Right-side rows from left-side rows: rename with the first matching prefix, negate X."""
+def _mirror(spec: list, renames: tuple[tuple[str, str], ...], *, suffix: bool = False) -> list:
+    """Right-side rows from left-side rows: rename with the first matching prefix (``suffix``: ending), negate X."""
 
     def rename(name: str) -> str:
         for left, right in renames:
-            if name.startswith(left):
+            if suffix and name.endswith(left):
+                return name[:-len(left)] + right
+            if not suffix and name.startswith(left):
                 return right + name[len(left):]
         return name
 
@@ -178,12 +180,8 @@ def twist_skeleton(names: str = "makehuman") -> Skeleton:
              ("spine01", "spine02", (0.0, 10.0, 0.5), None), ("neck01", "spine01", (0.0, 12.0, 0.0), None),
              ("head", "neck01", (0.0, 10.0, 2.0), (0.0, 15.0, 0.0))]
 
-    def flip(name: str) -> str:
-        return name[:-2] + ".R" if name.endswith(".L") else name
-
     def mirror(rows: list) -> list:
-        return [(flip(name), flip(parent), (-offset[0], offset[1], offset[2]),
-                 None if end is None else (-end[0], end[1], end[2])) for name, parent, offset, end in rows]
+        return _mirror(rows, ((".L", ".R"),), suffix=True)
 
     spec = [("root", None, (0.0, 0.0, 0.0), None)] + leg + mirror(leg) + trunk + arm + mirror(arm)
     if names == "rigify":
@@ -211,12 +209,8 @@ def game_skeleton() -> Skeleton:
            ("lowerarm_twist_01_l", "lowerarm_l", (12.5, 0.0, 0.0), (10.0, 0.0, 0.0)),
            ("upperarm_twist_01_l", "upperarm_l", (5.0, 0.0, 0.0), (9.0, 0.0, 0.0))]
 
-    def flip(name: str) -> str:
-        return name[:-2] + "_r" if name.endswith("_l") else name
-
     def mirror(rows: list) -> list:
-        return [(flip(name), flip(parent), (-offset[0], offset[1], offset[2]),
-                 None if end is None else (-end[0], end[1], end[2])) for name, parent, offset, end in rows]
+        return _mirror(rows, (("_l", "_r"),), suffix=True)
 
     spec = [("pelvis", None, (0.0, 0.0, 0.0), None)] + leg + mirror(leg) + trunk + arm + mirror(arm)
     return _build(spec, "ZXY")
