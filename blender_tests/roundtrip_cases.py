@@ -49,6 +49,17 @@ class Outcome(NamedTuple):
         return self.max_jump_deg / max(self.ref_jump_deg, 1e-9)
 
 
+def assert_passes(out: Outcome, scenario: str) -> None:
+    """The pass rule of ../shared/DESIGN.md on ``out``, one assertion per part so a failure says which."""
+    assert not out.nan
+    assert out.max_jump_deg <= 2.0 * out.ref_jump_deg, (
+        f"largest frame-to-frame rotation {out.max_jump_deg:.2f} deg, the reference motion's {out.ref_jump_deg:.2f}")
+    if scenario == "overreach":
+        assert out.ok, out.note
+    else:
+        assert out.within >= 0.99, f"{out.within:.1%} of frames within tolerance (max {out.max_error_mm:.3f} mm)"
+
+
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angles (degrees) between rotations ``(..., 3, 3)`` (atan2, exact near 0)."""
     d = np.swapaxes(a, -1, -2) @ b

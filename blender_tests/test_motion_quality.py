@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 from conftest import requires_bpy, shared_bvh_files
-from roundtrip_cases import CHAINS, RIGHT_CHAINS, SCENARIOS, run
+from roundtrip_cases import CHAINS, RIGHT_CHAINS, SCENARIOS, assert_passes, run
 
 pytestmark = requires_bpy
 
@@ -53,11 +53,5 @@ CASES += [_case(p, chain, scenario) for p in _clips() for chain, _rot in RIGHT_C
 @pytest.mark.parametrize("path,chain,scenario", CASES)
 def test_round_trip(path, chain, scenario):
     out = run(path, chain, scenario, max_frames=FRAMES)
-    assert not out.nan
-    assert out.max_jump_deg <= 2.0 * out.ref_jump_deg, (
-        f"largest frame-to-frame rotation {out.max_jump_deg:.1f} deg, the reference motion's {out.ref_jump_deg:.1f}")
-    if scenario == "overreach":
-        assert out.ok, out.note
-    else:
-        assert out.within >= 0.99, f"{out.within:.1%} of frames within tolerance (max {out.max_error_mm:.3f} mm)"
+    assert_passes(out, scenario)
 

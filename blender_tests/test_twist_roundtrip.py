@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import pytest
 from conftest import ROOT, requires_bpy
-from roundtrip_cases import SCENARIOS, run
+from roundtrip_cases import SCENARIOS, assert_passes, run
 
 pytestmark = requires_bpy
 
@@ -63,10 +63,4 @@ def _cases() -> list:
 @pytest.mark.parametrize("sample,pick,chain,scenario", _cases())
 def test_twist_round_trip(sample: str, pick: str, chain: str, scenario: str) -> None:
     out = run(ROOT / "sample_bvh" / f"{sample}.bvh", chain, scenario, max_frames=FRAMES, pick=pick)
-    assert not out.nan
-    assert out.max_jump_deg <= 2.0 * out.ref_jump_deg, (
-        f"largest frame-to-frame rotation {out.max_jump_deg:.2f} deg, the reference motion's {out.ref_jump_deg:.2f}")
-    if scenario == "overreach":
-        assert out.ok, out.note
-    else:
-        assert out.within >= 0.99, f"{out.within:.1%} of frames within tolerance (max {out.max_error_mm:.3f} mm)"
+    assert_passes(out, scenario)

@@ -17,7 +17,7 @@ import json
 import numpy as np
 import pytest
 from conftest import ROOT, requires_bpy
-from roundtrip_cases import SCENARIOS, run
+from roundtrip_cases import SCENARIOS, assert_passes, run
 
 pytestmark = requires_bpy
 SAMPLE = ROOT / "sample_bvh" / "game_like_twist_reach.bvh"
@@ -285,10 +285,4 @@ def test_side_twist_round_trip(chain: str, scenario: str) -> None:
     print(f"game_like_twist_reach {chain} {scenario}: within {out.within:.1%}, jump {out.max_jump_deg:.2f} deg "
           f"(ref {out.ref_jump_deg:.2f}, ratio {out.ratio:.2f}), max {out.max_error_mm:.4f} mm, "
           f"bake {out.bake_seconds:.2f} s")
-    assert not out.nan
-    assert out.max_jump_deg <= 2.0 * out.ref_jump_deg, (
-        f"largest frame-to-frame rotation {out.max_jump_deg:.2f} deg, the reference motion's {out.ref_jump_deg:.2f}")
-    if scenario == "overreach":
-        assert out.ok, out.note
-    else:
-        assert out.within >= 0.99, f"{out.within:.1%} of frames within tolerance (max {out.max_error_mm:.3f} mm)"
+    assert_passes(out, scenario)

@@ -131,9 +131,12 @@ def _store_hinges(obj: bpy.types.Object, key: str, **values: object) -> None:
     if obj.get(HINGE_PROPERTY) is None:
         obj[HINGE_PROPERTY] = {}
     store = obj[HINGE_PROPERTY]
-    entry = store[key].to_dict() if key in store else {}
-    entry.update(values)
-    store[key] = entry
+    if key not in store:
+        store[key] = values
+        return
+    entry = store[key]  # in place: the entry's per-frame swing is not copied out and back
+    for name, value in values.items():
+        entry[name] = value
 
 
 def _build(obj: bpy.types.Object, rig: RigChain, arm_world: np.ndarray, base_pose: np.ndarray | None,
