@@ -122,14 +122,22 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
         w = np.convolve(np.pad(w, n, mode="edge"), tri / tri.sum(), mode="valid")
     if opts.soft_reach <= 0.0:
         return tp, beyond, length, w
-    knee = length * (1.0 - opts.soft_reach * w)
+    scale, _knee = _knee_scale(d, length, w, opts)
+    return first + v * scale[:, None], beyond, length, w
+
+
+def _knee_scale(d: np.ndarray, length: np.ndarray, fade: np.ndarray, opts: SolverOptions
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The soft reach's ``tanh`` knee: ``(scale (F,), knee (F,))``, the factor that maps each distance ``d`` from
+    the reach's centre inside ``length`` (1 where ``fade`` is 0 or ``d`` is below the knee), and where the knee
+    starts (``soft_reach`` of the reach short of it, with ``fade``)."""
+    knee = length * (1.0 - opts.soft_reach * fade)
     # the knee's asymptote stays REACH_MARGIN inside the reach: at the reach itself the arm is straight, a
     # singular pose where the hinges wander by degrees from frame to frame within the eased tolerance
-    zone = np.maximum(length * (1.0 - REACH_MARGIN * w) - knee, 1e-12)
+    zone = np.maximum(length * (1.0 - REACH_MARGIN * fade) - knee, 1e-12)
     soft = np.where(d > knee, knee + zone * np.tanh((d - knee) / zone), d)
-    soft = np.where(w > 0.0, soft, d)
-    scale = np.where(d > 0.0, soft / np.where(d > 0.0, d, 1.0), 1.0)
-    return first + v * scale[:, None], beyond, length, w
+    soft = np.where(fade > 0.0, soft, d)
+    return np.where(d > 0.0, soft / np.where(d > 0.0, d, 1.0), 1.0), knee
 
 
 def _lean_reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, soft_tp: np.ndarray, ref: _State,
@@ -161,10 +169,7 @@ def _lean_reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, soft_tp: np.nda
     best = joint + np.einsum("fij,fj->fi", axis_angle_matrix(axis, np.minimum(ang, cap)), u)
     w = tp - best
     d = np.linalg.norm(w, axis=1)
-    knee = arm * (1.0 - opts.soft_reach * fade)
-    zone = np.maximum(arm * (1.0 - REACH_MARGIN * fade) - knee, 1e-12)
-    soft = np.where(d > knee, knee + zone * np.tanh((d - knee) / zone), d)
-    scale = np.where(d > 0.0, soft / np.where(d > 0.0, d, 1.0), 1.0)
+    scale, knee = _knee_scale(d, arm, fade, opts)
     held = (fade > 0.0) & (d > knee)
     out = np.where(held[:, None], best + w * scale[:, None], soft_tp)
     return out, np.where(fade > 0.0, np.maximum(d - arm, 0.0), 0.0), cap
