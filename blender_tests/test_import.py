@@ -109,7 +109,8 @@ def _import_ours(path: Path, **kwargs):
 
 # --- real files against Blender's importer ---------------------------------------------------------------------
 
-@pytest.mark.parametrize("path", shared_bvh_files(), ids=lambda p: p.stem)
+# (3.4's pytest names the empty set's placeholder too: the folder absent, one skipped case)
+@pytest.mark.parametrize("path", shared_bvh_files(), ids=lambda p: getattr(p, "stem", "absent"))
 def test_shared_file_matches_blender_importer(shared_bvh, path, monkeypatch):
     import bpy
 
