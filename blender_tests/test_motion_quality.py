@@ -55,3 +55,19 @@ def test_round_trip(path, chain, scenario):
     out = run(path, chain, scenario, max_frames=FRAMES)
     assert_passes(out, scenario)
 
+
+
+#: Round trips judged over more frames than FRAMES, where a measured failure lay past them (issue 13): on frame 432
+#: of this clip position and rotation cannot both be met, and a wave carried through it as a near miss left the hand
+#: 0.9 mm farther from the target than the original pose until the solver re-solved such frames with the rotation
+#: counting less (solver._no_farther).
+LONG_CASES = [("cmu_max_131_01_bvh11", "THORAX_RIGHT", "overreach", 900)]
+
+
+@pytest.mark.parametrize("stem,chain,scenario,frames", [
+    pytest.param(*c, id="-".join(map(str, c))) for c in LONG_CASES if any(p.stem == c[0] for p in _clips())])
+def test_long_round_trip(stem, chain, scenario, frames):
+    path = next(p for p in _clips() if p.stem == stem)
+    out = run(path, chain, scenario, max_frames=frames)
+    assert out.frames == frames
+    assert_passes(out, scenario)

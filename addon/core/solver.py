@@ -21,7 +21,7 @@ import numpy as np
 from .chain import BALL, ArmChain, ChainFrames
 from .coherence import _coherent, _ease_rounds
 from .errors import SolverError
-from .kernel import _Kernel, _q_from_state, _solve_with_restarts, _State, _state_from_q, _Task, spd_solve
+from .kernel import _dls, _Kernel, _q_from_state, _solve_with_restarts, _Solved, _State, _state_from_q, _Task, spd_solve
 from .kinematics import ChainArrays, chain_arrays, forward_kinematics, local_rotations
 from .options import MODES, STARTS, SolverOptions
 from .reach import _lean_reach, _reach, _smooth_steps
@@ -164,6 +164,8 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         blended = np.zeros(frames.frame_count, dtype=bool)
     if limited:  # (a blend or a carried start that no step followed may lie a little past the limit)
         res.state.ball[:, 0] = k.within_lean(res.state.ball[:, 0], task.lean, cap)
+    if use_orientation:
+        _no_farther(k, task, res, ref, tp * scale, blended)
     local = local_rotations(chain, arrays, res.state.ball, res.state.theta)
     pose = forward_kinematics(arrays, local)
     perr = np.linalg.norm(tp * scale - pose.end, axis=1)
@@ -196,6 +198,45 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                         f"max position error {float(perr[bad].max()) * 1000.0:.3g} mm)")
     return IKResult(_q_from_state(k, res.state), local, conv, res.iterations, perr / scale, perr, ang,
                     pose.end / scale, pose.rot[:, -1], reachable, beyond, tuple(warnings))
+
+
+#: rounds of :func:`_no_farther`, each halving the rotation's weight again
+NO_FARTHER_ROUNDS = 6
+
+
+def _no_farther(k: _Kernel, task: _Task, res: _Solved, ref: _State, tp: np.ndarray, blended: np.ndarray) -> None:
+    """Frames the solve leaves farther from their target (``tp`` ``(F, 3)`` metres) than the motion's own pose
+    solved again (in place in ``res``), warm from there, with the hand's rotation counting half as much each
+    round, until the hand is no farther than in the motion.
+
+    Where position and rotation cannot both be met, the least-squares pose trades a little of one for the
+    other; a wave carried through such a frame as a near miss may then end a millimetre farther from the target
+    than the pose the user started from, which a user reads as the solver making things worse. Frames eased
+    between branches (``blended``) miss on purpose and are left alone.
+    """
+    arrays = task.arrays
+
+    def distance(st: _State, idx: np.ndarray) -> np.ndarray:
+        a = arrays.take(idx)
+        return np.linalg.norm(tp[idx] - forward_kinematics(a, local_rotations(k.chain, a, st.ball, st.theta)).end,
+                              axis=1)
+
+    every = np.arange(len(tp))
+    motion = distance(ref, every)
+    idx = np.flatnonzero((distance(res.state, every) > motion) & ~blended)
+    weight = np.ones(len(tp)) if task.wo is None else task.wo.copy()
+    for _ in range(NO_FARTHER_ROUNDS):
+        if not len(idx):
+            return
+        weight[idx] *= 0.5
+        sub = task.take(idx)._replace(wo=weight[idx])
+        again = _dls(k, sub, res.state.take(idx), ref.take(idx))
+        d = distance(again.state, idx)
+        better = d < distance(res.state.take(idx), idx)
+        g = idx[better]
+        res.state.ball[g], res.state.theta[g] = again.state.ball[better], again.state.theta[better]
+        res.iterations[g] = again.iterations[better]
+        idx = idx[distance(res.state.take(idx), idx) > motion[idx]]
 
 
 #: how far beyond the reach (metres) a target held by the lean limit has its rotation counting for nothing
