@@ -164,7 +164,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         blended = np.zeros(frames.frame_count, dtype=bool)
     if limited:  # (a blend or a carried start that no step followed may lie a little past the limit)
         res.state.ball[:, 0] = k.within_lean(res.state.ball[:, 0], task.lean, cap)
-    if use_orientation:
+    if use_orientation and opts.coherence:  # (a wave's near miss is what leaves such frames)
         _no_farther(k, task, res, ref, tp * scale, blended)
     local = local_rotations(chain, arrays, res.state.ball, res.state.theta)
     pose = forward_kinematics(arrays, local)
