@@ -106,12 +106,14 @@ def judge_bones(obj, empty, chain: str) -> list[str]:
     return out
 
 
-def run(path: Path, chain: str, scenario: str, max_frames: int = 900, seed: int = 7, pick: str = "chain") -> Outcome:
+def run(path: Path, chain: str, scenario: str, max_frames: int = 900, seed: int = 7, pick: str = "chain",
+        settings: dict | None = None) -> Outcome:
     """Import ``path``, set up ``scenario`` for ``chain`` through the operators, bake, read the keys back.
 
     ``pick``: ``"chain"`` measures (and in (a) perturbs) the anatomical chain's bones as the add-on resolves
     them; ``"judge"`` the bones ../shared/tools/roundtrip picks from the hierarchy (:func:`judge_bones`), and
-    deletes the keys it deletes in (b).
+    deletes the keys it deletes in (b). ``settings``: ``obj.mocap_ik`` properties set before the bake (as a user
+    sets them in the Solver panel).
     """
     import bpy
     from mathutils import Matrix
@@ -180,6 +182,8 @@ def run(path: Path, chain: str, scenario: str, max_frames: int = 900, seed: int 
     scene.frame_set(fa)
     animation.key_transform_path(empty, np.array(frames, dtype=np.float64), tail + offset, rot)
     obj.mocap_ik.use_orientation = use_rot
+    for name, value in (settings or {}).items():
+        setattr(obj.mocap_ik, name, value)
     t0 = time.perf_counter()
     assert bpy.ops.mocap_ik.bake(frame_start=frames[0], frame_end=frames[-1]) == {'FINISHED'}
     seconds = time.perf_counter() - t0

@@ -16,6 +16,8 @@ Cases that fail are strict xfail with the reason measured (see the README's Know
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from conftest import ROOT, requires_bpy
 from roundtrip_cases import SCENARIOS, assert_passes, run
@@ -64,3 +66,17 @@ def _cases() -> list:
 def test_twist_round_trip(sample: str, pick: str, chain: str, scenario: str) -> None:
     out = run(ROOT / "sample_bvh" / f"{sample}.bvh", chain, scenario, max_frames=FRAMES, pick=pick)
     assert_passes(out, scenario)
+
+
+@pytest.mark.parametrize("sample", ["makehuman_like_twist_reach", "game_like_twist_reach"])
+def test_max_lean_holds_the_thorax_out_of_reach_without_a_pop(sample: str) -> None:
+    """Max Lean at 20 deg (Solver panel) on the THORAX overreach: the thorax comes back from the free solve's lean
+    as the reach fades in, smoothly (it popped 5.5-8.7x the reference's step when the limit shrank from 180 deg
+    where the target left the reach), and no frame ends farther from its target than the original pose."""
+    import bpy
+
+    if bpy.app.version < (5, 0, 0):
+        pytest.skip("25 s a sample: the numpy solver is the same on every version; bpy 5.0 runs it")
+    out = run(ROOT / "sample_bvh" / f"{sample}.bvh", "THORAX", "overreach", max_frames=FRAMES,
+              settings={"lean_limit": math.radians(20.0)})
+    assert_passes(out, "overreach")

@@ -106,13 +106,13 @@ class _Task(NamedTuple):
     tp: np.ndarray  # (B, 3)
     tr: np.ndarray | None  # (B, 3, 3)
     tol: np.ndarray  # (B,) metres
-    lean: np.ndarray | None = None  # (B, 3, 3) the first ball's reference rotation, when its lean is limited
-    cap: np.ndarray | None = None  # (B,) how far it may turn from it (radians; pi: free)
+    hold: np.ndarray | None = None  # (B, 3, 3) the first ball's rotation on the problems ``held`` ...
+    held: np.ndarray | None = None  # (B,) ... where it stays there (the lean limit): the rest of the chain solves
     wo: np.ndarray | None = None  # (B,) a factor on the orientation weight (0 on frames held out of reach)
 
     def take(self, idx: np.ndarray) -> _Task:
         return _Task(self.arrays.take(idx), self.tp[idx], None if self.tr is None else self.tr[idx], self.tol[idx],
-                     None if self.lean is None else self.lean[idx], None if self.cap is None else self.cap[idx],
+                     None if self.hold is None else self.hold[idx], None if self.held is None else self.held[idx],
                      None if self.wo is None else self.wo[idx])
 
 
@@ -186,29 +186,26 @@ class _Kernel:
         ball = st.ball
         if self.balls:
             ball = st.ball @ exp_so3(dq[:, self.ball_cols].reshape(len(dq), len(self.balls), 3))
-            if task.lean is not None:
-                ball[:, 0] = self.within_lean(ball[:, 0], task.lean, task.cap)
+            self.hold_first(ball, task)
         return _State(ball, np.clip(st.theta + dq[:, self.hinge_cols], self.lo, self.hi))
 
     @staticmethod
-    def within_lean(first: np.ndarray, lean_ref: np.ndarray, cap: np.ndarray) -> np.ndarray:
-        """The first ball's rotations ``(B, 3, 3)`` turned back into ``cap`` ``(B,)`` radians of their reference."""
-        v = rotation_log(np.swapaxes(lean_ref, -1, -2) @ first)
-        n = np.linalg.norm(v, axis=1)
-        over = n > cap
-        if not over.any():
-            return first
-        out = first.copy()
-        out[over] = lean_ref[over] @ exp_so3(v[over] * (cap[over] / n[over])[:, None])
-        return out
+    def hold_first(ball: np.ndarray, task: _Task) -> None:
+        """The first ball of the task's held problems put back where they are held (in place in ``ball``)."""
+        if task.hold is not None and task.held.any():
+            ball[task.held, 0] = task.hold[task.held]
 
     def step(self, pose: ChainPose, e: np.ndarray, st: _State, pull: _State | None, lam: np.ndarray,
-             scale: np.ndarray, wo: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The damped step ``dq`` ``(B, n_dof)`` and its norm (before the ``max_step`` clamp); ``wo`` ``(B,)``
-        scales each problem's orientation rows (:attr:`_Task.wo`)."""
+             scale: np.ndarray, task: _Task) -> tuple[np.ndarray, np.ndarray]:
+        """The damped step ``dq`` ``(B, n_dof)`` and its norm (before the ``max_step`` clamp): the task's ``wo``
+        scales each problem's orientation rows; a held first ball (:attr:`_Task.held`) takes no part."""
         jac = jacobian(self.chain, pose, self.ow)
-        if wo is not None and self.rows == 6:
-            jac[:, 3:] *= wo[:, None, None]
+        if task.wo is not None and self.rows == 6:
+            jac[:, 3:] *= task.wo[:, None, None]
+        held = None
+        if task.hold is not None and task.held.any():
+            held = np.flatnonzero(task.held)
+            jac[np.ix_(held, np.arange(self.rows), self.ball_cols[:3])] = 0.0
         grad = np.einsum("bri,br->bi", jac, e)[:, self.hinge_cols]
         blocked = ((st.theta <= self.lo) & (grad < 0.0)) | ((st.theta >= self.hi) & (grad > 0.0))
         if blocked.any():
@@ -227,6 +224,8 @@ class _Kernel:
                     - np.maximum(LIMIT_MARGIN - (self.hi - st.theta), 0.0)
                 z *= (self.opts.null_space_gain * scale)[:, None]
                 z[:, self.hinge_cols] *= ~blocked
+                if held is not None:
+                    z[np.ix_(held, self.ball_cols[:3])] = 0.0
                 rhs = e - np.einsum("bri,bi->br", jac, z)
             m = jac @ np.swapaxes(jac, 1, 2)
             m[:, range(self.rows), range(self.rows)] += lam2
@@ -259,6 +258,7 @@ def _dls(k: _Kernel, task: _Task, start: _State, pull: _State | None) -> _Solved
     energy_out = np.zeros(b)
     cur = np.arange(b)
     tk, st, pl = task, _State(start.ball.copy(), start.theta.copy()), pull  # st is updated in place
+    k.hold_first(st.ball, task)  # (a start carried from a neighbour: its first ball where this frame holds it)
     pose, e, perr, ang = k.evaluate(tk, st)
     energy = np.einsum("br,br->b", e, e)
     conv = k.within(tk, perr, ang)
@@ -292,7 +292,7 @@ def _dls(k: _Kernel, task: _Task, start: _State, pull: _State | None) -> _Solved
                 out.ball[g], out.theta[g] = st.ball, st.theta
                 conv_out[g], iters_out[g], energy_out[g] = conv, it, energy
                 break
-            dq, norm = k.step(pose, e, st, pl, lam, scale, tk.wo)
+            dq, norm = k.step(pose, e, st, pl, lam, scale, tk)
             trial = k.advance(st, dq, tk)
             pose_t, e_t, perr_t, ang_t = k.evaluate(tk, trial)
             energy_t = np.einsum("br,br->b", e_t, e_t)

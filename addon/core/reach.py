@@ -140,40 +140,28 @@ def _knee_scale(d: np.ndarray, length: np.ndarray, fade: np.ndarray, opts: Solve
     return np.where(d > 0.0, soft / np.where(d > 0.0, d, 1.0), 1.0), knee
 
 
-def _lean_reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, soft_tp: np.ndarray, ref: _State,
-                length: np.ndarray, fade: np.ndarray, opts: SolverOptions
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """With a lean limit (THORAX): targets pulled inside what the chain reaches with its first ball (the
-    thorax) at most ``cap`` radians from the reference pose, ``cap`` going from ``lean_limit`` where
-    :func:`_reach` eases fully (``fade`` 1) to pi (free) where it does not (``fade`` 0).
-
-    Turning the thorax by at most ``cap`` moves the shoulder (the last ball) on a cap of the sphere about the
-    thorax joint; the shoulder nearest the target is the reference one turned toward it by up to ``cap``, and
-    the arm reaches ``length`` minus the thorax-to-shoulder distance from there. Targets beyond that are
-    mapped inside with :func:`_reach`'s knee (about that shoulder, with the same fade), so the solver meets
-    them without leaning past the cap; with ``cap`` pi this is the whole chain's reach. Frames that
-    :func:`_reach` leaves alone keep ``soft_tp``.
+def _lean_reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, soft_tp: np.ndarray, held: _State,
+                length: np.ndarray, fade: np.ndarray, hold_at: np.ndarray, opts: SolverOptions
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """With the thorax held (the lean limit, on frames ``hold_at``, its rotation in ``held``): the targets pulled
+    inside what the arm reaches from the shoulder there, ``length`` (the whole chain's reach) less the thorax
+    joint's distance to the shoulder, with :func:`_reach`'s knee about that shoulder, the pull weighted by the
+    same fade. Other frames keep ``soft_tp``.
 
     Returns:
-        ``(targets (F, 3), beyond (F,) metres past the capped reach, cap (F,))``.
+        ``(targets (F, 3), beyond (F,) metres past what the arm reaches from the held shoulder)``.
     """
-    cap = np.pi - (np.pi - opts.lean_limit) * fade
-    pose = forward_kinematics(arrays, local_rotations(k.chain, arrays, ref.ball, ref.theta))
+    pose = forward_kinematics(arrays, local_rotations(k.chain, arrays, held.ball, held.theta))
     joint, shoulder = pose.pos[:, 0], pose.pos[:, k.balls[-1]]
-    u, v = shoulder - joint, tp - joint
-    arm = length - np.linalg.norm(u, axis=1)
-    axis = np.cross(u, v)
-    n = np.linalg.norm(axis, axis=1)
-    ang = np.arctan2(n, np.einsum("fi,fi->f", u, v))
-    axis = np.where(n[:, None] > 1e-12, axis / np.where(n > 1e-12, n, 1.0)[:, None], 0.0)
-    best = joint + np.einsum("fij,fj->fi", axis_angle_matrix(axis, np.minimum(ang, cap)), u)
-    w = tp - best
+    arm = length - np.linalg.norm(shoulder - joint, axis=1)
+    w = tp - shoulder
     d = np.linalg.norm(w, axis=1)
     scale, knee = _knee_scale(d, arm, fade, opts)
-    held = (fade > 0.0) & (d > knee)
-    out = np.where(held[:, None], best + w * scale[:, None], soft_tp)
-    return out, np.where(fade > 0.0, np.maximum(d - arm, 0.0), 0.0), cap
-
+    pulled = hold_at & (d > knee)
+    # (by the fade: where the limit starts to hold, the arm from that shoulder may already miss a target the free
+    # solve missed as well, trading position for rotation; a full pull there would move the target at once)
+    out = np.where(pulled[:, None], soft_tp + fade[:, None] * (shoulder + w * scale[:, None] - soft_tp), soft_tp)
+    return out, np.where(hold_at, np.maximum(d - arm, 0.0), 0.0)
 
 
 def _smooth_steps(tp: np.ndarray, reach: np.ndarray) -> np.ndarray:

@@ -25,7 +25,7 @@ from .kernel import _dls, _Kernel, _q_from_state, _solve_with_restarts, _Solved,
 from .kinematics import ChainArrays, chain_arrays, forward_kinematics, local_rotations
 from .options import MODES, STARTS, SolverOptions
 from .reach import _lean_reach, _reach, _smooth_steps
-from .transforms import axis_angle_matrix, euler_to_matrix, matrix_to_euler, rotation_log
+from .transforms import axis_angle_matrix, euler_to_matrix, exp_so3, matrix_to_euler, rotation_log
 
 __all__ = ["SolverOptions", "IKResult", "solve_sequence", "solve_dls", "MODES", "STARTS"]
 
@@ -129,41 +129,65 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
     ref = _state_from_q(k, np.asarray(frames.q_animated, dtype=np.float64))
     ref = _State(ref.ball, np.clip(ref.theta, k.lo, k.hi))
-    # the lean limit holds where the target is out of reach, fading in and out with the soft reach: the targets
-    # there are pulled inside what the chain reaches with the thorax within the limit
-    limited = len(k.balls) > 1 and opts.lean_limit < np.pi and bool((fade > 0.0).any())
-    held = cap = over = None
-    if limited:
-        soft_tp, over, cap = _lean_reach(k, arrays, tp * scale, soft_tp, ref, reach, fade, opts)
-        held = over > opts.tolerance
-        beyond = np.maximum(beyond, over)
-        eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
-    task = _Task(arrays, soft_tp, tr if use_orientation else None,
-                 np.where(eased, max(opts.tolerance, EASED_TOLERANCE), opts.tolerance),
-                 ref.ball[:, 0].copy() if limited else None, cap,
-                 # chasing a target out of reach the hand points at it: the farther beyond, the less its rotation
-                 # counts (none from OUT_OF_REACH_FREE on), so the position is not traded for it
-                 _free_rotation(over) if limited and use_orientation else None)
     start = ref
     if opts.start == "rest":
         start = _State(np.broadcast_to(np.eye(3), ref.ball.shape).copy(),
                        np.broadcast_to(np.clip(0.0, k.lo, k.hi), ref.theta.shape).copy())
-    reachable = ~eased  # out of reach, or eased at its edge by the soft reach
+    given = None if first is None else _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1))
+    # frames beyond the reach whose target stands still need no seam healing between them (the arm points at
+    # it; a wave there costs every frame); a target that moves out there is followed smoothly like any other
+    moved = np.r_[np.inf, np.linalg.norm(np.diff(tp, axis=0), axis=1) * scale]
+
+    def solve_path(task: _Task, eased: np.ndarray, beyond: np.ndarray, start: _State = start,
+                   every_step_smooth: bool = False) -> tuple[_Solved, np.ndarray]:
+        """The clip's pose path for ``task`` from ``start``: the solution and the frames eased between branches.
+        ``every_step_smooth``: seams are healed also where the target jumps (see the lean limit below)."""
+        reachable = ~eased  # out of reach, or eased at its edge by the soft reach
+        if opts.coherence and frames.frame_count > 1:
+            still_far = (beyond > opts.tolerance) & (moved <= opts.tolerance)
+            smooth = np.ones(len(tp), dtype=bool) if every_step_smooth else _smooth_steps(task.tp, reach)
+            res = _coherent(k, task, ref, start, reachable, smooth, given, still_far)
+            return res, _ease_rounds(k, task, ref, res, reach, smooth)
+        return _solve_with_restarts(k, task, start, ref, reachable), np.zeros(frames.frame_count, dtype=bool)
+
+    def tolerances(eased: np.ndarray) -> np.ndarray:
+        return np.where(eased, max(opts.tolerance, EASED_TOLERANCE), opts.tolerance)
+
+    task = _Task(arrays, soft_tp, tr if use_orientation else None, tolerances(eased))
+    # The lean limit holds where the target is out of reach, fading in and out with the soft reach. The clip is
+    # solved free first; then the thorax is held on the free solve's path, except where that leans it farther
+    # from its motion than the limit allows (the limit going from that lean, fade 0, down to Max Lean, fade 1):
+    # there at the free solve's turn scaled back to the allowed lean. That is a smooth path by construction; the
+    # arm alone reaches from it (from the free solve: frames not scaled are solved already), its target pulled
+    # inside what it reaches from the held shoulder.
+    limited = len(k.balls) > 1 and opts.lean_limit < np.pi and bool((fade > 0.0).any())
     f = frames.frame_count
-    if opts.coherence and f > 1:
-        given = None if first is None else _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1))
-        # frames beyond the reach whose target stands still need no seam healing between them (the arm points at
-        # it; a wave there costs every frame); a target that moves out there is followed smoothly like any other
-        moved = np.r_[np.inf, np.linalg.norm(np.diff(tp, axis=0), axis=1) * scale]
-        still_far = (beyond > opts.tolerance) & (moved <= opts.tolerance)
-        smooth = _smooth_steps(task.tp, reach)
-        res = _coherent(k, task, ref, start, reachable, smooth, given, still_far)
-        blended = _ease_rounds(k, task, ref, res, reach, smooth)
+    held = over = None
+    if limited:
+        free, _ = solve_path(task, eased, beyond)
+        turn = rotation_log(np.swapaxes(ref.ball[:, 0], -1, -2) @ free.state.ball[:, 0])
+        lean = np.linalg.norm(turn, axis=1)
+        allowed = opts.lean_limit + np.maximum(lean - opts.lean_limit, 0.0) * (1.0 - fade)
+        hold_at = (fade > 0.0) & (lean > allowed)
+        hold = ref.ball[:, 0] @ exp_so3(turn * np.where(hold_at, allowed / np.maximum(lean, 1e-12), 1.0)[:, None])
+        soft_tp, over = _lean_reach(k, arrays, tp * scale, soft_tp, _State(np.concatenate(
+            [hold[:, None], free.state.ball[:, 1:]], axis=1), free.state.theta), reach, fade, hold_at, opts)
+        held = over > opts.tolerance
+        beyond = np.maximum(beyond, over)
+        eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
+        task = _Task(arrays, soft_tp, task.tr, tolerances(eased), hold, np.ones(f, dtype=bool))
+        # the frames not scaled keep the free solve's pose: their target is its hand there (an exact solution
+        # from where they start), so the arm re-solves only where the thorax moved
+        done = forward_kinematics(arrays, local_rotations(chain, arrays, free.state.ball, free.state.theta))
+        path = task._replace(tp=np.where(hold_at[:, None], soft_tp, done.end), tol=tolerances(eased & hold_at),
+                             tr=None if task.tr is None else np.where(hold_at[:, None, None], task.tr, done.rot[:, -1]))
+        # (the free solve has let the pose follow where the target jumps; with the thorax on a smooth path a seam
+        # left now is the arm alone changing branch, healed like any other)
+        res, blended = solve_path(path, eased & hold_at, np.where(hold_at, beyond, 0.0), free.state, True)
+        k.hold_first(res.state.ball, task)  # (a blend between branches may have moved a held thorax)
     else:
-        res = _solve_with_restarts(k, task, start, ref, reachable)
-        blended = np.zeros(frames.frame_count, dtype=bool)
-    if limited:  # (a blend or a carried start that no step followed may lie a little past the limit)
-        res.state.ball[:, 0] = k.within_lean(res.state.ball[:, 0], task.lean, cap)
+        res, blended = solve_path(task, eased, beyond)
+    reachable = ~eased
     if use_orientation and opts.coherence:  # (a wave's near miss is what leaves such frames)
         _no_farther(k, task, res, ref, tp * scale, blended)
     local = local_rotations(chain, arrays, res.state.ball, res.state.theta)
@@ -237,17 +261,6 @@ def _no_farther(k: _Kernel, task: _Task, res: _Solved, ref: _State, tp: np.ndarr
         res.state.ball[g], res.state.theta[g] = again.state.ball[better], again.state.theta[better]
         res.iterations[g] = again.iterations[better]
         idx = idx[distance(res.state.take(idx), idx) > motion[idx]]
-
-
-#: how far beyond the reach (metres) a target held by the lean limit has its rotation counting for nothing
-OUT_OF_REACH_FREE = 0.05
-
-
-def _free_rotation(over: np.ndarray) -> np.ndarray:
-    """``(F,)`` the factor on the orientation weight of targets ``over`` metres beyond the reach: 1 within it,
-    falling smoothly to 0 at :data:`OUT_OF_REACH_FREE`."""
-    t = np.clip(over / OUT_OF_REACH_FREE, 0.0, 1.0)
-    return 1.0 - t * t * (3.0 - 2.0 * t)
 
 
 def solve_dls(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
