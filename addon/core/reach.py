@@ -144,16 +144,19 @@ def _lean_reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, soft_tp: np.nda
                 length: np.ndarray, fade: np.ndarray, hold_at: np.ndarray, opts: SolverOptions
                 ) -> tuple[np.ndarray, np.ndarray]:
     """With the thorax held (the lean limit, on frames ``hold_at``, its rotation in ``held``): the targets pulled
-    inside what the arm reaches from the shoulder there, ``length`` (the whole chain's reach) less the thorax
-    joint's distance to the shoulder, with :func:`_reach`'s knee about that shoulder, the pull weighted by the
+    inside what the arm reaches from the shoulder there (``length``, the whole chain's reach, less the bones from
+    the thorax joint to the shoulder), with :func:`_reach`'s knee about that shoulder, the pull weighted by the
     same fade. Other frames keep ``soft_tp``.
 
     Returns:
         ``(targets (F, 3), beyond (F,) metres past what the arm reaches from the held shoulder)``.
     """
     pose = forward_kinematics(arrays, local_rotations(k.chain, arrays, held.ball, held.theta))
-    joint, shoulder = pose.pos[:, 0], pose.pos[:, k.balls[-1]]
-    arm = length - np.linalg.norm(shoulder - joint, axis=1)
+    shoulder = pose.pos[:, k.balls[-1]]
+    # the arm's own reach from the shoulder: what :func:`_reach_length` adds after the last ball (the thorax to
+    # shoulder bones are straight lengths there; the straight line between them is shorter, and the arm would
+    # be asked to reach what the bent clavicle keeps, straightening it against the elbow's stop)
+    arm = length - np.linalg.norm(arrays.pre_p[:, 1:k.balls[-1] + 1], axis=-1).sum(axis=1)
     w = tp - shoulder
     d = np.linalg.norm(w, axis=1)
     scale, knee = _knee_scale(d, arm, fade, opts)
