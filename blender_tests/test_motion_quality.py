@@ -29,10 +29,8 @@ def _clips() -> list:
 
 
 #: Cases that still fail: strict xfail, so one that starts to pass fails the run until it is taken off this list.
-#: Boxing, THORAX, rest start, first 300 frames: an 11.4 deg step against a reference that moves at most 5.6 deg a
-#: frame on these frames (ratio 2.04; 99.3% of frames within tolerance); over the judged 900 frames, whose reference
-#: moves 17.4 deg a frame, it passes (16.4 deg, ratio 0.94).
-KNOWN_FAILURES = {("assimp_boxing_toes", "THORAX", "rest")}
+#: (Boxing THORAX rest start over its first 300 frames, ratio 2.04 before the path's null-space smoothing, passes.)
+KNOWN_FAILURES: set[tuple[str, str, str]] = set()
 
 
 def _case(p, chain: str, scenario: str):

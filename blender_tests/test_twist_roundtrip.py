@@ -32,10 +32,6 @@ KNOWN_FAILURES = {
     ("judge", "THORAX", "edit"): "the judge perturbs the elbow hinge by a 20 deg 3-axis rotation: with the elbow's "
                                  "limits (-5..160 deg) 72% of those targets are out of the 8-DOF chain's reach "
                                  "(all of them without limits, at up to 74 deg of hyperextension)",
-    ("chain", "THORAX", "rest"): "from the rest pose (thorax keys deleted too) the solved path takes a faster "
-                                 "null-space route through frames 138-149 (no pop: 1.2-2.4 deg a frame for a dozen "
-                                 "frames) where the reference moves at most 1.2: ratio 2.03 (3.25 before the waves "
-                                 "merged at 0.75 deg a frame)",
 }
 
 

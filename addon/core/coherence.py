@@ -47,6 +47,8 @@ EASE_AROUND = 12
 EASE_UNGUIDED = np.radians(15.0)
 EASE_ROUNDS = 3
 EASE_GAIN = 0.9
+#: Jacobi passes of :func:`_smooth_path` over the finished pose path
+SMOOTH_PASSES = 4
 
 
 def _coherent(k: _Kernel, task: _Task, ref: _State, start: _State, reachable: np.ndarray, smooth: np.ndarray,
@@ -316,3 +318,34 @@ def _ease_rounds(k: _Kernel, task: _Task, ref: _State, res: _Solved, reach: np.n
             break
         blended = (blended & ~more[1]) | more[0]
     return blended
+
+
+def _smooth_path(k: _Kernel, task: _Task, res: _Solved, smooth: np.ndarray, blended: np.ndarray) -> None:
+    """The null-space part of the pose path smoothed (in place in ``res``): :data:`SMOOTH_PASSES` Jacobi passes in
+    which every interior frame that meets its target, between two neighbours that meet theirs, is solved again
+    from the midpoint of its neighbours, its null-space pull aiming there, and kept where it still meets the
+    target nearer that midpoint.
+
+    Each frame settles its redundant joints only a few iterations toward the reference (``settle_iterations``),
+    from wherever its solve or a seam wave started it, so consecutive frames can zigzag by a degree about the
+    path the motion implies; a wave's quick merge leaves a step of the same size. The passes take those out: on
+    a non-redundant chain, or where the task pins the pose, the solve lands back where the frame was. Frames
+    eased between branches (``blended``) and steps where the target jumps (``smooth`` False) are left as they are.
+    """
+    f = len(res.state.theta)
+    if f < 3 or not k.redundant:
+        return
+    warm = k.capped(WARM_ITERATIONS)
+    free = res.converged & ~blended
+    inner = free[1:-1] & free[:-2] & free[2:] & smooth[1:-1] & smooth[2:]
+    for _ in range(SMOOTH_PASSES):
+        idx = np.flatnonzero(inner & res.converged[1:-1] & res.converged[:-2] & res.converged[2:]) + 1
+        if not len(idx):
+            return
+        prev, cur = res.state.take(idx - 1), res.state.take(idx)
+        mid = _compose(k, prev, k.difference(prev, res.state.take(idx + 1)), 0.5)
+        again = _dls(warm, task.take(idx), mid, mid)
+        better = again.converged & (_distance(k, again.state, mid) < _distance(k, cur, mid))
+        g = idx[better]
+        res.state.ball[g], res.state.theta[g] = again.state.ball[better], again.state.theta[better]
+        res.iterations[g] = again.iterations[better]

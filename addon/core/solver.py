@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .chain import BALL, ArmChain, ChainFrames
-from .coherence import _coherent, _ease_rounds
+from .coherence import _coherent, _ease_rounds, _smooth_path
 from .errors import SolverError
 from .kernel import _dls, _Kernel, _q_from_state, _solve_with_restarts, _Solved, _State, _state_from_q, _Task, spd_solve
 from .kinematics import ChainArrays, chain_arrays, forward_kinematics, local_rotations
@@ -147,7 +147,9 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
             still_far = (beyond > opts.tolerance) & (moved <= opts.tolerance)
             smooth = np.ones(len(tp), dtype=bool) if every_step_smooth else _smooth_steps(task.tp, reach)
             res = _coherent(k, task, ref, start, reachable, smooth, given, still_far)
-            return res, _ease_rounds(k, task, ref, res, reach, smooth)
+            blended = _ease_rounds(k, task, ref, res, reach, smooth)
+            _smooth_path(k, task, res, smooth, blended)
+            return res, blended
         return _solve_with_restarts(k, task, start, ref, reachable), np.zeros(frames.frame_count, dtype=bool)
 
     def tolerances(eased: np.ndarray) -> np.ndarray:
