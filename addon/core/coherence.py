@@ -324,7 +324,7 @@ def _smooth_path(k: _Kernel, task: _Task, res: _Solved, smooth: np.ndarray, blen
     """The null-space part of the pose path smoothed (in place in ``res``): :data:`SMOOTH_PASSES` Jacobi passes in
     which every interior frame that meets its target, between two neighbours that meet theirs, is solved again
     from the midpoint of its neighbours, its null-space pull aiming there, and kept where it still meets the
-    target nearer that midpoint.
+    target nearer that midpoint (frames already within :data:`MATCH` of it are left as they are).
 
     Each frame settles its redundant joints only a few iterations toward the reference (``settle_iterations``),
     from wherever its solve or a seam wave started it, so consecutive frames can zigzag by a degree about the
@@ -344,8 +344,15 @@ def _smooth_path(k: _Kernel, task: _Task, res: _Solved, smooth: np.ndarray, blen
             return
         prev, cur = res.state.take(idx - 1), res.state.take(idx)
         mid = _compose(k, prev, k.difference(prev, res.state.take(idx + 1)), 0.5)
+        off = _distance(k, cur, mid)
+        # (a frame within MATCH of the midpoint is on the path already: solving it again would only move it
+        # about within the tolerance)
+        bent = off > MATCH
+        if not bent.any():
+            return
+        idx, mid, off = idx[bent], mid.take(np.flatnonzero(bent)), off[bent]
         again = _dls(warm, task.take(idx), mid, mid)
-        better = again.converged & (_distance(k, again.state, mid) < _distance(k, cur, mid))
+        better = again.converged & (_distance(k, again.state, mid) < off)
         g = idx[better]
         res.state.ball[g], res.state.theta[g] = again.state.ball[better], again.state.theta[better]
         res.iterations[g] = again.iterations[better]
