@@ -168,7 +168,7 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
                                                           "farthest the thorax turns from its motion to chase it "
                                                           "(the hand stops short instead; targets within reach are "
                                                           "met however far it turns). 180 degrees: no limit",
-                              default=3.14159265, min=0.0174533, max=3.14159265, subtype='ANGLE', unit='ROTATION')
+                              default=0.34906585, min=0.0174533, max=3.14159265, subtype='ANGLE', unit='ROTATION')
     tolerance: FloatProperty(name="Tolerance", description="Position tolerance of the hand (scene units)",
                              default=1e-5, min=1e-9, soft_max=0.01, precision=6, subtype='DISTANCE', unit='LENGTH')
     angle_tolerance: FloatProperty(name="Angle Tolerance", description="Orientation tolerance of the hand",

@@ -419,7 +419,7 @@ def test_bad_options_and_inputs_raise() -> None:
 
 
 def test_the_thorax_leans_no_farther_than_the_lean_limit_out_of_reach_and_says_so() -> None:
-    """Max Lean (20 deg here; off by default) holds where the target is out of reach: targets the THORAX chain
+    """Max Lean (20 deg, the default) holds where the target is out of reach: targets the THORAX chain
     reaches only by turning the thorax 65-85 deg from its motion are still met (within reach, however far it
     turns); the same
     path moved 80 cm farther out is chased with the thorax at most 20 deg from its motion, those frames reported
@@ -446,7 +446,7 @@ def test_the_thorax_leans_no_farther_than_the_lean_limit_out_of_reach_and_says_s
     free = solve_sequence(chain, still, far, tr, _opts(lean_limit=np.pi))
     assert lean_deg(free).max() > 40.0 and not free.reachable.any()
     held = solve_sequence(chain, still, far, tr, _opts(lean_limit=np.radians(20.0)))
-    assert SolverOptions().lean_limit == pytest.approx(np.pi)  # off by default
+    assert SolverOptions().lean_limit == pytest.approx(np.radians(20.0))  # the default
     assert lean_deg(held).max() <= 20.0 + 1e-6, lean_deg(held).max()
     assert not held.reachable.any() and (held.beyond_reach_m > 0.0).all()
     assert any("turned more than 20 deg" in w and "Max Lean" in w for w in held.warnings), held.warnings

@@ -64,11 +64,13 @@ def test_twist_round_trip(sample: str, pick: str, chain: str, scenario: str) -> 
     assert_passes(out, scenario)
 
 
-@pytest.mark.parametrize("sample", ["makehuman_like_twist_reach", "game_like_twist_reach"])
+@pytest.mark.parametrize("sample", ["makehuman_like_twist_reach", "game_like_twist_reach", "cmu_like_tpose_reach"])
 def test_max_lean_holds_the_thorax_out_of_reach_without_a_pop(sample: str) -> None:
-    """Max Lean at 20 deg (Solver panel) on the THORAX overreach: the thorax comes back from the free solve's lean
-    as the reach fades in, smoothly (it popped 5.5-8.7x the reference's step when the limit shrank from 180 deg
-    where the target left the reach), and no frame ends farther from its target than the original pose."""
+    """Max Lean at 20 deg (Solver panel; the default, set here all the same) on the THORAX overreach: the thorax
+    comes back from the free solve's lean as the reach fades in, smoothly (it popped 5.5-8.7x the reference's step
+    on the twist samples when the limit shrank from 180 deg where the target left the reach; held, the arm of the
+    cmu-like sample bent 6 deg in one frame before it was kept near the free solve's arm), and no frame ends
+    farther from its target than the original pose."""
     import bpy
 
     if bpy.app.version < (5, 0, 0):

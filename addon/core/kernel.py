@@ -49,6 +49,9 @@ PULL_BLAME = 0.05
 #: in redundant cases the null-space pull also pushes a hinge back from a limit it is closer to than this (rad)
 LIMIT_MARGIN = np.radians(10.0)
 #: a frame whose E fell by less than PROGRESS_MIN (relative) over PROGRESS_WINDOW iterations has stagnated
+#: the weight (metres-equivalent per radian) of a task's prior pose (:attr:`_Task.prior`): 0.05 m per rad, so a joint
+#: 1 deg from it counts like 0.9 mm of hand error
+PRIOR_WEIGHT = 0.05
 PROGRESS_WINDOW = 12
 PROGRESS_MIN = 1e-4
 
@@ -108,11 +111,13 @@ class _Task(NamedTuple):
     tol: np.ndarray  # (B,) metres
     hold: np.ndarray | None = None  # (B, 3, 3) the first ball's rotation on the problems ``held`` ...
     held: np.ndarray | None = None  # (B,) ... where it stays there (the lean limit): the rest of the chain solves
+    prior: _State | None = None  # a pose each problem's joints are kept near (PRIOR_WEIGHT), or None
     wo: np.ndarray | None = None  # (B,) a factor on the orientation weight (0 on frames held out of reach)
 
     def take(self, idx: np.ndarray) -> _Task:
         return _Task(self.arrays.take(idx), self.tp[idx], None if self.tr is None else self.tr[idx], self.tol[idx],
                      None if self.hold is None else self.hold[idx], None if self.held is None else self.held[idx],
+                     None if self.prior is None else self.prior.take(idx),
                      None if self.wo is None else self.wo[idx])
 
 
@@ -170,6 +175,14 @@ class _Kernel:
         wo = self.ow if task.wo is None else self.ow * task.wo[:, None]
         return pose, np.concatenate([ep, wo * eo], axis=1), perr, ang
 
+    def energy(self, task: _Task, st: _State, e: np.ndarray) -> np.ndarray:
+        """``(B,)`` what a step must lower: ``|e|^2``, plus ``PRIOR_WEIGHT^2 |prior - q|^2`` with a prior."""
+        out = np.einsum("br,br->b", e, e)
+        if task.prior is not None:
+            d = self.difference(st, task.prior)
+            out = out + PRIOR_WEIGHT ** 2 * np.einsum("bi,bi->b", d, d)
+        return out
+
     def within(self, task: _Task, perr: np.ndarray, ang: np.ndarray) -> np.ndarray:
         return (perr <= task.tol) & (ang <= self.opts.angle_tolerance)
 
@@ -213,7 +226,16 @@ class _Kernel:
             keep[:, self.hinge_cols] = ~blocked
             jac = jac * keep[:, None, :]
         lam2 = (lam * lam)[:, None]
-        if self.rows < self.chain.n_dof:
+        if task.prior is not None:
+            # the task rows and PRIOR_WEIGHT * (prior - q): the normal equations of the stacked least squares
+            n = self.chain.n_dof
+            m = np.swapaxes(jac, 1, 2) @ jac
+            m[:, range(n), range(n)] += lam2 + PRIOR_WEIGHT ** 2
+            rhs = np.einsum("bri,br->bi", jac, e) + PRIOR_WEIGHT ** 2 * self.difference(st, task.prior)
+            if held is not None:
+                rhs[np.ix_(held, self.ball_cols[:3])] = 0.0
+            dq = spd_solve(m, rhs)
+        elif self.rows < self.chain.n_dof:
             rhs = e
             z = None
             if self.redundant and pull is not None:
@@ -260,7 +282,7 @@ def _dls(k: _Kernel, task: _Task, start: _State, pull: _State | None) -> _Solved
     tk, st, pl = task, _State(start.ball.copy(), start.theta.copy()), pull  # st is updated in place
     k.hold_first(st.ball, task)  # (a start carried from a neighbour: its first ball where this frame holds it)
     pose, e, perr, ang = k.evaluate(tk, st)
-    energy = np.einsum("br,br->b", e, e)
+    energy = k.energy(tk, st, e)
     conv = k.within(tk, perr, ang)
     lam = np.full(b, float(opts.damping))
     scale = np.ones(b)
@@ -295,7 +317,7 @@ def _dls(k: _Kernel, task: _Task, start: _State, pull: _State | None) -> _Solved
             dq, norm = k.step(pose, e, st, pl, lam, scale, tk)
             trial = k.advance(st, dq, tk)
             pose_t, e_t, perr_t, ang_t = k.evaluate(tk, trial)
-            energy_t = np.einsum("br,br->b", e_t, e_t)
+            energy_t = k.energy(tk, trial, e_t)
             conv_t = k.within(tk, perr_t, ang_t)
             ok = np.isfinite(energy_t) & ((energy_t < energy) | (conv & conv_t))
             # an accepted step that gains almost nothing off target: the least-squares pose (out of reach)

@@ -47,10 +47,9 @@ class SolverOptions:
         lean_limit: radians, in (0, pi]: in chains with more than one ball (THORAX), the farthest the first
             ball (the thorax) turns from the reference pose where the target is out of the chain's reach: the
             hand stops short with the body near its motion instead of leaning far to gain a few centimetres
-            (pi, the default: no limit). The limit fades in and out with the soft reach, over
-            ``reach_window`` frames around those frames; a target within reach elsewhere is met however far
-            the thorax turns. Off by default: where the fade starts, the capped reach moves the eased target
-            faster than the motion (jumps of 3-7 deg a frame on the twist samples' overreach).
+            (default 20 deg; pi: no limit). The limit fades in and out with the soft reach, over
+            ``reach_window`` frames around those frames, from the free solve's own lean; a target within reach
+            elsewhere is met however far the thorax turns. A clip with frames out of reach is solved twice.
     """
 
     mode: str = "robust"
@@ -72,7 +71,7 @@ class SolverOptions:
     leak: float = 0.05
     soft_reach: float = 0.05
     reach_window: int = 24
-    lean_limit: float = float(np.pi)
+    lean_limit: float = float(np.radians(20.0))
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

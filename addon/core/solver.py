@@ -179,9 +179,13 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
         task = _Task(arrays, soft_tp, task.tr, tolerances(eased), hold, np.ones(f, dtype=bool))
         # the frames not scaled keep the free solve's pose: their target is its hand there (an exact solution
-        # from where they start), so the arm re-solves only where the thorax moved
+        # from where they start), so the arm re-solves only where the thorax moved; and it stays near the free
+        # solve's arm (PRIOR_WEIGHT): held, the arm reaching nearly straight while trading position for the hand's
+        # rotation would otherwise sit straight (singular) until the target comes far enough in and then bend at
+        # once (6 deg in one frame on a clip whose reference moves 1.2)
         done = forward_kinematics(arrays, local_rotations(chain, arrays, free.state.ball, free.state.theta))
-        path = task._replace(tp=np.where(hold_at[:, None], soft_tp, done.end), tol=tolerances(eased & hold_at),
+        path = task._replace(prior=free.state, tp=np.where(hold_at[:, None], soft_tp, done.end),
+                             tol=tolerances(eased & hold_at),
                              tr=None if task.tr is None else np.where(hold_at[:, None, None], task.tr, done.rot[:, -1]))
         # (the free solve has let the pose follow where the target jumps; with the thorax on a smooth path a seam
         # left now is the arm alone changing branch, healed like any other)
