@@ -399,12 +399,13 @@ def check_bad_input(bad: BadCase) -> str:
 
 
 SOLVER_PROPERTIES: tuple[Property, ...] = (
-    # (typical cases take 5-50 ms: a longer deadline than the parser's)
+    # (typical cases take 5-50 ms; the deadline is a hang detector: a case out of reach in a thorax chain is
+    # solved twice (Max Lean), and CI runs two suites at once on two cores, where a 5 s deadline was overrun)
     # (CI counts; tools/fuzz.py runs for as long as it is asked)
-    Property("solver_robust", lambda: solver_cases(mode="robust"), check_solver, 300, 5000),
+    Property("solver_robust", lambda: solver_cases(mode="robust"), check_solver, 300, 20000),
     Property("solver_robust_straight_arm", lambda: solver_cases(mode="robust", straight=True), check_solver, 100,
-             5000),
-    Property("solver_seed", lambda: solver_cases(mode="seed"), check_solver, 150, 5000),
-    Property("solver_bad_inputs", bad_cases, check_bad_input, 60, 5000),
+             20000),
+    Property("solver_seed", lambda: solver_cases(mode="seed"), check_solver, 150, 20000),
+    Property("solver_bad_inputs", bad_cases, check_bad_input, 60, 20000),
 )
 SOLVER_PROPERTIES_BY_NAME = {p.name: p for p in SOLVER_PROPERTIES}

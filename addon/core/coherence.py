@@ -197,7 +197,7 @@ def _speed_limit(k: _Kernel, task: _Task, ref: _State, reach: np.ndarray, steps:
     idx = np.arange(1, len(ref.theta))
     v = float(_distance(k, ref.take(idx - 1), ref.take(idx)).max())
     v = EASE_UNGUIDED if v < EASE_FLOOR else max(v, EASE_FLOOR)  # a still reference says nothing of the pace
-    ask = np.linalg.norm(np.diff(task.tp, axis=0), axis=1) / reach[1:]
+    ask = np.linalg.norm(np.diff(task.tp, axis=0), axis=1) / np.maximum(reach[1:], 1e-9)  # (a zero-length chain)
     if task.tr is not None:
         ask = ask + rotation_angle(task.tr[:-1], task.tr[1:])
     half = max(EASE_AROUND, int(k.opts.reach_window))
