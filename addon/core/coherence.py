@@ -336,10 +336,10 @@ def _smooth_path(k: _Kernel, task: _Task, res: _Solved, smooth: np.ndarray, blen
     if f < 3 or not k.redundant:
         return
     warm = k.capped(WARM_ITERATIONS)
-    free = res.converged & ~blended
-    inner = free[1:-1] & free[:-2] & free[2:] & smooth[1:-1] & smooth[2:]
+    free = res.converged & ~blended  # (a frame it re-solves is kept only where it still converges)
+    every = np.flatnonzero(free[1:-1] & free[:-2] & free[2:] & smooth[1:-1] & smooth[2:]) + 1
     for _ in range(SMOOTH_PASSES):
-        idx = np.flatnonzero(inner & res.converged[1:-1] & res.converged[:-2] & res.converged[2:]) + 1
+        idx = every
         if not len(idx):
             return
         prev, cur = res.state.take(idx - 1), res.state.take(idx)
@@ -355,4 +355,4 @@ def _smooth_path(k: _Kernel, task: _Task, res: _Solved, smooth: np.ndarray, blen
         better = again.converged & (_distance(k, again.state, mid) < off)
         g = idx[better]
         res.state.ball[g], res.state.theta[g] = again.state.ball[better], again.state.theta[better]
-        res.iterations[g] = again.iterations[better]
+        res.iterations[g], res.energy[g] = again.iterations[better], again.energy[better]

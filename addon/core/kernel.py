@@ -48,10 +48,10 @@ SMALL_BATCH = 16
 PULL_BLAME = 0.05
 #: in redundant cases the null-space pull also pushes a hinge back from a limit it is closer to than this (rad)
 LIMIT_MARGIN = np.radians(10.0)
-#: a frame whose E fell by less than PROGRESS_MIN (relative) over PROGRESS_WINDOW iterations has stagnated
 #: the weight (metres-equivalent per radian) of a task's prior pose (:attr:`_Task.prior`): 0.05 m per rad, so a joint
 #: 1 deg from it counts like 0.9 mm of hand error
 PRIOR_WEIGHT = 0.05
+#: a frame whose E fell by less than PROGRESS_MIN (relative) over PROGRESS_WINDOW iterations has stagnated
 PROGRESS_WINDOW = 12
 PROGRESS_MIN = 1e-4
 
@@ -109,16 +109,14 @@ class _Task(NamedTuple):
     tp: np.ndarray  # (B, 3)
     tr: np.ndarray | None  # (B, 3, 3)
     tol: np.ndarray  # (B,) metres
-    hold: np.ndarray | None = None  # (B, 3, 3) the first ball's rotation on the problems ``held`` ...
-    held: np.ndarray | None = None  # (B,) ... where it stays there (the lean limit): the rest of the chain solves
+    hold: np.ndarray | None = None  # (B, 3, 3) where the first ball stays (the lean limit): the rest solves
     prior: _State | None = None  # a pose each problem's joints are kept near (PRIOR_WEIGHT), or None
-    wo: np.ndarray | None = None  # (B,) a factor on the orientation weight (0 on frames held out of reach)
+    wo: np.ndarray | None = None  # (B,) a factor on the orientation weight (solver._no_farther lowers it)
 
     def take(self, idx: np.ndarray) -> _Task:
         return _Task(self.arrays.take(idx), self.tp[idx], None if self.tr is None else self.tr[idx], self.tol[idx],
-                     None if self.hold is None else self.hold[idx], None if self.held is None else self.held[idx],
-                     None if self.prior is None else self.prior.take(idx),
-                     None if self.wo is None else self.wo[idx])
+                     None if self.hold is None else self.hold[idx],
+                     None if self.prior is None else self.prior.take(idx), None if self.wo is None else self.wo[idx])
 
 
 class _State(NamedTuple):
@@ -204,21 +202,20 @@ class _Kernel:
 
     @staticmethod
     def hold_first(ball: np.ndarray, task: _Task) -> None:
-        """The first ball of the task's held problems put back where they are held (in place in ``ball``)."""
-        if task.hold is not None and task.held.any():
-            ball[task.held, 0] = task.hold[task.held]
+        """The first ball put back where the task holds it, if it does (in place in ``ball``)."""
+        if task.hold is not None:
+            ball[:, 0] = task.hold
 
     def step(self, pose: ChainPose, e: np.ndarray, st: _State, pull: _State | None, lam: np.ndarray,
              scale: np.ndarray, task: _Task) -> tuple[np.ndarray, np.ndarray]:
         """The damped step ``dq`` ``(B, n_dof)`` and its norm (before the ``max_step`` clamp): the task's ``wo``
-        scales each problem's orientation rows; a held first ball (:attr:`_Task.held`) takes no part."""
+        scales each problem's orientation rows; a held first ball (:attr:`_Task.hold`) takes no part."""
         jac = jacobian(self.chain, pose, self.ow)
         if task.wo is not None and self.rows == 6:
             jac[:, 3:] *= task.wo[:, None, None]
-        held = None
-        if task.hold is not None and task.held.any():
-            held = np.flatnonzero(task.held)
-            jac[np.ix_(held, np.arange(self.rows), self.ball_cols[:3])] = 0.0
+        first = self.ball_cols[:3] if task.hold is not None else None
+        if first is not None:
+            jac[:, :, first] = 0.0
         grad = np.einsum("bri,br->bi", jac, e)[:, self.hinge_cols]
         blocked = ((st.theta <= self.lo) & (grad < 0.0)) | ((st.theta >= self.hi) & (grad > 0.0))
         if blocked.any():
@@ -232,8 +229,8 @@ class _Kernel:
             m = np.swapaxes(jac, 1, 2) @ jac
             m[:, range(n), range(n)] += lam2 + PRIOR_WEIGHT ** 2
             rhs = np.einsum("bri,br->bi", jac, e) + PRIOR_WEIGHT ** 2 * self.difference(st, task.prior)
-            if held is not None:
-                rhs[np.ix_(held, self.ball_cols[:3])] = 0.0
+            if first is not None:
+                rhs[:, first] = 0.0
             dq = spd_solve(m, rhs)
         elif self.rows < self.chain.n_dof:
             rhs = e
@@ -246,8 +243,8 @@ class _Kernel:
                     - np.maximum(LIMIT_MARGIN - (self.hi - st.theta), 0.0)
                 z *= (self.opts.null_space_gain * scale)[:, None]
                 z[:, self.hinge_cols] *= ~blocked
-                if held is not None:
-                    z[np.ix_(held, self.ball_cols[:3])] = 0.0
+                if first is not None:
+                    z[:, first] = 0.0
                 rhs = e - np.einsum("bri,bi->br", jac, z)
             m = jac @ np.swapaxes(jac, 1, 2)
             m[:, range(self.rows), range(self.rows)] += lam2

@@ -177,7 +177,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         held = over > opts.tolerance
         beyond = np.maximum(beyond, over)
         eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
-        task = _Task(arrays, soft_tp, task.tr, tolerances(eased), hold, np.ones(f, dtype=bool))
+        task = _Task(arrays, soft_tp, task.tr, tolerances(eased), hold)
         # the frames not scaled keep the free solve's pose: their target is its hand there (an exact solution
         # from where they start), so the arm re-solves only where the thorax moved; and it stays near the free
         # solve's arm (PRIOR_WEIGHT): held, the arm reaching nearly straight while trading position for the hand's
@@ -253,20 +253,20 @@ def _no_farther(k: _Kernel, task: _Task, res: _Solved, ref: _State, tp: np.ndarr
 
     every = np.arange(len(tp))
     motion = distance(ref, every)
-    idx = np.flatnonzero((distance(res.state, every) > motion) & ~blended)
+    now = distance(res.state, every)
+    idx = np.flatnonzero((now > motion) & ~blended)
     weight = np.ones(len(tp)) if task.wo is None else task.wo.copy()
     for _ in range(NO_FARTHER_ROUNDS):
         if not len(idx):
             return
         weight[idx] *= 0.5
-        sub = task.take(idx)._replace(wo=weight[idx])
-        again = _dls(k, sub, res.state.take(idx), ref.take(idx))
+        again = _dls(k, task.take(idx)._replace(wo=weight[idx]), res.state.take(idx), ref.take(idx))
         d = distance(again.state, idx)
-        better = d < distance(res.state.take(idx), idx)
+        better = d < now[idx]
         g = idx[better]
         res.state.ball[g], res.state.theta[g] = again.state.ball[better], again.state.theta[better]
-        res.iterations[g] = again.iterations[better]
-        idx = idx[distance(res.state.take(idx), idx) > motion[idx]]
+        res.iterations[g], now[g] = again.iterations[better], d[better]
+        idx = idx[now[idx] > motion[idx]]
 
 
 def solve_dls(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
