@@ -191,7 +191,10 @@ def test_baking_twice_gives_the_same_keys():
     assert len(bpy.data.actions) == n_actions, "a re-bake replaces the previous baked action"
     assert first.keys() == second.keys()
     for key in first:
-        np.testing.assert_array_equal(first[key], second[key], err_msg=str(key))
+        # keys are float32: equal to the last bit but where the float64 solve's last bits round the other way (seen
+        # once in the full suite on the error curve, 1 of 960 values off by one float32 step: numpy's SIMD loops can
+        # depend on the arrays' memory alignment); a different solution would differ by far more
+        np.testing.assert_allclose(first[key], second[key], rtol=2.5e-7, atol=1e-12, err_msg=str(key))
 
 
 def test_solve_frame_poses_the_chain_without_keys():
