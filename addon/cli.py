@@ -78,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--frames", metavar="START:END", help="frames to bake (default: the whole clip)")
     bake.add_argument("--orientation", dest="use_orientation", action="store_true", default=None,
                       help="also match the target's rotation (the original hand rotation with --target-offset)")
-    bake.add_argument("--mode", choices=["ROBUST", "SEED"], help="solver variant")
+    bake.add_argument("--mode", choices=["ROBUST", "SEED", "CLIP"], help="solver variant")
     bake.add_argument("--damping", type=float, help="damping lambda of the damped pseudoinverse")
     bake.add_argument("--max-iterations", type=int, help="iteration limit per frame")
     bake.add_argument("--settle-iterations", type=int, help="iterations toward the original motion once on target")

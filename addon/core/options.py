@@ -11,7 +11,7 @@ from .errors import SolverError
 
 __all__ = ["SolverOptions", "MODES", "STARTS"]
 
-MODES = ("robust", "seed")
+MODES = ("robust", "seed", "clip")
 STARTS = ("animated", "rest")
 
 

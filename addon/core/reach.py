@@ -113,13 +113,7 @@ def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
     out = beyond > opts.tolerance
     if not out.any():
         return tp, beyond, length, np.zeros(len(d))
-    w = out.astype(np.float64)
-    n = int(opts.reach_window)
-    if n > 0:
-        pad = np.pad(w, n)
-        w = np.lib.stride_tricks.sliding_window_view(pad, 2 * n + 1).max(axis=1)
-        tri = np.concatenate([np.arange(1, n + 2), np.arange(n, 0, -1)]).astype(np.float64)
-        w = np.convolve(np.pad(w, n, mode="edge"), tri / tri.sum(), mode="valid")
+    w = _fade(out, int(opts.reach_window))
     if opts.soft_reach <= 0.0:
         return tp, beyond, length, w
     scale, _knee = _knee_scale(d, length, w, opts)
@@ -171,3 +165,15 @@ def _smooth_steps(tp: np.ndarray, reach: np.ndarray) -> np.ndarray:
     """``(F,)`` frames whose target moved less than a tenth of the chain's reach since the frame before (frame 0:
     True): a smooth path. A target that jumps may take the pose with it (no wave, no easing across it)."""
     return np.r_[True, np.linalg.norm(np.diff(tp, axis=0), axis=1) <= 0.1 * reach[1:]]
+
+
+def _fade(mask: np.ndarray, n: int) -> np.ndarray:
+    """``(F,)`` 1 on and next to the frames ``mask``, fading to 0 over ``n`` frames around them (a max filter over
+    ``2n + 1`` frames, then a triangle of the same width), so what it weights is switched on smoothly in time."""
+    w = np.asarray(mask, dtype=np.float64)
+    if n > 0:
+        pad = np.pad(w, n)
+        w = np.lib.stride_tricks.sliding_window_view(pad, 2 * n + 1).max(axis=1)
+        tri = np.concatenate([np.arange(1, n + 2), np.arange(n, 0, -1)]).astype(np.float64)
+        w = np.convolve(np.pad(w, n, mode="edge"), tri / tri.sum(), mode="valid")
+    return w

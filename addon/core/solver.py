@@ -50,6 +50,8 @@ class IKResult(NamedTuple):
         reachable: ``(F,)`` False where the target lies beyond the chain's reach.
         beyond_reach_m: ``(F,)`` how far beyond it, metres (0 where reachable).
         warnings: non-fatal notes (frames out of reach, unconverged frames).
+        held: ``(F,)`` True where Max Lean held the thorax at its bound (``clip`` mode), or None.
+        energy: ``clip`` mode: E after each iteration of its last solve (the first: at its start), or None.
     """
 
     q: np.ndarray
@@ -64,6 +66,8 @@ class IKResult(NamedTuple):
     reachable: np.ndarray
     beyond_reach_m: np.ndarray
     warnings: tuple[str, ...] = ()
+    held: np.ndarray | None = None
+    energy: np.ndarray | None = None
 
 
 # ----------------------------------------------------------------------------- the clip
@@ -96,7 +100,8 @@ def _validate(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, targ
 
 
 def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
-                   options: SolverOptions | None = None, *, first: np.ndarray | None = None) -> IKResult:
+                   options: SolverOptions | None = None, *, first: np.ndarray | None = None,
+                   influence: np.ndarray | None = None) -> IKResult:
     """Solve the chain's IK on every frame of a clip.
 
     Args:
@@ -116,6 +121,9 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         SolverError: a shape mismatch or NaN/inf in the inputs.
     """
     opts = SolverOptions() if options is None else options
+    if opts.mode == "clip" or influence is not None:
+        from .whole_clip import solve_clip  # (it builds on this module's types)
+        return solve_clip(chain, frames, target_pos, target_rot, opts, first=first, influence=influence)
     tp, tr = _validate(chain, frames, target_pos, target_rot)
     if opts.mode == "seed":
         return _seed_loop(chain, frames, tp, tr, opts)

@@ -1,0 +1,381 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Damped-least-squares IK over a whole clip: one stated energy, one Levenberg-Marquardt loop (numpy only).
+
+:func:`solve_sequence` solves a clip (:func:`solve_dls` one frame) with :class:`SolverOptions` and returns an
+:class:`IKResult`. The unknowns are the displacements ``d_f`` ``(n_dof,)`` of the chain from the reference
+motion ``r_f`` (a ball turns as ``R_r exp([d]x)``, a hinge as ``theta_r + d``), and the solve minimises
+
+    E(d) = sum_f |e_f(d_f)|^2                              the task: hand position (m) and w_o * rotation (rad)
+         + mu^2  sum_f |d_f|^2                             stay near the motion (NEAR_WEIGHT, m per rad)
+         + rho^2 sum_f s_f |d_{f+1} - d_f|^2               smooth in time relative to the motion (SMOOTH_WEIGHT)
+
+subject to the hinges' limits and, where Max Lean holds, ``|d_thorax| <= L_f`` (both kept by projection, with
+the bound's direction frozen in the step while the step pushes against it). ``s_f`` is 0 across a target jump
+(the pose may jump with it). Each Gauss-Newton step solves the block-tridiagonal system
+
+    (G_f^T G_f + (mu^2 + lambda_f^2) I + rho^2 (s_{f-1} + s_f) I) h_f - rho^2 s_{f-1} h_{f-1} - rho^2 s_f h_{f+1}
+        = G_f^T e_f - mu^2 d_f - rho^2 (s_{f-1} (d_f - d_{f-1}) + s_f (d_f - d_{f+1}))
+
+(``G_f`` the task Jacobian in ``d``) by block cyclic reduction. ``lambda_f`` is each frame's Levenberg-Marquardt
+damping: a frame whose share of ``E`` rises is damped 4x more; the step is kept on the frames whose share falls
+when that lowers ``E``, else whole when that does, else not at all, so ``E`` never rises.
+
+Around that one loop: targets beyond the chain's reach are eased inside it (:mod:`addon.core.reach`); a start far
+from the targets (a rest start) moves the targets from the start's hand to their place in stages of at most
+STAGE_REACH of the reach, so the whole path stays on one branch; and outer rounds re-weight the same energy where
+its answer breaks a promise: a frame farther from its target than the motion's own pose counts the hand's
+rotation half as much, and a frame left unconverged gets the Max Lean bound. ``seed`` mode is the write-up's
+per-frame loop (:func:`_seed_loop`).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import NamedTuple
+
+import numpy as np
+
+from .chain import ArmChain, ChainFrames
+from .clip_kernel import _Kernel, _State, block_tridiagonal_solve
+from .kinematics import ChainArrays, chain_arrays, local_rotations
+from .options import SolverOptions
+from .reach import _fade, _reach
+from .solver import IKResult, _seed_loop, _validate
+from .transforms import rotation_log
+
+__all__ = ["solve_clip"]
+
+#: mu, metres per radian: a joint 1 rad from its motion weighs like 1 mm of hand error (the null space's anchor)
+NEAR_WEIGHT = 1e-3
+#: rho, metres per radian: a displacement that changes by 0.1 rad in one frame weighs like 1 mm of hand error
+SMOOTH_WEIGHT = 1e-2
+#: a start far from its targets moves them in stages of at most this share of the chain's reach
+STAGE_REACH = 0.25
+#: a rest start's homotopy in rho: from RHO_START (metres per radian) down by RHO_STEP per level, at most
+#: LEVEL_ITERATIONS iterations a level
+RHO_START = 10.0
+RHO_STEP = 10.0 ** 0.5
+LEVEL_ITERATIONS = 12
+#: outer rounds that re-weight the energy where its answer breaks a promise (never farther; Max Lean)
+OUTER_ROUNDS = 4
+#: position tolerance (metres) on frames whose target the soft reach eased (they are reported out of reach)
+EASED_TOLERANCE = 1e-4
+#: the last solve of each round weighs the regularisation this much less (continuation toward the task's manifold)
+POLISH = 1e-4
+#: the curvature (m^2 per rad^2) that freezes a direction held by a bound in a step
+FREEZE = 1e6
+
+
+class _Problem(NamedTuple):
+    """One energy over F frames: the chain constants, targets, weights, bounds and frozen frames."""
+
+    arrays: ChainArrays
+    ref: _State
+    tp: np.ndarray  # (F, 3) metres
+    tr: np.ndarray | None  # (F, 3, 3)
+    wo: np.ndarray  # (F,) factor on the orientation rows
+    tol: np.ndarray  # (F,) position tolerance, metres
+    near: float  # mu^2 (times the continuation's factor)
+    smooth: np.ndarray  # (F - 1,) rho^2 s_f (times the continuation's factor)
+    lean: np.ndarray  # (F,) bound on |d_thorax| (inf: none)
+    fixed: np.ndarray  # (F,) frames held where they start
+    atol: float  # angle tolerance, radians (ignored without a rotation target)
+
+
+# ----------------------------------------------------------------------------- the energy and its minimiser
+
+
+def _energy(k: _Kernel, p: _Problem, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """Each frame's share of E ``(F,)``, the smoothness terms ``(F - 1,)`` and the task's evaluation."""
+    st = k.state(p.ref, d)
+    ev = k.evaluate(p.arrays, p.tp, p.tr, p.wo, st)
+    task = np.einsum("br,br->b", ev[1], ev[1])
+    return task + p.near * np.einsum("bi,bi->b", d, d), _smoothness(p, d), ev
+
+
+def _smoothness(p: _Problem, d: np.ndarray) -> np.ndarray:
+    diff = d[1:] - d[:-1]
+    return p.smooth * np.einsum("bi,bi->b", diff, diff)
+
+
+def _shares(own: np.ndarray, sm: np.ndarray) -> np.ndarray:
+    """Each frame's share of E: its own terms and half of each smoothness term it is part of."""
+    out = own.copy()
+    out[1:] += 0.5 * sm
+    out[:-1] += 0.5 * sm
+    return out
+
+
+def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float
+              ) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
+    """Levenberg-Marquardt on E from ``d`` ``(F, n_dof)``: ``(d, iterations, converged (F,), E per iteration)``.
+
+    Stops when every frame meets its tolerances and no frame's step exceeds ``stop`` radians, when E no longer
+    falls (relative 1e-10), or after ``iterations``.
+    """
+    f, n = d.shape
+    d = k.clip(p.ref, d.copy())
+    own, sm, ev = _energy(k, p, d)
+    lam = np.full(f, lam0)
+    eye = np.eye(n)
+    th = k.ball_cols[:3] if len(k.balls) > 1 else None
+    history = [float(own.sum() + sm.sum())]
+    it = 0
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        for count in range(1, iterations + 1):
+            it = count
+            pose, e, perr, ang = ev
+            g_task = k.jacobian(pose, d, p.wo)
+            h = np.swapaxes(g_task, 1, 2) @ g_task
+            rhs = np.einsum("bri,br->bi", g_task, e) - p.near * d
+            coupling = np.zeros(f)
+            coupling[1:] += p.smooth
+            coupling[:-1] += p.smooth
+            diff = d[1:] - d[:-1]
+            rhs[1:] -= p.smooth[:, None] * diff
+            rhs[:-1] += p.smooth[:, None] * diff
+            h += ((p.near + lam * lam + coupling)[:, None, None]) * eye
+            # bounds the step pushes against are frozen in it: a hinge at its limit, a thorax at Max Lean
+            theta = p.ref.theta + d[:, k.hinge_cols]
+            g_h = rhs[:, k.hinge_cols]
+            blocked = ((theta <= k.lo + 1e-12) & (g_h < 0.0)) | ((theta >= k.hi - 1e-12) & (g_h > 0.0))
+            if blocked.any():
+                fb, hb = np.nonzero(blocked)
+                cols = k.hinge_cols[hb]
+                h[fb, cols, cols] += FREEZE
+                rhs[fb, cols] = 0.0
+            if th is not None and np.isfinite(p.lean).any():
+                v = d[:, th]
+                r = np.linalg.norm(v, axis=1)
+                u = v / np.maximum(r, 1e-12)[:, None]
+                out = np.einsum("bi,bi->b", u, rhs[:, th])
+                at = (r >= p.lean * (1.0 - 1e-9)) & (out > 0.0)
+                if at.any():
+                    h[np.ix_(np.flatnonzero(at), th, th)] += FREEZE * (u[at, :, None] * u[at, None, :])
+                    rhs[np.ix_(np.flatnonzero(at), th)] -= out[at, None] * u[at]
+            sub = -(p.smooth[:, None, None] * eye)
+            if p.fixed.any():
+                fx = p.fixed
+                h[fx] = eye
+                rhs[fx] = 0.0
+                sub[fx[1:] | fx[:-1]] = 0.0
+            step = block_tridiagonal_solve(h, sub, rhs)
+            trial = k.clip(p.ref, d + step)
+            if th is not None and np.isfinite(p.lean).any():
+                r = np.linalg.norm(trial[:, th], axis=1)
+                over = r > p.lean
+                trial[np.ix_(np.flatnonzero(over), th)] *= (p.lean[over] / r[over])[:, None]
+            own_t, sm_t, ev_t = _energy(k, p, trial)
+            ok_t = np.isfinite(own_t)
+            own_t = np.where(ok_t, own_t, np.inf)
+            before = _shares(own, sm)
+            better = _shares(own_t, np.where(np.isfinite(sm_t), sm_t, np.inf)) < before
+            total = own.sum() + sm.sum()
+            mixed = np.where(better[:, None], trial, d)
+            sm_m = _smoothness(p, mixed)
+            own_m = np.where(better, own_t, own)
+            if own_m.sum() + sm_m.sum() < total:
+                keep = better
+            elif own_t.sum() + sm_t.sum() < total:
+                keep, sm_m, own_m = np.ones(f, dtype=bool), sm_t, own_t
+            else:
+                keep = np.zeros(f, dtype=bool)
+            lam = np.where(better, np.maximum(lam * 0.3, 1e-9), np.minimum(lam * 4.0, 1e4))
+            moved = 0.0
+            if keep.any():
+                moved = float(np.abs(np.where(keep[:, None], trial - d, 0.0)).max())
+                d = np.where(keep[:, None], trial, d)
+                own, sm = own_m, sm_m
+                ev = _select(keep, ev_t, ev)
+            new_total = float(own.sum() + sm.sum())
+            history.append(new_total)
+            conv = _converged(p, ev)
+            if conv.all() and moved < stop:
+                break
+            if keep.any() and total - new_total <= 1e-10 * total and moved < stop:
+                break
+    return d, it, _converged(p, ev), history
+
+
+def _select(keep: np.ndarray, new: tuple, old: tuple) -> tuple:
+    """The evaluation ``new`` on the frames ``keep``, ``old`` elsewhere (nested tuples of arrays)."""
+    if isinstance(old, tuple):
+        return type(old)(*(_select(keep, a, b) for a, b in zip(new, old))) if hasattr(old, "_fields") \
+            else tuple(_select(keep, a, b) for a, b in zip(new, old))
+    return np.where(keep.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)
+
+
+def _converged(p: _Problem, ev: tuple) -> np.ndarray:
+    _pose, _e, perr, ang = ev
+    return (perr <= p.tol) & (ang <= p.atol)
+
+
+# ----------------------------------------------------------------------------- the clip
+
+
+def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
+                   options: SolverOptions | None = None, *, first: np.ndarray | None = None,
+                   influence: np.ndarray | None = None) -> IKResult:
+    """Solve the chain's IK on every frame of a clip: minimise the module's energy E over all frames at once.
+
+    Args:
+        chain: the :class:`~addon.core.chain.ArmChain`.
+        frames: its per-frame inputs (F frames, chain units); their animated pose is the reference motion.
+        target_pos: ``(F, 3)`` end effector targets, chain units (world frame).
+        target_rot: ``(F, 3, 3)`` world rotation targets of the last joint, or None for position only.
+        options: :class:`SolverOptions` (defaults when None).
+        first: ``(n_dof,)`` the pose of frame 0 when it is already solved (robust parametrisation, as
+            :attr:`IKResult.q`): a clip solved in chunks passes each chunk's last frame on as the next
+            chunk's frame 0, which stays where it is, so the pose path stays continuous across chunks.
+        influence: ``(F,)`` in [0, 1]: the solved displacement from the motion is scaled by it per frame (a
+            joint-space blend between the motion and the solve, as an edit window blends in and out).
+
+    Returns:
+        The :class:`IKResult`.
+
+    Raises:
+        SolverError: a shape mismatch or NaN/inf in the inputs.
+    """
+    opts = SolverOptions() if options is None else options
+    tp, tr = _validate(chain, frames, target_pos, target_rot)
+    if opts.mode == "seed":
+        return _seed_loop(chain, frames, tp, tr, opts)
+    scale = float(opts.units_to_metres)
+    f = frames.frame_count
+    arrays = chain_arrays(chain, frames, scale)
+    ow = float(opts.orientation_weight) if tr is not None and opts.orientation_weight > 0.0 else None
+    k = _Kernel(chain, ow, opts.use_limits)
+    goal = tp * scale
+    soft_tp, beyond, reach, fade = _reach(k, arrays, goal, opts)
+    eased = np.linalg.norm(soft_tp - goal, axis=1) > opts.tolerance
+    q_anim = np.asarray(frames.q_animated, dtype=np.float64)
+    ref = k.from_q(q_anim)
+    ref = _State(ref.ball, np.clip(ref.theta, k.lo, k.hi))
+    start = ref if opts.start == "animated" else _State(
+        np.broadcast_to(np.eye(3), ref.ball.shape).copy(), np.broadcast_to(np.clip(0.0, k.lo, k.hi),
+                                                                          ref.theta.shape).copy())
+    d = k.displacement(ref, start)
+    fixed = np.zeros(f, dtype=bool)
+    if first is not None:
+        fixed[0] = True
+        d[0] = k.displacement(ref.take([0]), k.from_q(np.asarray(first, dtype=np.float64).reshape(1, -1)))[0]
+    smooth = np.full(f - 1, SMOOTH_WEIGHT ** 2)
+    thorax = len(k.balls) > 1 and opts.lean_limit < np.pi
+    lean_on = fade > 0.0 if thorax else np.zeros(f, dtype=bool)
+    p = _Problem(arrays, ref, soft_tp, tr, np.ones(f), np.where(eased, max(opts.tolerance, EASED_TOLERANCE),
+                                                                 opts.tolerance),
+                 NEAR_WEIGHT ** 2, smooth, _lean_bounds(lean_on, fade, opts), fixed, float(opts.angle_tolerance))
+    # a start far from its targets (a rest start): the path first as a heavily smoothed one, then less smoothed
+    # level by level (a homotopy in rho), so that every frame settles on the branch of its neighbours
+    hand = k.pose(arrays, k.state(ref, d))
+    far = bool((np.linalg.norm(soft_tp - hand.end, axis=1) > STAGE_REACH * reach).any())
+    total = 0
+    if far and f > 1:
+        level = RHO_START
+        while level > SMOOTH_WEIGHT * 1.01:
+            d, it, _c, _h = _minimise(k, p._replace(smooth=p.smooth * (level / SMOOTH_WEIGHT) ** 2), d,
+                                      opts.damping, LEVEL_ITERATIONS, opts.null_space_tolerance)
+            total += it
+            _dbg(k, ref, d, p, f"level {level:.3g} it {it}")
+            level /= RHO_STEP
+    motion_far = np.linalg.norm(goal - k.pose(arrays, ref).end, axis=1)
+    for _round in range(OUTER_ROUNDS + 1):
+        d, it, conv, history = _minimise(k, p, d, opts.damping, opts.max_iterations, opts.null_space_tolerance)
+        # the same energy with its regularisation POLISH times weaker: the same path in the null space, the task
+        # met to its tolerance (a weight mu^2 leaves the hand about mu^2 |d| / |J| off)
+        d, it2, conv, history = _minimise(k, p._replace(near=p.near * POLISH, smooth=p.smooth * POLISH), d,
+                                          opts.damping, opts.max_iterations, opts.null_space_tolerance)
+        total += it + it2
+        _dbg(k, ref, d, p, f"round {_round} it {it} {it2}")
+        changed = False
+        pose = k.pose(arrays, k.state(ref, d))
+        if ow is not None:  # never farther from the target than the motion's own pose: rotation counts less
+            worse = (np.linalg.norm(goal - pose.end, axis=1) > motion_far) & ~fixed
+            if worse.any():
+                p.wo[worse] *= 0.5
+                changed = True
+        if thorax:  # Max Lean also holds where the solve cannot meet the target
+            lean = np.linalg.norm(d[:, k.ball_cols[:3]], axis=1)
+            more = ~conv & ~lean_on & (lean > opts.lean_limit) & ~fixed
+            if more.any():
+                lean_on = lean_on | more
+                p = p._replace(lean=_lean_bounds(lean_on, np.maximum(fade, _fade(lean_on, opts.reach_window)),
+                                                 opts))
+                changed = True
+        if not changed:
+            break
+    if influence is not None:
+        d = d * np.clip(np.asarray(influence, dtype=np.float64), 0.0, 1.0)[:, None]
+    st = k.state(ref, d)
+    pose = k.pose(arrays, st)
+    perr = np.linalg.norm(goal - pose.end, axis=1)
+    ang = np.zeros(f) if tr is None else np.linalg.norm(rotation_log(tr @ np.swapaxes(pose.rot[:, -1], -1, -2)),
+                                                        axis=1)
+    conv = (perr <= opts.tolerance) & ((ang <= opts.angle_tolerance) if ow is not None or tr is not None else True)
+    held = np.zeros(f, dtype=bool)
+    if thorax:
+        held = np.isfinite(p.lean) & (np.linalg.norm(d[:, k.ball_cols[:3]], axis=1) >= p.lean * (1.0 - 1e-6)) & ~conv
+    local = local_rotations(chain, arrays, st.ball, st.theta)
+    warnings = _report(chain, opts, perr, ang, conv, eased, beyond, held, tr is not None)
+    return IKResult(k.q(st), local, conv, np.full(f, total, dtype=np.int64), perr / scale, perr, ang,
+                    pose.end / scale, pose.rot[:, -1], ~eased, beyond, tuple(warnings), held,
+                    np.asarray(history))
+
+
+def _lean_bounds(on: np.ndarray, fade: np.ndarray, opts: SolverOptions) -> np.ndarray:
+    """``(F,)`` Max Lean's bound on the thorax's turn from its motion: the limit where it fully holds, rising as
+    its fade (in time around the frames it holds) falls, none where it does not hold."""
+    w = np.where(on, 1.0, fade)
+    return np.where(w > 0.0, opts.lean_limit / np.where(w > 0.0, w, 1.0), np.inf)
+
+
+def _report(chain: ArmChain, opts: SolverOptions, perr: np.ndarray, ang: np.ndarray, conv: np.ndarray,
+            eased: np.ndarray, beyond: np.ndarray, held: np.ndarray, oriented: bool) -> list[str]:
+    """What the solve found, from its own residuals: one line each, with the frames and sizes."""
+    f = len(perr)
+    out = []
+
+    def first(mask: np.ndarray) -> str:
+        idx = np.flatnonzero(mask)
+        shown = ", ".join(str(int(i)) for i in idx[:3])
+        return f"frame index {shown}" + (", ..." if len(idx) > 3 else "")
+
+    if held.any():
+        out.append(f"{int(held.sum())} of {f} frames would need the {chain.names[0]} turned more than "
+                   f"{np.degrees(opts.lean_limit):.0f} deg from its motion ({first(held)}): held within that limit "
+                   f"(Max Lean), the hand up to {float(perr[held].max()) * 1000.0:.3g} mm short; raise Max Lean to "
+                   "lean farther")
+    if eased.any():
+        out.append(f"{int(eased.sum())} of {f} frames have the target out of reach or at its edge ({first(eased)}, "
+                   f"up to {float(beyond.max()) * 1000.0:.3g} mm beyond): the chain stretches toward it")
+    rest = ~conv & ~eased & ~held
+    turn = rest & (perr <= opts.tolerance) if oriented else np.zeros(f, dtype=bool)
+    if turn.any():
+        out.append(f"{int(turn.sum())} of {f} frames meet the hand's position but not its rotation ({first(turn)}, "
+                   f"up to {float(np.degrees(ang[turn].max())):.3g} deg off): the chain cannot turn the hand that way "
+                   "within its joints and limits; lower the Rotation Weight, turn Orientation off, or raise Max Lean")
+    stuck = rest & ~turn
+    if stuck.any():
+        out.append(f"{int(stuck.sum())} of {f} frames did not converge ({first(stuck)}, max position error "
+                   f"{float(perr[stuck].max()) * 1000.0:.3g} mm" + (f", up to {float(np.degrees(ang[stuck].max())):.3g}"
+                                                                    " deg" if oriented else "") + ")")
+    return out
+
+
+def _dbg(k, ref, d, p, label):
+    import os
+    if not os.environ.get("MIK_DEBUG"):
+        return
+    st = k.state(ref, d)
+    from .transforms import rotation_angle
+    jb = rotation_angle(st.ball[1:], st.ball[:-1]).max(axis=1) if k.balls else 0
+    jh = np.abs(np.diff(st.theta, axis=0)).max(axis=1)
+    j = np.degrees(np.maximum(jb, jh))
+    ev = k.evaluate(p.arrays, p.tp, p.tr, p.wo, st)
+    print(f"[dbg] {label}: max jump {j.max():.2f} at {j.argmax()} perr max {ev[2].max()*1000:.3f} mm "
+          f"within {np.mean(ev[2] <= p.tol):.3f} ang max {np.degrees(ev[3].max()):.3f}", flush=True)
+
+
+def _dbgs(msg):
+    if os.environ.get("MIK_DEBUG"):
+        print("[dbg]", msg, flush=True)
