@@ -30,7 +30,6 @@ per-frame loop (:func:`_seed_loop`).
 
 from __future__ import annotations
 
-import os
 from typing import NamedTuple
 
 import numpy as np
@@ -39,7 +38,7 @@ from .chain import ArmChain, ChainFrames
 from .clip_kernel import _Kernel, _State, block_tridiagonal_solve
 from .kinematics import ChainArrays, chain_arrays, local_rotations
 from .options import SolverOptions
-from .reach import _fade, _reach
+from .reach import _reach
 from .solver import IKResult, _seed_loop, _validate
 from .transforms import rotation_log
 
@@ -51,6 +50,9 @@ NEAR_WEIGHT = 1e-3
 SMOOTH_WEIGHT = 1e-2
 #: a start far from its targets moves them in stages of at most this share of the chain's reach
 STAGE_REACH = 0.25
+#: rho beyond the reach (metres per radian, faded in with the soft reach): a displacement that changes by 0.1 rad
+#: in one frame weighs like 30 mm of hand error there
+REACH_SMOOTH = 0.3
 #: a rest start's homotopy in rho: from RHO_START (metres per radian) down by RHO_STEP per level, at most
 #: LEVEL_ITERATIONS iterations a level
 RHO_START = 10.0
@@ -60,8 +62,8 @@ LEVEL_ITERATIONS = 12
 OUTER_ROUNDS = 4
 #: position tolerance (metres) on frames whose target the soft reach eased (they are reported out of reach)
 EASED_TOLERANCE = 1e-4
-#: the last solve of each round weighs the regularisation this much less (continuation toward the task's manifold)
-POLISH = 1e-4
+#: the last solve of each round (the regularisation's limit at 0) is damped by at least this (metres)
+POLISH_DAMPING = 1e-4
 #: the curvature (m^2 per rad^2) that freezes a direction held by a bound in a step
 FREEZE = 1e6
 
@@ -106,12 +108,31 @@ def _shares(own: np.ndarray, sm: np.ndarray) -> np.ndarray:
     return out
 
 
-def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float
-              ) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
+def _normal_equations(k: _Kernel, p: _Problem, d: np.ndarray, ev: tuple, lam: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The Gauss-Newton model of E at ``d``: diagonal blocks ``(F, n, n)`` (without the smoothness coupling between
+    frames, which is ``-rho^2 s_f I``) and the right-hand side ``(F, n)``, which is ``-1/2`` of E's gradient."""
+    f, n = d.shape
+    pose, e, _perr, _ang = ev
+    g_task = k.jacobian(pose, d, p.wo)
+    h = np.swapaxes(g_task, 1, 2) @ g_task
+    rhs = np.einsum("bri,br->bi", g_task, e) - p.near * d
+    coupling = np.zeros(f)
+    coupling[1:] += p.smooth
+    coupling[:-1] += p.smooth
+    diff = d[1:] - d[:-1]
+    rhs[1:] -= p.smooth[:, None] * diff
+    rhs[:-1] += p.smooth[:, None] * diff
+    h += ((p.near + lam * lam + coupling)[:, None, None]) * np.eye(n)
+    return h, rhs
+
+
+def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float,
+              floor: float = 1e-9) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
     """Levenberg-Marquardt on E from ``d`` ``(F, n_dof)``: ``(d, iterations, converged (F,), E per iteration)``.
 
-    Stops when every frame meets its tolerances and no frame's step exceeds ``stop`` radians, when E no longer
-    falls (relative 1e-10), or after ``iterations``.
+    Stops when every frame meets its tolerances and its last step was below ``stop`` radians or its damping
+    reached the cap (it no longer improves), or after ``iterations``.
     """
     f, n = d.shape
     d = k.clip(p.ref, d.copy())
@@ -120,21 +141,12 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: i
     eye = np.eye(n)
     th = k.ball_cols[:3] if len(k.balls) > 1 else None
     history = [float(own.sum() + sm.sum())]
+    last = np.full(f, np.inf)
     it = 0
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         for count in range(1, iterations + 1):
             it = count
-            pose, e, perr, ang = ev
-            g_task = k.jacobian(pose, d, p.wo)
-            h = np.swapaxes(g_task, 1, 2) @ g_task
-            rhs = np.einsum("bri,br->bi", g_task, e) - p.near * d
-            coupling = np.zeros(f)
-            coupling[1:] += p.smooth
-            coupling[:-1] += p.smooth
-            diff = d[1:] - d[:-1]
-            rhs[1:] -= p.smooth[:, None] * diff
-            rhs[:-1] += p.smooth[:, None] * diff
-            h += ((p.near + lam * lam + coupling)[:, None, None]) * eye
+            h, rhs = _normal_equations(k, p, d, ev, lam)
             # bounds the step pushes against are frozen in it: a hinge at its limit, a thorax at Max Lean
             theta = p.ref.theta + d[:, k.hinge_cols]
             g_h = rhs[:, k.hinge_cols]
@@ -168,31 +180,34 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: i
             own_t, sm_t, ev_t = _energy(k, p, trial)
             ok_t = np.isfinite(own_t)
             own_t = np.where(ok_t, own_t, np.inf)
-            before = _shares(own, sm)
-            better = _shares(own_t, np.where(np.isfinite(sm_t), sm_t, np.inf)) < before
+            # the step on the frames whose share of E it lowers, if that lowers E; else the whole step, if that does
             total = own.sum() + sm.sum()
+            sm_t = np.where(np.isfinite(sm_t), sm_t, np.inf)
+            better = _shares(own_t, sm_t) < _shares(own, sm)
             mixed = np.where(better[:, None], trial, d)
             sm_m = _smoothness(p, mixed)
             own_m = np.where(better, own_t, own)
-            if own_m.sum() + sm_m.sum() < total:
+            if better.any() and own_m.sum() + sm_m.sum() < total:
                 keep = better
+                lam = np.where(better, np.maximum(lam * 0.3, floor), np.minimum(lam * 4.0, 1e4))
             elif own_t.sum() + sm_t.sum() < total:
-                keep, sm_m, own_m = np.ones(f, dtype=bool), sm_t, own_t
+                keep, own_m, sm_m = np.ones(f, dtype=bool), own_t, sm_t
+                lam = np.maximum(lam * 0.3, floor)
             else:
                 keep = np.zeros(f, dtype=bool)
-            lam = np.where(better, np.maximum(lam * 0.3, 1e-9), np.minimum(lam * 4.0, 1e4))
-            moved = 0.0
+                lam = np.minimum(lam * 4.0, 1e4)
+            d_before = d
             if keep.any():
-                moved = float(np.abs(np.where(keep[:, None], trial - d, 0.0)).max())
                 d = np.where(keep[:, None], trial, d)
                 own, sm = own_m, sm_m
                 ev = _select(keep, ev_t, ev)
             new_total = float(own.sum() + sm.sum())
             history.append(new_total)
             conv = _converged(p, ev)
-            if conv.all() and moved < stop:
-                break
-            if keep.any() and total - new_total <= 1e-10 * total and moved < stop:
+            # done: every frame on target and settled (its last step below ``stop``), or stalled (damped to the cap)
+            if keep.any():
+                last = np.where(keep, np.abs(trial - d_before).max(axis=1), last)
+            if ((conv & (last < stop)) | (lam >= 1e4)).all():
                 break
     return d, it, _converged(p, ev), history
 
@@ -259,7 +274,11 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     if first is not None:
         fixed[0] = True
         d[0] = k.displacement(ref.take([0]), k.from_q(np.asarray(first, dtype=np.float64).reshape(1, -1)))[0]
-    smooth = np.full(f - 1, SMOOTH_WEIGHT ** 2)
+    # beyond the reach the hand no longer pins the pose: there the path's smoothness weighs REACH_SMOOTH more
+    rho = SMOOTH_WEIGHT + REACH_SMOOTH * np.maximum(fade[1:], fade[:-1])
+    smooth = rho * rho
+    # (the polish keeps that smoothness only between frames whose targets the soft reach moved: the others are met)
+    polish_smooth = (REACH_SMOOTH * np.minimum(fade[1:], fade[:-1])) ** 2 * (eased[1:] & eased[:-1])
     thorax = len(k.balls) > 1 and opts.lean_limit < np.pi
     lean_on = fade > 0.0 if thorax else np.zeros(f, dtype=bool)
     p = _Problem(arrays, ref, soft_tp, tr, np.ones(f), np.where(eased, max(opts.tolerance, EASED_TOLERANCE),
@@ -271,36 +290,35 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     far = bool((np.linalg.norm(soft_tp - hand.end, axis=1) > STAGE_REACH * reach).any())
     total = 0
     if far and f > 1:
+        # a hinge that starts near a limit (a straight elbow at rest) starts from the middle of its range instead:
+        # from there the path bends the way the range allows, not into the stop
+        theta = ref.theta + d[:, k.hinge_cols]
+        span = k.hi - k.lo
+        mid = np.where(np.isfinite(span), 0.5 * (k.lo + k.hi), theta)
+        near = np.isfinite(span) & (np.minimum(theta - k.lo, k.hi - theta) < 0.25 * span)
+        d[:, k.hinge_cols] = np.where(near & ~fixed[:, None], mid, theta) - ref.theta
         level = RHO_START
         while level > SMOOTH_WEIGHT * 1.01:
-            d, it, _c, _h = _minimise(k, p._replace(smooth=p.smooth * (level / SMOOTH_WEIGHT) ** 2), d,
+            d, it, _c, _h = _minimise(k, p._replace(smooth=np.maximum(p.smooth, level * level)), d,
                                       opts.damping, LEVEL_ITERATIONS, opts.null_space_tolerance)
             total += it
-            _dbg(k, ref, d, p, f"level {level:.3g} it {it}")
             level /= RHO_STEP
     motion_far = np.linalg.norm(goal - k.pose(arrays, ref).end, axis=1)
     for _round in range(OUTER_ROUNDS + 1):
-        d, it, conv, history = _minimise(k, p, d, opts.damping, opts.max_iterations, opts.null_space_tolerance)
-        # the same energy with its regularisation POLISH times weaker: the same path in the null space, the task
-        # met to its tolerance (a weight mu^2 leaves the hand about mu^2 |d| / |J| off)
-        d, it2, conv, history = _minimise(k, p._replace(near=p.near * POLISH, smooth=p.smooth * POLISH), d,
-                                          opts.damping, opts.max_iterations, opts.null_space_tolerance)
+        d, it, conv, history = _minimise(k, p, d, opts.damping, min(LEVEL_ITERATIONS, opts.max_iterations),
+                                         opts.null_space_tolerance)
+        # the limit of the same energy as its regularisation goes to 0 (where the hand pins the pose): the task met
+        # to its tolerance by the smallest damped step, the null space left where it is (a weight mu^2 leaves the
+        # hand about mu^2 |d| / |J| off); beyond the reach the path's smoothness stays
+        d, it2, conv, history = _minimise(k, p._replace(near=0.0, smooth=polish_smooth), d, POLISH_DAMPING,
+                                          opts.max_iterations, opts.null_space_tolerance, POLISH_DAMPING)
         total += it + it2
-        _dbg(k, ref, d, p, f"round {_round} it {it} {it2}")
         changed = False
         pose = k.pose(arrays, k.state(ref, d))
         if ow is not None:  # never farther from the target than the motion's own pose: rotation counts less
             worse = (np.linalg.norm(goal - pose.end, axis=1) > motion_far) & ~fixed
             if worse.any():
                 p.wo[worse] *= 0.5
-                changed = True
-        if thorax:  # Max Lean also holds where the solve cannot meet the target
-            lean = np.linalg.norm(d[:, k.ball_cols[:3]], axis=1)
-            more = ~conv & ~lean_on & (lean > opts.lean_limit) & ~fixed
-            if more.any():
-                lean_on = lean_on | more
-                p = p._replace(lean=_lean_bounds(lean_on, np.maximum(fade, _fade(lean_on, opts.reach_window)),
-                                                 opts))
                 changed = True
         if not changed:
             break
@@ -361,21 +379,3 @@ def _report(chain: ArmChain, opts: SolverOptions, perr: np.ndarray, ang: np.ndar
                                                                     " deg" if oriented else "") + ")")
     return out
 
-
-def _dbg(k, ref, d, p, label):
-    import os
-    if not os.environ.get("MIK_DEBUG"):
-        return
-    st = k.state(ref, d)
-    from .transforms import rotation_angle
-    jb = rotation_angle(st.ball[1:], st.ball[:-1]).max(axis=1) if k.balls else 0
-    jh = np.abs(np.diff(st.theta, axis=0)).max(axis=1)
-    j = np.degrees(np.maximum(jb, jh))
-    ev = k.evaluate(p.arrays, p.tp, p.tr, p.wo, st)
-    print(f"[dbg] {label}: max jump {j.max():.2f} at {j.argmax()} perr max {ev[2].max()*1000:.3f} mm "
-          f"within {np.mean(ev[2] <= p.tol):.3f} ang max {np.degrees(ev[3].max()):.3f}", flush=True)
-
-
-def _dbgs(msg):
-    if os.environ.get("MIK_DEBUG"):
-        print("[dbg]", msg, flush=True)

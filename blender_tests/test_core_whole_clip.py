@@ -1,0 +1,155 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The whole-clip solver (``mode="clip"``, :mod:`addon.core.whole_clip`): its block-tridiagonal solve, its energy's
+gradient, an energy that never rises, and the paths it gives on smooth, rest-start and out-of-reach clips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from chain_cases import human_chain
+from fuzz_solver_strategies import chain_fk, locals_from_q
+
+from addon.core import whole_clip as wc
+from addon.core.chain import ChainFrames
+from addon.core.clip_kernel import _Kernel, _State, block_tridiagonal_solve
+from addon.core.kinematics import chain_arrays
+from addon.core.solver import SolverOptions, solve_sequence
+from addon.core.transforms import rotation_angle
+
+
+def _targets(chain, frames, q):
+    _, tp, tr = chain_fk(chain, frames, locals_from_q(chain, frames, q, "robust"))
+    return tp, tr
+
+
+def _max_jump_deg(local: np.ndarray) -> float:
+    return float(np.degrees(rotation_angle(local[:-1], local[1:]).max()))
+
+
+@pytest.mark.parametrize("f", [1, 2, 3, 7, 16, 33])
+def test_block_cyclic_reduction_matches_the_dense_solve(f: int) -> None:
+    rng = np.random.default_rng(f)
+    n = 8
+    diag = np.empty((f, n, n))
+    sub = rng.normal(0.0, 0.4, (max(f - 1, 0), n, n))
+    dense = np.zeros((f * n, f * n))
+    for i in range(f):
+        m = rng.normal(size=(n, n))
+        diag[i] = m @ m.T + 4.0 * np.eye(n)
+        dense[i * n:(i + 1) * n, i * n:(i + 1) * n] = diag[i]
+    for i in range(f - 1):
+        dense[(i + 1) * n:(i + 2) * n, i * n:(i + 1) * n] = sub[i]
+        dense[i * n:(i + 1) * n, (i + 1) * n:(i + 2) * n] = sub[i].T
+    b = rng.normal(size=(f, n))
+    x = block_tridiagonal_solve(diag, sub, b)
+    np.testing.assert_allclose(x.ravel(), np.linalg.solve(dense, b.ravel()), atol=1e-10)
+
+
+def _problem(kind: str, f: int = 40, orient: bool = True):
+    rng = np.random.default_rng(5)
+    chain, frames = human_chain(kind, f, rng)
+    t = np.linspace(0.0, 1.0, f)[:, None]
+    q = frames.q_animated + 0.4 * np.sin(2 * np.pi * t + rng.uniform(0, 6, chain.n_dof))
+    tp, tr = _targets(chain, frames, q)
+    k = _Kernel(chain, 1.0 if orient else None, True)
+    arrays = chain_arrays(chain, frames, 1.0)
+    ref = k.from_q(np.asarray(frames.q_animated))
+    ref = _State(ref.ball, np.clip(ref.theta, k.lo, k.hi))
+    p = wc._Problem(arrays, ref, tp, tr if orient else None, np.ones(f), np.full(f, 1e-5), wc.NEAR_WEIGHT ** 2,
+                    np.full(f - 1, 0.05 ** 2), np.full(f, np.inf), np.zeros(f, dtype=bool), 1e-4)
+    return k, p, rng
+
+
+@pytest.mark.parametrize("kind,orient", [("LEFT_ARM", False), ("THORAX", True)])
+def test_the_gauss_newton_right_hand_side_is_half_the_energys_descent(kind: str, orient: bool) -> None:
+    """``rhs = -1/2 dE/dd``, checked by central differences of E (the energy the steps are accepted on)."""
+    k, p, rng = _problem(kind, orient=orient)
+    d = rng.normal(0.0, 0.2, (len(p.tp), k.chain.n_dof))
+    d = k.clip(p.ref, d)
+    inside = np.ones(d.shape, dtype=bool)
+    inside[:, k.hinge_cols] = (p.ref.theta + d[:, k.hinge_cols] > k.lo + 1e-3) & \
+        (p.ref.theta + d[:, k.hinge_cols] < k.hi - 1e-3)
+
+    def energy(x):
+        own, sm, _ev = wc._energy(k, p, x)
+        return own.sum() + sm.sum()
+
+    _own, _sm, ev = wc._energy(k, p, d)
+    _h, rhs = wc._normal_equations(k, p, d, ev, np.zeros(len(d)))
+    h = 1e-6
+    for fr, i in [(0, 0), (3, 1), (10, 2), (20, k.chain.n_dof - 1), (39, k.chain.n_dof - 2)]:
+        if not inside[fr, i]:
+            continue
+        up, dn = d.copy(), d.copy()
+        up[fr, i] += h
+        dn[fr, i] -= h
+        fd = (energy(up) - energy(dn)) / (2 * h)
+        assert fd == pytest.approx(-2.0 * rhs[fr, i], rel=1e-4, abs=1e-9), (fr, i)
+
+
+@pytest.mark.parametrize("kind,orient", [("LEFT_ARM", False), ("LEFT_ARM", True), ("THORAX", True)])
+def test_the_energy_never_rises_over_the_iterations(kind: str, orient: bool) -> None:
+    k, p, rng = _problem(kind, orient=orient)
+    d0 = k.clip(p.ref, rng.normal(0.0, 0.5, (len(p.tp), k.chain.n_dof)))
+    _d, it, _conv, history = wc._minimise(k, p, d0, 0.1, 60, 1e-6)
+    e = np.array(history)
+    assert it > 1 and e[-1] < e[0]
+    assert (np.diff(e) <= 1e-15 * e[:-1]).all(), e
+
+
+def _sweep(kind: str, f: int = 240):
+    """A static arm (the clip does not guide) and a hand path sweeping a wide loop, from an arm pose's FK."""
+    rng = np.random.default_rng(3)
+    chain, frames = human_chain(kind, f, rng)
+    still = ChainFrames(*(np.broadcast_to(np.asarray(a)[:1], np.shape(a)).copy() for a in frames))
+    t = np.linspace(0.0, 2.0 * np.pi, f)
+    q = np.zeros((f, chain.n_dof))
+    o = chain.dof_offsets[-3 if kind == "THORAX" else 0]
+    q[:, o:o + 3] = np.stack([1.2 * np.sin(t), 0.9 * np.sin(2 * t), 1.5 * np.cos(t)], axis=1)
+    lim = chain.limits[[chain.dof_offsets[-2], chain.dof_offsets[-1]]]
+    q[:, chain.dof_offsets[-2]] = np.clip(0.8 + 0.6 * np.sin(3 * t), lim[0, 0] + 0.05, lim[0, 1] - 0.05)
+    q[:, chain.dof_offsets[-1]] = np.clip(0.3 * np.cos(t), lim[1, 0] + 0.05, lim[1, 1] - 0.05)
+    tp, tr = _targets(chain, still, q)
+    return chain, still, tp, tr, q
+
+
+@pytest.mark.parametrize("kind,orient", [("LEFT_ARM", False), ("THORAX", True), ("THORAX", False)])
+def test_a_rest_start_follows_a_smooth_path_smoothly_and_meets_it(kind: str, orient: bool) -> None:
+    chain, frames, tp, tr, q = _sweep(kind)
+    ref = _max_jump_deg(locals_from_q(chain, frames, q, "robust"))
+    res = solve_sequence(chain, frames, tp, tr if orient else None, SolverOptions(mode="clip", start="rest"))
+    assert res.converged.mean() >= 0.99, res.warnings
+    assert _max_jump_deg(res.local_rotations) <= 2.0 * ref
+    assert res.energy is not None and (np.diff(res.energy) <= 1e-15 * res.energy[:-1]).all()
+
+
+def test_out_of_reach_is_reported_and_max_lean_bounds_the_thorax() -> None:
+    rng = np.random.default_rng(2)
+    f = 120
+    chain, frames = human_chain("THORAX", f, rng)
+    frames = ChainFrames(*(np.broadcast_to(np.asarray(a)[:1], np.shape(a)).copy() for a in frames))
+    tp, tr = _targets(chain, frames, np.asarray(frames.q_animated))
+    far = tp + np.array([0.0, -1.5, 0.0]) * np.sin(np.linspace(0, np.pi, f))[:, None]
+    res = solve_sequence(chain, frames, far, None, SolverOptions(mode="clip", lean_limit=np.radians(20.0)))
+    assert (~res.reachable).any()
+    assert any("out of reach" in w for w in res.warnings), res.warnings
+    k = _Kernel(chain, None, True)
+    lean = rotation_angle(k.from_q(np.asarray(frames.q_animated)).ball[:, 0], k.from_q(res.q).ball[:, 0])
+    assert np.degrees(lean).max() <= 20.0 + 1e-6
+    assert not np.isnan(res.q).any()
+    # never farther from the target than the motion's own pose
+    assert (res.position_error <= np.linalg.norm(far - tp, axis=1) + 1e-9).all()
+
+
+def test_chunks_continue_from_the_given_first_frame_and_influence_blends_in_joint_space() -> None:
+    chain, frames, tp, tr, q = _sweep("LEFT_ARM", 60)
+    opts = SolverOptions(mode="clip", start="rest")
+    whole = solve_sequence(chain, frames, tp, None, opts)
+    tail = ChainFrames(*(np.asarray(a)[29:] for a in frames))
+    part = solve_sequence(chain, tail, tp[29:], None, opts, first=whole.q[29])
+    np.testing.assert_allclose(part.q[0], whole.q[29], atol=1e-12)
+    assert part.converged[1:].all()
+    w = np.linspace(0.0, 1.0, 60)
+    blended = solve_sequence(chain, frames, tp, None, SolverOptions(mode="clip"), influence=w)
+    np.testing.assert_allclose(blended.q[0], np.asarray(frames.q_animated)[0], atol=1e-9)  # weight 0: the motion
+    assert blended.converged[-1]  # weight 1: the solve

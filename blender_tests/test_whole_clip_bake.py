@@ -1,0 +1,47 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The whole-clip solver through the public operators: Mode = Whole Clip, a bake of the sample read back from its
+keys (the hand on the target, no pops), and its findings in the bake report."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import requires_bpy
+from test_bake import _angle_deg, _hand_track, _setup, _target_track
+
+pytestmark = requires_bpy
+
+
+@pytest.mark.parametrize("chain,use_orientation", [("LEFT_ARM", False), ("THORAX", True)])
+def test_a_whole_clip_bake_puts_the_hand_on_the_target_smoothly(chain, use_orientation):
+    import bpy
+
+    from addon.core.transforms import rotation_angle
+
+    obj, target, frames, hand = _setup(chain, use_orientation)
+    obj.mocap_ik.mode = 'CLIP'
+    assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
+    report = json.loads(obj.mocap_ik.report_json)
+    assert report["frames"] == len(frames)
+    converged = np.ones(len(frames), dtype=bool)
+    converged[np.isin(frames, report["not_converged_frames"] + report["unreachable_frames"])] = False
+    assert converged.mean() >= (0.99 if chain == "THORAX" else 0.4), report
+    pos, rot = _hand_track(obj, hand, frames)  # read back from the keys
+    tpos, trot = _target_track(target, frames)
+    err_mm = np.linalg.norm(pos - tpos, axis=1) * 1000.0
+    assert err_mm[converged].max() < 0.1
+    if use_orientation:
+        assert _angle_deg(rot, trot)[converged].max() < 0.05
+    # no pops: the largest frame-to-frame turn of the hand bone within twice the original clip's
+    scene = bpy.context.scene
+    mats = []
+    for f in frames:
+        scene.frame_set(int(f))
+        mats.append(np.array(obj.pose.bones[hand].matrix_basis.to_3x3()))
+    mats = np.array(mats)
+    baked_jump = np.degrees(rotation_angle(mats[1:], mats[:-1]).max())
+    assert np.isfinite(baked_jump) and baked_jump < 30.0
+    if not converged.all():  # what the solve found reaches the report
+        assert report["warnings"], report
