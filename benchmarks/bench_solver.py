@@ -7,6 +7,7 @@ The clip is synthetic and smooth (a 1.7 m figure's left arm, metres): the animat
 moves with a few sinusoids, and the targets are the forward kinematics of the animated pose
 plus a smooth edit of about 0.2 rad per DOF (so every target is reachable, with orientation).
 ``start="animated"`` is the bake use case (warm start at the frame's animated pose);
+``whole clip`` rows are ``mode="clip"`` (one energy over the clip, :mod:`addon.core.whole_clip`).
 ``"previous"`` warm-starts from the previous frame's solution; ``"rest"`` is a cold start.
 ikpy (benchmark-only dependency, never imported by the add-on) solves the same 5-DOF
 position + orientation targets frame by frame from the animated pose.
@@ -149,7 +150,8 @@ def main() -> None:
     rows = []
     for kind in ("THORAX", "LEFT_ARM"):
         chain, frames, tp, tr = make_clip(kind, f)
-        runs = [("", "animated", {}), (", independent", "animated", {"coherence": False}), ("", "rest", {})]
+        runs = [("", "animated", {}), (", independent", "animated", {"coherence": False}), ("", "rest", {}),
+                (", whole clip", "animated", {"mode": "clip"}), (", whole clip", "rest", {"mode": "clip"})]
         if kind == "THORAX":  # the settling trade-off (redundant chain): settle to null_space_tolerance
             runs.insert(1, (", settle 0", "animated", {"settle_iterations": 0}))
         for label, start, options in runs:

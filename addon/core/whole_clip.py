@@ -172,6 +172,16 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: i
                 rhs[fx] = 0.0
                 sub[fx[1:] | fx[:-1]] = 0.0
             step = block_tridiagonal_solve(h, sub, rhs)
+            # a hinge the step would carry past its limit is stepped onto the limit and held there (an active set)
+            t_new = theta + step[:, k.hinge_cols]
+            cross = (t_new < k.lo) | (t_new > k.hi)
+            if cross.any():
+                fb, hb = np.nonzero(cross)
+                cols = k.hinge_cols[hb]
+                goal = np.clip(t_new, k.lo, k.hi)[fb, hb] - theta[fb, hb]
+                h[fb, cols, cols] += FREEZE
+                rhs[fb, cols] += FREEZE * goal
+                step = block_tridiagonal_solve(h, sub, rhs)
             trial = k.clip(p.ref, d + step)
             if th is not None and np.isfinite(p.lean).any():
                 r = np.linalg.norm(trial[:, th], axis=1)
