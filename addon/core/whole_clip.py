@@ -287,8 +287,9 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     # beyond the reach the hand no longer pins the pose: there the path's smoothness weighs REACH_SMOOTH more
     rho = SMOOTH_WEIGHT + REACH_SMOOTH * np.maximum(fade[1:], fade[:-1])
     smooth = rho * rho
-    # (the polish keeps that smoothness only between frames whose targets the soft reach moved: the others are met)
-    polish_smooth = (REACH_SMOOTH * np.minimum(fade[1:], fade[:-1])) ** 2 * (eased[1:] & eased[:-1])
+    # (the polish keeps that smoothness where the soft reach fades in: frames within reach there may stop short of
+    # their target, nearer it than the motion's own pose; meeting them exactly popped where the easing begins)
+    polish_smooth = (REACH_SMOOTH * np.maximum(fade[1:], fade[:-1])) ** 2
     thorax = len(k.balls) > 1 and opts.lean_limit < np.pi
     lean_on = fade > 0.0 if thorax else np.zeros(f, dtype=bool)
     p = _Problem(arrays, ref, soft_tp, tr, np.ones(f), np.where(eased, max(opts.tolerance, EASED_TOLERANCE),
