@@ -2,6 +2,7 @@
 """The three motion-quality round trips (edit, rest, overreach) on every clip in ../shared/bvh (or DIR).
 
     python3 build.py bench roundtrip [--frames 900] [--dir DIR] [--scenario edit|rest|overreach ...]
+                                     [--mode ROBUST|CLIP]
 
 One row per clip x chain x scenario: pass, share of frames within tolerance, largest frame-to-frame joint
 rotation against the reference motion's, max error (mm per 1.7 m of body), bake seconds; then a total.
@@ -30,6 +31,8 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=900)
     ap.add_argument("--dir", type=Path, default=ROOT.parent / "shared" / "bvh")
     ap.add_argument("--scenario", action="append", choices=SCENARIOS)
+    ap.add_argument("--mode", choices=["ROBUST", "CLIP"], help="the solver mode set in the Solver panel "
+                    "(default: the add-on's default)")
     args = ap.parse_args()
     files = sorted(args.dir.glob("*.bvh"))
     if not files:
@@ -43,7 +46,8 @@ def main() -> int:
         for chain, _rot in CHAINS:
             for scenario in args.scenario or SCENARIOS:
                 with redirect_stdout(io.StringIO()):
-                    out = run(path, chain, scenario, max_frames=args.frames)
+                    out = run(path, chain, scenario, max_frames=args.frames,
+                              settings=None if args.mode is None else {"mode": args.mode})
                 rows.append(out)
                 print(f"{path.stem[:34]:34} {chain:8} {scenario:9} {'yes' if out.ok else 'NO':4} {out.within:7.1%} "
                       f"{out.max_jump_deg:7.2f} {out.ref_jump_deg:7.2f} {out.ratio:6.2f} {out.max_error_mm:9.4f} "

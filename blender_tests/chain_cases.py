@@ -56,3 +56,43 @@ def random_q_inside(chain, frames, rng, f):
     fin = np.isfinite(lim).all(axis=1)
     q[:, fin] = rng.uniform(lim[fin, 0] + 0.02, lim[fin, 1] - 0.02, (f, int(fin.sum())))
     return q
+
+
+def targets_of(chain, frames, q):
+    """End positions and rotations ``(F, 3)``, ``(F, 3, 3)`` of a robust-parametrised pose, by independent FK."""
+    from fuzz_solver_strategies import chain_fk, locals_from_q
+
+    _, tp, tr = chain_fk(chain, frames, locals_from_q(chain, frames, q, "robust"))
+    return tp, tr
+
+
+def max_jump_deg(local: np.ndarray) -> float:
+    """The largest frame-to-frame turn of any joint in local rotations ``(F, n, 3, 3)``, degrees."""
+    from addon.core.transforms import rotation_angle
+
+    return float(np.degrees(rotation_angle(local[:-1], local[1:]).max()))
+
+
+def sweep_case(kind: str, f: int = 240):
+    """A static arm (no animation: the clip does not guide) and a hand path that sweeps a wide smooth loop
+    across the front of the body, from an arm pose's FK; the solver starts from the rest pose.
+
+    Returns:
+        ``(chain, frames, tp, tr, q)``: the targets ``(F, 3)``, ``(F, 3, 3)`` and the pose ``q`` that makes them.
+    """
+    from addon.core.chain import ChainFrames
+
+    rng = np.random.default_rng(3)
+    chain, frames = human_chain(kind, f, rng)
+    still = ChainFrames(*(np.broadcast_to(np.asarray(a)[:1], np.shape(a)).copy() for a in frames))
+    t = np.linspace(0.0, 2.0 * np.pi, f)
+    q = np.zeros((f, chain.n_dof))
+    o = chain.dof_offsets[-3 if kind == "THORAX" else 0]
+    q[:, o:o + 3] = np.stack([1.2 * np.sin(t), 0.9 * np.sin(2 * t), 1.5 * np.cos(t)], axis=1)
+    q[:, chain.dof_offsets[-2]] = 0.8 + 0.6 * np.sin(3 * t)
+    q[:, chain.dof_offsets[-1]] = 0.3 * np.cos(t)
+    lim = chain.limits[[chain.dof_offsets[-2], chain.dof_offsets[-1]]]
+    q[:, chain.dof_offsets[-2]] = np.clip(q[:, chain.dof_offsets[-2]], lim[0, 0] + 0.05, lim[0, 1] - 0.05)
+    q[:, chain.dof_offsets[-1]] = np.clip(q[:, chain.dof_offsets[-1]], lim[1, 0] + 0.05, lim[1, 1] - 0.05)
+    tp, tr = targets_of(chain, still, q)
+    return chain, still, tp, tr, q

@@ -11,6 +11,7 @@ import warnings
 import numpy as np
 import pytest
 from chain_cases import human_chain as _human_chain
+from chain_cases import max_jump_deg, sweep_case, targets_of
 from chain_cases import random_q_inside as _random_q_inside
 from fuzz_solver_strategies import chain_fk, locals_from_q
 
@@ -20,11 +21,7 @@ from addon.core.kinematics import ChainPose, chain_arrays, forward_kinematics, j
 from addon.core.solver import SolverOptions, solve_dls, solve_sequence
 from addon.core.transforms import euler_to_matrix, exp_so3, matrix_to_euler, rotation_angle, rotation_log
 
-
-def _targets(chain, frames, q):
-    """End positions and rotations ``(F, 3)``, ``(F, 3, 3)`` of a robust-parametrised pose, by independent FK."""
-    _, tp, tr = chain_fk(chain, frames, locals_from_q(chain, frames, q, "robust"))
-    return tp, tr
+_targets = targets_of
 
 
 def _opts(**kw) -> SolverOptions:
@@ -159,47 +156,24 @@ def test_hinge_limits_are_respected() -> None:
 # ----------------------------------------------------------------------------- temporal coherence and reach
 
 
-def _sweep(kind: str, f: int = 240):
-    """A static arm (no animation: the clip does not guide) and a hand path that sweeps a wide smooth loop
-    across the front of the body, from an arm pose's FK; the solver starts from the rest pose."""
-    rng = np.random.default_rng(3)
-    chain, frames = _human_chain(kind, f, rng)
-    still = ChainFrames(*(np.broadcast_to(np.asarray(a)[:1], np.shape(a)).copy() for a in frames))
-    t = np.linspace(0.0, 2.0 * np.pi, f)
-    q = np.zeros((f, chain.n_dof))
-    o = chain.dof_offsets[-3 if kind == "THORAX" else 0]
-    q[:, o:o + 3] = np.stack([1.2 * np.sin(t), 0.9 * np.sin(2 * t), 1.5 * np.cos(t)], axis=1)
-    q[:, chain.dof_offsets[-2]] = 0.8 + 0.6 * np.sin(3 * t)
-    q[:, chain.dof_offsets[-1]] = 0.3 * np.cos(t)
-    lim = chain.limits[[chain.dof_offsets[-2], chain.dof_offsets[-1]]]
-    q[:, chain.dof_offsets[-2]] = np.clip(q[:, chain.dof_offsets[-2]], lim[0, 0] + 0.05, lim[0, 1] - 0.05)
-    q[:, chain.dof_offsets[-1]] = np.clip(q[:, chain.dof_offsets[-1]], lim[1, 0] + 0.05, lim[1, 1] - 0.05)
-    tp, tr = _targets(chain, still, q)
-    return chain, still, tp, tr, q
-
-
-def _max_jump_deg(local: np.ndarray) -> float:
-    return float(np.degrees(rotation_angle(local[:-1], local[1:]).max()))
-
-
 @pytest.mark.parametrize("kind,orient", [("LEFT_ARM", False), ("THORAX", True), ("THORAX", False)])
 def test_a_smooth_target_path_gives_a_smooth_pose_path_from_rest(kind: str, orient: bool) -> None:
-    chain, frames, tp, tr, q = _sweep(kind)
+    chain, frames, tp, tr, q = sweep_case(kind)
     tr = tr if orient else None
-    ref = _max_jump_deg(locals_from_q(chain, frames, q, "robust"))
+    ref = max_jump_deg(locals_from_q(chain, frames, q, "robust"))
     res = solve_sequence(chain, frames, tp, tr, _opts(start="rest"))
     assert res.converged.all(), res.warnings
-    jump = _max_jump_deg(res.local_rotations)
+    jump = max_jump_deg(res.local_rotations)
     assert jump <= 2.0 * ref, (jump, ref)
     # without the coherence pass the same frames solved one by one from the rest pose do pop (so this test can fail)
     alone = solve_sequence(chain, frames, tp, tr, _opts(start="rest", coherence=False))
-    assert _max_jump_deg(alone.local_rotations) > 2.0 * ref
+    assert max_jump_deg(alone.local_rotations) > 2.0 * ref
 
 
 def test_out_of_reach_stretches_smoothly_and_is_reported() -> None:
     """The hand path pushed out of reach for a while: those frames are flagged with their distance, the arm
     points at the target, nothing flips, and no frame ends farther from its target than the unpushed path."""
-    chain, frames, tp, _tr, q = _sweep("LEFT_ARM")
+    chain, frames, tp, _tr, q = sweep_case("LEFT_ARM")
     arrays = chain_arrays(chain, frames)
     shoulder = arrays.base_p + np.einsum("fij,fj->fi", arrays.base_r, arrays.pre_p[:, 0])
     f = len(tp)
@@ -223,8 +197,8 @@ def test_out_of_reach_stretches_smoothly_and_is_reported() -> None:
     assert (res.position_error_m[res.reachable] <= 1e-5).all()
     # no flip where the arm straightens and the target leaves its reach (a flip is 60-180 degrees; this synthetic
     # push runs 35 cm out and back within 80 frames, faster than any hand: 3x the path's own largest step)
-    ref = _max_jump_deg(locals_from_q(chain, frames, q, "robust"))
-    assert _max_jump_deg(res.local_rotations) <= 3.0 * ref
+    ref = max_jump_deg(locals_from_q(chain, frames, q, "robust"))
+    assert max_jump_deg(res.local_rotations) <= 3.0 * ref
     out = beyond > 0.01
     v = res.end_position[out] - shoulder[out]
     d = far[out] - shoulder[out]
@@ -233,13 +207,13 @@ def test_out_of_reach_stretches_smoothly_and_is_reported() -> None:
 
 
 def test_chunks_continue_from_the_frame_before() -> None:
-    chain, frames, tp, tr, _q = _sweep("THORAX")
+    chain, frames, tp, tr, _q = sweep_case("THORAX")
     whole = solve_sequence(chain, frames, tp, tr, _opts(start="rest"))
     sub = ChainFrames(*(np.asarray(a)[119:] for a in frames))
     rest = solve_sequence(chain, sub, tp[119:], tr[119:], _opts(start="rest"), first=whole.q[119])
     np.testing.assert_allclose(rest.local_rotations[0], whole.local_rotations[119], atol=1e-12)
     joined = np.concatenate([whole.local_rotations[:120], rest.local_rotations[1:]])
-    assert _max_jump_deg(joined) <= 1.5 * _max_jump_deg(whole.local_rotations)
+    assert max_jump_deg(joined) <= 1.5 * max_jump_deg(whole.local_rotations)
 
 
 # ----------------------------------------------------------------------------- seed mode
@@ -454,6 +428,6 @@ def test_the_thorax_leans_no_farther_than_the_lean_limit_out_of_reach_and_says_s
     _, hand, _ = chain_fk(chain, still, locals_from_q(chain, still, np.asarray(still.q_animated), "robust"))
     assert (held.position_error <= np.linalg.norm(far - hand, axis=1) + 1e-9).all()  # never worse than the motion
     # held at the limit the arm slides along it (no flip: a flip is tens of degrees in one frame)
-    assert _max_jump_deg(held.local_rotations) <= 3.0 * max(_max_jump_deg(free.local_rotations), 1.0)
+    assert max_jump_deg(held.local_rotations) <= 3.0 * max(max_jump_deg(free.local_rotations), 1.0)
     with pytest.raises(SolverError, match="lean_limit"):
         _opts(lean_limit=0.0)

@@ -6,24 +6,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from chain_cases import human_chain
-from fuzz_solver_strategies import chain_fk, locals_from_q
+from chain_cases import human_chain, max_jump_deg, sweep_case, targets_of
+from fuzz_solver_strategies import locals_from_q
 
 from addon.core import whole_clip as wc
 from addon.core.chain import ChainFrames
-from addon.core.clip_kernel import _Kernel, _State, block_tridiagonal_solve
+from addon.core.clip_kernel import _ClipKernel, block_tridiagonal_solve
+from addon.core.errors import SolverError
+from addon.core.kernel import _reference, _state_from_q, _Task
 from addon.core.kinematics import chain_arrays
 from addon.core.solver import SolverOptions, solve_sequence
 from addon.core.transforms import rotation_angle
-
-
-def _targets(chain, frames, q):
-    _, tp, tr = chain_fk(chain, frames, locals_from_q(chain, frames, q, "robust"))
-    return tp, tr
-
-
-def _max_jump_deg(local: np.ndarray) -> float:
-    return float(np.degrees(rotation_angle(local[:-1], local[1:]).max()))
 
 
 @pytest.mark.parametrize("f", [1, 2, 3, 7, 16, 33])
@@ -50,13 +43,11 @@ def _problem(kind: str, f: int = 40, orient: bool = True):
     chain, frames = human_chain(kind, f, rng)
     t = np.linspace(0.0, 1.0, f)[:, None]
     q = frames.q_animated + 0.4 * np.sin(2 * np.pi * t + rng.uniform(0, 6, chain.n_dof))
-    tp, tr = _targets(chain, frames, q)
-    k = _Kernel(chain, 1.0 if orient else None, True)
-    arrays = chain_arrays(chain, frames, 1.0)
-    ref = k.from_q(np.asarray(frames.q_animated))
-    ref = _State(ref.ball, np.clip(ref.theta, k.lo, k.hi))
-    p = wc._Problem(arrays, ref, tp, tr if orient else None, np.ones(f), np.full(f, 1e-5), wc.NEAR_WEIGHT ** 2,
-                    np.full(f - 1, 0.05 ** 2), np.full(f, np.inf), np.zeros(f, dtype=bool), 1e-4)
+    tp, tr = targets_of(chain, frames, q)
+    k = _ClipKernel(chain, SolverOptions(), orient)
+    task = _Task(chain_arrays(chain, frames, 1.0), tp, tr if orient else None, np.full(f, 1e-5), wo=np.ones(f))
+    p = wc._Problem(task, _reference(k, frames), wc.NEAR_WEIGHT ** 2, np.full(f - 1, 0.05 ** 2), np.full(f, np.inf),
+                    np.zeros(f, dtype=bool), 1e-4)
     return k, p, rng
 
 
@@ -64,7 +55,7 @@ def _problem(kind: str, f: int = 40, orient: bool = True):
 def test_the_gauss_newton_right_hand_side_is_half_the_energys_descent(kind: str, orient: bool) -> None:
     """``rhs = -1/2 dE/dd``, checked by central differences of E (the energy the steps are accepted on)."""
     k, p, rng = _problem(kind, orient=orient)
-    d = rng.normal(0.0, 0.2, (len(p.tp), k.chain.n_dof))
+    d = rng.normal(0.0, 0.2, (len(p.task.tp), k.chain.n_dof))
     d = k.clip(p.ref, d)
     inside = np.ones(d.shape, dtype=bool)
     inside[:, k.hinge_cols] = (p.ref.theta + d[:, k.hinge_cols] > k.lo + 1e-3) & \
@@ -77,49 +68,36 @@ def test_the_gauss_newton_right_hand_side_is_half_the_energys_descent(kind: str,
     _own, _sm, ev = wc._energy(k, p, d)
     _h, rhs = wc._normal_equations(k, p, d, ev, np.zeros(len(d)))
     h = 1e-6
-    for fr, i in [(0, 0), (3, 1), (10, 2), (20, k.chain.n_dof - 1), (39, k.chain.n_dof - 2)]:
-        if not inside[fr, i]:
+    checked = 0
+    for fr, i in [(0, 0), (3, 1), (10, 2), (20, k.chain.n_dof - 1), (39, k.chain.n_dof - 2), (25, 4)]:
+        if not inside[fr, i]:  # (at a hinge limit E has no two-sided derivative)
             continue
+        checked += 1
         up, dn = d.copy(), d.copy()
         up[fr, i] += h
         dn[fr, i] -= h
         fd = (energy(up) - energy(dn)) / (2 * h)
         assert fd == pytest.approx(-2.0 * rhs[fr, i], rel=1e-4, abs=1e-9), (fr, i)
+    assert checked >= 3
 
 
 @pytest.mark.parametrize("kind,orient", [("LEFT_ARM", False), ("LEFT_ARM", True), ("THORAX", True)])
 def test_the_energy_never_rises_over_the_iterations(kind: str, orient: bool) -> None:
     k, p, rng = _problem(kind, orient=orient)
-    d0 = k.clip(p.ref, rng.normal(0.0, 0.5, (len(p.tp), k.chain.n_dof)))
+    d0 = k.clip(p.ref, rng.normal(0.0, 0.5, (len(p.task.tp), k.chain.n_dof)))
     _d, it, _conv, history = wc._minimise(k, p, d0, 0.1, 60, 1e-6)
     e = np.array(history)
     assert it > 1 and e[-1] < e[0]
     assert (np.diff(e) <= 1e-15 * e[:-1]).all(), e
 
 
-def _sweep(kind: str, f: int = 240):
-    """A static arm (the clip does not guide) and a hand path sweeping a wide loop, from an arm pose's FK."""
-    rng = np.random.default_rng(3)
-    chain, frames = human_chain(kind, f, rng)
-    still = ChainFrames(*(np.broadcast_to(np.asarray(a)[:1], np.shape(a)).copy() for a in frames))
-    t = np.linspace(0.0, 2.0 * np.pi, f)
-    q = np.zeros((f, chain.n_dof))
-    o = chain.dof_offsets[-3 if kind == "THORAX" else 0]
-    q[:, o:o + 3] = np.stack([1.2 * np.sin(t), 0.9 * np.sin(2 * t), 1.5 * np.cos(t)], axis=1)
-    lim = chain.limits[[chain.dof_offsets[-2], chain.dof_offsets[-1]]]
-    q[:, chain.dof_offsets[-2]] = np.clip(0.8 + 0.6 * np.sin(3 * t), lim[0, 0] + 0.05, lim[0, 1] - 0.05)
-    q[:, chain.dof_offsets[-1]] = np.clip(0.3 * np.cos(t), lim[1, 0] + 0.05, lim[1, 1] - 0.05)
-    tp, tr = _targets(chain, still, q)
-    return chain, still, tp, tr, q
-
-
 @pytest.mark.parametrize("kind,orient", [("LEFT_ARM", False), ("THORAX", True), ("THORAX", False)])
 def test_a_rest_start_follows_a_smooth_path_smoothly_and_meets_it(kind: str, orient: bool) -> None:
-    chain, frames, tp, tr, q = _sweep(kind)
-    ref = _max_jump_deg(locals_from_q(chain, frames, q, "robust"))
+    chain, frames, tp, tr, q = sweep_case(kind)
+    ref = max_jump_deg(locals_from_q(chain, frames, q, "robust"))
     res = solve_sequence(chain, frames, tp, tr if orient else None, SolverOptions(mode="clip", start="rest"))
     assert res.converged.mean() >= 0.99, res.warnings
-    assert _max_jump_deg(res.local_rotations) <= 2.0 * ref
+    assert max_jump_deg(res.local_rotations) <= 2.0 * ref
     assert res.energy is not None and (np.diff(res.energy) <= 1e-15 * res.energy[:-1]).all()
 
 
@@ -128,13 +106,13 @@ def test_out_of_reach_is_reported_and_max_lean_bounds_the_thorax() -> None:
     f = 120
     chain, frames = human_chain("THORAX", f, rng)
     frames = ChainFrames(*(np.broadcast_to(np.asarray(a)[:1], np.shape(a)).copy() for a in frames))
-    tp, tr = _targets(chain, frames, np.asarray(frames.q_animated))
+    tp, tr = targets_of(chain, frames, np.asarray(frames.q_animated))
     far = tp + np.array([0.0, -1.5, 0.0]) * np.sin(np.linspace(0, np.pi, f))[:, None]
     res = solve_sequence(chain, frames, far, None, SolverOptions(mode="clip", lean_limit=np.radians(20.0)))
     assert (~res.reachable).any()
     assert any("out of reach" in w for w in res.warnings), res.warnings
-    k = _Kernel(chain, None, True)
-    lean = rotation_angle(k.from_q(np.asarray(frames.q_animated)).ball[:, 0], k.from_q(res.q).ball[:, 0])
+    k = _ClipKernel(chain, SolverOptions(), False)
+    lean = rotation_angle(_reference(k, frames).ball[:, 0], _state_from_q(k, res.q).ball[:, 0])
     assert np.degrees(lean).max() <= 20.0 + 1e-6
     assert not np.isnan(res.q).any()
     # never farther from the target than the motion's own pose is at its farthest (the overreach round trip's rule)
@@ -142,7 +120,7 @@ def test_out_of_reach_is_reported_and_max_lean_bounds_the_thorax() -> None:
 
 
 def test_chunks_continue_from_the_given_first_frame_and_influence_blends_in_joint_space() -> None:
-    chain, frames, tp, tr, q = _sweep("LEFT_ARM", 60)
+    chain, frames, tp, tr, q = sweep_case("LEFT_ARM", 60)
     opts = SolverOptions(mode="clip", start="rest")
     whole = solve_sequence(chain, frames, tp, None, opts)
     tail = ChainFrames(*(np.asarray(a)[29:] for a in frames))
@@ -153,3 +131,5 @@ def test_chunks_continue_from_the_given_first_frame_and_influence_blends_in_join
     blended = solve_sequence(chain, frames, tp, None, SolverOptions(mode="clip"), influence=w)
     np.testing.assert_allclose(blended.q[0], np.asarray(frames.q_animated)[0], atol=1e-9)  # weight 0: the motion
     assert blended.converged[-1]  # weight 1: the solve
+    with pytest.raises(SolverError, match="influence"):  # the robust solver has no joint-space blend
+        solve_sequence(chain, frames, tp, None, SolverOptions(), influence=w)

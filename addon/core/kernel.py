@@ -35,7 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .chain import BALL, ArmChain
+from .chain import BALL, ArmChain, ChainFrames
 from .kinematics import ChainArrays, ChainPose, forward_kinematics, jacobian, local_rotations
 from .options import SolverOptions
 from .transforms import exp_so3, rotation_angle, rotation_log
@@ -59,7 +59,8 @@ PROGRESS_MIN = 1e-4
 
 
 def spd_solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve ``m x = b`` for symmetric positive definite ``(B, k, k)`` systems, ``b`` ``(B, k)``, by Cholesky.
+    """Solve ``m x = b`` for symmetric positive definite ``(B, k, k)`` systems by Cholesky; ``b`` is ``(B, k)`` or
+    ``(B, k, r)`` (r right-hand sides per system, as the whole-clip solver's block cyclic reduction has).
 
     Written out on frames-last rows (each line below runs over all B systems at once): numpy's batched
     ``linalg.solve`` pays LAPACK's per-matrix overhead and, with a threaded BLAS on two cores, ran 7x
@@ -68,38 +69,43 @@ def spd_solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
     rejects like any step that does not lower the error. A handful of systems (one frame: a live drag) go
     to LAPACK in one call instead: there the written-out rows' ~60 numpy calls are the cost.
     """
+    vec = b.ndim == 2
+    rhs = b[..., None] if vec else b
     k = m.shape[-1]
     if len(m) <= SMALL_BATCH:
         try:
-            return np.linalg.solve(m, b[..., None])[..., 0]
+            x = np.linalg.solve(m, rhs)
         except np.linalg.LinAlgError:  # singular: NaN, rejected like a non positive definite system
-            return np.full(b.shape, np.nan)
+            x = np.full(rhs.shape, np.nan)
+        return x[..., 0] if vec else x
     a = np.moveaxis(m, 0, -1)
     low = [[np.empty(0)] * k for _ in range(k)]
     inv = [np.empty(0)] * k
-    for j in range(k):
-        d = a[j, j].copy()
-        for p in range(j):
-            d -= low[j][p] * low[j][p]
-        inv[j] = 1.0 / np.sqrt(d)
-        for i in range(j + 1, k):
-            v = a[i, j].copy()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for j in range(k):
+            d = a[j, j].copy()
             for p in range(j):
-                v -= low[i][p] * low[j][p]
-            low[i][j] = v * inv[j]
+                d -= low[j][p] * low[j][p]
+            inv[j] = 1.0 / np.sqrt(d)
+            for i in range(j + 1, k):
+                v = a[i, j].copy()
+                for p in range(j):
+                    v -= low[i][p] * low[j][p]
+                low[i][j] = v * inv[j]
     z: list[np.ndarray] = []
     for i in range(k):
-        v = b[:, i].copy()
+        v = rhs[:, i].copy()
         for p in range(i):
-            v -= low[i][p] * z[p]
-        z.append(v * inv[i])
+            v -= low[i][p][:, None] * z[p]
+        z.append(v * inv[i][:, None])
     x: list[np.ndarray] = [np.empty(0)] * k
     for i in reversed(range(k)):
         v = z[i]
         for p in range(i + 1, k):
-            v = v - low[p][i] * x[p]
-        x[i] = v * inv[i]
-    return np.stack(x, axis=1)
+            v = v - low[p][i][:, None] * x[p]
+        x[i] = v * inv[i][:, None]
+    out = np.stack(x, axis=1)
+    return out[..., 0] if vec else out
 
 
 class _Task(NamedTuple):
@@ -344,6 +350,18 @@ def _dls(k: _Kernel, task: _Task, start: _State, pull: _State | None) -> _Solved
 def _state_from_q(k: _Kernel, q: np.ndarray) -> _State:
     ball = exp_so3(q[:, k.ball_cols].reshape(len(q), len(k.balls), 3)) if k.balls else np.zeros((len(q), 0, 3, 3))
     return _State(ball, q[:, k.hinge_cols].copy())
+
+
+def _reference(k: _Kernel, frames: ChainFrames) -> _State:
+    """The reference motion: the frames' animated pose, hinges clipped into their limits."""
+    ref = _state_from_q(k, np.asarray(frames.q_animated, dtype=np.float64))
+    return _State(ref.ball, np.clip(ref.theta, k.lo, k.hi))
+
+
+def _rest_state(k: _Kernel, like: _State) -> _State:
+    """The rest pose for as many problems as ``like``: balls identity, hinges 0 clamped into their limits."""
+    return _State(np.broadcast_to(np.eye(3), like.ball.shape).copy(),
+                  np.broadcast_to(np.clip(0.0, k.lo, k.hi), like.theta.shape).copy())
 
 
 def _q_from_state(k: _Kernel, st: _State) -> np.ndarray:

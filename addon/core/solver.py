@@ -21,7 +21,19 @@ import numpy as np
 from .chain import BALL, ArmChain, ChainFrames
 from .coherence import _coherent, _ease_rounds, _smooth_path
 from .errors import SolverError
-from .kernel import _dls, _Kernel, _q_from_state, _solve_with_restarts, _Solved, _State, _state_from_q, _Task, spd_solve
+from .kernel import (
+    _dls,
+    _Kernel,
+    _q_from_state,
+    _reference,
+    _rest_state,
+    _solve_with_restarts,
+    _Solved,
+    _State,
+    _state_from_q,
+    _Task,
+    spd_solve,
+)
 from .kinematics import ChainArrays, chain_arrays, forward_kinematics, local_rotations
 from .options import MODES, STARTS, SolverOptions
 from .reach import _lean_reach, _reach, _smooth_steps
@@ -121,7 +133,9 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         SolverError: a shape mismatch or NaN/inf in the inputs.
     """
     opts = SolverOptions() if options is None else options
-    if opts.mode == "clip" or influence is not None:
+    if influence is not None and opts.mode != "clip":
+        raise SolverError(f"influence (a joint-space blend of the solve) needs mode 'clip', got {opts.mode!r}")
+    if opts.mode == "clip":
         from .whole_clip import solve_clip  # (it builds on this module's types)
         return solve_clip(chain, frames, target_pos, target_rot, opts, first=first, influence=influence)
     tp, tr = _validate(chain, frames, target_pos, target_rot)
@@ -135,12 +149,8 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     # Where the soft reach moved the target the hand is not meant to be on the target: the eased target is
     # met to EASED_TOLERANCE, not to the tolerance (a nearly straight arm converges slowly there).
     eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
-    ref = _state_from_q(k, np.asarray(frames.q_animated, dtype=np.float64))
-    ref = _State(ref.ball, np.clip(ref.theta, k.lo, k.hi))
-    start = ref
-    if opts.start == "rest":
-        start = _State(np.broadcast_to(np.eye(3), ref.ball.shape).copy(),
-                       np.broadcast_to(np.clip(0.0, k.lo, k.hi), ref.theta.shape).copy())
+    ref = _reference(k, frames)
+    start = ref if opts.start == "animated" else _rest_state(k, ref)
     given = None if first is None else _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1))
     # frames beyond the reach whose target stands still need no seam healing between them (the arm points at
     # it; a wave there costs every frame); a target that moves out there is followed smoothly like any other

@@ -35,11 +35,12 @@ from typing import NamedTuple
 import numpy as np
 
 from .chain import ArmChain, ChainFrames
-from .clip_kernel import _Kernel, _State, block_tridiagonal_solve
-from .kinematics import ChainArrays, chain_arrays, local_rotations
+from .clip_kernel import _ClipKernel, block_tridiagonal_solve
+from .kernel import _q_from_state, _reference, _rest_state, _State, _state_from_q, _Task
+from .kinematics import chain_arrays, local_rotations
 from .options import SolverOptions
-from .reach import _reach
-from .solver import IKResult, _seed_loop, _validate
+from .reach import _fade, _reach
+from .solver import EASED_TOLERANCE, IKResult, _validate
 from .transforms import rotation_log
 
 __all__ = ["solve_clip"]
@@ -48,7 +49,7 @@ __all__ = ["solve_clip"]
 NEAR_WEIGHT = 1e-3
 #: rho, metres per radian: a displacement that changes by 0.1 rad in one frame weighs like 1 mm of hand error
 SMOOTH_WEIGHT = 1e-2
-#: a start far from its targets moves them in stages of at most this share of the chain's reach
+#: a start farther than this share of the chain's reach from its targets (a rest start) takes the homotopy in rho
 STAGE_REACH = 0.25
 #: rho beyond the reach (metres per radian, faded in with the soft reach): a displacement that changes by 0.1 rad
 #: in one frame weighs like 30 mm of hand error there
@@ -58,10 +59,8 @@ REACH_SMOOTH = 0.3
 RHO_START = 10.0
 RHO_STEP = 10.0 ** 0.5
 LEVEL_ITERATIONS = 12
-#: outer rounds that re-weight the energy where its answer breaks a promise (never farther; Max Lean)
+#: outer rounds that re-weight the energy where its answer breaks a promise (never farther than the motion)
 OUTER_ROUNDS = 4
-#: position tolerance (metres) on frames whose target the soft reach eased (they are reported out of reach)
-EASED_TOLERANCE = 1e-4
 #: the last solve of each round (the regularisation's limit at 0) is damped by at least this (metres)
 POLISH_DAMPING = 1e-4
 #: the curvature (m^2 per rad^2) that freezes a direction held by a bound in a step
@@ -69,14 +68,11 @@ FREEZE = 1e6
 
 
 class _Problem(NamedTuple):
-    """One energy over F frames: the chain constants, targets, weights, bounds and frozen frames."""
+    """One energy over F frames: the task (chain constants, targets, position tolerances and the per-frame factor
+    ``wo`` on the orientation rows, as the robust kernel's), the reference motion, weights, bounds, frozen frames."""
 
-    arrays: ChainArrays
+    task: _Task
     ref: _State
-    tp: np.ndarray  # (F, 3) metres
-    tr: np.ndarray | None  # (F, 3, 3)
-    wo: np.ndarray  # (F,) factor on the orientation rows
-    tol: np.ndarray  # (F,) position tolerance, metres
     near: float  # mu^2 (times the continuation's factor)
     smooth: np.ndarray  # (F - 1,) rho^2 s_f (times the continuation's factor)
     lean: np.ndarray  # (F,) bound on |d_thorax| (inf: none)
@@ -87,10 +83,9 @@ class _Problem(NamedTuple):
 # ----------------------------------------------------------------------------- the energy and its minimiser
 
 
-def _energy(k: _Kernel, p: _Problem, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+def _energy(k: _ClipKernel, p: _Problem, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
     """Each frame's share of E ``(F,)``, the smoothness terms ``(F - 1,)`` and the task's evaluation."""
-    st = k.state(p.ref, d)
-    ev = k.evaluate(p.arrays, p.tp, p.tr, p.wo, st)
+    ev = k.evaluate(p.task, k.state(p.ref, d))
     task = np.einsum("br,br->b", ev[1], ev[1])
     return task + p.near * np.einsum("bi,bi->b", d, d), _smoothness(p, d), ev
 
@@ -108,13 +103,13 @@ def _shares(own: np.ndarray, sm: np.ndarray) -> np.ndarray:
     return out
 
 
-def _normal_equations(k: _Kernel, p: _Problem, d: np.ndarray, ev: tuple, lam: np.ndarray
+def _normal_equations(k: _ClipKernel, p: _Problem, d: np.ndarray, ev: tuple, lam: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
     """The Gauss-Newton model of E at ``d``: diagonal blocks ``(F, n, n)`` (without the smoothness coupling between
     frames, which is ``-rho^2 s_f I``) and the right-hand side ``(F, n)``, which is ``-1/2`` of E's gradient."""
     f, n = d.shape
     pose, e, _perr, _ang = ev
-    g_task = k.jacobian(pose, d, p.wo)
+    g_task = k.task_jacobian(pose, d, p.task.wo)
     h = np.swapaxes(g_task, 1, 2) @ g_task
     rhs = np.einsum("bri,br->bi", g_task, e) - p.near * d
     coupling = np.zeros(f)
@@ -127,7 +122,7 @@ def _normal_equations(k: _Kernel, p: _Problem, d: np.ndarray, ev: tuple, lam: np
     return h, rhs
 
 
-def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float,
+def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float,
               floor: float = 1e-9) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
     """Levenberg-Marquardt on E from ``d`` ``(F, n_dof)``: ``(d, iterations, converged (F,), E per iteration)``.
 
@@ -139,7 +134,7 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: i
     own, sm, ev = _energy(k, p, d)
     lam = np.full(f, lam0)
     eye = np.eye(n)
-    th = k.ball_cols[:3] if len(k.balls) > 1 else None
+    th = k.ball_cols[:3] if len(k.balls) > 1 and np.isfinite(p.lean).any() else None  # Max Lean's columns
     history = [float(own.sum() + sm.sum())]
     last = np.full(f, np.inf)
     it = 0
@@ -156,7 +151,7 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: i
                 cols = k.hinge_cols[hb]
                 h[fb, cols, cols] += FREEZE
                 rhs[fb, cols] = 0.0
-            if th is not None and np.isfinite(p.lean).any():
+            if th is not None:
                 v = d[:, th]
                 r = np.linalg.norm(v, axis=1)
                 u = v / np.maximum(r, 1e-12)[:, None]
@@ -183,7 +178,7 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: i
                 rhs[fb, cols] += FREEZE * goal
                 step = block_tridiagonal_solve(h, sub, rhs)
             trial = k.clip(p.ref, d + step)
-            if th is not None and np.isfinite(p.lean).any():
+            if th is not None:
                 r = np.linalg.norm(trial[:, th], axis=1)
                 over = r > p.lean
                 trial[np.ix_(np.flatnonzero(over), th)] *= (p.lean[over] / r[over])[:, None]
@@ -232,15 +227,15 @@ def _select(keep: np.ndarray, new: tuple, old: tuple) -> tuple:
 
 def _converged(p: _Problem, ev: tuple) -> np.ndarray:
     _pose, _e, perr, ang = ev
-    return (perr <= p.tol) & (ang <= p.atol)
+    return (perr <= p.task.tol) & (ang <= p.atol)
 
 
 # ----------------------------------------------------------------------------- the clip
 
 
 def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
-                   options: SolverOptions | None = None, *, first: np.ndarray | None = None,
-                   influence: np.ndarray | None = None) -> IKResult:
+               options: SolverOptions | None = None, *, first: np.ndarray | None = None,
+               influence: np.ndarray | None = None) -> IKResult:
     """Solve the chain's IK on every frame of a clip: minimise the module's energy E over all frames at once.
 
     Args:
@@ -263,38 +258,25 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     """
     opts = SolverOptions() if options is None else options
     tp, tr = _validate(chain, frames, target_pos, target_rot)
-    if opts.mode == "seed":
-        return _seed_loop(chain, frames, tp, tr, opts)
     scale = float(opts.units_to_metres)
     f = frames.frame_count
     arrays = chain_arrays(chain, frames, scale)
-    ow = float(opts.orientation_weight) if tr is not None and opts.orientation_weight > 0.0 else None
-    k = _Kernel(chain, ow, opts.use_limits)
+    k = _ClipKernel(chain, opts, tr is not None)
     goal = tp * scale
     soft_tp, beyond, reach, fade = _reach(k, arrays, goal, opts)
     eased = np.linalg.norm(soft_tp - goal, axis=1) > opts.tolerance
-    q_anim = np.asarray(frames.q_animated, dtype=np.float64)
-    ref = k.from_q(q_anim)
-    ref = _State(ref.ball, np.clip(ref.theta, k.lo, k.hi))
-    start = ref if opts.start == "animated" else _State(
-        np.broadcast_to(np.eye(3), ref.ball.shape).copy(), np.broadcast_to(np.clip(0.0, k.lo, k.hi),
-                                                                          ref.theta.shape).copy())
-    d = k.displacement(ref, start)
+    ref = _reference(k, frames)
+    d = k.displacement(ref, ref if opts.start == "animated" else _rest_state(k, ref))
     fixed = np.zeros(f, dtype=bool)
     if first is not None:
         fixed[0] = True
-        d[0] = k.displacement(ref.take([0]), k.from_q(np.asarray(first, dtype=np.float64).reshape(1, -1)))[0]
-    # beyond the reach the hand no longer pins the pose: there the path's smoothness weighs REACH_SMOOTH more
-    rho = SMOOTH_WEIGHT + REACH_SMOOTH * np.maximum(fade[1:], fade[:-1])
-    smooth = rho * rho
-    # (the polish keeps that smoothness where the soft reach fades in: frames within reach there may stop short of
-    # their target, nearer it than the motion's own pose; meeting them exactly popped where the easing begins)
-    polish_smooth = (REACH_SMOOTH * np.maximum(fade[1:], fade[:-1])) ** 2
+        d[0] = k.displacement(ref.take([0]), _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1)))[0]
+    smooth = np.full(f - 1, SMOOTH_WEIGHT ** 2)
     thorax = len(k.balls) > 1 and opts.lean_limit < np.pi
-    lean_on = fade > 0.0 if thorax else np.zeros(f, dtype=bool)
-    p = _Problem(arrays, ref, soft_tp, tr, np.ones(f), np.where(eased, max(opts.tolerance, EASED_TOLERANCE),
-                                                                 opts.tolerance),
-                 NEAR_WEIGHT ** 2, smooth, _lean_bounds(lean_on, fade, opts), fixed, float(opts.angle_tolerance))
+    lean = _lean_bounds(fade, opts) if thorax else np.full(f, np.inf)
+    task = _Task(arrays, soft_tp, tr, np.where(eased, max(opts.tolerance, EASED_TOLERANCE), opts.tolerance),
+                 wo=np.ones(f))
+    p = _Problem(task, ref, NEAR_WEIGHT ** 2, smooth, lean, fixed, float(opts.angle_tolerance))
     # a start far from its targets (a rest start): the path first as a heavily smoothed one, then less smoothed
     # level by level (a homotopy in rho), so that every frame settles on the branch of its neighbours
     hand = k.pose(arrays, k.state(ref, d))
@@ -315,21 +297,32 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
             total += it
             level /= RHO_STEP
     motion_far = np.linalg.norm(goal - k.pose(arrays, ref).end, axis=1)
+    rough = np.zeros(f, dtype=bool)  # frames where the task cannot be met (out of reach, held, the rotation)
+    w = np.zeros(f)  # REACH_SMOOTH's fade around them
     for _round in range(OUTER_ROUNDS + 1):
-        d, it, conv, history = _minimise(k, p, d, opts.damping, min(LEVEL_ITERATIONS, opts.max_iterations),
-                                         opts.null_space_tolerance)
+        d, it, _conv, _history = _minimise(k, p, d, opts.damping, min(LEVEL_ITERATIONS, opts.max_iterations),
+                                           opts.null_space_tolerance)
         # the limit of the same energy as its regularisation goes to 0 (where the hand pins the pose): the task met
         # to its tolerance by the smallest damped step, the null space left where it is (a weight mu^2 leaves the
-        # hand about mu^2 |d| / |J| off); beyond the reach the path's smoothness stays
-        d, it2, conv, history = _minimise(k, p._replace(near=0.0, smooth=polish_smooth), d, POLISH_DAMPING,
-                                          opts.max_iterations, opts.null_space_tolerance, POLISH_DAMPING)
+        # hand about mu^2 |d| / |J| off); frames near those whose task cannot be met keep the regularised path
+        d, it2, conv, history = _minimise(k, p._replace(near=0.0, smooth=np.zeros(f - 1), fixed=fixed | (w > 0.0)),
+                                          d, POLISH_DAMPING, opts.max_iterations, opts.null_space_tolerance,
+                                          POLISH_DAMPING)
         total += it + it2
         changed = False
-        pose = k.pose(arrays, k.state(ref, d))
-        if ow is not None:  # never farther from the target than the motion's own pose: rotation counts less
-            worse = (np.linalg.norm(goal - pose.end, axis=1) > motion_far) & ~fixed
+        # where the task cannot be met the hand no longer pins the pose: there, and faded in over the reach window
+        # around it, the path's smoothness weighs REACH_SMOOTH more (the same energy, re-weighted)
+        more = ~conv & ~rough & ~fixed
+        if more.any():
+            rough |= more
+            w = _fade(rough, int(opts.reach_window))
+            p = p._replace(smooth=(SMOOTH_WEIGHT + REACH_SMOOTH * np.maximum(w[1:], w[:-1])) ** 2)
+            changed = True
+        if k.ow is not None:
+            # never farther from the target than the motion's own pose: there the hand's rotation counts half as much
+            worse = (np.linalg.norm(goal - k.pose(arrays, k.state(ref, d)).end, axis=1) > motion_far) & ~fixed
             if worse.any():
-                p.wo[worse] *= 0.5
+                task.wo[worse] *= 0.5
                 changed = True
         if not changed:
             break
@@ -340,22 +333,21 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     perr = np.linalg.norm(goal - pose.end, axis=1)
     ang = np.zeros(f) if tr is None else np.linalg.norm(rotation_log(tr @ np.swapaxes(pose.rot[:, -1], -1, -2)),
                                                         axis=1)
-    conv = (perr <= opts.tolerance) & ((ang <= opts.angle_tolerance) if ow is not None or tr is not None else True)
+    conv = (perr <= opts.tolerance) & (ang <= opts.angle_tolerance)
     held = np.zeros(f, dtype=bool)
     if thorax:
-        held = np.isfinite(p.lean) & (np.linalg.norm(d[:, k.ball_cols[:3]], axis=1) >= p.lean * (1.0 - 1e-6)) & ~conv
+        held = np.isfinite(lean) & (np.linalg.norm(d[:, k.ball_cols[:3]], axis=1) >= lean * (1.0 - 1e-6)) & ~conv
     local = local_rotations(chain, arrays, st.ball, st.theta)
     warnings = _report(chain, opts, perr, ang, conv, eased, beyond, held, tr is not None)
-    return IKResult(k.q(st), local, conv, np.full(f, total, dtype=np.int64), perr / scale, perr, ang,
+    return IKResult(_q_from_state(k, st), local, conv, np.full(f, total, dtype=np.int64), perr / scale, perr, ang,
                     pose.end / scale, pose.rot[:, -1], ~eased, beyond, tuple(warnings), held,
                     np.asarray(history))
 
 
-def _lean_bounds(on: np.ndarray, fade: np.ndarray, opts: SolverOptions) -> np.ndarray:
-    """``(F,)`` Max Lean's bound on the thorax's turn from its motion: the limit where it fully holds, rising as
-    its fade (in time around the frames it holds) falls, none where it does not hold."""
-    w = np.where(on, 1.0, fade)
-    return np.where(w > 0.0, opts.lean_limit / np.where(w > 0.0, w, 1.0), np.inf)
+def _lean_bounds(fade: np.ndarray, opts: SolverOptions) -> np.ndarray:
+    """``(F,)`` Max Lean's bound on the thorax's turn from its motion: the limit where the soft reach fully holds
+    (fade 1), rising as its fade falls in time around those frames, none where it is 0."""
+    return np.where(fade > 0.0, opts.lean_limit / np.where(fade > 0.0, fade, 1.0), np.inf)
 
 
 def _report(chain: ArmChain, opts: SolverOptions, perr: np.ndarray, ang: np.ndarray, conv: np.ndarray,
@@ -364,28 +356,28 @@ def _report(chain: ArmChain, opts: SolverOptions, perr: np.ndarray, ang: np.ndar
     f = len(perr)
     out = []
 
-    def first(mask: np.ndarray) -> str:
+    def frames_of(mask: np.ndarray) -> str:
         idx = np.flatnonzero(mask)
         shown = ", ".join(str(int(i)) for i in idx[:3])
         return f"frame index {shown}" + (", ..." if len(idx) > 3 else "")
 
     if held.any():
         out.append(f"{int(held.sum())} of {f} frames would need the {chain.names[0]} turned more than "
-                   f"{np.degrees(opts.lean_limit):.0f} deg from its motion ({first(held)}): held within that limit "
+                   f"{np.degrees(opts.lean_limit):.0f} deg from its motion ({frames_of(held)}): held within that limit "
                    f"(Max Lean), the hand up to {float(perr[held].max()) * 1000.0:.3g} mm short; raise Max Lean to "
                    "lean farther")
     if eased.any():
-        out.append(f"{int(eased.sum())} of {f} frames have the target out of reach or at its edge ({first(eased)}, "
+        out.append(f"{int(eased.sum())} of {f} frames have the target out of reach or at its edge ({frames_of(eased)}, "
                    f"up to {float(beyond.max()) * 1000.0:.3g} mm beyond): the chain stretches toward it")
     rest = ~conv & ~eased & ~held
     turn = rest & (perr <= opts.tolerance) if oriented else np.zeros(f, dtype=bool)
     if turn.any():
-        out.append(f"{int(turn.sum())} of {f} frames meet the hand's position but not its rotation ({first(turn)}, "
+        out.append(f"{int(turn.sum())} of {f} frames meet the hand's position but not its rotation ({frames_of(turn)}, "
                    f"up to {float(np.degrees(ang[turn].max())):.3g} deg off): the chain cannot turn the hand that way "
                    "within its joints and limits; lower the Rotation Weight, turn Orientation off, or raise Max Lean")
     stuck = rest & ~turn
     if stuck.any():
-        out.append(f"{int(stuck.sum())} of {f} frames did not converge ({first(stuck)}, max position error "
+        out.append(f"{int(stuck.sum())} of {f} frames did not converge ({frames_of(stuck)}, max position error "
                    f"{float(perr[stuck].max()) * 1000.0:.3g} mm" + (f", up to {float(np.degrees(ang[stuck].max())):.3g}"
                                                                     " deg" if oriented else "") + ")")
     return out
