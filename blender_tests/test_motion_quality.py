@@ -69,3 +69,19 @@ def test_long_round_trip(stem, chain, scenario, frames):
     out = run(path, chain, scenario, max_frames=frames)
     assert out.frames == frames
     assert_passes(out, scenario)
+
+
+#: the whole-clip solver (Mode = Whole Clip) on real clips through the operators: snu_trial001's rest start starts
+#: the elbow at its stop (it stalled there at 4 mm before hinges started mid-range), its THORAX edit is the everyday
+#: use, and its overreach leaves the reach
+CLIP_CASES = [("snu_trial001", "LEFT_ARM", "rest", 300), ("snu_trial001", "THORAX", "edit", 300),
+              ("snu_trial001", "THORAX", "overreach", 300)]
+
+
+@pytest.mark.parametrize("stem,chain,scenario,frames", [
+    pytest.param(*c, id="clip-" + "-".join(map(str, c))) for c in CLIP_CASES if any(p.stem == c[0] for p in _clips())])
+def test_whole_clip_round_trip(stem, chain, scenario, frames):
+    path = next(p for p in _clips() if p.stem == stem)
+    out = run(path, chain, scenario, max_frames=frames, settings={"mode": "CLIP"})
+    assert out.frames == frames
+    assert_passes(out, scenario)

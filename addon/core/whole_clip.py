@@ -22,7 +22,7 @@ when that lowers ``E``, else whole when that does, else not at all, so ``E`` nev
 
 Around that one loop: targets beyond the chain's reach are eased inside it (:mod:`addon.core.reach`); a start far
 from the targets (a rest start) moves the targets from the start's hand to their place in stages of at most
-STAGE_REACH of the reach, so the whole path stays on one branch; and outer rounds re-weight the same energy where
+FAR_REACH of the reach, so the whole path stays on one branch; and outer rounds re-weight the same energy where
 its answer breaks a promise: a frame farther from its target than the motion's own pose counts the hand's
 rotation half as much, and a frame left unconverged gets the Max Lean bound. ``seed`` mode is the write-up's
 per-frame loop (:func:`_seed_loop`).
@@ -50,12 +50,12 @@ NEAR_WEIGHT = 1e-3
 #: rho, metres per radian: a displacement that changes by 0.1 rad in one frame weighs like 1 mm of hand error
 SMOOTH_WEIGHT = 1e-2
 #: a start farther than this share of the chain's reach from its targets (a rest start) takes the homotopy in rho
-STAGE_REACH = 0.25
+FAR_REACH = 0.25
 #: rho beyond the reach (metres per radian, faded in with the soft reach): a displacement that changes by 0.1 rad
 #: in one frame weighs like 30 mm of hand error there
 REACH_SMOOTH = 0.3
 #: a rest start's homotopy in rho: from RHO_START (metres per radian) down by RHO_STEP per level, at most
-#: LEVEL_ITERATIONS iterations a level
+#: LEVEL_ITERATIONS iterations a level (and as many for the regularised solve of each outer round)
 RHO_START = 10.0
 RHO_STEP = 10.0 ** 0.5
 LEVEL_ITERATIONS = 12
@@ -280,7 +280,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     # a start far from its targets (a rest start): the path first as a heavily smoothed one, then less smoothed
     # level by level (a homotopy in rho), so that every frame settles on the branch of its neighbours
     hand = k.pose(arrays, k.state(ref, d))
-    far = bool((np.linalg.norm(soft_tp - hand.end, axis=1) > STAGE_REACH * reach).any())
+    far = bool((np.linalg.norm(soft_tp - hand.end, axis=1) > FAR_REACH * reach).any())
     total = 0
     if far and f > 1:
         # a hinge that starts near a limit (a straight elbow at rest) starts from the middle of its range instead:
