@@ -21,12 +21,13 @@ OFFSET = np.array([0.0, -0.05, 0.03])  # metres: the "cup" is 5 cm forward and 3
 KEY_SLACK_M = 2e-6
 
 
-def _import(path=SAMPLE, chain: str = "THORAX"):
+def _import(path=SAMPLE, chain: str = "THORAX", mode: str = "ROBUST"):
     import bpy
 
     assert bpy.ops.mocap_ik.import_bvh(filepath=str(path)) == {'FINISHED'}
     obj = bpy.context.object
     obj.mocap_ik.chain = chain
+    obj.mocap_ik.mode = mode
     return obj
 
 
@@ -258,13 +259,14 @@ def _max_step_deg(basis: np.ndarray) -> float:
     return float(_angle_deg(basis[:-1], basis[1:]).max())
 
 
-def _pop_ratios(path, chain: str, first: int, window: tuple[int, int], blends: tuple[int, int], offset) -> list:
+def _pop_ratios(path, chain: str, first: int, window: tuple[int, int], blends: tuple[int, int], offset,
+                mode: str = "ROBUST") -> list:
     """Bake an edit onto the hand path moved by ``offset`` (with the original rotation) over ``window``, blended,
     and fully (no blends); per blend: the largest frame-to-frame rotation of any chain bone over its frames
     against the larger of the original's and the full edit's there."""
     import bpy
 
-    obj = _import(path, chain)
+    obj = _import(path, chain, mode)
     a, b = window
     frames = np.arange(first, b + 11)
     bones = list(_rig(obj).path)
@@ -306,11 +308,16 @@ POP_CASES = [
 ]
 
 
-@pytest.mark.parametrize("path,chain,first,window,blends,offset", POP_CASES)
-def test_no_pop_at_the_window_edges(path, chain, first, window, blends, offset) -> None:
+#: the whole-clip solver blends an edit in joint space (core.edits.joint_blend)
+CLIP_POP_CASES = [pytest.param(*c.values, "CLIP", id=c.id + "-clip") for c in POP_CASES[:2] + POP_CASES[4:]]
+
+
+@pytest.mark.parametrize("path,chain,first,window,blends,offset,mode",
+                         [pytest.param(*c.values, "ROBUST", id=c.id) for c in POP_CASES] + CLIP_POP_CASES)
+def test_no_pop_at_the_window_edges(path, chain, first, window, blends, offset, mode) -> None:
     if not path.exists():
         pytest.skip(f"{path} not available")
-    for lo, hi, step, ref in _pop_ratios(path, chain, first, window, blends, offset):
+    for lo, hi, step, ref in _pop_ratios(path, chain, first, window, blends, offset, mode):
         print(f"{path.stem} {chain} blend {lo}-{hi}: {step:.3f} deg vs {ref:.3f} ({step / ref:.2f}x)")
         assert step <= 1.5 * ref, f"blend {lo}-{hi}: {step:.3f} deg per frame, 1.5 x {ref:.3f} allowed"
 
@@ -327,14 +334,15 @@ PIN_CASES = [pytest.param(SAMPLE, "LEFT_ARM", 101, id="sample-LEFT_ARM"),
     for chain in ("THORAX", "RIGHT_ARM", "THORAX_RIGHT")]
 
 
-@pytest.mark.parametrize("path,chain,start", PIN_CASES)
-def test_a_pin_holds_the_hand_still_while_the_body_moves(path, chain, start) -> None:
+@pytest.mark.parametrize("path,chain,start,mode", [pytest.param(*c.values, "ROBUST", id=c.id) for c in PIN_CASES]
+                         + [pytest.param(*c.values, "CLIP", id=c.id + "-clip") for c in PIN_CASES[:3]])
+def test_a_pin_holds_the_hand_still_while_the_body_moves(path, chain, start, mode) -> None:
     """The demo's pin: the hand held for one second with 10-frame blends, pinned where it is on the first frame."""
     import bpy
 
     if not path.exists():
         pytest.skip(f"{path} not available")
-    obj = _import(path, chain)
+    obj = _import(path, chain, mode)
     scene = bpy.context.scene
     fps = int(round(scene.render.fps / scene.render.fps_base))
     end = start + fps

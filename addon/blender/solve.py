@@ -22,7 +22,7 @@ import bpy
 import numpy as np
 
 from ..core.chain import ArmChain, ChainFrames, chain_frames_from_pose, pose_matrices
-from ..core.edits import EditWindow, active_runs, animated_hand, blend_targets, edit_weights
+from ..core.edits import EditWindow, active_runs, animated_hand, blend_targets, edit_weights, joint_blend
 from ..core.errors import ChainError, EditError, MocapIKError
 from ..core.hinges import body_front
 from ..core.solver import IKResult, SolverOptions, solve_sequence
@@ -683,9 +683,10 @@ class BakeReport:
             return None
 
 
-#: ``targets(inputs, idx)``: the hand's ``(F, 3)`` target positions and ``(F, 3, 3)`` rotations (or None) for the
-#: sampled chunk ``inputs`` of the frames ``all_frames[idx]``.
-TargetsFn = Callable[[ChainInputs, np.ndarray], tuple[np.ndarray, "np.ndarray | None"]]
+#: ``targets(inputs, idx)``: the hand's ``(F, 3)`` target positions, ``(F, 3, 3)`` rotations (or None) and ``(F,)``
+#: joint-space blend influence (or None: the solve as it is) for the sampled chunk ``inputs`` of the frames
+#: ``all_frames[idx]``.
+TargetsFn = Callable[[ChainInputs, np.ndarray], tuple[np.ndarray, "np.ndarray | None", "np.ndarray | None"]]
 
 
 def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.ndarray,
@@ -710,11 +711,12 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
         lead = 0 if last is None else 1
         chunk = all_frames[start - lead:start + CHUNK_FRAMES]
         inputs = chain_inputs(scene, obj, chunk, axes=axes, use_target=targets is None)
+        influence = None
         if targets is None:
             pos, rot = _targets(inputs, _uses_orientation(obj))
         else:
-            pos, rot = targets(inputs, np.arange(start - lead, start - lead + len(chunk)))
-        result: IKResult = solve_sequence(inputs.chain, inputs.frames, pos, rot, opts, first=last)
+            pos, rot, influence = targets(inputs, np.arange(start - lead, start - lead + len(chunk)))
+        result: IKResult = solve_sequence(inputs.chain, inputs.frames, pos, rot, opts, first=last, influence=influence)
         last = result.q[-1]
         local = result.local_rotations.copy()
         twist = _distribute_twist(obj, inputs, local)  # after the solve: the next chunk starts from its q
@@ -1004,7 +1006,9 @@ def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
     target by its weight (``core.edits.blend_targets``, in list order). Every other frame keeps the source's
     keys as they are. A run is solved with orientation when an edit active in it uses orientation (and the
     orientation weight is > 0); its frames then also hold the hand's original rotation where no orientation
-    edit pulls it. The transaction, report, error curve and restore are :func:`bake`'s.
+    edit pulls it. With Mode = Whole Clip the hand is solved toward the edits' targets at full strength and the
+    solved pose is blended with the motion in joint space by the strongest edit's weight (``core.edits.joint_blend``),
+    as Blender's constraint influence blends. The transaction, report, error curve and restore are :func:`bake`'s.
 
     Raises:
         EditError: see :func:`checked_edits`; or no frame with a weight > 0 (every influence 0).
@@ -1022,6 +1026,7 @@ def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
     if not runs:
         raise EditError("no frame has an edit weight above 0 (every influence is 0 in its window): nothing to bake")
     use_rot = np.array([s.use_orientation for s in specs]) & (settings.orientation_weight > 0.0)
+    joint_space = settings.mode == 'CLIP'  # (the whole-clip solver blends an edit in joint space)
     metres = scene.unit_settings.scale_length or 1.0
     total = sum(b - a for a, b in runs)
 
@@ -1035,12 +1040,14 @@ def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
             oriented = bool((use_rot & (weights[:, a:b] > 0.0).any(axis=1)).any())
 
             def targets(inputs: ChainInputs, idx: np.ndarray, a: int = a, oriented: bool = oriented
-                        ) -> tuple[np.ndarray, np.ndarray | None]:
+                        ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
                 hand_pos, hand_rot = animated_hand(inputs.chain, inputs.frames)
                 sel = a + idx
-                pos, rot = blend_targets(hand_pos, hand_rot, edit_pos[:, sel], edit_rot[:, sel], weights[:, sel],
-                                         use_rot)
-                return pos, (rot if oriented else None)
+                w, influence = weights[:, sel], None
+                if joint_space:  # solved toward the targets at full strength, blended with the motion in joint space
+                    w, influence = joint_blend(w)
+                pos, rot = blend_targets(hand_pos, hand_rot, edit_pos[:, sel], edit_rot[:, sel], w, use_rot)
+                return pos, (rot if oriented else None), influence
 
             def sub(fraction: float, done: int = done, n: int = b - a) -> None:
                 if progress is not None:

@@ -31,7 +31,7 @@ from .errors import EditError
 from .kinematics import chain_arrays, forward_kinematics
 from .transforms import exp_so3, rotation_log
 
-__all__ = ["EditWindow", "smoothstep", "window_ramp", "edit_weights", "blend_targets", "active_runs",
+__all__ = ["EditWindow", "smoothstep", "window_ramp", "edit_weights", "blend_targets", "joint_blend", "active_runs",
            "animated_hand"]
 
 
@@ -141,6 +141,23 @@ def blend_targets(hand_pos: np.ndarray, hand_rot: np.ndarray, edit_pos: np.ndarr
             rel = rotation_log(np.swapaxes(rot[on], -1, -2) @ np.asarray(edit_rot[e], dtype=np.float64)[on])
             rot[on] = rot[on] @ exp_so3(we[on, None] * rel)
     return pos, rot
+
+
+def joint_blend(weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The weights of a joint-space blend (the whole-clip solver's ``influence``, as Blender's constraint influence
+    blends): the hand is solved toward the edits' targets at full strength, and the solved pose is blended with the
+    motion by the strongest edit's weight.
+
+    Args:
+        weights: ``(E, F)`` from :func:`edit_weights`.
+
+    Returns:
+        ``(E, F)`` the weights scaled so that the strongest edit on each frame is 1 (for :func:`blend_targets`), and
+        ``(F,)`` that strongest weight (the blend's influence; 0 where no edit is active).
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    top = w.max(axis=0) if len(w) else np.zeros(w.shape[1])
+    return w / np.where(top > 0.0, top, 1.0), top
 
 
 def active_runs(active: np.ndarray) -> list[tuple[int, int]]:

@@ -248,7 +248,8 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
             :attr:`IKResult.q`): a clip solved in chunks passes each chunk's last frame on as the next
             chunk's frame 0, which stays where it is, so the pose path stays continuous across chunks.
         influence: ``(F,)`` in [0, 1]: the solved displacement from the motion is scaled by it per frame (a
-            joint-space blend between the motion and the solve, as an edit window blends in and out).
+            joint-space blend between the motion and the solve, as an edit window blends in and out). The result's
+            errors and convergence are the solve's, before the blend; its poses are blended.
 
     Returns:
         The :class:`IKResult`.
@@ -326,14 +327,17 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
                 changed = True
         if not changed:
             break
-    if influence is not None:
-        d = d * np.clip(np.asarray(influence, dtype=np.float64), 0.0, 1.0)[:, None]
+    # the residuals are the solve's (what the hand was asked); an influence then blends the pose with the motion
     st = k.state(ref, d)
     pose = k.pose(arrays, st)
     perr = np.linalg.norm(goal - pose.end, axis=1)
     ang = np.zeros(f) if tr is None else np.linalg.norm(rotation_log(tr @ np.swapaxes(pose.rot[:, -1], -1, -2)),
                                                         axis=1)
     conv = (perr <= opts.tolerance) & (ang <= opts.angle_tolerance)
+    if influence is not None:  # (a frame given as solved, ``first``, is already blended)
+        d = d * np.where(fixed, 1.0, np.clip(np.asarray(influence, dtype=np.float64), 0.0, 1.0))[:, None]
+        st = k.state(ref, d)
+        pose = k.pose(arrays, st)
     held = np.zeros(f, dtype=bool)
     if thorax:
         held = np.isfinite(lean) & (np.linalg.norm(d[:, k.ball_cols[:3]], axis=1) >= lean * (1.0 - 1e-6)) & ~conv
