@@ -145,6 +145,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=10000)
     ap.add_argument("--ikpy-frames", type=int, default=200, help="frames for ikpy (0 skips it)")
     ap.add_argument("--repeats", type=int, default=3, help="timed solves per case (best is reported)")
+    ap.add_argument("--mode", choices=["all", "robust", "clip"], default="all",
+                    help="which solver's rows to run (the others are skipped)")
     args = ap.parse_args()
     f = args.frames
     rows = []
@@ -154,6 +156,7 @@ def main() -> None:
                 (", whole clip", "animated", {"mode": "clip"}), (", whole clip", "rest", {"mode": "clip"})]
         if kind == "THORAX":  # the settling trade-off (redundant chain): settle to null_space_tolerance
             runs.insert(1, (", settle 0", "animated", {"settle_iterations": 0}))
+        runs = [r for r in runs if args.mode == "all" or (r[2].get("mode", "robust") == args.mode)]
         for label, start, options in runs:
             dt, cpu, res = time_solver(chain, frames, tp, tr, start, max(1, args.repeats), **options)
             rows.append((f"{chain.n_dof}-DOF + orientation{label}", start, f, dt / f * 1e6, cpu / f * 1e6,

@@ -41,7 +41,9 @@ def block_tridiagonal_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) ->
     right = np.zeros((len(odd), n, n))  # S_i^T: row i (odd) to x_{i+1}
     right[has_next] = np.swapaxes(sub[odd[has_next]], -1, -2)
     rhs = np.concatenate([sub[odd - 1], right, b[odd, :, None]], axis=2)  # (O, n, 2n + 1)
-    sol = spd_solve(diag[odd], rhs)
+    # (the deepest levels hold a handful of blocks: LAPACK's threaded calls cost 0.2-3 ms each there on two busy
+    # cores, where the written-out rows take about 0.1 ms)
+    sol = spd_solve(diag[odd], rhs, small_batch=0)
     xa, xb, y = sol[..., :n], sol[..., n:2 * n], sol[..., 2 * n]  # D^-1 S_{i-1}, D^-1 S_i^T, D^-1 b_i
     even = np.arange(0, f, 2)
     d2 = diag[even].copy()

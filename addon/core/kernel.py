@@ -58,7 +58,7 @@ PROGRESS_MIN = 1e-4
 # ----------------------------------------------------------------------------- the kernel
 
 
-def spd_solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
+def spd_solve(m: np.ndarray, b: np.ndarray, small_batch: int = SMALL_BATCH) -> np.ndarray:
     """Solve ``m x = b`` for symmetric positive definite ``(B, k, k)`` systems by Cholesky; ``b`` is ``(B, k)`` or
     ``(B, k, r)`` (r right-hand sides per system, as the whole-clip solver's block cyclic reduction has).
 
@@ -67,12 +67,13 @@ def spd_solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
     slower than this (52 ms against 7 ms for 5,000 6x6 systems) while the rest of the process computes.
     A system that is not positive definite (rounding with a tiny damping) gives NaN, which the kernel
     rejects like any step that does not lower the error. A handful of systems (one frame: a live drag) go
-    to LAPACK in one call instead: there the written-out rows' ~60 numpy calls are the cost.
+    to LAPACK in one call instead (up to ``small_batch`` systems): there the written-out rows' ~60 numpy calls are
+    the cost.
     """
     vec = b.ndim == 2
     rhs = b[..., None] if vec else b
     k = m.shape[-1]
-    if len(m) <= SMALL_BATCH:
+    if len(m) <= small_batch:
         try:
             x = np.linalg.solve(m, rhs)
         except np.linalg.LinAlgError:  # singular: NaN, rejected like a non positive definite system
