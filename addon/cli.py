@@ -340,11 +340,13 @@ def _worker_main() -> int:
 
 
 def _progress(result: dict, n: int, total: int) -> None:
+    from .core.reports import finding_clauses
+
     rep = result.get("report") or {}
     if result["status"] == "ok":
-        what = (f"ok, {rep.get('frames')} frames, {rep.get('converged')} converged, max "
-                f"{rep.get('max_position_error_mm', float('nan')):.4f} mm, "
-                f"{(result.get('timing') or {}).get('total_s', 0.0):.2f} s")
+        what = "; ".join([f"ok, {rep.get('frames')} frames, {rep.get('converged')} converged, max "
+                          f"{rep.get('max_position_error_mm', float('nan')):.4f} mm, "
+                          f"{(result.get('timing') or {}).get('total_s', 0.0):.2f} s", *finding_clauses(rep)])
     elif result["status"] == "skipped":
         what = "skipped (outputs are up to date)"
     else:
@@ -355,7 +357,7 @@ def _progress(result: dict, n: int, total: int) -> None:
 def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
     import bpy
 
-    from .core.batch import count_statuses, expand_inputs, format_table, is_up_to_date, output_paths
+    from .core.batch import count_statuses, expand_inputs, format_findings, format_table, is_up_to_date, output_paths
 
     t0 = time.perf_counter()
     options = _options(args)
@@ -414,6 +416,9 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
     summary_path = Path(args.summary).absolute() if args.summary else out / "summary.json"
     _write_summary(summary_path, summary)
     print(format_table(results))
+    findings = format_findings(results)
+    if findings:
+        print(findings)
     print(f"{counts['ok']} ok, {counts['failed']} failed, {counts['skipped']} skipped in {wall:.1f} s; "
           f"summary: {summary_path}")
     sys.stdout.flush()
@@ -433,7 +438,7 @@ def _write_summary(path: Path, summary: dict) -> None:
 
 def _merge_command(args: argparse.Namespace) -> int:
     """``merge OUTPUT [SUMMARIES...]``: one summary.json and table from several runs' summaries."""
-    from .core.batch import UsageError, count_statuses, format_table, merge_summaries
+    from .core.batch import UsageError, count_statuses, format_findings, format_table, merge_summaries
 
     out = Path(args.output).absolute()
     files = [Path(p) for p in args.summaries] or sorted((out / "summaries").glob("*.json"))
@@ -448,6 +453,9 @@ def _merge_command(args: argparse.Namespace) -> int:
     summary = merge_summaries(parts)
     _write_summary(out / "summary.json", summary)
     print(format_table(summary["results"]))
+    findings = format_findings(summary["results"])
+    if findings:
+        print(findings)
     counts = count_statuses(summary["results"])
     print(f"{counts['ok']} ok, {counts['failed']} failed, {counts['skipped']} skipped in {len(files)} summaries; "
           f"summary: {out / 'summary.json'}")

@@ -188,28 +188,31 @@ def store_report(settings, report: dict, *, static_target: bool) -> None:
     out.failed = ", ".join(str(f) for f in failed[:3]) + (f" (+{len(failed) - 3})" if len(failed) > 3 else "")
     out.unreachable = len(report.get("unreachable_frames", ()))
     out.max_beyond_mm = report.get("max_beyond_reach_mm", 0.0)
+    out.held = report.get("held", 0)
+    out.max_held_short_mm = report.get("max_held_short_mm", 0.0)
+    out.findings = "\n".join(report["warnings"])
     out.static_target = static_target
 
 
 def report_bake(op: bpy.types.Operator, report: dict, static: bool = False,
                 target: bpy.types.Object | None = None, *, what: str = "Baked") -> set[str]:
-    """The bake's reports: its warnings, then one summary (a WARNING when frames failed, the hint last)."""
+    """The bake's reports: its warnings (what the solve found, then the bake's notes), then one summary that also
+    names each finding in short (a WARNING when frames failed, the hint last)."""
+    from .core.reports import finding_clauses
+
     for warning in report["warnings"]:
         op.report({'WARNING'}, warning)
-    failed = report["not_converged_frames"]
-    out = report["unreachable_frames"]
     msg = (f"{what} {report['frames']} frames ({report['converged']} converged), max error "
            f"{report['max_position_error_mm']:.3f} mm")
     if report["max_orientation_error_deg"] is not None:
         msg += f", {report['max_orientation_error_deg']:.3f}°"
     msg += f", {report['seconds']:.2f} s"
-    if not failed and not out:
+    clauses = finding_clauses(report)
+    if not clauses:
         op.report({'INFO'}, msg)
         return {'FINISHED'}
     # The status bar shows the last report: the one that says what to do comes last.
-    missed = (f"{len(failed)} frames did not converge (first: {failed[:5]})" if failed else
-              f"{len(out)} frames out of reach (first: {out[:5]})")
-    op.report({'WARNING'}, f"{msg}; {missed}")
+    op.report({'WARNING'}, "; ".join([msg, *clauses]))
     if static and target is not None:
         op.report({'WARNING'}, f"The target {target.name!r} stands still while the hand moves: animate or "
                                f"parent it, bake a shorter range, or use Add Target > Along the Hand's Path")

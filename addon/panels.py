@@ -237,10 +237,22 @@ def _draw_report(layout: bpy.types.UILayout, report) -> None:
         col = box.column(align=True)
         col.label(text=f"Out of reach: {report.unreachable}", icon='ERROR')
         col.label(text=f"up to {report.max_beyond_mm:.1f} mm beyond", icon='BLANK1')
+    if report.held:
+        col = box.column(align=True)
+        col.label(text=f"Held by Max Lean: {report.held}", icon='ERROR')
+        col.label(text=f"up to {report.max_held_short_mm:.1f} mm short", icon='BLANK1')
     if report.failed:
         col = box.column(align=True)
         col.label(text="Not converged:", icon='ERROR')
         col.label(text=report.failed, icon='BLANK1')
+    if report.findings:
+        lines = report.findings.split("\n")
+        col = box.column(align=True)
+        col.prop(report, "show_findings", text=f"Findings ({len(lines)})", emboss=False,
+                 icon='TRIA_DOWN' if report.show_findings else 'TRIA_RIGHT')
+        if report.show_findings:
+            for line in lines:
+                _wrapped(col, line, icon='DOT')
     if report.static_target:
         col = box.column(align=True)
         col.alert = True

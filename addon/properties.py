@@ -147,6 +147,13 @@ class MOCAP_IK_PG_bake_report(bpy.types.PropertyGroup):
                                  "chain's reach (mm)")
     static_target: BoolProperty(name="Static Target", description="Most frames failed while the target stood "
                                 "still and the hand moved")
+    held: IntProperty(name="Held by Max Lean", description="Frames where Max Lean held the thorax at its bound short "
+                      "of the target")
+    max_held_short_mm: FloatProperty(name="Held Short", description="How far short of the target Max Lean left the "
+                                     "hand at most (mm)")
+    findings: StringProperty(name="Findings", description="What the solve found and the bake's notes, one per line "
+                             "(scene frames)")
+    show_findings: BoolProperty(name="Show Findings", description="Show what the solve found, line by line")
 
 
 class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):

@@ -25,6 +25,7 @@ from ..core.chain import ArmChain, ChainFrames, chain_frames_from_pose, pose_mat
 from ..core.edits import EditWindow, active_runs, animated_hand, blend_targets, edit_weights, joint_blend
 from ..core.errors import ChainError, EditError, MocapIKError
 from ..core.hinges import body_front
+from ..core.reports import FIRST_FRAMES, scene_frames
 from ..core.solver import IKResult, SolverOptions, solve_sequence
 from ..core.transforms import matrix_to_quaternion, quaternion_to_matrix
 from ..core.twist import distribute_forearm_twist, follow_twist, joint_twist
@@ -667,9 +668,14 @@ class BakeReport:
     max_beyond_reach_mm: float
     worst_frame: int
     seconds: float
+    #: what the solve found, one line per finding (scene frames), then the bake's own notes
     warnings: list[str] = field(default_factory=list)
     #: bake_edits: one entry per edit (name, target, window, blends, orientation, influence, frames solved)
     edits: list[dict] = field(default_factory=list)
+    #: frames Max Lean held short of the target (the thorax at its bound), how far short at most, the first few
+    held: int = 0
+    max_held_short_mm: float = 0.0
+    first_held_frames: list[int] = field(default_factory=list)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -691,10 +697,12 @@ TargetsFn = Callable[[ChainInputs, np.ndarray], tuple[np.ndarray, "np.ndarray | 
 
 def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.ndarray,
                  progress: Callable[[float], None] | None, *, targets: TargetsFn | None = None
-                 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+                 ) -> tuple[np.ndarray, dict[str, np.ndarray], list[str]]:
     """Sample and solve ``all_frames`` in chunks: ``(F, n + m, 3, 3)`` basis rotations of the IK bones and of the
     ``m`` twist bones that follow the solved twist (``distributed_twist_bones(obj, rig)[:m]``, see
-    :func:`_distribute_twist`; usually ``m = 0``), and per-frame results.
+    :func:`_distribute_twist`; usually ``m = 0``), per-frame results (``held``: False where the solver says
+    nothing of Max Lean), and the solver's findings (``IKResult.warnings``) with scene frame numbers, each
+    prefixed with its chunk's frames when the range took several.
 
     The targets are the target object's (``obj.mocap_ik.target``), or what ``targets`` makes of each chunk.
     """
@@ -704,7 +712,8 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
     rotations = None
     per_frame = {k: np.empty(total, dtype=t) for k, t in (("position_error", float), ("angle_error", float),
                                                            ("converged", bool), ("reachable", bool),
-                                                           ("beyond_reach_m", float))}
+                                                           ("beyond_reach_m", float), ("held", bool))}
+    findings: list[str] = []
     last = None
     for start in range(0, total, CHUNK_FRAMES):
         # each chunk after the first starts with the previous chunk's last frame, already solved
@@ -727,10 +736,13 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
         sl = slice(start, start + len(chunk) - lead)
         rotations[sl] = local[lead:]
         for key, arr in per_frame.items():
-            arr[sl] = getattr(result, key)[lead:]
+            value = getattr(result, key)
+            arr[sl] = False if value is None else value[lead:]  # (held: None where the mode does not say)
+        prefix = f"frames {int(chunk[lead])}-{int(chunk[-1])}: " if total > CHUNK_FRAMES else ""
+        findings += [prefix + scene_frames(w, chunk) for w in result.warnings]
         if progress is not None:
             progress(min(1.0, (start + len(chunk) - lead) / total))
-    return rotations, per_frame  # type: ignore[return-value]
+    return rotations, per_frame, findings  # type: ignore[return-value]
 
 
 def _write_bake(obj: bpy.types.Object, source: bpy.types.Action | None, new_action: bpy.types.Action,
@@ -788,18 +800,18 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
     all_frames = np.arange(frame_start, frame_end + 1, dtype=np.float64)
     metres = scene.unit_settings.scale_length or 1.0
 
-    def solve(_source: bpy.types.Action | None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def solve(_source: bpy.types.Action | None) -> tuple[np.ndarray, dict[str, np.ndarray], list[str]]:
         return _solve_range(scene, obj, all_frames, progress)
 
     def write(source: bpy.types.Action | None, new_action: bpy.types.Action,
-              solved: tuple[np.ndarray, dict[str, np.ndarray]]) -> list[str]:
-        rotations, res = solved
+              solved: tuple[np.ndarray, dict[str, np.ndarray], list[str]]) -> list[str]:
+        rotations, res, _findings = solved
         keyed, notes = _keyed_rig(obj, rig, rotations)
         return _write_bake(obj, source, new_action, keyed, rotations, all_frames,
                            res["position_error"] * metres * 1000.0) + notes
 
-    (_rotations, res), warnings = _bake_transaction(obj, solve, write)
-    return _store_report(scene, obj, rig, all_frames, res, warnings, t0, _uses_orientation(obj))
+    (_rotations, res, findings), warnings = _bake_transaction(obj, solve, write)
+    return _store_report(scene, obj, rig, all_frames, res, findings, warnings, t0, _uses_orientation(obj))
 
 
 def _keyed_rig(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray) -> tuple[RigChain, list[str]]:
@@ -867,26 +879,34 @@ def _bake_transaction(obj: bpy.types.Object, solve: Callable[[bpy.types.Action |
 
 
 def _store_report(scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain, all_frames: np.ndarray,
-                  res: dict[str, np.ndarray], warnings: list[str], t0: float, use_orientation: bool,
+                  res: dict[str, np.ndarray], findings: list[str], notes: list[str], t0: float, use_orientation: bool,
                   edits: list[dict] | None = None) -> BakeReport:
-    """The :class:`BakeReport` of the solved ``all_frames``, also kept as JSON in ``obj.mocap_ik.report_json``."""
+    """The :class:`BakeReport` of the solved ``all_frames``, also kept as JSON in ``obj.mocap_ik.report_json``.
+
+    Its warnings are the solver's ``findings`` (one line each, scene frames), then the bake's own ``notes``; a
+    line of frames out of reach is added only where the solver's findings do not name them.
+    """
     metres = scene.unit_settings.scale_length or 1.0
     err_mm = res["position_error"] * metres * 1000.0
-    conv, reach = res["converged"], res["reachable"]
+    conv, reach, held = res["converged"], res["reachable"], res["held"]
     out = ~reach
-    if out.any():
+    beyond_mm = float(res["beyond_reach_m"].max()) * 1000.0  # (metres already)
+    warnings = list(findings)
+    if out.any() and not any("out of reach" in w for w in findings):
         warnings.insert(0, f"{int(out.sum())} of {len(all_frames)} frames are out of reach or at its edge (up to "
-                           f"{float(res['beyond_reach_m'].max()) * metres * 1000.0:.1f} mm beyond): the arm stretches "
-                           f"toward the target there (first: frame {int(all_frames[out][0])})")
+                           f"{beyond_mm:.1f} mm beyond): the arm stretches toward the target there (first: frame "
+                           f"{int(all_frames[out][0])})")
     report = BakeReport(
         chain=rig.kind, frames=len(all_frames), converged=int(conv.sum()),
         max_position_error_mm=float(err_mm.max()), mean_position_error_mm=float(err_mm.mean()),
         max_orientation_error_deg=float(np.degrees(res["angle_error"].max())) if use_orientation else None,
         not_converged_frames=[int(f) for f in all_frames[~conv & reach]],
         unreachable_frames=[int(f) for f in all_frames[out]],
-        max_beyond_reach_mm=float(res["beyond_reach_m"].max() * metres * 1000.0),
-        worst_frame=int(all_frames[int(np.argmax(err_mm))]), seconds=time.perf_counter() - t0, warnings=warnings,
-        edits=list(edits or []))
+        max_beyond_reach_mm=beyond_mm,
+        worst_frame=int(all_frames[int(np.argmax(err_mm))]), seconds=time.perf_counter() - t0,
+        warnings=warnings + notes, edits=list(edits or []), held=int(held.sum()),
+        max_held_short_mm=float(err_mm[held].max()) if held.any() else 0.0,
+        first_held_frames=[int(f) for f in all_frames[held][:FIRST_FRAMES]])
     obj.mocap_ik.report_json = report.to_json()
     return report
 
@@ -1030,7 +1050,8 @@ def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
     metres = scene.unit_settings.scale_length or 1.0
     total = sum(b - a for a, b in runs)
 
-    def solve(_source: bpy.types.Action | None) -> list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]]:
+    def solve(_source: bpy.types.Action | None
+              ) -> list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray], list[str]]]:
         world = _sample_targets(scene, [s.target for s in specs], frames)
         edit_pos = world[..., :3, 3]
         edit_rot = world[..., :3, :3] / np.linalg.norm(world[..., :3, :3], axis=-2, keepdims=True)
@@ -1053,27 +1074,31 @@ def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
                 if progress is not None:
                     progress((done + fraction * n) / total)
 
-            rotations, res = _solve_range(scene, obj, frames[a:b], sub, targets=targets)
+            rotations, res, found = _solve_range(scene, obj, frames[a:b], sub, targets=targets)
             res["oriented"] = np.full(b - a, oriented)
-            solved.append((frames[a:b], rotations, res))
+            if len(runs) > 1:  # (each run's findings count its own frames)
+                found = [f"frames {int(frames[a])}-{int(frames[b - 1])}: {w}" for w in found]
+            solved.append((frames[a:b], rotations, res, found))
             done += b - a
         return solved
 
     def write(source: bpy.types.Action | None, new_action: bpy.types.Action,
-              solved: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]]) -> list[str]:
+              solved: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray], list[str]]]) -> list[str]:
         err = np.zeros(len(frames))  # 0 on the frames that keep their keys: the hand is where it was
-        for (a, b), (_f, _r, res) in zip(runs, solved):
+        for (a, b), (_f, _r, res, _w) in zip(runs, solved):
             err[a:b] = res["position_error"] * metres * 1000.0
         keyed, notes = _keyed_rig(obj, rig, solved[0][1])
-        warnings = _write_runs(obj, source, new_action, keyed, [(f, r) for f, r, _res in solved], frames, err) + notes
+        warnings = _write_runs(obj, source, new_action, keyed, [(f, r) for f, r, _res, _w in solved], frames,
+                               err) + notes
         for fc in influence_curves:  # keyed influence stays with the action that plays (the copy may lack it)
             if fc.id_data != new_action:
                 animation.copy_fcurve(obj, fc, new_action)
         return warnings
 
     solved, warnings = _bake_transaction(obj, solve, write)
-    res = {k: np.concatenate([r[k] for _f, _rot, r in solved]) for k in solved[0][2]}
-    solved_frames = np.concatenate([f for f, _rot, _r in solved])
+    res = {k: np.concatenate([r[k] for _f, _rot, r, _w in solved]) for k in solved[0][2]}
+    solved_frames = np.concatenate([f for f, _rot, _r, _w in solved])
+    findings = [w for _f, _rot, _r, found in solved for w in found]
     listed = []
     for e, spec in enumerate(specs):
         active = weights[e] > 0.0
@@ -1088,4 +1113,5 @@ def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
     if len(runs) > 1:
         warnings.append(f"solved {len(runs)} separate runs of frames: " +
                         ", ".join(f"{int(frames[a])}-{int(frames[b - 1])}" for a, b in runs))
-    return _store_report(scene, obj, rig, solved_frames, res, warnings, t0, bool(res["oriented"].any()), listed)
+    return _store_report(scene, obj, rig, solved_frames, res, findings, warnings, t0, bool(res["oriented"].any()),
+                         listed)

@@ -21,7 +21,7 @@ from .errors import MocapIKError
 
 __all__ = ["FORMATS", "UsageError", "parse_edits", "parse_vector", "parse_frames", "parse_formats", "expand_inputs",
            "clip_name", "output_paths", "is_up_to_date", "TargetPath", "parse_target_csv", "format_table",
-           "count_statuses", "parse_shard", "shard", "merge_summaries"]
+           "format_findings", "count_statuses", "parse_shard", "shard", "merge_summaries"]
 
 #: Output formats of the batch command, in the order they are written.
 FORMATS = ("bvh", "blend", "json")
@@ -284,6 +284,13 @@ def format_table(results: list[dict]) -> str:
     out = [fmt.format(*head), fmt.format(*("-" * w for w in widths))]
     out += [fmt.format(*line).rstrip() for line in lines]
     return "\n".join(out)
+
+
+def format_findings(results: list[dict]) -> str:
+    """What the solve found in each clip, below the table: one line per finding (the bake report's warnings, scene
+    frames), ``"<clip>: <line>"``; empty when no clip has any."""
+    lines = [f"  {r['clip']}: {w}" for r in results for w in ((r.get("report") or {}).get("warnings") or [])]
+    return "\n".join(["findings:", *lines]) if lines else ""
 
 
 def count_statuses(results: list[dict]) -> dict[str, int]:
