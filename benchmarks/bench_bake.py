@@ -1,17 +1,23 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Benchmark: our ``mocap_ik.bake`` against Blender's IK constraint baked with ``nla.bake``, same rig and target.
+"""Benchmark: our ``mocap_ik.bake`` against Blender's IK constraint baked with ``nla.bake``, same clip and target.
 
-    python3 build.py bench bake [--repeat 3] [--solve-calls 200] [--profile]
+    python3 build.py bench bake [--repeat 3] [--solve-calls 200] [--profile] [--bvh PATH] [--doc]
     blender --background --factory-startup --python benchmarks/bench_bake.py -- [--repeat 3]
 
-Imports ``../shared/bvh/snu_trial001.bvh`` (3228 frames) with our importer, keys an Empty on the
-original hand path (hand tail and hand rotation per frame) moved a few cm forward, then in the same
-process, on the same armature, target and frames:
+Imports ``../shared/bvh/snu_trial001.bvh`` (3228 frames; ``--bvh`` another clip) with our importer, keys an Empty
+on the original hand path (hand tail and hand rotation per frame) moved a few cm forward, then in the same
+process, on the same bones, target and frames:
 
 * ours: ``THORAX`` chain with orientation, ``bpy.ops.mocap_ik.bake()`` (median of ``--repeat``);
-* Blender's: an IK constraint on the hand (Legacy solver, ``use_rotation``, chain up to the thorax,
-  the clavicle and the hinges' other two axes locked with ``lock_ik_*`` so it has our 8 DOF), baked
-  with ``bpy.ops.nla.bake(visual_keying=True, clear_constraints=True)`` (median of ``--repeat``).
+* Blender's, measured at its best: on a copy of the armature with nothing of ours on it (its own armature data,
+  the same bones and action, no custom or add-on property on the object, armature, bones or pose bones; our
+  importer's per-frame hinge data on the object is copied by Blender on every depsgraph update and slows
+  ``nla.bake`` several times), with our armature out of the scene while it bakes: an IK constraint on the hand
+  (Legacy solver, ``use_rotation``, chain up to the thorax, the clavicle and the hinges' other two axes locked
+  with ``lock_ik_*`` so it has our 8 DOF), baked as a user bakes it: pose mode, only the chain's bones selected,
+  ``bpy.ops.nla.bake(only_selected=True, visual_keying=True, clear_constraints=True, use_current_action=True)``
+  into a fresh copy of the clip's action (median of ``--repeat``). The same bake on our armature as imported is
+  timed once, for the record.
 
 ``lock_ik_*`` can only leave a bone axis free. When our hinge axes (derived from the motion) are not
 bone axes, the two solvers cannot have the same DOFs, so two more rows bracket the comparison: ours
@@ -25,19 +31,20 @@ rotation and the Empty's rotation (atan2 based). Then ``solve.solve_frame`` and 
 ``mocap_ik.solve_frame`` are timed on many frames with the target nudged each time. Prints a table
 and a verdict against the issue's goal (10x faster, max error no larger; solve_frame well under 1 ms,
 read as a median under 0.5 ms); with ``--profile``, or for each goal missed, prints a cProfile of our
-bake or of ``solve_frame``. Timings are wall clock: on a busy machine they move a lot from run to run
-(the load average is printed). Not a test: it always exits 0 once it ran.
+bake or of ``solve_frame``. ``--doc`` writes the table into docs/benchmarks.md. Timings are wall clock: on a busy
+machine they move a lot from run to run (the load average is printed). Not a test: it always exits 0 once it ran.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -49,7 +56,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/common.py, also under blender --python
-from common import quiet  # noqa: E402
+from common import doc_header, quiet, write_doc_section  # noqa: E402
 from mathutils import Matrix  # noqa: E402
 
 if TYPE_CHECKING:
@@ -69,6 +76,8 @@ def _args() -> argparse.Namespace:
     parser.add_argument("--solve-calls", type=int, default=200, help="timed calls of solve_frame")
     parser.add_argument("--operator-calls", type=int, default=100, help="timed calls of the solve_frame operator")
     parser.add_argument("--profile", action="store_true", help="always print a cProfile of one of our bakes")
+    parser.add_argument("--bvh", type=Path, default=BVH, help="the clip (default: ../shared/bvh/snu_trial001.bvh)")
+    parser.add_argument("--doc", action="store_true", help="write the table into docs/benchmarks.md")
     return parser.parse_args(argv)
 
 
@@ -168,7 +177,8 @@ def _hinge_locks(axis: np.ndarray) -> tuple[list[str], str, bool]:
 def _select_only(obj: bpy.types.Object) -> None:
     view_layer = bpy.context.view_layer
     for o in view_layer.objects:
-        o.select_set(False)
+        if o is not None:
+            o.select_set(False)
     obj.select_set(True)
     view_layer.objects.active = obj
 
@@ -201,37 +211,93 @@ def _add_blender_ik(obj: bpy.types.Object, rig: RigChain, empty: bpy.types.Objec
     return con
 
 
+def _strip_properties(idb: bpy.types.bpy_struct) -> None:
+    """Remove every custom and add-on (registered) property stored on ``idb``."""
+    for key in list(idb.keys()):
+        del idb[key]
+    system = idb.bl_system_properties_get() if hasattr(idb, "bl_system_properties_get") else None
+    if system is not None:
+        for key in list(system.keys()):
+            del system[key]
+
+
+def _clean_copy(obj: bpy.types.Object) -> bpy.types.Object:
+    """A copy of ``obj`` with nothing of ours on it, linked to the scene: its own armature data (the same bones),
+    the same action, and no custom or add-on property on the object, its armature, its bones or pose bones (our
+    importer stores per-frame hinge data and the settings on the object, which Blender copies on every depsgraph
+    update: it alone made ``nla.bake`` several times slower)."""
+    clean = obj.copy()
+    clean.data = obj.data.copy()
+    clean.name = clean.data.name = f"{obj.name}_clean"
+    for idb in (clean, clean.data, *clean.data.bones, *clean.pose.bones):
+        _strip_properties(idb)
+    bpy.context.scene.collection.objects.link(clean)
+    return clean
+
+
+@contextlib.contextmanager
+def _out_of_scene(obj: bpy.types.Object) -> Iterator[None]:
+    """Take ``obj`` out of every collection while the block runs (so the depsgraph does not evaluate it on each
+    frame of Blender's bake), then put it back."""
+    collections = list(obj.users_collection)
+    for coll in collections:
+        coll.objects.unlink(obj)
+    bpy.context.view_layer.update()
+    try:
+        yield
+    finally:
+        for coll in collections:
+            coll.objects.link(obj)
+        bpy.context.view_layer.update()
+
+
+def _select_bones(obj: bpy.types.Object, names: list[str]) -> None:
+    """Select exactly ``names`` among ``obj``'s pose bones (PoseBone.select on 5.0, Bone.select before)."""
+    for pb in obj.pose.bones:
+        if hasattr(pb, "select"):
+            pb.select = pb.name in names
+        else:
+            pb.bone.select = pb.name in names
+
+
 def _blender_bake(scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain, empty: bpy.types.Object,
                   frames: np.ndarray, original: bpy.types.Action, slot: str | None, locks: dict[str, list[str]] | None,
                   repeat: int) -> tuple[list[float], tuple[float, float, int, int]]:
-    """Time ``nla.bake`` of Blender's IK (``locks`` None: no constraint at all), then measure the result."""
+    """Time ``nla.bake`` of Blender's IK (``locks`` None: no constraint at all), then measure the result.
+
+    As a user bakes it: in pose mode, only the chain's bones selected (Only Selected Bones), visual keying, into
+    the current action (a fresh copy of ``original`` each run, so the other bones keep their motion)."""
     times = []
+    baked = []
     for _run in range(repeat):
-        _assign(obj, original, slot)
+        work = original.copy()
+        baked.append(work)
+        _assign(obj, work, slot)
         if locks is not None:
             _add_blender_ik(obj, rig, empty, locks)
         _select_only(obj)
         bpy.ops.object.mode_set(mode='POSE')
+        _select_bones(obj, list(rig.path))
 
         def nla_bake() -> None:
-            result = bpy.ops.nla.bake(frame_start=int(frames[0]), frame_end=int(frames[-1]), only_selected=False,
-                                      visual_keying=True, clear_constraints=True, bake_types={'POSE'})
+            result = bpy.ops.nla.bake(frame_start=int(frames[0]), frame_end=int(frames[-1]), only_selected=True,
+                                      visual_keying=True, clear_constraints=True, use_current_action=True,
+                                      bake_types={'POSE'})
             assert result == {'FINISHED'}, result
 
-        previous = obj.animation_data.action
         with quiet():
             times.append(_timed(nla_bake))
         bpy.ops.object.mode_set(mode='OBJECT')
         assert not obj.pose.bones[rig.hand].constraints, "nla.bake left the IK constraint"
-        assert obj.animation_data.action not in (None, previous), "nla.bake made no new action"
+        assert obj.animation_data.action == work, "nla.bake did not bake into the current action"
     err = _hand_errors(scene, obj, rig.hand, empty, frames)
     for name in rig.path:  # the locks only matter to Blender's solver; leave the rig as it was
         for ax in "xyz":
             setattr(obj.pose.bones[name], f"lock_ik_{ax}", False)
-    baked = obj.animation_data.action
     _assign(obj, original, slot)
-    if baked.users == 0:
-        bpy.data.actions.remove(baked)
+    for work in baked:
+        if work.users == 0:
+            bpy.data.actions.remove(work)
     return times, err
 
 
@@ -292,8 +358,9 @@ def _solve_line(label: str, times: list[float], errors: list[tuple[float, float]
 
 def main() -> None:
     args = _args()
-    if not BVH.is_file():
-        sys.exit(f"bench_bake: {BVH} not found; this benchmark needs the shared BVH files (../shared/bvh)")
+    bvh = args.bvh
+    if not bvh.is_file():
+        sys.exit(f"bench_bake: {bvh} not found; this benchmark needs the shared BVH files (../shared/bvh)")
     import addon
     from addon.blender import solve
     from addon.blender.rig import resolve_chain
@@ -302,7 +369,7 @@ def main() -> None:
     try:
         bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
         with quiet():
-            bpy.ops.mocap_ik.import_bvh(filepath=str(BVH))
+            bpy.ops.mocap_ik.import_bvh(filepath=str(bvh))
         scene = bpy.context.scene
         obj = bpy.context.view_layer.objects.active
         obj.mocap_ik.chain = 'THORAX'
@@ -320,8 +387,9 @@ def main() -> None:
         t0 = time.perf_counter()
         offset = _key_target(scene, obj, rig.hand, empty, frames)
         t_key = time.perf_counter() - t0
-        print(f"Blender {bpy.app.version_string}; {BVH.name}: {n} frames ({frames[0]}..{frames[-1]}), "
+        print(f"Blender {bpy.app.version_string}; {bvh.name}: {n} frames ({frames[0]}..{frames[-1]}), "
               f"{len(obj.data.bones)} bones; chain {rig.kind}: {' > '.join(rig.path)} (IK: {', '.join(rig.ik_bones)})")
+        load_start = os.getloadavg()[0]
         print(f"load average at start: {', '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs "
               "(timings are wall clock; other processes inflate them)")
         print(f"target: Empty keyed on the original hand path + {OFFSET_M * 100:g} cm forward "
@@ -356,12 +424,25 @@ def main() -> None:
               f"wrist {wrist_bone} {np.round(wrist, 4).tolist()} ({wrist_note})")
         print("Blender IK: Legacy, 500 iterations, use_rotation, chain_count "
               f"{len(rig.path)}; lock_ik: " + ", ".join(f"{b} {''.join(v).upper()}" for b, v in locks.items()))
-        theirs, blender_err = _blender_bake(scene, obj, rig, empty, frames, original, slot, locks, args.repeat)
-        # Blender's best case: the hinges free (3 DOF each, a strict superset of ours), clavicle still locked.
-        free_locks = {b: list("xyz") for b in fixed}
-        theirs_free, free_err = _blender_bake(scene, obj, rig, empty, frames, original, slot, free_locks, args.repeat)
-        # What nla.bake costs without any IK (the same visual-keying bake of the plain motion).
-        t_plain, _plain_err = _blender_bake(scene, obj, rig, empty, frames, original, slot, None, 1)
+        # For the record, once: the same bake on our armature as our importer left it (our data on it).
+        t_ours_rig, ours_rig_err = _blender_bake(scene, obj, rig, empty, frames, original, slot, locks, 1)
+        # Blender at its best: a copy of the armature with nothing of ours on it, ours out of the scene meanwhile.
+        clean = _clean_copy(obj)
+        print(f"Blender's side bakes {clean.name!r}: the same bones and action, no custom or add-on property on it; "
+              f"{obj.name!r} is out of the scene while it bakes; only the chain's bones are baked")
+        with _out_of_scene(obj):
+            theirs, blender_err = _blender_bake(scene, clean, rig, empty, frames, original, slot, locks,
+                                                args.repeat)
+            # Blender's best case: the hinges free (3 DOF each, a strict superset of ours), clavicle still locked.
+            free_locks = {b: list("xyz") for b in fixed}
+            theirs_free, free_err = _blender_bake(scene, clean, rig, empty, frames, original, slot, free_locks,
+                                                  args.repeat)
+            # What nla.bake costs without any IK (the same visual-keying bake of the plain motion).
+            t_plain, _plain_err = _blender_bake(scene, clean, rig, empty, frames, original, slot, None, 1)
+        clean_data = clean.data
+        bpy.data.objects.remove(clean)
+        bpy.data.armatures.remove(clean_data)
+        bpy.context.view_layer.update()
         _assign(obj, original, slot)
         # Exactly Blender's 8 DOF for ours too: hinges about the bone axes lock_ik leaves free.
         obj.mocap_ik.elbow_axis, obj.mocap_ik.wrist_axis = _bone_axis(elbow), _bone_axis(wrist)
@@ -422,10 +503,12 @@ def main() -> None:
                 ("ours, tolerance 1e-6 m (Blender's accuracy)", statistics.median(ours_tight), tight_err),
                 ("Blender: IK + nla.bake, 8 DOF (locks as above)", t_theirs, blender_err),
                 ("ours with Blender's 8 DOF (hinges on bone axes)", t_same, same_err),
-                ("Blender: IK + nla.bake, hinges unlocked (12 DOF)", t_free, free_err)]
+                ("Blender: IK + nla.bake, hinges unlocked (12 DOF)", t_free, free_err),
+                ("(Blender 8 DOF on our armature, our data on it; 1 run)", t_ours_rig[0], ours_rig_err)]
         for label, t, err in rows:
             print(f"{label:<52} {t:>8.3f} {t / n * 1e6:>9.1f} {err[0]:>11.4f} {err[1]:>10.4f} {t / t_ours:>8.1f}x")
-        print("(speed-up = that row's time / ours, so ours vs Blender's is the second row's ratio)")
+        print("(speed-up = that row's time / ours, so ours vs Blender's is the Blender 8 DOF row's ratio; Blender's "
+              "rows but the last bake a copy of the armature with nothing of ours on it)")
         print(f"runs (s): ours {_runs(ours)} (the first also derives the hinge axes); Blender 8 DOF "
               f"{_runs(theirs)}; Blender 12 DOF {_runs(theirs_free)}; nla.bake with no IK at all {_runs(t_plain)}")
         print(f"runs (s): ours with Blender's 8 DOF {_runs(ours_same)}, its report: {same_report['converged']}/"
@@ -449,6 +532,10 @@ def main() -> None:
               f"({t_theirs / t_ours:.1f}x); max error <= Blender's: {'yes' if no_worse else 'NO'} "
               f"(position {our_err[0]:.4f} vs {blender_err[0]:.4f} mm, angle {our_err[1]:.4f} vs "
               f"{blender_err[1]:.4f}°); solve_frame median < 0.5 ms: {'yes' if fn_ok else 'NO'}")
+        print(f"goal (issue 21): >= 10x faster than Blender at its best and at equal accuracy (the 12 DOF row: "
+              f"free hinges reach the target, nothing of ours on its armature): "
+              f"{'yes' if t_free / t_ours >= 10.0 else 'NO'} ({t_free / t_ours:.1f}x; max error position "
+              f"{our_err[0]:.4f} vs {free_err[0]:.4f} mm, angle {our_err[1]:.4f} vs {free_err[1]:.4f}°)")
         same_faster = t_theirs / t_same >= 10.0
         same_no_worse = same_err[0] <= blender_err[0] and same_err[1] <= blender_err[1]
         print(f"exactly the same DOFs (ours with hinges on Blender's bone axes vs Blender 8 DOF): >= 10x faster: "
@@ -458,6 +545,30 @@ def main() -> None:
         if not (elbow_principal and wrist_principal):
             print("note: a stored hinge axis is not a bone axis, so lock_ik cannot give Blender exactly our DOFs; "
                   "the 12 DOF row is Blender's solver with a superset of them")
+        if args.doc:
+            command = "python3 build.py bench bake " + " ".join(a for a in sys.argv[1:] if a != "--")
+            doc = ROOT / "docs" / "benchmarks.md"
+            body = [f"## bench bake: {bvh.stem}", "", doc_header(command) + ";",
+                    f"load average {load_start:.2f} at the start, {os.getloadavg()[0]:.2f} at the end.", "",
+                    f"{n} frames, THORAX 8 DOF with orientation, the Empty on the hand path + {OFFSET_M * 100:g} cm. "
+                    "Blender's rows (but the last) bake a copy of the armature with nothing of ours on it (our "
+                    "armature out of the scene meanwhile), only the chain's bones, visual keying; medians of "
+                    f"{args.repeat} runs.", "",
+                    "| method | s total | µs a frame | max pos mm | max angle ° | time / ours |",
+                    "|---|---|---|---|---|---|"]
+            body += [f"| {label} | {t:.3f} | {t / n * 1e6:.1f} | {err[0]:.4f} | {err[1]:.4f} | {t / t_ours:.1f}x |"
+                     for label, t, err in rows]
+            t_tight = statistics.median(ours_tight)
+            body += ["", f"Ours against Blender at equal accuracy (12 DOF: its free hinges reach the target): "
+                     f"**{t_free / t_ours:.1f}x** faster ({t_free / t_tight:.1f}x with our tolerance at 1e-6 m); "
+                     f"against Blender's 8 DOF (hinges on bone axes, which are not our hinge axes here unless the "
+                     f"note below says so): {t_theirs / t_ours:.1f}x; nla.bake of the plain motion, no IK: "
+                     f"{t_plain[0]:.3f} s."]
+            if not (elbow_principal and wrist_principal):
+                body.append("Note: a stored hinge axis is not a bone axis, so lock_ik cannot give Blender exactly "
+                            "our DOFs (its 8 DOF row misses the target).")
+            write_doc_section(doc, f"bench bake {bvh.stem}", "\n".join(body))
+            print(f"wrote {doc.relative_to(ROOT)} (bench bake {bvh.stem})")
         _select_only(obj)
 
         def one_bake() -> None:
