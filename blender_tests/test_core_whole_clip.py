@@ -65,8 +65,12 @@ def test_the_gauss_newton_right_hand_side_is_half_the_energys_descent(kind: str,
         own, sm, _ev = wc._energy(k, p, x)
         return own.sum() + sm.sum()
 
+    # the speed limit on too, below the turns of d so that it holds on many frames
+    turn = k.difference(p.ref.take(np.arange(len(d) - 1)), p.ref.take(np.arange(1, len(d))))
+    p = p._replace(speed=0.15, turn=turn)
+    assert (wc._speeds(k, turn + d[1:] - d[:-1]) > 0.15).mean() > 0.3
     _own, _sm, ev = wc._energy(k, p, d)
-    _h, rhs = wc._normal_equations(k, p, d, ev, np.zeros(len(d)))
+    _h, rhs, _sub = wc._normal_equations(k, p, d, ev, np.zeros(len(d)))
     h = 1e-6
     checked = 0
     for fr, i in [(0, 0), (3, 1), (10, 2), (20, k.chain.n_dof - 1), (39, k.chain.n_dof - 2), (25, 4)]:

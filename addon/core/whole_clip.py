@@ -7,25 +7,30 @@ motion ``r_f`` (a ball turns as ``R_r exp([d]x)``, a hinge as ``theta_r + d``), 
 
     E(d) = sum_f |e_f(d_f)|^2                              the task: hand position (m) and w_o * rotation (rad)
          + mu^2  sum_f |d_f|^2                             stay near the motion (NEAR_WEIGHT, m per rad)
-         + rho^2 sum_f s_f |d_{f+1} - d_f|^2               smooth in time relative to the motion (SMOOTH_WEIGHT)
+         + rho^2 sum_f |d_{f+1} - d_f|^2                   smooth in time relative to the motion (SMOOTH_WEIGHT)
+         + kappa^2 sum_f sum_j max(0, |v_fj| - v_max)^2    the speed limit (SPEED_WEIGHT, SPEED_LIMIT)
 
+with ``v_fj = (r_{f+1} - r_f) + (d_{f+1} - d_f)`` joint j's turn from frame f to f + 1 to first order (a ball's
+local rotation vector, a hinge's angle) and ``v_max``
+SPEED_LIMIT times the motion's fastest turn of a chain joint (none when the chain's motion is still: a rest start),
 subject to the hinges' limits and, where Max Lean holds, ``|d_thorax| <= L_f`` (both kept by projection, with
-the bound's direction frozen in the step while the step pushes against it). ``s_f`` is 0 across a target jump
-(the pose may jump with it). Each Gauss-Newton step solves the block-tridiagonal system
+the bound's direction frozen in the step while the step pushes against it). Each Gauss-Newton step solves the
+block-tridiagonal system
 
-    (G_f^T G_f + (mu^2 + lambda_f^2) I + rho^2 (s_{f-1} + s_f) I) h_f - rho^2 s_{f-1} h_{f-1} - rho^2 s_f h_{f+1}
-        = G_f^T e_f - mu^2 d_f - rho^2 (s_{f-1} (d_f - d_{f-1}) + s_f (d_f - d_{f+1}))
+    (G_f^T G_f + (mu^2 + lambda_f^2) I + C_f) h_f + S_{f-1} h_{f-1} + S_f^T h_{f+1} = G_f^T e_f - 1/2 dE_rest/dd_f
 
-(``G_f`` the task Jacobian in ``d``) by block cyclic reduction. ``lambda_f`` is each frame's Levenberg-Marquardt
-damping: a frame whose share of ``E`` rises is damped 4x more; the step is kept on the frames whose share falls
-when that lowers ``E``, else whole when that does, else not at all, so ``E`` never rises.
+(``G_f`` the task Jacobian in ``d``; ``C_f`` and ``S_f`` the smoothness's ``rho^2`` and the speed limit's
+Gauss-Newton curvature between frames) by block cyclic reduction, or frame by frame
+when no term couples the frames. ``lambda_f`` is each frame's Levenberg-Marquardt damping: a frame whose share of
+``E`` rises is damped 4x more; the step is kept on the frames whose share falls when that lowers ``E``, else
+whole when that does, else not at all, so ``E`` never rises.
 
 Around that one loop: targets beyond the chain's reach are eased inside it (:mod:`addon.core.reach`); a start far
-from the targets (a rest start) moves the targets from the start's hand to their place in stages of at most
-FAR_REACH of the reach, so the whole path stays on one branch; and outer rounds re-weight the same energy where
-its answer breaks a promise: a frame farther from its target than the motion's own pose counts the hand's
-rotation half as much, and a frame left unconverged gets the Max Lean bound. ``seed`` mode is the write-up's
-per-frame loop (:func:`_seed_loop`).
+from the targets (farther than FAR_REACH of the reach: a rest start, a target far from the motion) is a homotopy
+in rho, from RHO_START down by RHO_STEP a level, so the whole path settles on one branch; each round ends in the
+energy's limit as mu and rho go to 0 (the polish, the speed limit kept); and with a rotation target, outer rounds
+re-weight the same energy where its answer breaks a promise: a frame farther from its target than the motion's own
+pose counts the hand's rotation half as much.
 """
 
 from __future__ import annotations
@@ -36,10 +41,10 @@ import numpy as np
 
 from .chain import ArmChain, ChainFrames
 from .clip_kernel import _ClipKernel, block_tridiagonal_solve
-from .kernel import _q_from_state, _reference, _rest_state, _State, _state_from_q, _Task
+from .kernel import _q_from_state, _reference, _rest_state, _State, _state_from_q, _Task, spd_solve
 from .kinematics import chain_arrays, local_rotations
 from .options import SolverOptions
-from .reach import _fade, _reach
+from .reach import _reach
 from .solver import EASED_TOLERANCE, IKResult, _validate
 from .transforms import rotation_log
 
@@ -51,13 +56,10 @@ NEAR_WEIGHT = 1e-3
 SMOOTH_WEIGHT = 1e-2
 #: a start farther than this share of the chain's reach from its targets (a rest start) takes the homotopy in rho
 FAR_REACH = 0.25
-#: rho beyond the reach (metres per radian, faded in with the soft reach): a displacement that changes by 0.1 rad
-#: in one frame weighs like 30 mm of hand error there
-REACH_SMOOTH = 0.3
 #: a rest start's homotopy in rho: from RHO_START (metres per radian) down by RHO_STEP per level, at most
 #: LEVEL_ITERATIONS iterations a level (and as many for the regularised solve of each outer round)
 RHO_START = 10.0
-RHO_STEP = 10.0 ** 0.5
+RHO_STEP = 10.0
 LEVEL_ITERATIONS = 12
 #: outer rounds that re-weight the energy where its answer breaks a promise (never farther than the motion)
 OUTER_ROUNDS = 4
@@ -65,6 +67,11 @@ OUTER_ROUNDS = 4
 POLISH_DAMPING = 1e-4
 #: the curvature (m^2 per rad^2) that freezes a direction held by a bound in a step
 FREEZE = 1e6
+#: the polish's speed limit: no joint turns faster from one frame to the next than this share of the fastest turn
+#: of the motion and of the regularised solve ...
+SPEED_LIMIT = 1.25
+#: ... beyond which its turn weighs SPEED_WEIGHT metres per radian (0.1 rad over it weighs like 100 mm of hand error)
+SPEED_WEIGHT = 1.0
 
 
 class _Problem(NamedTuple):
@@ -78,21 +85,35 @@ class _Problem(NamedTuple):
     lean: np.ndarray  # (F,) bound on |d_thorax| (inf: none)
     fixed: np.ndarray  # (F,) frames held where they start
     atol: float  # angle tolerance, radians (ignored without a rotation target)
+    speed: float = np.inf  # the speed limit: no joint turns more than this (radians) from one frame to the next
+    turn: np.ndarray | None = None  # (F - 1, n_dof) the motion's own turns between frames (with a speed limit)
 
 
 # ----------------------------------------------------------------------------- the energy and its minimiser
 
 
 def _energy(k: _ClipKernel, p: _Problem, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
-    """Each frame's share of E ``(F,)``, the smoothness terms ``(F - 1,)`` and the task's evaluation."""
+    """Each frame's own terms of E ``(F,)``, the terms between frames ``(F - 1,)`` and the task's evaluation."""
     ev = k.evaluate(p.task, k.state(p.ref, d))
     task = np.einsum("br,br->b", ev[1], ev[1])
-    return task + p.near * np.einsum("bi,bi->b", d, d), _smoothness(p, d), ev
+    return task + p.near * np.einsum("bi,bi->b", d, d), _smoothness(k, p, d), ev
 
 
-def _smoothness(p: _Problem, d: np.ndarray) -> np.ndarray:
+def _smoothness(k: _ClipKernel, p: _Problem, d: np.ndarray) -> np.ndarray:
+    """The terms between frames ``(F - 1,)``: smoothness relative to the motion, and the speed limit's penalty."""
     diff = d[1:] - d[:-1]
-    return p.smooth * np.einsum("bi,bi->b", diff, diff)
+    out = p.smooth * np.einsum("bi,bi->b", diff, diff)
+    if np.isfinite(p.speed):
+        over = np.maximum(_speeds(k, p.turn + diff) - p.speed, 0.0)
+        out = out + SPEED_WEIGHT ** 2 * np.einsum("bj,bj->b", over, over)
+    return out
+
+
+def _speeds(k: _ClipKernel, v: np.ndarray) -> np.ndarray:
+    """``(F - 1, joints)`` how far each joint turns (balls, then hinges) given the turns ``v`` ``(F - 1, n_dof)``:
+    to first order, the motion's own turn plus the change of the displacement (a ball's local rotation vector)."""
+    balls = np.linalg.norm(v[:, k.ball_cols].reshape(len(v), len(k.balls), 3), axis=2)
+    return np.concatenate([balls, np.abs(v[:, k.hinge_cols])], axis=1)
 
 
 def _shares(own: np.ndarray, sm: np.ndarray) -> np.ndarray:
@@ -119,15 +140,52 @@ def _normal_equations(k: _ClipKernel, p: _Problem, d: np.ndarray, ev: tuple, lam
     rhs[1:] -= p.smooth[:, None] * diff
     rhs[:-1] += p.smooth[:, None] * diff
     h += ((p.near + lam * lam + coupling)[:, None, None]) * np.eye(n)
-    return h, rhs
+    sub = -(p.smooth[:, None, None] * np.eye(n)) if p.smooth.any() else None
+    if np.isfinite(p.speed):
+        sub = _speed_limit(k, p, d, h, rhs, sub)
+    return h, rhs, sub
+
+
+def _speed_limit(k: _ClipKernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs: np.ndarray,
+                 sub: np.ndarray | None) -> np.ndarray | None:
+    """The speed limit's penalty ``SPEED_WEIGHT^2 max(0, |v| - speed)^2`` per joint turn ``v`` between frames
+    added to the Gauss-Newton model (in place in ``h`` and ``rhs``; returns the coupling blocks, None if none):
+    its residual ``SPEED_WEIGHT (|v| - speed) u`` (``u = v / |v|``), with ``dv/dd_{f+1} = -dv/dd_f = I``."""
+    v = p.turn + (d[1:] - d[:-1])
+    speeds = _speeds(k, v)
+    active = speeds > p.speed
+    if not active.any():
+        return sub
+    f, n = d.shape
+    if sub is None:
+        sub = np.zeros((f - 1, n, n))
+    nb = len(k.balls)
+    cols = [k.ball_cols[3 * j:3 * j + 3] for j in range(nb)] + [k.hinge_cols[j:j + 1] for j in range(len(k.hinges))]
+    for j in np.flatnonzero(active.any(axis=0)):
+        pairs = np.flatnonzero(active[:, j])
+        c = cols[j]
+        vj = v[np.ix_(pairs, c)]
+        mag = speeds[pairs, j]
+        u = vj / mag[:, None]
+        shrink = 1.0 - p.speed / mag
+        uu = u[:, :, None] * u[:, None, :]
+        kk = SPEED_WEIGHT ** 2 * (uu + (shrink ** 2)[:, None, None] * (np.eye(len(c)) - uu))  # K^T K
+        kr = SPEED_WEIGHT ** 2 * (mag - p.speed)[:, None] * u  # K^T r
+        block = np.ix_(pairs, c, c)
+        h[np.ix_(pairs + 1, c, c)] += kk
+        h[block] += kk
+        sub[block] -= kk
+        rhs[np.ix_(pairs + 1, c)] -= kr
+        rhs[np.ix_(pairs, c)] += kr
+    return sub
 
 
 def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float,
               floor: float = 1e-9) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
     """Levenberg-Marquardt on E from ``d`` ``(F, n_dof)``: ``(d, iterations, converged (F,), E per iteration)``.
 
-    Stops when every frame meets its tolerances and its last step was below ``stop`` radians or its damping
-    reached the cap (it no longer improves), or after ``iterations``.
+    Stops when every frame's last step was below ``stop`` radians or its damping reached the cap (it no longer
+    improves), or after ``iterations``.
     """
     f, n = d.shape
     d = k.clip(p.ref, d.copy())
@@ -141,7 +199,7 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         for count in range(1, iterations + 1):
             it = count
-            h, rhs = _normal_equations(k, p, d, ev, lam)
+            h, rhs, sub = _normal_equations(k, p, d, ev, lam)
             # bounds the step pushes against are frozen in it: a hinge at its limit, a thorax at Max Lean
             theta = p.ref.theta + d[:, k.hinge_cols]
             g_h = rhs[:, k.hinge_cols]
@@ -160,13 +218,14 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
                 if at.any():
                     h[np.ix_(np.flatnonzero(at), th, th)] += FREEZE * (u[at, :, None] * u[at, None, :])
                     rhs[np.ix_(np.flatnonzero(at), th)] -= out[at, None] * u[at]
-            sub = -(p.smooth[:, None, None] * eye)
+            coupled = sub is not None  # (with no term between frames each frame's block is solved on its own)
             if p.fixed.any():
                 fx = p.fixed
                 h[fx] = eye
                 rhs[fx] = 0.0
-                sub[fx[1:] | fx[:-1]] = 0.0
-            step = block_tridiagonal_solve(h, sub, rhs)
+                if coupled:
+                    sub[fx[1:] | fx[:-1]] = 0.0
+            step = block_tridiagonal_solve(h, sub, rhs) if coupled else spd_solve(h, rhs, small_batch=0)
             # a hinge the step would carry past its limit is stepped onto the limit and held there (an active set)
             t_new = theta + step[:, k.hinge_cols]
             cross = (t_new < k.lo) | (t_new > k.hi)
@@ -176,7 +235,7 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
                 goal = np.clip(t_new, k.lo, k.hi)[fb, hb] - theta[fb, hb]
                 h[fb, cols, cols] += FREEZE
                 rhs[fb, cols] += FREEZE * goal
-                step = block_tridiagonal_solve(h, sub, rhs)
+                step = block_tridiagonal_solve(h, sub, rhs) if coupled else spd_solve(h, rhs, small_batch=0)
             trial = k.clip(p.ref, d + step)
             if th is not None:
                 r = np.linalg.norm(trial[:, th], axis=1)
@@ -190,7 +249,7 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
             sm_t = np.where(np.isfinite(sm_t), sm_t, np.inf)
             better = _shares(own_t, sm_t) < _shares(own, sm)
             mixed = np.where(better[:, None], trial, d)
-            sm_m = _smoothness(p, mixed)
+            sm_m = _smoothness(k, p, mixed)
             own_m = np.where(better, own_t, own)
             if better.any() and own_m.sum() + sm_m.sum() < total:
                 keep = better
@@ -208,11 +267,10 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
                 ev = _select(keep, ev_t, ev)
             new_total = float(own.sum() + sm.sum())
             history.append(new_total)
-            conv = _converged(p, ev)
-            # done: every frame on target and settled (its last step below ``stop``), or stalled (damped to the cap)
+            # done: every frame settled (its last step below ``stop``) or stalled (damped to the cap)
             if keep.any():
                 last = np.where(keep, np.abs(trial - d_before).max(axis=1), last)
-            if ((conv & (last < stop)) | (lam >= 1e4)).all():
+            if ((last < stop) | (lam >= 1e4)).all():
                 break
     return d, it, _converged(p, ev), history
 
@@ -277,7 +335,11 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     lean = _lean_bounds(fade, opts) if thorax else np.full(f, np.inf)
     task = _Task(arrays, soft_tp, tr, np.where(eased, max(opts.tolerance, EASED_TOLERANCE), opts.tolerance),
                  wo=np.ones(f))
-    p = _Problem(task, ref, NEAR_WEIGHT ** 2, smooth, lean, fixed, float(opts.angle_tolerance))
+    # the speed limit: no joint turns faster than SPEED_LIMIT times the motion's fastest turn (none: a still motion)
+    turn = k.difference(ref.take(np.arange(f - 1)), ref.take(np.arange(1, f)))
+    motion_speed = float(_speeds(k, turn).max(initial=0.0))
+    p = _Problem(task, ref, NEAR_WEIGHT ** 2, smooth, lean, fixed, float(opts.angle_tolerance),
+                 SPEED_LIMIT * motion_speed if motion_speed > opts.angle_tolerance else np.inf, turn)
     # a start far from its targets (a rest start): the path first as a heavily smoothed one, then less smoothed
     # level by level (a homotopy in rho), so that every frame settles on the branch of its neighbours
     hand = k.pose(arrays, k.state(ref, d))
@@ -298,35 +360,23 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
             total += it
             level /= RHO_STEP
     motion_far = np.linalg.norm(goal - k.pose(arrays, ref).end, axis=1)
-    rough = np.zeros(f, dtype=bool)  # frames where the task cannot be met (out of reach, held, the rotation)
-    w = np.zeros(f)  # REACH_SMOOTH's fade around them
     for _round in range(OUTER_ROUNDS + 1):
         d, it, _conv, _history = _minimise(k, p, d, opts.damping, min(LEVEL_ITERATIONS, opts.max_iterations),
                                            opts.null_space_tolerance)
         # the limit of the same energy as its regularisation goes to 0 (where the hand pins the pose): the task met
         # to its tolerance by the smallest damped step, the null space left where it is (a weight mu^2 leaves the
-        # hand about mu^2 |d| / |J| off); frames near those whose task cannot be met keep the regularised path
-        d, it2, conv, history = _minimise(k, p._replace(near=0.0, smooth=np.zeros(f - 1), fixed=fixed | (w > 0.0)),
-                                          d, POLISH_DAMPING, opts.max_iterations, opts.null_space_tolerance,
-                                          POLISH_DAMPING)
+        # hand about mu^2 |d| / |J| off); the speed limit stays, so the hand is left short rather than popping
+        d, it2, _conv, history = _minimise(k, p._replace(near=0.0, smooth=np.zeros(f - 1)), d, POLISH_DAMPING,
+                                           min(2 * LEVEL_ITERATIONS, opts.max_iterations),
+                                           opts.null_space_tolerance, POLISH_DAMPING)
         total += it + it2
-        changed = False
-        # where the task cannot be met the hand no longer pins the pose: there, and faded in over the reach window
-        # around it, the path's smoothness weighs REACH_SMOOTH more (the same energy, re-weighted)
-        more = ~conv & ~rough & ~fixed
-        if more.any():
-            rough |= more
-            w = _fade(rough, int(opts.reach_window))
-            p = p._replace(smooth=(SMOOTH_WEIGHT + REACH_SMOOTH * np.maximum(w[1:], w[:-1])) ** 2)
-            changed = True
-        if k.ow is not None:
-            # never farther from the target than the motion's own pose: there the hand's rotation counts half as much
-            worse = (np.linalg.norm(goal - k.pose(arrays, k.state(ref, d)).end, axis=1) > motion_far) & ~fixed
-            if worse.any():
-                task.wo[worse] *= 0.5
-                changed = True
-        if not changed:
+        if k.ow is None:
             break
+        # never farther from the target than the motion's own pose: there the hand's rotation counts half as much
+        worse = (np.linalg.norm(goal - k.pose(arrays, k.state(ref, d)).end, axis=1) > motion_far) & ~fixed
+        if not worse.any():
+            break
+        task.wo[worse] *= 0.5
     # the residuals are the solve's (what the hand was asked); an influence then blends the pose with the motion
     st = k.state(ref, d)
     pose = k.pose(arrays, st)
