@@ -80,11 +80,16 @@ def _side(row: Row | None) -> str:
             f"{_f(row.seconds, '.2f', 7)}")
 
 
-def _speed(ours: float, theirs: float) -> str:
+def _speed(ours: float, theirs: float, ours_frames: int = 0, theirs_frames: int = 0) -> str:
+    """Blender's bake time over ours, "ours Nx faster"; per frame where the two sides baked different frames (the
+    window: the stand-in leaves the scene at 24 fps, so its 1 s window is 24 frames on a 120 fps clip)."""
     if ours <= 0.0 or theirs <= 0.0:
         return "-"
-    r = theirs / ours
-    return f"ours {r:.2f}x faster" if r >= 1.0 else f"ours {r:.2f}x (Blender {1.0 / r:.1f}x faster)"
+    per_frame = ours_frames != theirs_frames and ours_frames > 0 and theirs_frames > 0
+    r = theirs / ours * (ours_frames / theirs_frames if per_frame else 1.0)
+    text = f"ours {r:.2f}x faster" if r >= 1.0 else f"ours {r:.2f}x (Blender {1.0 / r:.1f}x faster)"
+    return text + (f" per frame ({theirs / ours:.2f}x in seconds, {ours_frames} against {theirs_frames} frames)"
+                   if per_frame else "")
 
 
 class Totals:
@@ -116,7 +121,7 @@ def _scenario_line(name: str, s: dict, native: bool) -> str:
         b = s["blender"]
         line += (f"; Blender {b['ok']}/{b['n']} pass, {b['seconds']:.1f} s baking {b['frames']} frames "
                  f"({1e3 * b['seconds'] / max(b['frames'], 1):.2f} ms a frame); "
-                 f"{_speed(o['both_seconds'], b['both_seconds'])}")
+                 f"{_speed(o['both_seconds'], b['both_seconds'], o['both_frames'], b['both_frames'])}")
         if s["both"] != s["n"]:
             line += f" (on the {s['both']} of {s['n']} rows both sides baked)"
     return line
@@ -137,7 +142,7 @@ def _markdown(command: str, totals: Totals, scenarios: list[str], native: bool, 
         s = totals.summary(sc)
         o, b = s["ours"], s["blender"]
         if native:
-            speed = _speed(o["both_seconds"], b["both_seconds"])
+            speed = _speed(o["both_seconds"], b["both_seconds"], o["both_frames"], b["both_frames"])
             lines.append(f"| {NAMES[sc]} | {s['n']} | {o['ok']}/{o['n']} | {b['ok']}/{b['n']} | {o['seconds']:.1f} "
                          f"({1e3 * o['seconds'] / max(o['frames'], 1):.2f}) | {b['seconds']:.1f} "
                          f"({1e3 * b['seconds'] / max(b['frames'], 1):.2f}) | {speed} |")
@@ -211,6 +216,9 @@ def main() -> int:
         notes.append("Blender: the judge's stand-in (../shared/tools/roundtrip/native: Blender's BVH importer, IK "
                      "constraint, nla.bake of the chain's bones), the same judge script and clip, run beside ours "
                      "per clip; speed = Blender's bake seconds / ours on the rows both baked")
+        notes.append("the stand-in leaves the scene at 24 fps where ours sets the clip's frame rate, so on clips not "
+                     "at 24 fps the judge's edit waves (2 s) and its 1 s window span other frames on Blender's side "
+                     "(as with NATIVE=1 run.sh); where the two sides bake different frames the speed is per frame")
     if settings:
         notes.append(f"our settings: {settings}")
     for note in notes:
@@ -250,8 +258,8 @@ def main() -> int:
                 totals.add(scenario, ours, theirs)
                 line = f"{path.stem[:34]:34} {chain:8} {scenario:9} {_side(ours)}"
                 if native:
-                    speed = (_speed(ours.seconds, theirs.seconds) if ours and theirs and ours.seconds
-                             and theirs.seconds else "-")
+                    speed = (_speed(ours.seconds, theirs.seconds, ours.frames, theirs.frames)
+                             if ours and theirs and ours.seconds and theirs.seconds else "-")
                     line += f" | {_side(theirs)} | {speed}"
                 bad = [f"{who}: {r.note}" for who, r in (("ours", ours), ("Blender", theirs))
                        if r is not None and r.note and not r.ok]
@@ -276,7 +284,11 @@ def main() -> int:
               f"{sum(r.seconds or 0.0 for r in theirs):.1f} s baking", end="")
     print(f"\nload average at end: {', '.join(f'{x:.2f}' for x in load[1])}")
     if args.doc:
-        key = "bench roundtrip" + (" --native" if native else "") + (f" --mode {args.mode}" if args.mode else "")
+        # one section per kind of run (a run of the same kind replaces it; the section names its command)
+        key = " ".join(["bench roundtrip", *(["--native"] if native else ["--judge"] if use_judge else []),
+                        *([f"--mode {args.mode}"] if args.mode else []),
+                        *([f"--frames {args.frames}"] if args.frames != 900 else []),
+                        *([f"--scenario {sc}" for sc in scenarios] if len(scenarios) < len(ALL_SCENARIOS) else [])])
         write_doc_section(DOC, key, _markdown(command, totals, scenarios, native, tuple(load), notes))
         print(f"wrote {DOC.relative_to(ROOT)} ({key})")
     return 0
