@@ -26,8 +26,8 @@ CHAIN_ITEMS = (
 MODE_ITEMS = (
     ("ROBUST", "Robust", "Adaptive damping, step clamp, joint limits and a pull toward the original motion"),
     ("SEED", "Seed", "The original write-up's loop: constant damping, stop when |e_p|^2 + |e_q|^2 < 0.1"),
-    ("CLIP", "Whole Clip", "One energy over the whole clip (task, near the motion, smooth in time, Max Lean) "
-     "minimised by one Levenberg-Marquardt loop"),
+    ("CLIP", "Whole Clip", "One energy over the whole clip (the task, near the motion, smooth in time, a speed "
+     "limit; the hinge limits and Max Lean as bounds) minimised by one Levenberg-Marquardt loop"),
 )
 
 

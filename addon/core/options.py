@@ -20,7 +20,8 @@ class SolverOptions:
     """Solver settings, validated once when made (``SolverError`` names the option and its range).
 
     Attributes:
-        mode: ``"robust"`` or ``"seed"`` (the write-up's loop).
+        mode: ``"clip"`` (the whole-clip solver, :mod:`addon.core.whole_clip`), ``"robust"`` (the per-frame kernel
+            with its coherence stages) or ``"seed"`` (the write-up's loop).
         damping: lambda > 0 (seed: constant; robust: the initial adaptive damping, J in metres).
         max_iterations: steps per frame (per solve attempt), >= 1.
         tolerance: position tolerance in metres, > 0 (robust).
