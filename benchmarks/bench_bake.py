@@ -553,7 +553,9 @@ def main() -> None:
                     f"{n} frames, THORAX 8 DOF with orientation, the Empty on the hand path + {OFFSET_M * 100:g} cm. "
                     "Blender's rows (but the last) bake a copy of the armature with nothing of ours on it (our "
                     "armature out of the scene meanwhile), only the chain's bones, visual keying; medians of "
-                    f"{args.repeat} runs.", "",
+                    f"{args.repeat} runs. Blender's IK: Legacy, 500 iterations, use_rotation, chain_count "
+                    f"{len(rig.path)}; its 8 DOF locks (lock_ik): "
+                    + ", ".join(f"{b} {''.join(v).upper()}" for b, v in locks.items()) + ".", "",
                     "| method | s total | µs a frame | max pos mm | max angle ° | time / ours |",
                     "|---|---|---|---|---|---|"]
             body += [f"| {label} | {t:.3f} | {t / n * 1e6:.1f} | {err[0]:.4f} | {err[1]:.4f} | {t / t_ours:.1f}x |"
