@@ -25,7 +25,8 @@ _targets = targets_of
 
 
 def _opts(**kw) -> SolverOptions:
-    return SolverOptions(**kw)
+    """The robust solver's options (this file tests its kernel and stages; test_core_whole_clip the default's)."""
+    return SolverOptions(**{"mode": "robust", **kw})
 
 
 # ----------------------------------------------------------------------------- the kernel's Jacobian
@@ -134,7 +135,7 @@ def test_single_frame_is_the_same_kernel() -> None:
     many = solve_sequence(chain, frames, tp, tr, _opts(coherence=False))
     for i in (0, 17, 39):
         one = ChainFrames(*(np.asarray(a)[i:i + 1] for a in frames))
-        r1 = solve_dls(chain, one, tp[i], tr[i])
+        r1 = solve_dls(chain, one, tp[i], tr[i], _opts(coherence=False))
         assert r1.converged[0] == many.converged[i] and r1.iterations[0] == many.iterations[i]
         np.testing.assert_allclose(r1.local_rotations[0], many.local_rotations[i], atol=1e-6)  # batch-size rounding
 

@@ -136,4 +136,4 @@ def test_chunks_continue_from_the_given_first_frame_and_influence_blends_in_join
     np.testing.assert_allclose(blended.q[0], np.asarray(frames.q_animated)[0], atol=1e-9)  # weight 0: the motion
     assert blended.converged[-1]  # weight 1: the solve
     with pytest.raises(SolverError, match="influence"):  # the robust solver has no joint-space blend
-        solve_sequence(chain, frames, tp, None, SolverOptions(), influence=w)
+        solve_sequence(chain, frames, tp, None, SolverOptions(mode="robust"), influence=w)

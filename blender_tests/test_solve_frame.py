@@ -16,11 +16,17 @@ from test_bake import _setup
 pytestmark = requires_bpy
 
 
-@pytest.mark.parametrize("chain,use_orientation,use_joint_limits,settle", [
-    ("THORAX", True, True, 2), ("LEFT_ARM", False, True, 2), ("THORAX", False, True, 2), ("THORAX", True, False, 2),
-    ("LEFT_ARM", True, True, 2),  # (5 DOF cannot match position and rotation: unconverged, restarts)
-    ("THORAX", True, True, 0), ("THORAX", False, True, 1)])  # the Settle Iterations setting reaches both paths
-def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limits, settle):
+@pytest.mark.parametrize("chain,use_orientation,use_joint_limits,settle,mode", [
+    ("THORAX", True, True, 2, "ROBUST"), ("LEFT_ARM", False, True, 2, "ROBUST"), ("THORAX", False, True, 2, "ROBUST"),
+    ("THORAX", True, False, 2, "ROBUST"),
+    ("LEFT_ARM", True, True, 2, "ROBUST"),  # (5 DOF cannot match position and rotation: unconverged, restarts)
+    ("THORAX", True, True, 0, "ROBUST"), ("THORAX", False, True, 1, "ROBUST"),  # Settle Iterations reaches both
+    ("THORAX", True, True, 2, "CLIP"), ("LEFT_ARM", False, True, 2, "CLIP"), ("THORAX", False, False, 2, "CLIP")])
+def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limits, settle, mode):
+    """Solve Frame poses the chain as the bake would on that frame. The robust solver solves each frame alone,
+    so the two agree to the last rounding; the whole-clip solver couples a frame to its neighbours (smooth in
+    time, the speed limit), so alone it meets the same target where the bake does, on the same branch (every
+    bone within 1 deg of the bake's)."""
     import bpy
 
     from addon.blender import solve
@@ -28,6 +34,7 @@ def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limi
 
     obj, target, frames, hand = _setup(chain, use_orientation)
     obj.mocap_ik.use_joint_limits = use_joint_limits
+    obj.mocap_ik.mode = mode
     obj.mocap_ik.settle_iterations = settle
     obj.mocap_ik.lean_limit = math.radians(40.0 + settle)  # Max Lean reaches the solver too
     scene = bpy.context.scene
@@ -50,8 +57,16 @@ def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limi
         np.testing.assert_allclose(one.chain.hinge_axes, batch.chain.hinge_axes, atol=1e-12)
         np.testing.assert_array_equal(one.chain.limits, batch.chain.limits)
         res = solve.solve_frame(scene, obj)
-        assert res.converged == bool(result.converged[i])
         bpy.context.view_layer.update()
+        if mode == "CLIP":
+            assert res.converged or not result.converged[i]
+            for k, name in enumerate(rig.ik_bones):
+                got = np.array(obj.pose.bones[name].matrix_basis.to_3x3(), dtype=np.float64)
+                cos = (np.trace(got.T @ result.local_rotations[i, k]) - 1.0) / 2.0
+                assert np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) <= 1.0, f"frame {i} {name}"
+            checked += 1
+            continue
+        assert res.converged == bool(result.converged[i])
         for k, name in enumerate(rig.ik_bones):
             got = np.array(obj.pose.bones[name].matrix_basis.to_3x3(), dtype=np.float64)
             # (a redundant chain's null-space settling, and an unconverged frame's stall point, stop on thresholds

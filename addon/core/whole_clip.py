@@ -196,7 +196,7 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
     history = [float(own.sum() + sm.sum())]
     last = np.full(f, np.inf)
     it = 0
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+    with np.errstate(over="ignore", under="ignore", invalid="ignore", divide="ignore"):
         for count in range(1, iterations + 1):
             it = count
             h, rhs, sub = _normal_equations(k, p, d, ev, lam)
