@@ -11,7 +11,9 @@ path in ``--target-path``), is baked, and is written to ``<output>/<clip>.bvh|.b
 crash loses only the clip it happened on (that worker is replaced); ``--jobs 0`` runs them in this
 process. At the end ``<output>/summary.json`` is written and a table printed on stdout; progress goes
 to stderr, one line per finished clip. Exit status: 0 every clip worked (or was skipped by
-``--resume``), 1 some failed (each named with its reason), 2 a usage error.
+``--resume``), 1 some failed (each named with its reason), 2 a usage error or an output folder that
+cannot be written. With ``--allow-failed-clips`` (render farms) a clip that fails is a result, not a
+failure of the run: the status is 0 unless the run itself could not work (no worker process could start).
 
 This file is both a module of the add-on and a script: run with ``--python`` it loads the add-on
 package it sits in (without touching ``sys.path``) and registers it unless it is already enabled.
@@ -100,11 +102,16 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--shard", metavar="K/N",
                       help="bake only the K-th of N equal parts of the (sorted) input list (render farms)")
     bake.add_argument("--summary", metavar="FILE", help="where to write the summary (default <output>/summary.json)")
+    bake.add_argument("--allow-failed-clips", action="store_true",
+                      help="exit 0 although some clips failed (each is still named with its reason in the table "
+                           "and the summary); only a run that cannot work exits non-zero (render farms)")
     merge = sub.add_parser("merge", help="merge the summaries of several batch runs into <output>/summary.json",
                            description="Merge summary files (e.g. one per render-farm task) into one summary.json "
                                        "and print the table; exit 1 when any clip failed.")
     merge.add_argument("output", help="the batch output folder")
     merge.add_argument("summaries", nargs="*", help="summary files (default: <output>/summaries/*.json)")
+    merge.add_argument("--allow-failed-clips", action="store_true",
+                       help="exit 0 although some clips failed (they are still counted and named)")
     sub.add_parser("worker", help=argparse.SUPPRESS)
     return parser
 
@@ -303,7 +310,9 @@ def _run_workers(clips: list[Path], options: dict, jobs: int, per_process: int, 
                         try:
                             worker = _Worker(options, log_dir)
                         except OSError as err:
-                            done(_failed(clip, f"cannot start a Blender worker process: {err}"))
+                            # Not the clip's fault: the run itself cannot work (it fails even with
+                            # --allow-failed-clips).
+                            done({**_failed(clip, f"cannot start a Blender worker process: {err}"), "fatal": True})
                             continue
                     done(worker.run(clip))
             finally:
@@ -357,7 +366,7 @@ def _progress(result: dict, n: int, total: int) -> None:
 def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
     import bpy
 
-    from .core.batch import count_statuses, expand_inputs, format_findings, format_table, is_up_to_date, output_paths
+    from .core.batch import count_statuses, expand_inputs, failed_clips, is_up_to_date, output_paths
 
     t0 = time.perf_counter()
     options = _options(args)
@@ -373,6 +382,7 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
         from .core.batch import UsageError
 
         raise UsageError(f"--output: cannot make the folder {out}: {err.strerror or err}") from err
+    _check_writable(out, "--output")
     results: list[dict] = []
     lock = threading.Lock()
     total = len(clips)
@@ -408,6 +418,7 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
         "jobs": args.jobs,
         "clips": len(results),
         **counts,
+        "failed_clips": failed_clips(results),
         "wall_seconds": round(wall, 3),
         "clips_per_minute": round(60.0 * len(results) / wall, 2) if wall > 0 else None,
         "options": options,
@@ -415,14 +426,41 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
     }
     summary_path = Path(args.summary).absolute() if args.summary else out / "summary.json"
     _write_summary(summary_path, summary)
+    _print_end(results, f"in {wall:.1f} s; summary: {summary_path}")
+    return _exit_status(results, args.allow_failed_clips)
+
+
+def _print_end(results: list[dict], tail: str) -> None:
+    """The table, the findings, the failed clips (last, so they are the last thing a log shows) and the counts."""
+    from .core.batch import count_statuses, format_failures, format_findings, format_table
+
     print(format_table(results))
-    findings = format_findings(results)
-    if findings:
-        print(findings)
-    print(f"{counts['ok']} ok, {counts['failed']} failed, {counts['skipped']} skipped in {wall:.1f} s; "
-          f"summary: {summary_path}")
+    for block in (format_findings(results), format_failures(results)):
+        if block:
+            print(block)
+    counts = count_statuses(results)
+    failed = f"{counts['failed']} FAILED" if counts["failed"] else "0 failed"
+    print(f"{counts['ok']} ok, {failed}, {counts['skipped']} skipped {tail}")
     sys.stdout.flush()
-    return 1 if counts["failed"] else 0
+
+
+def _exit_status(results: list[dict], allow_failed: bool) -> int:
+    """1 when a clip failed (with ``allow_failed`` only when the run itself could not work), else 0."""
+    if any(r.get("fatal") for r in results):
+        return 1
+    return 0 if allow_failed or not any(r["status"] == "failed" for r in results) else 1
+
+
+def _check_writable(folder: Path, what: str) -> None:
+    """Refuse the run when ``folder`` cannot take a new file (a read-only share, no permission, a full disk)."""
+    from .core.batch import UsageError
+
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".mocap_ik-write-check-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise UsageError(f"{what}: cannot write in {folder}: {err.strerror or err}") from err
 
 
 def _write_summary(path: Path, summary: dict) -> None:
@@ -433,12 +471,15 @@ def _write_summary(path: Path, summary: dict) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise UsageError(f"--summary: cannot make the folder {path.parent}: {err.strerror or err}") from err
-    write_text_atomic(path, json.dumps(summary, indent=2) + "\n")
+    try:
+        write_text_atomic(path, json.dumps(summary, indent=2) + "\n")
+    except OSError as err:
+        raise UsageError(f"--summary: cannot write {path}: {err.strerror or err}") from err
 
 
 def _merge_command(args: argparse.Namespace) -> int:
     """``merge OUTPUT [SUMMARIES...]``: one summary.json and table from several runs' summaries."""
-    from .core.batch import UsageError, count_statuses, format_findings, format_table, merge_summaries
+    from .core.batch import UsageError, merge_summaries
 
     out = Path(args.output).absolute()
     files = [Path(p) for p in args.summaries] or sorted((out / "summaries").glob("*.json"))
@@ -452,15 +493,8 @@ def _merge_command(args: argparse.Namespace) -> int:
             raise UsageError(f"cannot read the summary {f}: {err}") from err
     summary = merge_summaries(parts)
     _write_summary(out / "summary.json", summary)
-    print(format_table(summary["results"]))
-    findings = format_findings(summary["results"])
-    if findings:
-        print(findings)
-    counts = count_statuses(summary["results"])
-    print(f"{counts['ok']} ok, {counts['failed']} failed, {counts['skipped']} skipped in {len(files)} summaries; "
-          f"summary: {out / 'summary.json'}")
-    sys.stdout.flush()
-    return 1 if counts["failed"] else 0
+    _print_end(summary["results"], f"in {len(files)} summaries; summary: {out / 'summary.json'}")
+    return _exit_status(summary["results"], args.allow_failed_clips)
 
 
 def _previous_result(path: Path | None) -> dict:

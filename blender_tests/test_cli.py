@@ -310,3 +310,65 @@ def test_shards_and_merge_as_a_farm_runs_them(tmp_path, capsys):
                                                                       ("d", "failed")]
     assert "d" in printed and "failed" in printed
     assert _main(["merge", tmp_path / "nothing"]) == 2
+
+
+def test_allow_failed_clips_makes_a_bad_clip_a_result(tmp_path, capsys):
+    """--allow-failed-clips (the farm's tasks): a clip that cannot be baked is named with its reason in the table,
+    the summary and the last lines printed, and the run exits 0; so does `merge --allow-failed-clips`."""
+    bad = tmp_path / "broken.bvh"
+    bad.write_text(BAD)
+    out = tmp_path / "out"
+    argv = ["bake", bad, SAMPLE, "--target-offset", "0,0,0", "--frames", "1:5", "--format", "json", "--output", out,
+            "--jobs", "0", "--summary", out / "summaries" / "bake-1.json"]
+    assert _main(argv) == 1  # without the option, as before
+    capsys.readouterr()
+    assert _main([*argv, "--allow-failed-clips"]) == 0
+    printed = capsys.readouterr().out
+    summary = json.loads((out / "summaries" / "bake-1.json").read_text())
+    assert (summary["ok"], summary["failed"]) == (1, 1)
+    assert len(summary["failed_clips"]) == 1 and summary["failed_clips"][0]["clip"] == "broken"
+    assert "line 6" in summary["failed_clips"][0]["reason"]
+    tail = printed.strip().splitlines()[-3:]  # the failed clips and the counts end the log
+    assert tail[0].startswith("FAILED: 1 of 2 clips") and tail[1].startswith("  broken: broken.bvh: line 6"), tail
+    assert tail[2].startswith("1 ok, 1 FAILED, 0 skipped"), tail
+    assert _main(["merge", out]) == 1
+    capsys.readouterr()
+    assert _main(["merge", out, "--allow-failed-clips"]) == 0
+    printed = capsys.readouterr().out
+    merged = json.loads((out / "summary.json").read_text())
+    assert merged["failed"] == 1 and merged["failed_clips"][0]["clip"] == "broken"
+    assert "FAILED: 1 of 2 clips" in printed and printed.strip().splitlines()[-1].startswith("1 ok, 1 FAILED")
+
+
+def test_a_run_that_cannot_work_fails_even_with_allow_failed_clips(tmp_path, monkeypatch, capsys):
+    """What is not a clip's fault still fails the run: an output folder that cannot be written (exit 2, before any
+    clip is baked) and a worker process that cannot start (exit 1)."""
+    import tempfile
+
+    from addon import cli
+
+    out = tmp_path / "out"
+    out.mkdir()
+    real_mkstemp = tempfile.mkstemp
+
+    def read_only(*args, **kwargs):
+        if str(kwargs.get("dir", "")) == str(out):
+            raise PermissionError(13, "Permission denied")
+        return real_mkstemp(*args, **kwargs)
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    argv = ["bake", SAMPLE, "--target-offset", "0,0,0", "--frames", "1:5", "--format", "json", "--output", out,
+            "--allow-failed-clips"]
+    assert _main([*argv, "--jobs", "0"]) == 2
+    assert f"--output: cannot write in {out}: Permission denied" in capsys.readouterr().err
+    assert not (out / "summary.json").exists() and not (out / "trial001_like_reach.json").exists()
+    monkeypatch.setattr(tempfile, "mkstemp", real_mkstemp)
+
+    def no_blender() -> list[str]:
+        return [str(tmp_path / "no-such-blender")]
+
+    monkeypatch.setattr(cli, "_worker_command", no_blender)
+    assert _main([*argv, "--jobs", "1"]) == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failed"] == 1 and "cannot start a Blender worker process" in summary["failed_clips"][0]["reason"]
+    capsys.readouterr()

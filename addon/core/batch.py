@@ -21,7 +21,8 @@ from .errors import MocapIKError
 
 __all__ = ["FORMATS", "UsageError", "parse_edits", "parse_vector", "parse_frames", "parse_formats", "expand_inputs",
            "clip_name", "output_paths", "is_up_to_date", "TargetPath", "parse_target_csv", "format_table",
-           "format_findings", "count_statuses", "parse_shard", "shard", "merge_summaries"]
+           "format_findings", "format_failures", "failed_clips", "count_statuses", "parse_shard", "shard",
+           "merge_summaries"]
 
 #: Output formats of the batch command, in the order they are written.
 FORMATS = ("bvh", "blend", "json")
@@ -293,6 +294,21 @@ def format_findings(results: list[dict]) -> str:
     return "\n".join(["findings:", *lines]) if lines else ""
 
 
+def failed_clips(results: list[dict]) -> list[dict]:
+    """``[{"clip", "reason"}]`` of the clips that failed, in the results' order."""
+    return [{"clip": r["clip"], "reason": r.get("reason") or "?"} for r in results if r["status"] == "failed"]
+
+
+def format_failures(results: list[dict]) -> str:
+    """The clips that failed, below the table and the findings: a head line with the count, then one line per clip
+    with its reason; empty when none failed."""
+    failed = failed_clips(results)
+    if not failed:
+        return ""
+    head = f"FAILED: {len(failed)} of {len(results)} clips could not be baked (no outputs written for them):"
+    return "\n".join([head, *(f"  {f['clip']}: {f['reason']}" for f in failed)])
+
+
 def count_statuses(results: list[dict]) -> dict[str, int]:
     """``{"ok": n, "failed": n, "skipped": n}``."""
     return {s: sum(1 for r in results if r["status"] == s) for s in ("ok", "failed", "skipped")}
@@ -333,6 +349,7 @@ def merge_summaries(parts: list[dict]) -> dict:
         "summaries": len(parts),
         "clips": len(merged),
         **counts,
+        "failed_clips": failed_clips(merged),
         "wall_seconds": round(sum(float(p.get("wall_seconds") or 0.0) for p in parts), 3),
         "results": merged,
     }

@@ -5,11 +5,18 @@
 // Install: copy this file into the `scripts` folder next to the flamenco-manager executable and
 // restart the Manager (see docs/farm.md). Every task runs, on a Worker,
 //
-//   {blender} -b --factory-startup --python <cli> -- bake <clips...> <batch args> --output <dir>
-//             --jobs <n> --resume --summary <dir>/summaries/<task>.json
+//   {blender} -b --factory-startup --python-exit-code 1 --python <cli> -- bake <clips...> <batch args>
+//             --output <dir> --jobs <n> --resume --allow-failed-clips --summary <dir>/summaries/<task>.json
 //
 // and a last task merges the per-task summaries into <dir>/summary.json. Paths are as the Workers
 // see them (shared storage); Flamenco's two-way variables such as {blender} are replaced per Worker.
+//
+// Failures: a clip that cannot be baked is a result, not a task failure (--allow-failed-clips): the
+// task exits 0 and names the clip with its reason in its log and summary, and the merge task counts
+// and lists the failed clips at the end of its log and in summary.json. A task fails (and Flamenco
+// retries it elsewhere and blocklists the Worker as usual) only when the Worker cannot run it:
+// Blender missing, cli.py not found (--python-exit-code 1: Blender would exit 0), the output folder
+// not writable.
 
 const JOB_TYPE = {
     label: "Mocap IK Batch",
@@ -36,8 +43,8 @@ const JOB_TYPE = {
         {
             key: "batch_args", type: "string", visible: "submission",
             default: "--chain THORAX --orientation --target-offset 0,-0.05,0 --format bvh,json",
-            description: "Arguments of 'cli.py bake' other than the clips, --output, --jobs, --resume, --shard " +
-                "and --summary (quote arguments with spaces)",
+            description: "Arguments of 'cli.py bake' other than the clips, --output, --jobs, --resume, --shard, " +
+                "--summary and --allow-failed-clips (quote arguments with spaces)",
         },
         {
             key: "cli", type: "string", required: true, visible: "submission",
@@ -99,7 +106,7 @@ function parseClips(text) {
     return String(text || "").split(/[\n;]/).map((s) => s.trim()).filter((s) => s.length > 0);
 }
 
-const RESERVED = ["--output", "--jobs", "--resume", "--shard", "--summary"];
+const RESERVED = ["--output", "--jobs", "--resume", "--shard", "--summary", "--allow-failed-clips"];
 
 function checkBatchArgs(args) {
     for (const a of args) {
@@ -121,7 +128,9 @@ function pad(n, width) {
 function blenderCommand(settings, cliArgs) {
     return author.Command("exec", {
         exe: settings.blender || "{blender}",
-        args: ["-b", "--factory-startup", "--python", settings.cli, "--"].concat(cliArgs),
+        // --python-exit-code before --python: a cli.py that cannot be read (or raises) fails the task;
+        // without it Blender prints the error and exits 0.
+        args: ["-b", "--factory-startup", "--python-exit-code", "1", "--python", settings.cli, "--"].concat(cliArgs),
     });
 }
 
@@ -160,14 +169,14 @@ function compileJob(job) {
     for (const chunk of chunks) {
         const task = author.Task(chunk.name, "blender");
         task.addCommand(blenderCommand(settings, ["bake"].concat(chunk.clips, batchArgs, chunk.extra, [
-            "--output", output, "--jobs", String(jobs), "--resume",
+            "--output", output, "--jobs", String(jobs), "--resume", "--allow-failed-clips",
             "--summary", path.join(summaries, `${chunk.name}.json`),
         ])));
         job.addTask(task);
         bakeTasks.push(task);
     }
     const merge = author.Task("merge-summaries", "misc");
-    merge.addCommand(blenderCommand(settings, ["merge", output]));
+    merge.addCommand(blenderCommand(settings, ["merge", output, "--allow-failed-clips"]));
     for (const t of bakeTasks) {
         merge.addDependency(t);
     }

@@ -91,13 +91,14 @@ test("1 clip: one bake task with the full command line, then the merge", () => {
     assert.equal(bake.commands[0].type, "exec");
     assert.deepEqual(plain(bake.commands[0].parameters), {
         exe: "{blender}",
-        args: ["-b", "--factory-startup", "--python", "/farm/addons/mocap_ik/cli.py", "--", "bake",
-            "/farm/clips/walk.bvh", "--chain", "THORAX", "--orientation", "--target-offset", "0,-0.05,0",
-            "--format", "bvh,json", "--output", "/farm/out", "--jobs", "1", "--resume",
-            "--summary", "/farm/out/summaries/bake-1-of-1.json"],
+        args: ["-b", "--factory-startup", "--python-exit-code", "1", "--python", "/farm/addons/mocap_ik/cli.py",
+            "--", "bake", "/farm/clips/walk.bvh", "--chain", "THORAX", "--orientation", "--target-offset",
+            "0,-0.05,0", "--format", "bvh,json", "--output", "/farm/out", "--jobs", "1", "--resume",
+            "--allow-failed-clips", "--summary", "/farm/out/summaries/bake-1-of-1.json"],
     });
     assert.equal(merge.name, "merge-summaries");
-    assert.deepEqual(plain(merge.commands[0].parameters.args.slice(-3)), ["--", "merge", "/farm/out"]);
+    assert.deepEqual(plain(merge.commands[0].parameters.args.slice(-4)),
+        ["--", "merge", "/farm/out", "--allow-failed-clips"]);
     assert.deepEqual(merge.dependencies, [bake]);
     assert.match(printed.join("\n"), /1 bake tasks/);
 });
@@ -128,6 +129,7 @@ test("1,000 clips in chunks of 10: 100 tasks with padded names, all clips once, 
     assert.deepEqual(bakes.flatMap(clipsOf), clips);
     assert.ok(bakes.every((t) => clipsOf(t).length === 10));
     const summaries = bakes.map((t) => t.commands[0].parameters.args.at(-1));
+    assert.ok(summaries.every((s) => s.endsWith(".json")));
     assert.equal(new Set(summaries).size, 100);
     assert.equal(tasks.at(-1).dependencies.length, 100);
 });
@@ -155,4 +157,165 @@ test("batch arguments are split like a shell; reserved ones and empty clip lists
     assert.throws(() => compile({clips: " ;\n "}), /clips/);
     const custom = compile({clips: "/farm/a.bvh", blender: "/opt/blender-4.2/blender"}).tasks[0];
     assert.equal(custom.commands[0].parameters.exe, "/opt/blender-4.2/blender");
+});
+
+// ---------------------------------------------------------------------------------------------------
+// A farm that follows Flamenco's documented failure rules (docs: Usage > Failure Handling; the Manager's
+// defaults task_fail_after_softfail_count: 3, blocklist_threshold: 3, and its task state machine):
+// - a task fails when a command exits with a non-zero status (`exec`: "succeeds when the executable exit
+//   status is 0, and fails otherwise"), or cannot start its executable;
+// - a Worker gets to fail a task once: the task is soft-failed and another Worker may take it; when
+//   task_fail_after_softfail_count Workers have failed it, it is failed;
+// - a Worker that fails blocklist_threshold tasks of one type in a job is blocklisted for that type in
+//   that job;
+// - the job fails when 10% of its tasks have failed (integer percentage), or when no Worker is left that
+//   may run a task type it still needs; a failed job cancels its queued and soft-failed tasks;
+// - a task runs when the tasks it depends on are completed; the job is completed when all its tasks are.
+// A job that can neither finish nor fail (a task waits on a failed one) ends "stuck".
+
+const FLAMENCO = {taskFailAfterSoftfailCount: 3, blocklistThreshold: 3, taskFailJobPercentage: 10};
+
+function runFarm(tasks, workers, execute) {
+    const state = new Map(tasks.map((t) => [t, {status: "queued", failedBy: new Set(), runs: 0}]));
+    const failures = new Map();  // `${worker}|${task type}` -> failures in this job
+    const blocked = new Set();
+    let job = "active";
+    const runnable = (t) => ["queued", "soft-failed"].includes(state.get(t).status)
+        && t.dependencies.every((d) => state.get(d).status === "completed");
+    const mayRun = (w, t) => !state.get(t).failedBy.has(w.name) && !blocked.has(`${w.name}|${t.type}`);
+    const failJob = () => {
+        job = "failed";
+        for (const s of state.values()) if (["queued", "soft-failed"].includes(s.status)) s.status = "canceled";
+    };
+    while (job === "active") {
+        let ran = false;
+        for (const w of workers) {
+            if (job !== "active") break;
+            const task = tasks.find((t) => runnable(t) && mayRun(w, t));
+            if (!task) continue;
+            ran = true;
+            const s = state.get(task);
+            s.runs++;
+            let code = 0;
+            for (const command of task.commands) {
+                code = execute(w, task, command);
+                if (code !== 0) break;
+            }
+            if (code === 0) {
+                s.status = "completed";
+                if ([...state.values()].every((x) => x.status === "completed")) job = "completed";
+                continue;
+            }
+            s.failedBy.add(w.name);
+            const key = `${w.name}|${task.type}`;
+            failures.set(key, (failures.get(key) || 0) + 1);
+            if (failures.get(key) >= FLAMENCO.blocklistThreshold) blocked.add(key);
+            s.status = s.failedBy.size >= FLAMENCO.taskFailAfterSoftfailCount ? "failed" : "soft-failed";
+            const failed = [...state.values()].filter((x) => x.status === "failed").length;
+            if (Math.floor(failed / tasks.length * 100) >= FLAMENCO.taskFailJobPercentage) failJob();
+            else if (!workers.some((x) => !blocked.has(`${x.name}|${task.type}`))) failJob();  // no Worker left
+        }
+        if (!ran && job === "active") {
+            // Nothing more can run: a runnable task no Worker may take means no Worker is left for it.
+            job = tasks.some(runnable) ? "failed" : "stuck";
+            if (job === "failed") failJob();
+        }
+    }
+    return {job, tasks: new Map(tasks.map((t) => [t.name, state.get(t)])), blocked};
+}
+
+// The batch command on a Worker, as the Python tests pin it (blender_tests/test_cli.py): `bake` writes its
+// summary and exits 1 when a clip failed, 0 with --allow-failed-clips; `merge` counts and lists the failed
+// clips at the end of its log, with the same exit rule. Blender itself: a missing executable cannot
+// start; a --python script that cannot be read makes Blender print an error and exit 0, unless
+// --python-exit-code N comes before it (then N). Checked with Blender 3.4.1.
+function fakeWorker(name, {blender = true, addon = true} = {}) {
+    return {name, blender, addon};
+}
+
+function batchCommand(badClips, files, logs) {
+    return (worker, task, command) => {
+        assert.equal(command.type, "exec");
+        if (!worker.blender || command.parameters.exe !== "{blender}") return 127;
+        const args = command.parameters.args;
+        const py = args.indexOf("--python");
+        const exitCode = args.indexOf("--python-exit-code");
+        if (!worker.addon) return exitCode >= 0 && exitCode < py ? Number(args[exitCode + 1]) : 0;
+        const cli = args.slice(args.indexOf("--") + 1);
+        const allow = cli.includes("--allow-failed-clips");
+        const log = [];
+        logs.set(task.name, log);
+        if (cli[0] === "bake") {
+            const clips = cli.filter((a) => a.endsWith(".bvh"));
+            const results = clips.map((c) => badClips.has(c)
+                ? {clip: c, status: "failed", reason: "line 6: expected OFFSET"} : {clip: c, status: "ok"});
+            files.set(cli[cli.indexOf("--summary") + 1], results);
+            const failed = results.filter((r) => r.status === "failed");
+            for (const r of failed) log.push(`  ${r.clip}: ${r.reason}`);
+            return failed.length && !allow ? 1 : 0;
+        }
+        assert.equal(cli[0], "merge");
+        const parts = [...files.entries()].filter(([p]) => p.startsWith(`${cli[1]}/summaries/`));
+        if (!parts.length) return 2;
+        const results = parts.flatMap(([, r]) => r);
+        const failed = results.filter((r) => r.status === "failed");
+        if (failed.length) log.push(`FAILED: ${failed.length} of ${results.length} clips could not be baked`);
+        log.push(`${results.length - failed.length} ok, ${failed.length ? failed.length + " FAILED" : "0 failed"}`);
+        return failed.length && !allow ? 1 : 0;
+    };
+}
+
+function farmJob({clips = 100, chunk = 10, bad = [], workers}) {
+    const list = names(clips);
+    const badClips = new Set(bad.map((k) => list[k]));
+    const {tasks} = compile({clips: list.join("\n"), chunk_size: chunk});
+    const files = new Map();
+    const logs = new Map();
+    const result = runFarm(tasks, workers, batchCommand(badClips, files, logs));
+    return {...result, logs, files};
+}
+
+test("the farm model follows Flamenco's rules: a task that always fails is retried by 3 Workers, then fails " +
+    "the job at 10% of its tasks and cancels the rest", () => {
+    const task = (name) => ({name, type: "blender", commands: [{type: "exec", parameters: {}}], dependencies: []});
+    const tasks = Array.from({length: 10}, (_, k) => task(`t${k}`));
+    const workers = ["w1", "w2", "w3", "w4"].map((n) => fakeWorker(n));
+    const run = runFarm(tasks, workers, (w, t) => (t.name === "t0" ? 1 : 0));
+    assert.equal(run.job, "failed");  // 1 of 10 tasks = 10%
+    assert.equal(run.tasks.get("t0").runs, 3);
+    assert.equal(run.tasks.get("t0").status, "failed");
+    const one = runFarm(tasks, [fakeWorker("w1")], (w, t) => (t.name === "t5" ? 1 : 0));
+    assert.equal(one.job, "failed");  // one Worker: nobody else may take the soft-failed task
+    assert.ok([...one.tasks.values()].some((s) => s.status === "canceled"));
+});
+
+for (const workers of [1, 3]) {
+    test(`bad clips are results: with ${workers} Worker(s) every task completes once, the merge counts them`, () => {
+        const farm = Array.from({length: workers}, (_, k) => fakeWorker(`w${k + 1}`));
+        // 1 bad clip, then a bad clip in 30 of the 100 tasks (way over Flamenco's 10% and blocklist thresholds).
+        for (const bad of [[25], Array.from({length: 30}, (_, k) => k * 30 + 7)]) {
+            const run = farmJob({clips: 1000, chunk: 10, bad, workers: farm});
+            assert.equal(run.job, "completed", `${bad.length} bad clips`);
+            assert.ok([...run.tasks.values()].every((s) => s.status === "completed" && s.runs === 1));
+            assert.equal(run.blocked.size, 0);
+            const mergeLog = run.logs.get("merge-summaries");
+            assert.equal(mergeLog.at(-1), `${1000 - bad.length} ok, ${bad.length} FAILED`);
+            assert.equal(mergeLog.at(-2), `FAILED: ${bad.length} of 1000 clips could not be baked`);
+            const task = run.tasks.get("bake-003-of-100");
+            assert.equal(task.status, "completed");
+            if (bad.length === 1) assert.match(run.logs.get("bake-003-of-100")[0], /take_0025\.bvh: line 6/);
+        }
+    });
+}
+
+test("a Worker that cannot run the batch fails its tasks and is blocklisted; the other Workers finish the job", () => {
+    for (const broken of [fakeWorker("no-blender", {blender: false}), fakeWorker("no-addon", {addon: false})]) {
+        const run = farmJob({clips: 100, chunk: 10, bad: [3], workers: [broken, fakeWorker("ok")]});
+        assert.equal(run.job, "completed", broken.name);
+        assert.ok(run.blocked.has(`${broken.name}|blender`), broken.name);  // 3 failed tasks
+        assert.ok([...run.tasks.values()].every((s) => s.status === "completed"));
+        assert.equal(run.logs.get("merge-summaries").at(-1), "99 ok, 1 FAILED");
+        const alone = farmJob({clips: 100, chunk: 10, workers: [broken]});
+        assert.equal(alone.job, "failed", `${broken.name} alone`);  // not a silent "completed" without outputs
+    }
 });
