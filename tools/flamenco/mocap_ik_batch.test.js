@@ -319,3 +319,43 @@ test("a Worker that cannot run the batch fails its tasks and is blocklisted; the
         assert.equal(alone.job, "failed", `${broken.name} alone`);  // not a silent "completed" without outputs
     }
 });
+
+// ---------------------------------------------------------------------------------------------------
+// docs/farm.md: the submit example and the settings table, checked against the job type itself.
+
+const FARM_MD = nodePath.join(__dirname, "..", "..", "docs", "farm.md");
+
+// Flamenco names a job type after its script file: the stem with "_" replaced by "-" (job_compilers:
+// filenameToJobType).
+function jobTypeName(file) {
+    return nodePath.basename(file, nodePath.extname(file)).replace(/_/g, "-");
+}
+
+function documentedSubmission() {
+    const text = fs.readFileSync(FARM_MD, "utf8");
+    const match = /curl -X POST \S+\/api\/v3\/jobs [^\n]*-d '(\{[\s\S]*?\})'/.exec(text);
+    assert.ok(match, "docs/farm.md has a curl submit example");
+    return {text, body: JSON.parse(match[1])};
+}
+
+test("docs/farm.md: the submit example names this job type and only its settings, with their types", () => {
+    const {JOB_TYPE} = load();
+    const {text, body} = documentedSubmission();
+    assert.equal(jobTypeName(FILE), "mocap-ik-batch");
+    assert.equal(body.type, jobTypeName(FILE));
+    const declared = new Map(JOB_TYPE.settings.map((s) => [s.key, s]));
+    for (const [key, value] of Object.entries(body.settings)) {
+        assert.ok(declared.has(key), `unknown setting ${key}`);
+        const type = declared.get(key).type;
+        assert.equal(typeof value, type === "int32" || type === "float" ? "number" : type === "bool" ? "boolean"
+            : "string", key);
+    }
+    for (const s of JOB_TYPE.settings.filter((x) => x.required)) assert.ok(s.key in body.settings, s.key);
+    // The example compiles as submitted (no defaults added here: the Manager adds none for API submissions).
+    const tasks = [];
+    load().compileJob({name: body.name, settings: {...body.settings}, addTask(t) { tasks.push(t); }});
+    assert.equal(tasks.length, Math.ceil(body.settings.clip_count / body.settings.chunk_size) + 1);
+    // The settings table lists exactly the job type's settings.
+    const table = [...text.matchAll(/^\| `([a-z_]+)` \|/gm)].map((m) => m[1]);
+    assert.deepEqual(table, plain(JOB_TYPE.settings.map((s) => s.key)));
+});
