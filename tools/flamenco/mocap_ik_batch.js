@@ -127,21 +127,52 @@ function pad(n, width) {
 
 function blenderCommand(settings, cliArgs) {
     return author.Command("exec", {
-        exe: settings.blender || "{blender}",
+        exe: settings.blender,
         // --python-exit-code before --python: a cli.py that cannot be read (or raises) fails the task;
         // without it Blender prints the error and exits 0.
         args: ["-b", "--factory-startup", "--python-exit-code", "1", "--python", settings.cli, "--"].concat(cliArgs),
     });
 }
 
+// The job's settings with the job type's defaults for those left out. The Manager applies no defaults to a
+// job submitted through its API (only the Blender add-on's form fills them in), so compileJob does: a
+// missing setting with a default gets it, a missing required one without a default refuses the job, and
+// whole-number settings must be whole numbers within their range.
+function withDefaults(given) {
+    const settings = {};
+    for (const s of JOB_TYPE.settings) {
+        let value = given ? given[s.key] : undefined;
+        const missing = value === undefined || value === null || (s.required && String(value).trim() === "");
+        if (missing) {
+            if (s.default === undefined) {
+                if (s.required) {
+                    throw new Error(`${s.key}: this setting is required (${s.description})`);
+                }
+                continue;
+            }
+            value = s.default;
+        }
+        if (s.type === "int32") {
+            const n = Number(value);
+            const min = s.propargs && s.propargs.min !== undefined ? s.propargs.min : 0;
+            if (!Number.isInteger(n) || n < min) {
+                throw new Error(`${s.key}: expected a whole number >= ${min}, got ${JSON.stringify(value)}`);
+            }
+            value = n;
+        }
+        settings[s.key] = value;
+    }
+    return settings;
+}
+
 function compileJob(job) {
-    const settings = job.settings;
+    const settings = withDefaults(job.settings);
     const clips = parseClips(settings.clips);
     if (clips.length === 0) {
         throw new Error("clips: give a folder, a glob or a list of .bvh files");
     }
-    const chunkSize = Math.max(1, Math.floor(Number(settings.chunk_size) || 1));
-    const jobs = Math.max(1, Math.floor(Number(settings.jobs_per_task) || 1));
+    const chunkSize = settings.chunk_size;
+    const jobs = settings.jobs_per_task;
     const batchArgs = splitArgs(settings.batch_args || "");
     checkBatchArgs(batchArgs);
     const output = settings.output;
@@ -149,8 +180,8 @@ function compileJob(job) {
 
     // One chunk per task: its name, its clip arguments, and extra arguments (--shard for a folder/glob).
     const chunks = [];
-    if (clips.length === 1 && Number(settings.clip_count) > 0) {
-        const n = Math.ceil(Number(settings.clip_count) / chunkSize);
+    if (clips.length === 1 && settings.clip_count > 0) {
+        const n = Math.ceil(settings.clip_count / chunkSize);
         for (let k = 1; k <= n; k++) {
             chunks.push({name: `bake-${pad(k, String(n).length)}-of-${n}`, clips: clips,
                 extra: ["--shard", `${k}/${n}`]});

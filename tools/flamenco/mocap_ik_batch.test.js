@@ -42,14 +42,11 @@ function load() {
     };
 }
 
-// Settings as Flamenco submits them: the job type's defaults, overridden by the submitter's values.
+// Settings as a job submitted through the Manager's API has them: only what the submitter gives (the
+// Manager fills in no defaults; compileJob does).
 function compile(overrides) {
     const jt = load();
-    const settings = {};
-    for (const s of jt.JOB_TYPE.settings) {
-        if (s.default !== undefined) settings[s.key] = s.default;
-    }
-    Object.assign(settings, {output: "/farm/out", cli: "/farm/addons/mocap_ik/cli.py"}, overrides);
+    const settings = {output: "/farm/out", cli: "/farm/addons/mocap_ik/cli.py", ...overrides};
     const tasks = [];
     const job = {name: "test", created: new Date(0), settings, addTask(t) { tasks.push(t); }};
     jt.compileJob(job);
@@ -358,4 +355,23 @@ test("docs/farm.md: the submit example names this job type and only its settings
     // The settings table lists exactly the job type's settings.
     const table = [...text.matchAll(/^\| `([a-z_]+)` \|/gm)].map((m) => m[1]);
     assert.deepEqual(table, plain(JOB_TYPE.settings.map((s) => s.key)));
+});
+
+test("settings left out get the job type's defaults; a missing required one or a bad number refuses the job", () => {
+    // Only the two settings without a default: clips and output.
+    const {tasks} = compile({clips: "/farm/clips/walk.bvh", cli: undefined});
+    const args = plain(tasks[0].commands[0].parameters.args);
+    assert.equal(tasks[0].commands[0].parameters.exe, "{blender}");
+    assert.equal(args[args.indexOf("--python") + 1], "{mocap_ik}/cli.py");
+    assert.equal(args[args.indexOf("--jobs") + 1], "1");
+    assert.deepEqual(args.slice(args.indexOf("/farm/clips/walk.bvh") + 1, args.indexOf("--output")),
+        ["--chain", "THORAX", "--orientation", "--target-offset", "0,-0.05,0", "--format", "bvh,json"]);
+    assert.equal(compile({clips: names(25).join(";")}).tasks.length, 3 + 1);  // chunk_size 10 by default
+    assert.equal(compile({clips: "/farm/clips", clip_count: 25}).tasks.length, 3 + 1);
+    assert.throws(() => compile({clips: "/farm/a.bvh", output: undefined}), /^Error: output: this setting is required/);
+    assert.throws(() => compile({output: "/farm/out"}), /^Error: clips: this setting is required/);
+    assert.throws(() => compile({clips: "/farm/a.bvh", output: " "}), /output: this setting is required/);
+    assert.throws(() => compile({clips: "/farm/a.bvh", chunk_size: 0}), /chunk_size: expected a whole number >= 1, got 0/);
+    assert.throws(() => compile({clips: "/farm/a.bvh", jobs_per_task: "two"}), /jobs_per_task: expected a whole number/);
+    assert.throws(() => compile({clips: "/farm/a.bvh", clip_count: 2.5}), /clip_count: expected a whole number >= 0/);
 });
