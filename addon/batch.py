@@ -18,7 +18,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-__all__ = ["bake_clip", "OPTIONS"]
+__all__ = ["bake_clip", "addon_identity", "OPTIONS"]
 
 #: Settings of ``obj.mocap_ik`` the command line may set (``--set NAME=VALUE`` takes any other).
 OPTIONS = ("mode", "damping", "max_iterations", "settle_iterations", "tolerance", "angle_tolerance",
@@ -136,6 +136,23 @@ def _save_blend_atomic(path: Path) -> None:
         raise
 
 
+def addon_identity() -> dict:
+    """``{"version": "x.y.z", "source": <digest>}`` of the add-on that bakes: its version and a digest of its
+    Python sources (``--resume`` re-bakes outputs made by other code, also between version bumps)."""
+    import hashlib
+    import importlib
+
+    package = importlib.import_module(__package__)
+    root = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        if "__pycache__" in path.parts:
+            continue
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    version = ".".join(str(v) for v in package.bl_info["version"])
+    return {"version": version, "source": digest.hexdigest()[:16]}
+
+
 def bake_clip(clip: Path, opts: dict) -> dict:
     """Import, target, bake and write one clip; never raises for the clip's own problems.
 
@@ -147,15 +164,17 @@ def bake_clip(clip: Path, opts: dict) -> dict:
             (``[start, end]``, either may be None), ``output`` (folder), ``formats``.
 
     Returns:
-        ``{"clip", "input", "status": "ok" | "failed", "reason", "report", "timing", "outputs", "pid"}``.
+        ``{"clip", "input", "status": "ok" | "failed", "reason", "report", "timing", "outputs", "pid", "blender",
+        "recipe"}``; ``recipe`` (``core.batch.bake_recipe``) is what made the outputs, for ``--resume``.
     """
     from .blender.export import write_text_atomic
-    from .core.batch import clip_name, output_paths
+    from .core.batch import bake_recipe, clip_name, output_paths
     from .core.errors import MocapIKError
 
     clip = Path(clip)
     result: dict = {"clip": clip_name(clip), "input": str(clip.absolute()), "status": "failed", "reason": "",
-                    "report": None, "timing": {}, "outputs": {}, "pid": os.getpid()}
+                    "report": None, "timing": {}, "outputs": {}, "pid": os.getpid(),
+                    "blender": bpy.app.version_string, "recipe": bake_recipe(clip, opts, addon_identity())}
     timing = result["timing"]
     t0 = t = time.perf_counter()
 

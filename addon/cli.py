@@ -98,7 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--clips-per-process", type=int, default=0, metavar="K",
                       help="start a fresh worker after K clips (default 0: never; 1: one Blender per clip)")
     bake.add_argument("--resume", action="store_true",
-                      help="skip clips whose outputs all exist and are newer than the clip")
+                      help="skip clips whose outputs all exist, are newer than the clip and were made with the same "
+                           "options, target files and add-on (recorded in each clip's JSON: needs json in --format)")
     bake.add_argument("--shard", metavar="K/N",
                       help="bake only the K-th of N equal parts of the (sorted) input list (render farms)")
     bake.add_argument("--summary", metavar="FILE", help="where to write the summary (default <output>/summary.json)")
@@ -159,6 +160,8 @@ def _options(args: argparse.Namespace) -> dict:
         except OSError as err:
             raise UsageError(f"--edits: cannot read {args.edits}: {err.strerror or err}") from None
         edits = parse_edits(text, source=path.name, base=path.absolute().parent)
+    if args.resume and "json" not in {p.strip().lower() for p in args.format.split(",")}:
+        raise UsageError("--resume needs json in --format: each clip's JSON records what made its outputs")
     if args.jobs < 0:
         raise UsageError("--jobs must be 0 (this process) or more")
     if args.clips_per_process < 0:
@@ -366,11 +369,12 @@ def _progress(result: dict, n: int, total: int) -> None:
 def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
     import bpy
 
-    from .core.batch import count_statuses, expand_inputs, failed_clips, is_up_to_date, output_paths
+    from .batch import addon_identity
+    from .core import batch as core_batch
 
     t0 = time.perf_counter()
     options = _options(args)
-    clips = expand_inputs(args.inputs)
+    clips = core_batch.expand_inputs(args.inputs)
     if args.shard:
         from .core.batch import parse_shard, shard
 
@@ -393,14 +397,20 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
             _progress(result, len(results), total)
 
     todo = []
+    addon = addon_identity() if args.resume else None
     for clip in clips:
-        paths = output_paths(out, clip, tuple(options["formats"]))
-        if args.resume and is_up_to_date(clip, paths):
+        paths = core_batch.output_paths(out, clip, tuple(options["formats"]))
+        if args.resume and core_batch.is_up_to_date(clip, paths):
             previous = _previous_result(paths.get("json"))
-            done({**previous, "clip": previous.get("clip") or clip.stem, "input": str(clip.absolute()),
-                  "status": "skipped", "reason": "", "outputs": {f: str(p) for f, p in paths.items()}})
-        else:
-            todo.append(clip)
+            stored, current = previous.get("recipe"), core_batch.bake_recipe(clip, options, addon)
+            if stored == current:
+                done({**previous, "clip": previous.get("clip") or clip.stem, "input": str(clip.absolute()),
+                      "status": "skipped", "reason": "", "outputs": {f: str(p) for f, p in paths.items()}})
+                continue
+            why = (f"its outputs were made with a different {', '.join(core_batch.recipe_changes(stored, current))}"
+                   if isinstance(stored, dict) else "its JSON does not record what made its outputs")
+            print(f"{core_batch.clip_name(clip)}: re-baking, {why}", file=sys.stderr, flush=True)
+        todo.append(clip)
     if args.jobs == 0:
         from .batch import bake_clip
 
@@ -410,7 +420,7 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
         _run_workers(todo, options, args.jobs, args.clips_per_process, done)
     order = {str(c.absolute()): k for k, c in enumerate(clips)}
     results.sort(key=lambda r: order.get(r["input"], len(order)))
-    counts = count_statuses(results)
+    counts = core_batch.count_statuses(results)
     wall = time.perf_counter() - t0
     summary = {
         "command": list(argv),
@@ -418,7 +428,7 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
         "jobs": args.jobs,
         "clips": len(results),
         **counts,
-        "failed_clips": failed_clips(results),
+        "failed_clips": core_batch.failed_clips(results),
         "wall_seconds": round(wall, 3),
         "clips_per_minute": round(60.0 * len(results) / wall, 2) if wall > 0 else None,
         "options": options,

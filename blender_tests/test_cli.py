@@ -372,3 +372,57 @@ def test_a_run_that_cannot_work_fails_even_with_allow_failed_clips(tmp_path, mon
     summary = json.loads((out / "summary.json").read_text())
     assert summary["failed"] == 1 and "cannot start a Blender worker process" in summary["failed_clips"][0]["reason"]
     capsys.readouterr()
+
+
+def test_resume_rebakes_clips_made_with_other_options_or_add_on(tmp_path, monkeypatch, capsys):
+    """--resume skips a clip only when its JSON says its outputs were made with the same options, target files and
+    add-on (version and source): another chain, frame range, solver setting, offset, an edited target CSV or another
+    add-on re-bakes it."""
+    from addon import batch
+
+    clip = tmp_path / "clip.bvh"
+    shutil.copyfile(SAMPLE, clip)
+    os.utime(clip, (1_000_000_000, 1_000_000_000))
+    out = tmp_path / "out"
+    base = ["bake", clip, "--output", out, "--jobs", "0", "--resume"]
+
+    def run(*extra) -> str:
+        assert _main([*base, *extra]) == 0
+        capsys.readouterr()
+        return json.loads((out / "summary.json").read_text())["results"][0]["status"]
+
+    first = ["--target-offset", "0,0,0", "--frames", "1:20"]
+    assert run(*first) == "ok"
+    recipe = json.loads((out / "clip.json").read_text())["recipe"]
+    assert recipe["chain"] == "LEFT_ARM" and recipe["frames"] == [1, 20] and recipe["addon"]["version"] == "0.1.0"
+    assert run(*first) == "skipped"
+    assert run(*first, "--chain", "THORAX") == "ok"
+    assert run(*first, "--chain", "THORAX") == "skipped"
+    assert run("--target-offset", "0,0,0", "--frames", "1:25", "--chain", "THORAX") == "ok"
+    assert run("--target-offset", "0,0.01,0", "--frames", "1:25", "--chain", "THORAX") == "ok"
+    assert run("--target-offset", "0,0.01,0", "--frames", "1:25", "--chain", "THORAX", "--damping", "0.2") == "ok"
+    assert json.loads((out / "clip.json").read_text())["recipe"]["settings"] == {"damping": 0.2}
+    last = ["--target-offset", "0,0.01,0", "--frames", "1:25", "--chain", "THORAX", "--damping", "0.2"]
+    assert run(*last) == "skipped"
+    real = batch.addon_identity()
+    monkeypatch.setattr(batch, "addon_identity", lambda: {**real, "version": "0.2.0"})
+    assert _main([*base, *last]) == 0
+    assert "clip: re-baking, its outputs were made with a different add-on" in capsys.readouterr().err
+    assert json.loads((out / "clip.json").read_text())["recipe"]["addon"]["version"] == "0.2.0"
+    assert run(*last) == "skipped"
+    # A target CSV: its content counts, not only its name.
+    csv = tmp_path / "path.csv"
+    csv.write_text("frame,x,y,z\n1,0.2,0.3,1.2\n10,0.2,0.3,1.3\n")
+    assert run("--target-path", csv, "--frames", "1:10") == "ok"
+    assert run("--target-path", csv, "--frames", "1:10") == "skipped"
+    csv.write_text("frame,x,y,z\n1,0.2,0.3,1.2\n10,0.2,0.35,1.3\n")
+    assert run("--target-path", csv, "--frames", "1:10") == "ok"
+    # Outputs of an older version (no recipe in the JSON) are re-baked.
+    data = json.loads((out / "clip.json").read_text())
+    del data["recipe"]
+    (out / "clip.json").write_text(json.dumps(data))
+    assert _main([*base, "--target-path", csv, "--frames", "1:10"]) == 0
+    assert "clip: re-baking, its JSON does not record what made its outputs" in capsys.readouterr().err
+    # Without the JSON there is nothing to compare with.
+    assert _main([*base, "--target-path", csv, "--format", "bvh"]) == 2
+    assert "--resume needs json in --format" in capsys.readouterr().err

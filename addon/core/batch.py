@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import glob
+import hashlib
 import io
 import json
 import os
@@ -21,8 +22,8 @@ from .errors import MocapIKError
 
 __all__ = ["FORMATS", "UsageError", "parse_edits", "parse_vector", "parse_frames", "parse_formats", "expand_inputs",
            "clip_name", "output_paths", "is_up_to_date", "TargetPath", "parse_target_csv", "format_table",
-           "format_findings", "format_failures", "failed_clips", "count_statuses", "parse_shard", "shard",
-           "merge_summaries"]
+           "format_findings", "format_failures", "failed_clips", "bake_recipe", "recipe_changes",
+           "count_statuses", "parse_shard", "shard", "merge_summaries"]
 
 #: Output formats of the batch command, in the order they are written.
 FORMATS = ("bvh", "blend", "json")
@@ -118,6 +119,49 @@ def is_up_to_date(path: Path, outputs: dict[str, Path]) -> bool:
         return all(os.stat(p).st_mtime_ns > source for p in outputs.values())
     except OSError:
         return False
+
+
+#: Options of a run that change what a clip's outputs hold (not where they go or in which formats).
+RECIPE_OPTIONS = ("chain", "settings", "target_offset", "target_path", "edits", "frames", "strict")
+
+
+def _file_digest(path: Path) -> str | None:
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def bake_recipe(clip: Path, options: dict, addon: dict) -> dict:
+    """What a clip's outputs are made from, as stored in its JSON (``--resume`` re-bakes when it differs).
+
+    Args:
+        clip: the BVH file.
+        options: the run's per-clip options (``cli._options``); the keys in :data:`RECIPE_OPTIONS` count.
+        addon: the add-on that bakes (``{"version": ..., "source": ...}``).
+
+    Returns:
+        ``{option: value, ..., "files": {path: sha256 or None}, "addon": addon}`` in its JSON form: the target
+        CSVs this clip reads (``{clip}`` replaced) are named with a digest of their content, so an edited CSV
+        counts as a change.
+    """
+    recipe = {k: options.get(k) for k in RECIPE_OPTIONS}
+    templates = [options.get("target_path")] + [e.get("path") for e in options.get("edits") or ()]
+    files = {}
+    for template in templates:
+        if template:
+            path = str(template).replace("{clip}", clip_name(clip))
+            files[path] = _file_digest(Path(path))
+    recipe["files"] = files
+    recipe["addon"] = addon
+    return json.loads(json.dumps(recipe))
+
+
+def recipe_changes(stored: dict, current: dict) -> list[str]:
+    """The names of what differs between a clip's stored recipe and the current one."""
+    keys = list(current) + [k for k in stored if k not in current]
+    return [("add-on" if k == "addon" else "target file" if k == "files" else k)
+            for k in keys if stored.get(k) != current.get(k)]
 
 
 class TargetPath(NamedTuple):
