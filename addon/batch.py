@@ -164,8 +164,11 @@ def bake_clip(clip: Path, opts: dict) -> dict:
             (``[start, end]``, either may be None), ``output`` (folder), ``formats``.
 
     Returns:
-        ``{"clip", "input", "status": "ok" | "failed", "reason", "report", "timing", "outputs", "pid", "blender",
-        "recipe"}``; ``recipe`` (``core.batch.bake_recipe``) is what made the outputs, for ``--resume``.
+        ``{"clip", "input", "status": "ok" | "failed", "reason", "report", "warnings", "timing", "outputs", "pid",
+        "blender", "recipe"}``. ``warnings``: every warning of the import (``"import: ..."``), the solve (the bake
+        report's, as they are) and the export (``"export: ..."``); ``recipe`` (``core.batch.bake_recipe``) is
+        what made the outputs, for ``--resume``. With ``opts["strict"]`` a ``Frames:`` count that disagrees with
+        the rows fails the clip.
     """
     from .blender.export import write_text_atomic
     from .core.batch import bake_recipe, clip_name, output_paths
@@ -173,7 +176,7 @@ def bake_clip(clip: Path, opts: dict) -> dict:
 
     clip = Path(clip)
     result: dict = {"clip": clip_name(clip), "input": str(clip.absolute()), "status": "failed", "reason": "",
-                    "report": None, "timing": {}, "outputs": {}, "pid": os.getpid(),
+                    "report": None, "warnings": [], "timing": {}, "outputs": {}, "pid": os.getpid(),
                     "blender": bpy.app.version_string, "recipe": bake_recipe(clip, opts, addon_identity())}
     timing = result["timing"]
     t0 = t = time.perf_counter()
@@ -192,6 +195,12 @@ def bake_clip(clip: Path, opts: dict) -> dict:
         obj = bpy.context.view_layer.objects.active
         lap("import_s")
         settings = obj.mocap_ik
+        imported = json.loads(settings.import_json or "{}")
+        result["warnings"] = [f"import: {w}" for w in imported.get("warnings", ())]
+        declared, rows = imported.get("declared_frames"), imported.get("frames")
+        if opts.get("strict") and declared is not None and declared != rows:
+            raise MocapIKError(f"--strict: the header says 'Frames: {declared}' but the file has {rows} complete "
+                               f"rows (truncated or damaged?)")
         settings.chain = opts.get("chain") or "LEFT_ARM"
         for name, value in (opts.get("settings") or {}).items():
             setattr(settings, name, value)
@@ -214,11 +223,14 @@ def bake_clip(clip: Path, opts: dict) -> dict:
             lap("target_s")
             bpy.ops.mocap_ik.bake(frame_start=start, frame_end=end)
         result["report"] = json.loads(settings.report_json)
+        result["warnings"] += list(result["report"].get("warnings") or ())
         lap("bake_s")
         outputs = output_paths(Path(opts["output"]), clip, tuple(opts.get("formats") or ("bvh", "json")))
         if "bvh" in outputs:
             bpy.ops.mocap_ik.export_bvh(filepath=str(outputs["bvh"]))
             result["outputs"]["bvh"] = str(outputs["bvh"])
+            exported = json.loads(settings.export_json or "{}")
+            result["warnings"] += [f"export: {w}" for w in exported.get("warnings", ())]
         if "blend" in outputs:
             _save_blend_atomic(outputs["blend"])
             result["outputs"]["blend"] = str(outputs["blend"])

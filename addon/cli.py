@@ -103,6 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--shard", metavar="K/N",
                       help="bake only the K-th of N equal parts of the (sorted) input list (render farms)")
     bake.add_argument("--summary", metavar="FILE", help="where to write the summary (default <output>/summary.json)")
+    bake.add_argument("--strict", action="store_true",
+                      help="fail a clip whose file disagrees with its header (a 'Frames:' count other than the rows "
+                           "that follow: a truncated file) instead of baking the rows there are, with a warning")
     bake.add_argument("--allow-failed-clips", action="store_true",
                       help="exit 0 although some clips failed (each is still named with its reason in the table "
                            "and the summary); only a run that cannot work exits non-zero (render farms)")
@@ -199,6 +202,7 @@ def _options(args: argparse.Namespace) -> dict:
         "frames": list(parse_frames(args.frames)) if args.frames else None,
         "output": str(Path(args.output).absolute()),
         "formats": list(parse_formats(args.format)),
+        "strict": bool(args.strict),
     }
 
 
@@ -355,10 +359,13 @@ def _progress(result: dict, n: int, total: int) -> None:
     from .core.reports import finding_clauses
 
     rep = result.get("report") or {}
+    # The import's and the export's warnings in full (the solve's findings are in short in the clauses).
+    others = [w for w in result.get("warnings") or () if w.startswith(("import: ", "export: "))]
     if result["status"] == "ok":
         what = "; ".join([f"ok, {rep.get('frames')} frames, {rep.get('converged')} converged, max "
                           f"{rep.get('max_position_error_mm', float('nan')):.4f} mm, "
-                          f"{(result.get('timing') or {}).get('total_s', 0.0):.2f} s", *finding_clauses(rep)])
+                          f"{(result.get('timing') or {}).get('total_s', 0.0):.2f} s", *finding_clauses(rep),
+                          *others])
     elif result["status"] == "skipped":
         what = "skipped (outputs are up to date)"
     else:
@@ -429,6 +436,7 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
         "clips": len(results),
         **counts,
         "failed_clips": core_batch.failed_clips(results),
+        "warnings": core_batch.count_warnings(results),
         "wall_seconds": round(wall, 3),
         "clips_per_minute": round(60.0 * len(results) / wall, 2) if wall > 0 else None,
         "options": options,

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import json
+
 import bpy
 from bpy.props import FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, axis_conversion, orientation_helper
@@ -69,13 +71,22 @@ class MOCAP_IK_OT_export_bvh(bpy.types.Operator, ExportHelper):
         # Blender's axes to the file's: the inverse of axis_conversion(from_forward=axis_forward, from_up=axis_up),
         # which importers apply (its default target is Y forward, Z up).
         to_bvh = axis_conversion(from_forward='Y', from_up='Z', to_forward=self.axis_forward, to_up=self.axis_up)
+        warnings: list[str] = []
+
+        def report(kind: set[str], message: str) -> None:  # every warning is also kept on the armature
+            if 'WARNING' in kind:
+                warnings.append(message)
+            self.report(kind, message)
+
         try:
             summary = export_armature(context.scene, context.object, self.filepath, frame_start=start,
                                       frame_end=end, to_bvh=[list(row) for row in to_bvh],
-                                      global_scale=self.global_scale, report=self.report)
+                                      global_scale=self.global_scale, report=report)
         except MocapIKError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
+        if hasattr(context.object, "mocap_ik"):
+            context.object.mocap_ik.export_json = json.dumps({"warnings": warnings, "mode": summary["mode"]})
         how = {
             "source": "untouched channels exact from the re-read source file",
             "keys": "every channel from the keys (source file not available)",

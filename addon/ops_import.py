@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import bpy
@@ -121,8 +122,15 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
 
         path = Path(self.filepath)
         data = load_bvh(path)
+        warnings: list[str] = []
+
+        def report(kind: set[str], message: str) -> None:  # every warning is also kept on the armature
+            if 'WARNING' in kind:
+                warnings.append(message)
+            self.report(kind, message)
+
         for warning in data.warnings:
-            self.report({'WARNING'}, f"{path.name}: {warning}")
+            report({'WARNING'}, f"{path.name}: {warning}")
 
         scale, unit_note = self.scale, ""
         props = self.properties
@@ -141,7 +149,7 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
             use_fps_scale=self.use_fps_scale, scene_fps=scene_frame_rate(data.motion.frame_time) if
             self.update_scene_fps else None,
             use_frame_range=self.use_frame_range, frame_start=self.frame_start,
-            view_layer=context.view_layer, report=self.report,
+            view_layer=context.view_layer, report=report,
         )
         from .blender.export import record_source
 
@@ -149,7 +157,9 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
             record_source(obj, path, scale=scale, rotation_mode=self.rotation_mode,
                           frame_count=data.motion.frame_count)
         except OSError as err:  # the file vanished since it was read: the import stands, the export will be generic
-            self.report({'WARNING'}, f"{path.name}: cannot record the source for an exact export: {err}")
+            report({'WARNING'}, f"{path.name}: cannot record the source for an exact export: {err}")
+        obj.mocap_ik.import_json = json.dumps({"warnings": warnings, "declared_frames": data.declared_frames,
+                                               "frames": int(data.motion.frame_count)})
         for other in context.view_layer.objects:
             other.select_set(False)
         obj.select_set(True)

@@ -235,6 +235,10 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     report_json: StringProperty(name="Last Bake Report", description="Summary of the last bake (JSON)")
     source_json: StringProperty(name="Import Record", description="Source file, scale and header of the BVH "
                                 "import (JSON), for an exact BVH export", options={'HIDDEN'})
+    import_json: StringProperty(name="Import Report", description="What the BVH import found (JSON: its warnings, "
+                                "the header's frame count and the rows read)", options={'HIDDEN'})
+    export_json: StringProperty(name="Export Report", description="What the last BVH export of this armature found "
+                                "(JSON: its warnings and how it was written)", options={'HIDDEN'})
     last_bake: PointerProperty(name="Last Bake", description="Summary of the last bake, as the panel shows it",
                                type=MOCAP_IK_PG_bake_report)
     chain_bones: CollectionProperty(name="Chain Bones", description="The resolved chain's bones, as the panel "

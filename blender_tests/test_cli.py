@@ -426,3 +426,46 @@ def test_resume_rebakes_clips_made_with_other_options_or_add_on(tmp_path, monkey
     # Without the JSON there is nothing to compare with.
     assert _main([*base, "--target-path", csv, "--format", "bvh"]) == 2
     assert "--resume needs json in --format" in capsys.readouterr().err
+
+
+def _truncated(tmp_path, rows: int):
+    """The sample cut after ``rows`` motion rows, at a row boundary, its header still saying 'Frames: 480'."""
+    lines = SAMPLE.read_text().splitlines(keepends=True)
+    first = next(k for k, line in enumerate(lines) if line.startswith("Frame Time:")) + 1
+    clip = tmp_path / "cut.bvh"
+    clip.write_text("".join(lines[:first + rows]))
+    return clip
+
+
+def test_import_warnings_reach_the_json_the_table_and_the_summary_and_strict_fails_them(tmp_path, capsys):
+    """A clip truncated at a row boundary bakes the rows there are, but says so in its JSON, the table, the
+    findings, the progress line and summary.json; --strict makes it a failure."""
+    clip = _truncated(tmp_path, 251)
+    out = tmp_path / "out"
+    argv = ["bake", clip, "--target-offset", "0,0,0", "--output", out, "--jobs", "0"]
+    assert _main(argv) == 0
+    captured = capsys.readouterr()
+    result = json.loads((out / "cut.json").read_text())
+    assert result["status"] == "ok" and result["report"]["frames"] == 251
+    expected = "import: cut.bvh: line "
+    imported = [w for w in result["warnings"] if w.startswith(expected)]
+    assert len(imported) == 1 and "'Frames: 480' but 251 complete rows follow" in imported[0], result["warnings"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["warnings"]["import"] == 1 and summary["warnings"]["clips"] == 1
+    assert summary["results"][0]["warnings"] == result["warnings"]
+    table = captured.out.split("findings:", 1)[0]
+    head = next(line for line in table.splitlines() if line.startswith("clip "))
+    assert "  warnings  " in head and " 1 (1 import) " in table, table
+    assert f"  cut: {imported[0]}" in captured.out.split("findings:", 1)[1]
+    assert "cut: ok, 251 frames" in captured.err and "'Frames: 480' but 251 complete rows" in captured.err
+    assert _main([*argv, "--strict"]) == 1
+    result = json.loads((out / "summary.json").read_text())["results"][0]
+    assert result["status"] == "failed" and result["reason"].startswith("--strict: the header says 'Frames: 480' "
+                                                                         "but the file has 251 complete rows")
+    assert result["warnings"] == imported
+    capsys.readouterr()
+    # A whole clip has no import warnings (and the column says 0).
+    assert _main(["bake", SAMPLE, "--target-offset", "0,0,0", "--frames", "1:5", "--output", tmp_path / "o2",
+                  "--jobs", "0", "--strict"]) == 0
+    assert json.loads((tmp_path / "o2" / "summary.json").read_text())["warnings"]["import"] == 0
+    capsys.readouterr()

@@ -22,7 +22,8 @@ from .errors import MocapIKError
 
 __all__ = ["FORMATS", "UsageError", "parse_edits", "parse_vector", "parse_frames", "parse_formats", "expand_inputs",
            "clip_name", "output_paths", "is_up_to_date", "TargetPath", "parse_target_csv", "format_table",
-           "format_findings", "format_failures", "failed_clips", "bake_recipe", "recipe_changes",
+           "format_findings", "format_failures", "failed_clips", "clip_warnings", "count_warnings",
+           "bake_recipe", "recipe_changes",
            "count_statuses", "parse_shard", "shard", "merge_summaries"]
 
 #: Output formats of the batch command, in the order they are written.
@@ -314,15 +315,34 @@ def _cell(value, fmt: str) -> str:
     return "-" if value is None else format(value, fmt)
 
 
+def clip_warnings(result: dict) -> list[str]:
+    """Every warning of a clip: the import's (``"import: ..."``), the solve's and the export's (``"export: ..."``);
+    a result written before they were kept has only the bake report's."""
+    if result.get("warnings") is not None:
+        return list(result["warnings"])
+    return list((result.get("report") or {}).get("warnings") or ())
+
+
+def count_warnings(results: list[dict]) -> dict[str, int]:
+    """``{"clips": clips with a warning, "import": import warnings, "total": all warnings}`` for the summary."""
+    lists = [clip_warnings(r) for r in results]
+    return {"clips": sum(1 for w in lists if w), "import": sum(x.startswith("import: ") for w in lists for x in w),
+            "total": sum(len(w) for w in lists)}
+
+
 def format_table(results: list[dict]) -> str:
-    """The end-of-batch table: one line per clip (name, status, frames, converged, errors, seconds, reason)."""
-    head = ("clip", "status", "frames", "converged", "max mm", "max deg", "seconds", "reason")
+    """The end-of-batch table: one line per clip (name, status, frames, converged, errors, warnings, seconds,
+    reason); the warnings column counts them (``2 (1 import)``), the findings below the table list them."""
+    head = ("clip", "status", "frames", "converged", "max mm", "max deg", "warnings", "seconds", "reason")
     lines = []
     for r in results:
         rep = r.get("report") or {}
+        warnings = clip_warnings(r)
+        imported = sum(w.startswith("import: ") for w in warnings)
+        count = f"{len(warnings)} ({imported} import)" if imported else str(len(warnings))
         lines.append((r["clip"], r["status"], _cell(rep.get("frames"), "d"), _cell(rep.get("converged"), "d"),
                       _cell(rep.get("max_position_error_mm"), ".4f"),
-                      _cell(rep.get("max_orientation_error_deg"), ".4f"),
+                      _cell(rep.get("max_orientation_error_deg"), ".4f"), count,
                       _cell((r.get("timing") or {}).get("total_s"), ".2f"), r.get("reason", "")))
     widths = [max(len(h), *(len(line[k]) for line in lines)) if lines else len(h) for k, h in enumerate(head)]
     fmt = "  ".join(f"{{:<{w}}}" for w in widths[:-1]) + "  {}"
@@ -332,9 +352,9 @@ def format_table(results: list[dict]) -> str:
 
 
 def format_findings(results: list[dict]) -> str:
-    """What the solve found in each clip, below the table: one line per finding (the bake report's warnings, scene
-    frames), ``"<clip>: <line>"``; empty when no clip has any."""
-    lines = [f"  {r['clip']}: {w}" for r in results for w in ((r.get("report") or {}).get("warnings") or [])]
+    """What the import, the solve and the export found in each clip, below the table: one line per warning
+    (:func:`clip_warnings`; the solve's in scene frames), ``"<clip>: <line>"``; empty when no clip has any."""
+    lines = [f"  {r['clip']}: {w}" for r in results for w in clip_warnings(r)]
     return "\n".join(["findings:", *lines]) if lines else ""
 
 
@@ -394,6 +414,7 @@ def merge_summaries(parts: list[dict]) -> dict:
         "clips": len(merged),
         **counts,
         "failed_clips": failed_clips(merged),
+        "warnings": count_warnings(merged),
         "wall_seconds": round(sum(float(p.get("wall_seconds") or 0.0) for p in parts), 3),
         "results": merged,
     }

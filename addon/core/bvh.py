@@ -54,11 +54,14 @@ class BvhData(NamedTuple):
         skeleton: the HIERARCHY.
         motion: the MOTION block (values in file units and degrees).
         warnings: non-fatal problems, each starting with ``"line N: "``.
+        declared_frames: the ``Frames:`` count of the header (``motion`` holds the rows that follow, which may
+            be fewer: a truncated file), or None when not known.
     """
 
     skeleton: Skeleton
     motion: Motion
     warnings: tuple[str, ...]
+    declared_frames: int | None = None
 
 
 class _Token(NamedTuple):
@@ -127,6 +130,7 @@ class _Parser:
         self.pos = 0
         self.motion_line = -1  # 0-based index of the MOTION line
         self.warnings: list[str] = []
+        self.declared_frames: int | None = None
         self._next_line = 0  # 0-based index of the next line to tokenize
 
     # -- helpers ---------------------------------------------------------------------------
@@ -365,6 +369,7 @@ class _Parser:
         if not np.isfinite(frame_time) or frame_time <= 0.0:
             raise self.error(tl + 1, f"expected a frame time > 0 seconds, found {text!r}")
         values = self._rows(tl + 1, channel_count, frames, limit)
+        self.declared_frames = frames
         if len(values) != frames:
             self.warnings.append(f"line {fl + 1}: 'Frames: {frames}' but {len(values)} complete rows follow; "
                                  f"read all {len(values)} rows")
@@ -449,7 +454,7 @@ def parse_bvh(text: str, *, source: str = "", memory_limit: int | None = None) -
     joints = tuple(Joint(b.name, b.parent, b.offset, b.channels, b.end_site) for b in builders)
     skeleton = Skeleton(joints)
     motion = p.parse_motion(skeleton.channel_count)
-    return BvhData(skeleton, motion, tuple(p.warnings))
+    return BvhData(skeleton, motion, tuple(p.warnings), p.declared_frames)
 
 
 def _decode(data: bytes, source: str) -> tuple[str, tuple[str, ...]]:
