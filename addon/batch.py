@@ -125,15 +125,20 @@ def _add_edits(scene, obj, edits: list[dict], clip: Path) -> None:
 
 
 def _save_blend_atomic(path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.blend", dir=path.parent)
-    os.close(fd)
+    """Save a copy of the file as ``path``, atomically: into a fresh hidden folder next to it, then renamed over.
+
+    The temporary name does not exist before the save (a ``mkstemp`` placeholder would make Blender keep it as a
+    ``.blend1`` backup), and the folder is removed whatever happens.
+    """
+    import shutil
+
+    folder = tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        tmp = os.path.join(folder, path.name)
         bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True, check_existing=False)
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def addon_identity() -> dict:

@@ -469,3 +469,17 @@ def test_import_warnings_reach_the_json_the_table_and_the_summary_and_strict_fai
                   "--jobs", "0", "--strict"]) == 0
     assert json.loads((tmp_path / "o2" / "summary.json").read_text())["warnings"]["import"] == 0
     capsys.readouterr()
+
+
+def test_no_litter_in_the_output_folder(tmp_path, capsys):
+    """Every format, twice (the second run replaces the outputs): the folder holds the outputs and the summary only,
+    no temporary or backup file (Blender's .blend1 of a placeholder)."""
+    out = tmp_path / "out"
+    argv = ["bake", SAMPLE, "--target-offset", "0,0,0", "--frames", "1:5", "--format", "bvh,blend,json",
+            "--output", out, "--jobs", "0"]
+    for _ in range(2):
+        assert _main(argv) == 0
+        names = sorted(p.name for p in out.iterdir())
+        assert names == ["summary.json", "trial001_like_reach.blend", "trial001_like_reach.bvh",
+                         "trial001_like_reach.json"], names
+    capsys.readouterr()
