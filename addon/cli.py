@@ -25,6 +25,7 @@ import argparse
 import json
 import os
 import queue
+import signal
 import subprocess
 import sys
 import tempfile
@@ -40,6 +41,47 @@ RESULT_MARK = "@@mocap_ik-result@@ "
 CRASH_ENV = "MOCAP_IK_TEST_CRASH_CLIP"
 #: Blender's handle of the registered ``--command`` (the API gives no other way to unregister it).
 _cli_handles: list = []
+#: A worker's own log file (the batch tells it, so a worker whose batch was killed removes it and its folder).
+WORKER_LOG_ENV = "MOCAP_IK_WORKER_LOG"
+#: Seconds a worker gets to finish cleanly after SIGTERM before it is killed.
+STOP_GRACE_S = 20.0
+
+
+class _Stopped(BaseException):
+    """A signal asked this process to stop (a BaseException, so no handler of a clip's problems catches it)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+class _StopSignals:
+    """SIGTERM and SIGINT raise :class:`_Stopped` while this is entered (main thread only; restored after).
+
+    The signal is also remembered (``signum``): one that lands inside an operator becomes that operator's error
+    (a failed clip), so the loops call :meth:`check` after each clip.
+    """
+
+    def __enter__(self) -> _StopSignals:
+        self.saved = {}
+        self.signum = 0
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self.saved[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, _frame) -> None:
+        self.signum = signum
+        raise _Stopped(signum)
+
+    def check(self) -> None:
+        """Raise :class:`_Stopped` when a signal came (also one an operator swallowed)."""
+        if self.signum:
+            raise _Stopped(self.signum)
+
+    def __exit__(self, *_exc) -> None:
+        for sig, handler in self.saved.items():
+            signal.signal(sig, handler)
 
 
 def _option_types() -> dict[str, tuple[str, object]]:
@@ -232,8 +274,14 @@ class _Worker:
 
     def __init__(self, config: dict, log_dir: str) -> None:
         self.log = tempfile.NamedTemporaryFile("w+", prefix="worker-", suffix=".log", dir=log_dir, delete=False)
-        self.proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=self.log, text=True, bufsize=1)
+        env = {**os.environ, WORKER_LOG_ENV: self.log.name}
+        try:
+            self.proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         stderr=self.log, text=True, bufsize=1, env=env)
+        except BaseException:
+            self.log.close()
+            os.unlink(self.log.name)
+            raise
         self.clips = 0
         self._send(config)
 
@@ -270,6 +318,14 @@ class _Worker:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
+    def stop(self) -> None:
+        """Ask the worker to stop now (SIGTERM: it ends its clip's writes cleanly, its outputs stay atomic)."""
+        if self.alive:
+            try:
+                self.proc.terminate()
+            except OSError:
+                pass
+
     def close(self) -> None:
         try:
             if self.proc.stdin:
@@ -300,12 +356,15 @@ def _run_workers(clips: list[Path], options: dict, jobs: int, per_process: int, 
     todo: queue.Queue = queue.Queue()
     for clip in clips:
         todo.put(clip)
+    stopping = threading.Event()
+    live: set[_Worker] = set()
+    lock = threading.Lock()
     with tempfile.TemporaryDirectory(prefix="mocap_ik_batch_") as log_dir:
 
         def slot() -> None:
             worker: _Worker | None = None
             try:
-                while True:
+                while not stopping.is_set():
                     try:
                         clip = todo.get_nowait()
                     except queue.Empty:
@@ -313,46 +372,98 @@ def _run_workers(clips: list[Path], options: dict, jobs: int, per_process: int, 
                     if worker is None or not worker.alive or (per_process and worker.clips >= per_process):
                         if worker is not None:
                             worker.close()
+                            with lock:
+                                live.discard(worker)
                             worker = None
                         try:
-                            worker = _Worker(options, log_dir)
+                            with lock:
+                                if stopping.is_set():
+                                    return
+                                worker = _Worker(options, log_dir)
+                                live.add(worker)
                         except OSError as err:
                             # Not the clip's fault: the run itself cannot work (it fails even with
                             # --allow-failed-clips).
                             done({**_failed(clip, f"cannot start a Blender worker process: {err}"), "fatal": True})
                             continue
-                    done(worker.run(clip))
+                    result = worker.run(clip)
+                    if not stopping.is_set():  # a worker stopped with the batch is no result
+                        done(result)
             finally:
                 if worker is not None:
                     worker.close()
 
         threads = [threading.Thread(target=slot, daemon=True) for _ in range(min(jobs, len(clips)))]
-        for th in threads:
-            th.start()
-        for th in threads:
-            th.join()
+        try:
+            for th in threads:
+                th.start()
+            for th in threads:
+                th.join()
+        except BaseException:  # stopped (a signal) or a bug here: stop the workers before the logs go
+            stopping.set()
+            with lock:
+                workers = list(live)
+            for w in workers:
+                w.stop()
+            deadline = time.monotonic() + STOP_GRACE_S
+            for w in workers:
+                try:
+                    w.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    w.proc.kill()
+                    w.proc.wait()
+            for th in threads:
+                th.join(timeout=5.0)
+            raise
+
+
+def _watch_parent(parent: int) -> None:
+    """In a worker: when the batch that started it is gone (killed), stop as if it had sent SIGTERM."""
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os.kill(os.getpid(), signal.SIGTERM)
 
 
 def _worker_main() -> int:
-    """Worker loop: the first stdin line is the options, then one clip per line, one result line each."""
+    """Worker loop: the first stdin line is the options, then one clip per line, one result line each.
+
+    SIGTERM or SIGINT (the batch stopping it, or the batch found gone) ends the worker at once: a clip's writes
+    finish or are undone (every output is written to a temporary name and renamed), no result is sent; a worker
+    whose batch was killed also removes its log file and, when it is the last, the batch's log folder.
+    """
     from .batch import bake_clip
 
-    line = sys.stdin.readline()
-    if not line:
-        return 0
-    options = json.loads(line)
-    crash_on = os.environ.get(CRASH_ENV, "")
-    for line in sys.stdin:
-        if not line.strip():
-            continue
-        clip = Path(json.loads(line)["clip"])
-        if crash_on and clip.name.startswith(crash_on):
-            sys.stdout.flush()
-            os._exit(134)  # as abrupt as a segfault: no result line, no cleanup
-        result = bake_clip(clip, options)
-        sys.stdout.write(RESULT_MARK + json.dumps(result) + "\n")
-        sys.stdout.flush()
-    return 0
+    parent = os.getppid()
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+    with _StopSignals() as signals:
+        try:
+            line = sys.stdin.readline()
+            if not line:
+                return 0
+            options = json.loads(line)
+            crash_on = os.environ.get(CRASH_ENV, "")
+            for line in sys.stdin:
+                if not line.strip():
+                    continue
+                clip = Path(json.loads(line)["clip"])
+                if crash_on and clip.name.startswith(crash_on):
+                    sys.stdout.flush()
+                    os._exit(134)  # as abrupt as a segfault: no result line, no cleanup
+                result = bake_clip(clip, options)
+                signals.check()  # stopped inside an operator: no result for this clip
+                sys.stdout.write(RESULT_MARK + json.dumps(result) + "\n")
+                sys.stdout.flush()
+            return 0
+        except _Stopped as stop:
+            return 128 + stop.signum
+        finally:
+            log = os.environ.get(WORKER_LOG_ENV)
+            if log and os.getppid() != parent:  # the batch is gone: nobody else removes the log
+                for remove in (os.unlink, lambda p: os.rmdir(os.path.dirname(p))):
+                    try:
+                        remove(log)
+                    except OSError:
+                        pass
 
 
 def _progress(result: dict, n: int, total: int) -> None:
@@ -374,6 +485,20 @@ def _progress(result: dict, n: int, total: int) -> None:
 
 
 def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
+    """``bake``: SIGTERM or SIGINT stop it, and its worker processes, cleanly (status 128 + the signal)."""
+    done_clips: list[dict] = []
+    with _StopSignals() as signals:
+        try:
+            return _bake(args, argv, done_clips, signals)
+        except _Stopped as stop:
+            finished = sum(1 for r in done_clips if r["status"] != "skipped")
+            print(f"mocap_ik bake: stopped by signal {stop.signum} after {finished} clips (their outputs are "
+                  f"complete; the clip being baked left none); run again with --resume to go on",
+                  file=sys.stderr, flush=True)
+            return 128 + stop.signum
+
+
+def _bake(args: argparse.Namespace, argv: list[str], results: list[dict], signals: _StopSignals) -> int:
     import bpy
 
     from .batch import addon_identity
@@ -394,7 +519,6 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
 
         raise UsageError(f"--output: cannot make the folder {out}: {err.strerror or err}") from err
     _check_writable(out, "--output")
-    results: list[dict] = []
     lock = threading.Lock()
     total = len(clips)
 
@@ -422,7 +546,9 @@ def _bake_command(args: argparse.Namespace, argv: list[str]) -> int:
         from .batch import bake_clip
 
         for clip in todo:
-            done(bake_clip(clip, options))
+            result = bake_clip(clip, options)
+            signals.check()  # stopped inside an operator: that clip is no result
+            done(result)
     else:
         _run_workers(todo, options, args.jobs, args.clips_per_process, done)
     order = {str(c.absolute()): k for k, c in enumerate(clips)}
@@ -594,11 +720,27 @@ def _run_as_script() -> None:
 
         traceback.print_exc()
         sys.stderr.flush()
+        _remove_session_tempdir()
         os._exit(1)
         raise
     sys.stdout.flush()
     sys.stderr.flush()
+    _remove_session_tempdir()
     os._exit(code)  # Blender swallows SystemExit from --python scripts on some versions
+
+
+def _remove_session_tempdir() -> None:
+    """Remove Blender's session temporary folder (``blender_XXXXXX``), which ``os._exit`` would leave behind."""
+    import shutil
+
+    try:
+        import bpy
+
+        folder = bpy.app.tempdir
+    except (ImportError, AttributeError):
+        return
+    if folder and Path(folder).name.startswith("blender_"):
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -483,3 +483,76 @@ def test_no_litter_in_the_output_folder(tmp_path, capsys):
         assert names == ["summary.json", "trial001_like_reach.blend", "trial001_like_reach.bvh",
                          "trial001_like_reach.json"], names
     capsys.readouterr()
+
+
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = open(f"/proc/{entry}/stat").read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads the process table from /proc")
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
+def test_stopping_the_batch_stops_its_workers_and_removes_its_temporary_files(sig, tmp_path):
+    """The batch with --jobs 2, stopped after its first clip: its workers end too (at once with SIGTERM, within a
+    few seconds when the batch was killed outright), the log folder in the temporary directory goes, and the
+    output folder holds only complete outputs."""
+    import signal
+    import threading
+    import time
+
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    for k in range(16):
+        shutil.copyfile(SAMPLE, clips / f"take{k:02d}.bvh")
+    tmp, out = tmp_path / "tmp", tmp_path / "out"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    proc = subprocess.Popen(_script_command(CLI, ["bake", str(clips), "--chain", "THORAX", "--target-offset",
+                                                  "0,0.05,0", "--output", str(out), "--jobs", "2"]),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 300
+    while not any("] take" in ln for ln in lines) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    workers = _children(proc.pid)
+    assert proc.poll() is None and len(workers) == 2, (workers, lines)
+    proc.send_signal(getattr(signal, sig))
+    code = proc.wait(timeout=120)
+    reader.join(timeout=10)
+    if sig == "SIGTERM":
+        assert code == 128 + signal.SIGTERM, lines
+        assert any("stopped by signal 15" in ln for ln in lines), lines
+        assert not any(_running(w) for w in workers)  # the batch waited for them
+    else:
+        deadline = time.monotonic() + 60
+        while any(_running(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_running(w) for w in workers)
+    left = [p.name for p in tmp.iterdir()]
+    # No mocap_ik_batch_* log folder, no Blender session folder of a worker; a batch killed outright cannot remove
+    # its own Blender session folder (Blender's, as for any Blender killed so).
+    assert len(left) == (0 if sig == "SIGTERM" else 1) and all(n.startswith("blender_") for n in left), left
+    names = sorted(p.name for p in out.iterdir())
+    assert not [n for n in names if n.startswith(".")], names  # no temporary file of an interrupted write
+    assert len(names) < 32, "the batch finished before it was stopped: give it more clips"
+    for name in names:
+        if name.endswith(".json"):
+            assert json.loads((out / name).read_text())["status"] == "ok"
