@@ -553,22 +553,27 @@ def _bake(args: argparse.Namespace, argv: list[str], results: list[dict], signal
         _run_workers(todo, options, args.jobs, args.clips_per_process, done)
     order = {str(c.absolute()): k for k, c in enumerate(clips)}
     results.sort(key=lambda r: order.get(r["input"], len(order)))
-    counts = core_batch.count_statuses(results)
     wall = time.perf_counter() - t0
+    summary_path = Path(args.summary).absolute() if args.summary else out / "summary.json"
+    # --resume goes on with the folder's work: the summary keeps the clips of earlier runs this one did not list.
+    earlier = _previous_result(summary_path).get("results") if args.resume else None
+    ran = {r["input"] for r in results}
+    kept = [r for r in earlier or () if isinstance(r, dict) and r.get("input") not in ran and "status" in r]
+    listed = kept + results
     summary = {
         "command": list(argv),
         "blender": bpy.app.version_string,
         "jobs": args.jobs,
-        "clips": len(results),
-        **counts,
-        "failed_clips": core_batch.failed_clips(results),
-        "warnings": core_batch.count_warnings(results),
+        "clips": len(listed),
+        **core_batch.count_statuses(listed),
+        "failed_clips": core_batch.failed_clips(listed),
+        "warnings": core_batch.count_warnings(listed),
+        "this_run": {"clips": len(results), **core_batch.count_statuses(results)},
         "wall_seconds": round(wall, 3),
         "clips_per_minute": round(60.0 * len(results) / wall, 2) if wall > 0 else None,
         "options": options,
-        "results": results,
+        "results": listed,
     }
-    summary_path = Path(args.summary).absolute() if args.summary else out / "summary.json"
     _write_summary(summary_path, summary)
     _print_end(results, f"in {wall:.1f} s; summary: {summary_path}")
     return _exit_status(results, args.allow_failed_clips)

@@ -556,3 +556,23 @@ def test_stopping_the_batch_stops_its_workers_and_removes_its_temporary_files(si
     for name in names:
         if name.endswith(".json"):
             assert json.loads((out / name).read_text())["status"] == "ok"
+
+
+def test_a_resumed_run_of_some_clips_keeps_the_others_in_the_summary(tmp_path, capsys):
+    """--resume on one clip of a folder: summary.json still lists the folder's other clips (this run's counts
+    apart); without --resume a run's summary is that run's."""
+    for name in ("a", "b"):
+        shutil.copyfile(SAMPLE, tmp_path / f"{name}.bvh")
+    (tmp_path / "c.bvh").write_text(BAD)
+    out = tmp_path / "out"
+    base = ["--target-offset", "0,0,0", "--frames", "1:5", "--output", out, "--jobs", "0"]
+    assert _main(["bake", tmp_path / "a.bvh", tmp_path / "b.bvh", tmp_path / "c.bvh", *base, "--resume"]) == 1
+    os.utime(tmp_path / "a.bvh")  # a changed: bake it again, alone
+    assert _main(["bake", tmp_path / "a.bvh", *base, "--resume"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert sorted((r["clip"], r["status"]) for r in summary["results"]) == [("a", "ok"), ("b", "ok"), ("c", "failed")]
+    assert (summary["clips"], summary["ok"], summary["failed"]) == (3, 2, 1)
+    assert summary["this_run"] == {"clips": 1, "ok": 1, "failed": 0, "skipped": 0}
+    assert _main(["bake", tmp_path / "b.bvh", *base]) == 0
+    assert [r["clip"] for r in json.loads((out / "summary.json").read_text())["results"]] == ["b"]
+    capsys.readouterr()
