@@ -401,3 +401,26 @@ def test_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypatch
         _export(out)
     assert out.read_text() == "old contents"
     assert [p.name for p in tmp_path.iterdir()] == ["out.bvh"]
+
+
+def test_export_over_a_symlink_writes_through_it_and_keeps_the_mode(tmp_path):
+    """Exporting to a symlink replaces the file it points to (the link stays a link) and keeps that file's mode; a
+    new file gets the usual mode."""
+    _import(SAMPLE)
+    real = tmp_path / "store" / "take.bvh"
+    real.parent.mkdir()
+    real.write_text("old contents")
+    os.chmod(real, 0o640)
+    link = tmp_path / "take.bvh"
+    link.symlink_to(real)
+    assert _export(link) == {'FINISHED'}
+    assert link.is_symlink() and os.readlink(link) == str(real)
+    assert real.read_text().startswith("HIERARCHY")
+    assert (real.stat().st_mode & 0o777) == 0o640
+    assert sorted(p.name for p in real.parent.iterdir()) == ["take.bvh"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["store", "take.bvh"]
+    fresh = tmp_path / "fresh.bvh"
+    assert _export(fresh) == {'FINISHED'}
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (fresh.stat().st_mode & 0o777) == 0o666 & ~mask

@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import re
+import stat
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -145,8 +146,18 @@ def check_output_path(path: str | os.PathLike[str]) -> Path:
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Bytes version of :func:`write_text_atomic`."""
+    """Bytes version of :func:`write_text_atomic`.
+
+    A symlink is written through (the file it points to is replaced, the link stays); a file that exists keeps
+    its permission bits, a new one gets ``0o666`` less the umask.
+    """
     target = check_output_path(path)
+    if target.is_symlink():
+        target = check_output_path(os.path.realpath(target))
+    try:
+        mode = stat.S_IMODE(os.stat(target).st_mode)
+    except OSError:
+        mode = 0o666 & ~_umask()
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     except OSError as err:
@@ -156,7 +167,7 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, mode)
         os.replace(tmp, target)
     except OSError as err:
         _remove_quietly(tmp)
