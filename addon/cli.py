@@ -81,7 +81,8 @@ class _StopSignals:
 
     def __exit__(self, *_exc) -> None:
         for sig, handler in self.saved.items():
-            signal.signal(sig, handler)
+            # (None: the handler was not installed from Python, as the Blender binary's own; the default stands in)
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
 
 
 def _option_types() -> dict[str, tuple[str, object]]:

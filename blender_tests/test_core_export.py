@@ -123,9 +123,9 @@ def test_table():
                 "timing": {"total_s": 1.25}},
                {"clip": "broken_clip", "status": "failed", "reason": "line 3: expected OFFSET"}]
     lines = batch.format_table(results).splitlines()
-    assert lines[0].split() == ["clip", "status", "frames", "converged", "max", "mm", "max", "deg", "seconds",
-                                "reason"]
-    assert lines[2].split() == ["a", "ok", "10", "9", "0.5000", "-", "1.25"]
+    assert lines[0].split() == ["clip", "status", "frames", "converged", "max", "mm", "max", "deg", "warnings",
+                                "seconds", "reason"]
+    assert lines[2].split() == ["a", "ok", "10", "9", "0.5000", "-", "0", "1.25"]
     assert lines[3].split()[:2] == ["broken_clip", "failed"] and lines[3].endswith("line 3: expected OFFSET")
     assert batch.count_statuses(results) == {"ok": 1, "failed": 1, "skipped": 0}
 
