@@ -1,11 +1,12 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Median latency of one single-frame solve (``solve.solve_frame`` and the ``mocap_ik.solve_frame`` operator).
 
-    /work/venvs/bpy50/bin/python benchmarks/bench_solve_frame.py [THORAX|LEFT_ARM ...] [--parts]
+    python3 build.py bench solve_frame [THORAX|LEFT_ARM ...] [--parts] [--mode=ROBUST|CLIP]
 
 ``static``: the target is where the hand already is (0 iterations: the fixed per-call cost).
 ``drag``: before each call the target moves 2-5 mm (the view layer is updated outside the timed
 region), as when the user drags the Empty with live follow on: a few solver iterations.
+``--mode=``: the solver mode set in the Solver panel (default: the add-on's default).
 ``--parts``: also the median time of each stage of one drag solve (the stages' own functions timed in place,
 nested: ``_build`` is inside ``current_inputs``, the kernel inside ``solve_sequence``).
 """
@@ -37,6 +38,9 @@ def _setup(chain: str):
     obj = bpy.context.object
     obj.mocap_ik.chain = chain
     obj.mocap_ik.use_orientation = CASES.get(chain, False)
+    for arg in sys.argv[1:]:
+        if arg.startswith("--mode="):
+            obj.mocap_ik.mode = arg.split("=", 1)[1]
     bpy.ops.mocap_ik.add_target()
     target = obj.mocap_ik.target
     target.location.z += 0.05
@@ -133,7 +137,8 @@ def main() -> None:
             out.update(parts(chain))
         for k, v in out.items():
             unit = "" if "iterations" in k or "converged" in k else " us"
-            print(f"{chain:9s} orient={int(CASES.get(chain, False))} {k:38s} {v:9.1f}{unit}")
+            mode = next((a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--mode=")), "default")
+            print(f"{chain:9s} orient={int(CASES.get(chain, False))} mode={mode:7s} {k:38s} {v:9.1f}{unit}")
 
 
 if __name__ == "__main__":

@@ -61,6 +61,8 @@ FAR_REACH = 0.25
 RHO_START = 10.0
 RHO_STEP = 10.0
 LEVEL_ITERATIONS = 12
+#: a level is done once an iteration lowers its energy by less than this share (it only carries the path on)
+LEVEL_FLAT = 0.01
 #: outer rounds that re-weight the energy where its answer breaks a promise (never farther than the motion)
 OUTER_ROUNDS = 4
 #: the last solve of each round (the regularisation's limit at 0) is damped by at least this (metres)
@@ -181,11 +183,11 @@ def _speed_limit(k: _ClipKernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs:
 
 
 def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float,
-              floor: float = 1e-9) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
+              floor: float = 1e-9, flat: float = 0.0) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
     """Levenberg-Marquardt on E from ``d`` ``(F, n_dof)``: ``(d, iterations, converged (F,), E per iteration)``.
 
     Stops when every frame's last step was below ``stop`` radians or its damping reached the cap (it no longer
-    improves), or after ``iterations``.
+    improves), when a step kept lowers E by less than ``flat`` of it, or after ``iterations``.
     """
     f, n = d.shape
     d = k.clip(p.ref, d.copy())
@@ -225,7 +227,7 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
                 rhs[fx] = 0.0
                 if coupled:
                     sub[fx[1:] | fx[:-1]] = 0.0
-            step = block_tridiagonal_solve(h, sub, rhs) if coupled else spd_solve(h, rhs, small_batch=0)
+            step = block_tridiagonal_solve(h, sub, rhs) if coupled else spd_solve(h, rhs)
             # a hinge the step would carry past its limit is stepped onto the limit and held there (an active set)
             t_new = theta + step[:, k.hinge_cols]
             cross = (t_new < k.lo) | (t_new > k.hi)
@@ -235,7 +237,7 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
                 goal = np.clip(t_new, k.lo, k.hi)[fb, hb] - theta[fb, hb]
                 h[fb, cols, cols] += FREEZE
                 rhs[fb, cols] += FREEZE * goal
-                step = block_tridiagonal_solve(h, sub, rhs) if coupled else spd_solve(h, rhs, small_batch=0)
+                step = block_tridiagonal_solve(h, sub, rhs) if coupled else spd_solve(h, rhs)
             trial = k.clip(p.ref, d + step)
             if th is not None:
                 r = np.linalg.norm(trial[:, th], axis=1)
@@ -270,7 +272,7 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
             # done: every frame settled (its last step below ``stop``) or stalled (damped to the cap)
             if keep.any():
                 last = np.where(keep, np.abs(trial - d_before).max(axis=1), last)
-            if ((last < stop) | (lam >= 1e4)).all():
+            if ((last < stop) | (lam >= 1e4)).all() or (keep.any() and history[-2] - new_total < flat * new_total):
                 break
     return d, it, _converged(p, ev), history
 
@@ -356,13 +358,15 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         level = RHO_START
         while level > SMOOTH_WEIGHT * 1.01:
             d, it, _c, _h = _minimise(k, p._replace(smooth=np.maximum(p.smooth, level * level)), d,
-                                      opts.damping, LEVEL_ITERATIONS, opts.null_space_tolerance)
+                                      opts.damping, LEVEL_ITERATIONS, opts.null_space_tolerance, flat=LEVEL_FLAT)
             total += it
             level /= RHO_STEP
     motion_far = np.linalg.norm(goal - k.pose(arrays, ref).end, axis=1)
     for _round in range(OUTER_ROUNDS + 1):
-        d, it, _conv, _history = _minimise(k, p, d, opts.damping, min(LEVEL_ITERATIONS, opts.max_iterations),
-                                           opts.null_space_tolerance)
+        it = 0
+        if f > 1:  # (one frame, a drag: only the polish, the smallest damped steps from the pose it has)
+            d, it, _conv, _history = _minimise(k, p, d, opts.damping, min(LEVEL_ITERATIONS, opts.max_iterations),
+                                               opts.null_space_tolerance)
         # the limit of the same energy as its regularisation goes to 0 (where the hand pins the pose): the task met
         # to its tolerance by the smallest damped step, the null space left where it is (a weight mu^2 leaves the
         # hand about mu^2 |d| / |J| off); the speed limit stays, so the hand is left short rather than popping
