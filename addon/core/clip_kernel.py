@@ -3,7 +3,7 @@
 
 - :func:`block_tridiagonal_solve`: the Gauss-Newton system of the whole clip, one ``n x n`` block per frame
   coupled to its neighbours, by block cyclic reduction: ``log2(F)`` batched levels, no Python loop over frames; each
-  level's blocks are solved by :func:`addon.core.kernel.spd_solve`.
+  level's blocks are solved by :func:`addon.core.kernel.spd_solve`, the last DENSE_BLOCKS blocks as one dense system.
 - :class:`_ClipKernel`: :class:`addon.core.kernel._Kernel`'s bookkeeping (DOF columns, hinge limits, task rows,
   the task error) with the pose of a displacement from the reference motion and the task's Jacobian in it.
 """
@@ -14,6 +14,9 @@ import numpy as np
 
 from .kernel import _compose, _Kernel, _State, spd_solve
 from .kinematics import ChainArrays, ChainPose, forward_kinematics, jacobian, local_rotations
+
+#: block cyclic reduction's deepest levels, at most this many blocks, are solved as one dense system
+DENSE_BLOCKS = 12
 
 
 def block_tridiagonal_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -34,15 +37,13 @@ def block_tridiagonal_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) ->
         ``(F, n)`` the solution.
     """
     f, n = b.shape
-    if f == 1:
-        return spd_solve(diag, b)
+    if f <= DENSE_BLOCKS:  # the deepest levels: one dense system, one LAPACK call (a level costs ~250 numpy calls)
+        return _dense_solve(diag, sub, b)
     odd = np.arange(1, f, 2)
     has_next = odd + 1 < f
     right = np.zeros((len(odd), n, n))  # S_i^T: row i (odd) to x_{i+1}
     right[has_next] = np.swapaxes(sub[odd[has_next]], -1, -2)
     rhs = np.concatenate([sub[odd - 1], right, b[odd, :, None]], axis=2)  # (O, n, 2n + 1)
-    # (the deepest levels hold a handful of blocks: LAPACK's threaded calls cost 0.2-3 ms each there on two busy
-    # cores, where the written-out rows take about 0.1 ms)
     sol = spd_solve(diag[odd], rhs, small_batch=0)
     xa, xb, y = sol[..., :n], sol[..., n:2 * n], sol[..., 2 * n]  # D^-1 S_{i-1}, D^-1 S_i^T, D^-1 b_i
     even = np.arange(0, f, 2)
@@ -69,6 +70,21 @@ def block_tridiagonal_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) ->
     nxt[has_next] = x[odd[has_next] + 1]
     x[odd] = y - np.einsum("bij,bj->bi", xa, x[odd - 1]) - np.einsum("bij,bj->bi", xb, nxt)
     return x
+
+
+def _dense_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The block-tridiagonal system of :func:`block_tridiagonal_solve` as one dense ``(F n, F n)`` system."""
+    f, n = b.shape
+    a = np.zeros((f, n, f, n))
+    i = np.arange(f)
+    a[i, :, i, :] = diag
+    j = np.arange(f - 1)
+    a[j + 1, :, j, :] = sub
+    a[j, :, j + 1, :] = np.swapaxes(sub, -1, -2)
+    try:
+        return np.linalg.solve(a.reshape(f * n, f * n), b.reshape(-1)).reshape(f, n)
+    except np.linalg.LinAlgError:  # singular: NaN, rejected like any step that does not lower the energy
+        return np.full((f, n), np.nan)
 
 
 class _ClipKernel(_Kernel):

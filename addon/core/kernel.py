@@ -62,7 +62,8 @@ def spd_solve(m: np.ndarray, b: np.ndarray, small_batch: int = SMALL_BATCH) -> n
     """Solve ``m x = b`` for symmetric positive definite ``(B, k, k)`` systems by Cholesky; ``b`` is ``(B, k)`` or
     ``(B, k, r)`` (r right-hand sides per system, as the whole-clip solver's block cyclic reduction has).
 
-    Written out on frames-last rows (each line below runs over all B systems at once): numpy's batched
+    Written out on frames-last rows (each line below runs over all B systems at once; right-looking, so a column's
+    update of the rows below it is one call): numpy's batched
     ``linalg.solve`` pays LAPACK's per-matrix overhead and, with a threaded BLAS on two cores, ran 7x
     slower than this (52 ms against 7 ms for 5,000 6x6 systems) while the rest of the process computes.
     A system that is not positive definite (rounding with a tiny damping) gives NaN, which the kernel
@@ -79,33 +80,22 @@ def spd_solve(m: np.ndarray, b: np.ndarray, small_batch: int = SMALL_BATCH) -> n
         except np.linalg.LinAlgError:  # singular: NaN, rejected like a non positive definite system
             x = np.full(rhs.shape, np.nan)
         return x[..., 0] if vec else x
-    a = np.moveaxis(m, 0, -1)
-    low = [[np.empty(0)] * k for _ in range(k)]
-    inv = [np.empty(0)] * k
+    # right-looking: each column's update of the trailing block in one call, the right-hand sides alongside
+    a = np.moveaxis(m, 0, -1).copy()  # (k, k, B)
+    x = np.moveaxis(rhs, 0, -1).copy()  # (k, r, B)
+    inv = np.empty((k, a.shape[-1]))
     with np.errstate(invalid="ignore", divide="ignore"):
         for j in range(k):
-            d = a[j, j].copy()
-            for p in range(j):
-                d -= low[j][p] * low[j][p]
-            inv[j] = 1.0 / np.sqrt(d)
-            for i in range(j + 1, k):
-                v = a[i, j].copy()
-                for p in range(j):
-                    v -= low[i][p] * low[j][p]
-                low[i][j] = v * inv[j]
-    z: list[np.ndarray] = []
-    for i in range(k):
-        v = rhs[:, i].copy()
-        for p in range(i):
-            v -= low[i][p][:, None] * z[p]
-        z.append(v * inv[i][:, None])
-    x: list[np.ndarray] = [np.empty(0)] * k
-    for i in reversed(range(k)):
-        v = z[i]
-        for p in range(i + 1, k):
-            v = v - low[p][i][:, None] * x[p]
-        x[i] = v * inv[i][:, None]
-    out = np.stack(x, axis=1)
+            inv[j] = 1.0 / np.sqrt(a[j, j])
+            col = a[j + 1:, j] * inv[j]
+            a[j + 1:, j] = col
+            a[j + 1:, j + 1:] -= col[:, None] * col[None, :]
+            x[j] *= inv[j]
+            x[j + 1:] -= col[:, None] * x[j][None]
+        for i in reversed(range(k)):
+            x[i] *= inv[i]
+            x[:i] -= a[i, :i, None] * x[i][None]
+    out = np.moveaxis(x, -1, 0)
     return out[..., 0] if vec else out
 
 
