@@ -330,6 +330,7 @@ class _Worker:
     def close(self) -> None:
         try:
             if self.proc.stdin:
+                self.proc.stdin.write(json.dumps({"quit": True}) + "\n")  # (an end without it: the batch is gone)
                 self.proc.stdin.close()
         except OSError:
             pass
@@ -436,6 +437,8 @@ def _worker_main() -> int:
 
     parent = os.getppid()
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+    told = False  # the batch said the run is over (it removes the log itself then)
+    gone = False  # the input ended without that (the batch was killed) or the worker was stopped
     with _StopSignals() as signals:
         try:
             line = sys.stdin.readline()
@@ -446,7 +449,11 @@ def _worker_main() -> int:
             for line in sys.stdin:
                 if not line.strip():
                     continue
-                clip = Path(json.loads(line)["clip"])
+                message = json.loads(line)
+                if message.get("quit"):
+                    told = True
+                    break
+                clip = Path(message["clip"])
                 if crash_on and clip.name.startswith(crash_on):
                     sys.stdout.flush()
                     os._exit(134)  # as abrupt as a segfault: no result line, no cleanup
@@ -454,12 +461,18 @@ def _worker_main() -> int:
                 signals.check()  # stopped inside an operator: no result for this clip
                 sys.stdout.write(RESULT_MARK + json.dumps(result) + "\n")
                 sys.stdout.flush()
+            else:
+                gone = True
             return 0
         except _Stopped as stop:
+            gone = True
             return 128 + stop.signum
         finally:
             log = os.environ.get(WORKER_LOG_ENV)
-            if log and os.getppid() != parent:  # the batch is gone: nobody else removes the log
+            # the batch is gone (killed: the worker sees its input end before the batch's exit shows in getppid),
+            # or it stopped this worker: remove the log (a batch still there then finds nothing to remove); a
+            # worker that fails otherwise leaves it for the batch to read
+            if log and not told and (gone or os.getppid() != parent):
                 for remove in (os.unlink, lambda p: os.rmdir(os.path.dirname(p))):
                     try:
                         remove(log)

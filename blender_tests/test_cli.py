@@ -548,13 +548,7 @@ def test_stopping_the_batch_stops_its_workers_and_removes_its_temporary_files(si
         assert not any(_running(w) for w in workers)
     left = [p.name for p in tmp.iterdir()]
     # No mocap_ik_batch_* log folder, no Blender session folder of a worker; the batch's own Blender session folder
-    # may stay (a batch killed outright cannot remove it, and the 3.4 binary does not when a signal ends it).
-    # (Known gap, in issue 24's notes: under the 3.4 binary the workers of a batch killed outright leave the log
-    # folder; asserted under pip bpy, where they remove it.)
-    import bpy
-
-    if sig == "SIGKILL" and bpy.app.version < (4, 0, 0):
-        left = [n for n in left if not n.startswith("mocap_ik_batch_")]
+    # may stay (a batch killed outright cannot remove it, and the 3.4 binary does not when a signal ends it)
     assert len(left) <= 1 and all(n.startswith("blender_") for n in left), left
     names = sorted(p.name for p in out.iterdir())
     assert not [n for n in names if n.startswith(".")], names  # no temporary file of an interrupted write
