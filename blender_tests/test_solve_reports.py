@@ -87,9 +87,8 @@ def test_a_bake_names_the_frames_out_of_reach_and_held_by_max_lean(mode, capsys)
     lean = [w for w in warnings if "Max Lean" in w]
     assert len(lean) == 1 and "mm short" in lean[0] and _names(lean[0], FIRST), warnings
     assert report["unreachable_frames"] == list(range(FIRST, LAST + 1))
-    if mode == "CLIP":  # (the robust solver says it in words only: IKResult.held is None there)
-        assert report["held"] == LAST - FIRST + 1 and report["first_held_frames"][0] == FIRST, report
-        assert 0.0 < report["max_held_short_mm"] <= report["max_position_error_mm"] + 1e-9
+    assert report["held"] == LAST - FIRST + 1 and report["first_held_frames"][0] == FIRST, report
+    assert 0.0 < report["max_held_short_mm"] <= report["max_position_error_mm"] + 1e-9
     status = lines[-1]
     assert status.startswith(f"Warning: Baked {LAST - FIRST + 1} frames (0 converged)"), status
     assert (f"{LAST - FIRST + 1} out of reach (up to {report['max_beyond_reach_mm']:.1f} mm beyond, first: frames "

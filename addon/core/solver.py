@@ -62,7 +62,7 @@ class IKResult(NamedTuple):
         reachable: ``(F,)`` False where the target lies beyond the chain's reach.
         beyond_reach_m: ``(F,)`` how far beyond it, metres (0 where reachable).
         warnings: non-fatal notes (frames out of reach, unconverged frames).
-        held: ``(F,)`` True where Max Lean held the thorax at its bound (``clip`` mode), or None.
+        held: ``(F,)`` True where Max Lean held the thorax short of the target (None: the seed loop).
         energy: ``clip`` mode: E after each iteration of its last solve (the first: at its start), or None.
     """
 
@@ -221,6 +221,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
                                                         axis=1)
     conv = (perr <= opts.tolerance) & (ang <= opts.angle_tolerance if use_orientation else True)
     warnings = []
+    leaning = np.zeros(f, dtype=bool)
     if limited:  # held within the lean limit short of the target: out of reach without leaning farther
         leaning = ~conv & held
         if leaning.any():
@@ -245,7 +246,7 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         warnings.append(f"{len(bad)} of {f} frames did not converge (first: frame index {int(bad[0])}, "
                         f"max position error {float(perr[bad].max()) * 1000.0:.3g} mm)")
     return IKResult(_q_from_state(k, res.state), local, conv, res.iterations, perr / scale, perr, ang,
-                    pose.end / scale, pose.rot[:, -1], reachable, beyond, tuple(warnings))
+                    pose.end / scale, pose.rot[:, -1], reachable, beyond, tuple(warnings), leaning)
 
 
 #: rounds of :func:`_no_farther`, each halving the rotation's weight again
