@@ -87,7 +87,8 @@ class _Problem(NamedTuple):
     lean: np.ndarray  # (F,) bound on |d_thorax| (inf: none)
     fixed: np.ndarray  # (F,) frames held where they start
     atol: float  # angle tolerance, radians (ignored without a rotation target)
-    speed: float = np.inf  # the speed limit: no joint turns more than this (radians) from one frame to the next
+    speed: np.ndarray | float = np.inf  # (F - 1,) the speed limit: no joint turns more than this (radians) between
+    # frames f and f + 1 (inf: none)
     turn: np.ndarray | None = None  # (F - 1, n_dof) the motion's own turns between frames (with a speed limit)
 
 
@@ -105,8 +106,8 @@ def _smoothness(k: _ClipKernel, p: _Problem, d: np.ndarray) -> np.ndarray:
     """The terms between frames ``(F - 1,)``: smoothness relative to the motion, and the speed limit's penalty."""
     diff = d[1:] - d[:-1]
     out = p.smooth * np.einsum("bi,bi->b", diff, diff)
-    if np.isfinite(p.speed):
-        over = np.maximum(_speeds(k, p.turn + diff) - p.speed, 0.0)
+    if np.isfinite(p.speed).any():
+        over = np.maximum(_speeds(k, p.turn + diff) - np.reshape(p.speed, (-1, 1)), 0.0)
         out = out + SPEED_WEIGHT ** 2 * np.einsum("bj,bj->b", over, over)
     return out
 
@@ -143,7 +144,7 @@ def _normal_equations(k: _ClipKernel, p: _Problem, d: np.ndarray, ev: tuple, lam
     rhs[:-1] += p.smooth[:, None] * diff
     h += ((p.near + lam * lam + coupling)[:, None, None]) * np.eye(n)
     sub = -(p.smooth[:, None, None] * np.eye(n)) if p.smooth.any() else None
-    if np.isfinite(p.speed):
+    if np.isfinite(p.speed).any():
         sub = _speed_limit(k, p, d, h, rhs, sub)
     return h, rhs, sub
 
@@ -155,7 +156,8 @@ def _speed_limit(k: _ClipKernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs:
     its residual ``SPEED_WEIGHT (|v| - speed) u`` (``u = v / |v|``), with ``dv/dd_{f+1} = -dv/dd_f = I``."""
     v = p.turn + (d[1:] - d[:-1])
     speeds = _speeds(k, v)
-    active = speeds > p.speed
+    limit = np.broadcast_to(np.reshape(p.speed, (-1, 1)), speeds.shape)
+    active = speeds > limit
     if not active.any():
         return sub
     f, n = d.shape
@@ -169,10 +171,10 @@ def _speed_limit(k: _ClipKernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs:
         vj = v[np.ix_(pairs, c)]
         mag = speeds[pairs, j]
         u = vj / mag[:, None]
-        shrink = 1.0 - p.speed / mag
+        shrink = 1.0 - limit[pairs, j] / mag
         uu = u[:, :, None] * u[:, None, :]
         kk = SPEED_WEIGHT ** 2 * (uu + (shrink ** 2)[:, None, None] * (np.eye(len(c)) - uu))  # K^T K
-        kr = SPEED_WEIGHT ** 2 * (mag - p.speed)[:, None] * u  # K^T r
+        kr = SPEED_WEIGHT ** 2 * (mag - limit[pairs, j])[:, None] * u  # K^T r
         block = np.ix_(pairs, c, c)
         h[np.ix_(pairs + 1, c, c)] += kk
         h[block] += kk
@@ -337,11 +339,15 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     lean = _lean_bounds(fade, opts) if thorax else np.full(f, np.inf)
     task = _Task(arrays, soft_tp, tr, np.where(eased, max(opts.tolerance, EASED_TOLERANCE), opts.tolerance),
                  wo=np.ones(f))
-    # the speed limit: no joint turns faster than SPEED_LIMIT times the motion's fastest turn (none: a still motion)
+    # the speed limit: no joint turns faster than SPEED_LIMIT times the motion's fastest turn (none: a still motion;
+    # nor inside an edit window at full strength, where the hand is pinned however fast the body moves under it)
     turn = k.difference(ref.take(np.arange(f - 1)), ref.take(np.arange(1, f)))
     motion_speed = float(_speeds(k, turn).max(initial=0.0))
-    p = _Problem(task, ref, NEAR_WEIGHT ** 2, smooth, lean, fixed, float(opts.angle_tolerance),
-                 SPEED_LIMIT * motion_speed if motion_speed > opts.angle_tolerance else np.inf, turn)
+    speed = np.full(f - 1, SPEED_LIMIT * motion_speed if motion_speed > opts.angle_tolerance else np.inf)
+    if influence is not None:
+        full = np.asarray(influence, dtype=np.float64) >= 1.0
+        speed[full[1:] & full[:-1]] = np.inf
+    p = _Problem(task, ref, NEAR_WEIGHT ** 2, smooth, lean, fixed, float(opts.angle_tolerance), speed, turn)
     # a start far from its targets (a rest start): the path first as a heavily smoothed one, then less smoothed
     # level by level (a homotopy in rho), so that every frame settles on the branch of its neighbours
     hand = k.pose(arrays, k.state(ref, d))
@@ -366,7 +372,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         it = 0
         if f > 1:  # (one frame, a drag: only the polish, the smallest damped steps from the pose it has)
             d, it, _conv, _history = _minimise(k, p, d, opts.damping, min(LEVEL_ITERATIONS, opts.max_iterations),
-                                               opts.null_space_tolerance)
+                                               opts.null_space_tolerance, flat=LEVEL_FLAT)
         # the limit of the same energy as its regularisation goes to 0 (where the hand pins the pose): the task met
         # to its tolerance by the smallest damped step, the null space left where it is (a weight mu^2 leaves the
         # hand about mu^2 |d| / |J| off); the speed limit stays, so the hand is left short rather than popping
