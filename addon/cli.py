@@ -437,12 +437,13 @@ def _worker_main() -> int:
 
     parent = os.getppid()
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
-    told = False  # the batch said the run is over (it removes the log itself then)
+    told = False  # the batch said the run is over
     gone = False  # the input ended without that (the batch was killed) or the worker was stopped
     with _StopSignals() as signals:
         try:
             line = sys.stdin.readline()
-            if not line:
+            if not line:  # (the batch went before it sent the options)
+                gone = True
                 return 0
             options = json.loads(line)
             crash_on = os.environ.get(CRASH_ENV, "")
@@ -468,11 +469,17 @@ def _worker_main() -> int:
             gone = True
             return 128 + stop.signum
         finally:
+            # (a SIGTERM now, as the parent watcher sends once the killed batch's exit shows, would cut the removal
+            # short: the worker is ending anyway)
+            if threading.current_thread() is threading.main_thread():
+                for sig in (signal.SIGTERM, signal.SIGINT):
+                    signal.signal(sig, signal.SIG_IGN)
             log = os.environ.get(WORKER_LOG_ENV)
-            # the batch is gone (killed: the worker sees its input end before the batch's exit shows in getppid),
-            # or it stopped this worker: remove the log (a batch still there then finds nothing to remove); a
+            # an end the batch asked for (told to quit, stopped) or the batch gone (killed: the worker sees its input
+            # end before the batch's exit shows in getppid): the worker removes its log itself (a batch killed
+            # between asking and removing it would leave it; a batch still there then finds nothing to remove); a
             # worker that fails otherwise leaves it for the batch to read
-            if log and not told and (gone or os.getppid() != parent):
+            if log and (told or gone or os.getppid() != parent):
                 for remove in (os.unlink, lambda p: os.rmdir(os.path.dirname(p))):
                     try:
                         remove(log)

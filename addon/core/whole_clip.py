@@ -12,7 +12,8 @@ motion ``r_f`` (a ball turns as ``R_r exp([d]x)``, a hinge as ``theta_r + d``), 
 
 with ``v_fj = (r_{f+1} - r_f) + (d_{f+1} - d_f)`` joint j's turn from frame f to f + 1 to first order (a ball's
 local rotation vector, a hinge's angle) and ``v_max``
-SPEED_LIMIT times the motion's fastest turn of a chain joint (none when the chain's motion is still: a rest start),
+SPEED_LIMIT times the motion's fastest turn of a chain joint (none when the chain's motion is still, a rest start,
+nor between frames an edit window holds at full strength),
 subject to the hinges' limits and, where Max Lean holds, ``|d_thorax| <= L_f`` (both kept by projection, with
 the bound's direction frozen in the step while the step pushes against it). Each Gauss-Newton step solves the
 block-tridiagonal system
@@ -27,7 +28,8 @@ whole when that does, else not at all, so ``E`` never rises.
 
 Around that one loop: targets beyond the chain's reach are eased inside it (:mod:`addon.core.reach`); a start far
 from the targets (farther than FAR_REACH of the reach: a rest start, a target far from the motion) is a homotopy
-in rho, from RHO_START down by RHO_STEP a level, so the whole path settles on one branch; each round ends in the
+in rho, from RHO_START down by RHO_STEP a level (a level, and the regularised solve, done once a step lowers its
+energy by less than LEVEL_FLAT of it), so the whole path settles on one branch; each round ends in the
 energy's limit as mu and rho go to 0 (the polish, the speed limit kept); and with a rotation target, outer rounds
 re-weight the same energy where its answer breaks a promise: a frame farther from its target than the motion's own
 pose counts the hand's rotation half as much.
