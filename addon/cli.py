@@ -330,7 +330,6 @@ class _Worker:
     def close(self) -> None:
         try:
             if self.proc.stdin:
-                self.proc.stdin.write(json.dumps({"quit": True}) + "\n")  # (an end without it: the batch is gone)
                 self.proc.stdin.close()
         except OSError:
             pass
@@ -437,24 +436,19 @@ def _worker_main() -> int:
 
     parent = os.getppid()
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
-    told = False  # the batch said the run is over
-    gone = False  # the input ended without that (the batch was killed) or the worker was stopped
+    ended = False  # the input ended (the run is over, or the batch was killed) or the worker was stopped
     with _StopSignals() as signals:
         try:
             line = sys.stdin.readline()
-            if not line:  # (the batch went before it sent the options)
-                gone = True
+            if not line:
+                ended = True
                 return 0
             options = json.loads(line)
             crash_on = os.environ.get(CRASH_ENV, "")
             for line in sys.stdin:
                 if not line.strip():
                     continue
-                message = json.loads(line)
-                if message.get("quit"):
-                    told = True
-                    break
-                clip = Path(message["clip"])
+                clip = Path(json.loads(line)["clip"])
                 if crash_on and clip.name.startswith(crash_on):
                     sys.stdout.flush()
                     os._exit(134)  # as abrupt as a segfault: no result line, no cleanup
@@ -462,11 +456,10 @@ def _worker_main() -> int:
                 signals.check()  # stopped inside an operator: no result for this clip
                 sys.stdout.write(RESULT_MARK + json.dumps(result) + "\n")
                 sys.stdout.flush()
-            else:
-                gone = True
+            ended = True
             return 0
         except _Stopped as stop:
-            gone = True
+            ended = True
             return 128 + stop.signum
         finally:
             # (a SIGTERM now, as the parent watcher sends once the killed batch's exit shows, would cut the removal
@@ -475,11 +468,10 @@ def _worker_main() -> int:
                 for sig in (signal.SIGTERM, signal.SIGINT):
                     signal.signal(sig, signal.SIG_IGN)
             log = os.environ.get(WORKER_LOG_ENV)
-            # an end the batch asked for (told to quit, stopped) or the batch gone (killed: the worker sees its input
-            # end before the batch's exit shows in getppid): the worker removes its log itself (a batch killed
-            # between asking and removing it would leave it; a batch still there then finds nothing to remove); a
-            # worker that fails otherwise leaves it for the batch to read
-            if log and (told or gone or os.getppid() != parent):
+            # the run over, the worker stopped, or the batch gone (killed: the worker may see its input end before
+            # the batch's exit shows in getppid): the worker removes its log itself (a batch still there then finds
+            # nothing to remove); a worker that fails otherwise leaves it for the batch to read
+            if log and (ended or os.getppid() != parent):
                 for remove in (os.unlink, lambda p: os.rmdir(os.path.dirname(p))):
                     try:
                         remove(log)

@@ -32,15 +32,19 @@ from addon.blender import solve  # noqa: E402
 CASES = {"THORAX": True, "LEFT_ARM": False}
 
 
+def _mode() -> str:
+    """``--mode=X`` (the Solver panel's mode), or "default"."""
+    return next((a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--mode=")), "default")
+
+
 def _setup(chain: str):
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     bpy.ops.mocap_ik.import_bvh(filepath=str(ROOT / "sample_bvh" / "trial001_like_reach.bvh"))
     obj = bpy.context.object
     obj.mocap_ik.chain = chain
     obj.mocap_ik.use_orientation = CASES.get(chain, False)
-    for arg in sys.argv[1:]:
-        if arg.startswith("--mode="):
-            obj.mocap_ik.mode = arg.split("=", 1)[1]
+    if _mode() != "default":
+        obj.mocap_ik.mode = _mode()
     bpy.ops.mocap_ik.add_target()
     target = obj.mocap_ik.target
     target.location.z += 0.05
@@ -137,8 +141,7 @@ def main() -> None:
             out.update(parts(chain))
         for k, v in out.items():
             unit = "" if "iterations" in k or "converged" in k else " us"
-            mode = next((a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--mode=")), "default")
-            print(f"{chain:9s} orient={int(CASES.get(chain, False))} mode={mode:7s} {k:38s} {v:9.1f}{unit}")
+            print(f"{chain:9s} orient={int(CASES.get(chain, False))} mode={_mode():7s} {k:38s} {v:9.1f}{unit}")
 
 
 if __name__ == "__main__":
