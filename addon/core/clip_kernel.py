@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .kernel import _compose, _Kernel, _State, spd_solve
@@ -93,6 +95,12 @@ class _ClipKernel(_Kernel):
     A pose is a displacement ``d`` ``(B, n_dof)`` from the reference motion ``r``: a ball's rotation is
     ``R_r exp([d]x)`` (its local rotation vector), a hinge's angle ``theta_r + d`` inside its limits.
     """
+
+    @functools.cached_property
+    def joint_cols(self) -> list[np.ndarray]:
+        """Each joint's columns of ``d``, balls first then hinges (the order of ``whole_clip._speeds``)."""
+        return [self.ball_cols[3 * j:3 * j + 3] for j in range(len(self.balls))] + \
+            [self.hinge_cols[j:j + 1] for j in range(len(self.hinges))]
 
     def state(self, ref: _State, d: np.ndarray) -> _State:
         """The pose of displacements ``d`` ``(B, n_dof)`` from ``ref``."""

@@ -165,11 +165,9 @@ def _speed_limit(k: _ClipKernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs:
     f, n = d.shape
     if sub is None:
         sub = np.zeros((f - 1, n, n))
-    nb = len(k.balls)
-    cols = [k.ball_cols[3 * j:3 * j + 3] for j in range(nb)] + [k.hinge_cols[j:j + 1] for j in range(len(k.hinges))]
     for j in np.flatnonzero(active.any(axis=0)):
         pairs = np.flatnonzero(active[:, j])
-        c = cols[j]
+        c = k.joint_cols[j]
         vj = v[np.ix_(pairs, c)]
         mag = speeds[pairs, j]
         u = vj / mag[:, None]
