@@ -61,3 +61,26 @@ def _max_jump_deg(basis: np.ndarray) -> float:
     from addon.core.transforms import rotation_angle
 
     return float(np.degrees(rotation_angle(basis[1:], basis[:-1]).max()))
+
+
+def test_a_target_left_where_it_was_added_is_met_while_the_body_moves_under_it():
+    """The first thing a user tries: Add Target, then Bake a few frames without moving the Empty. The hand stays on
+    it on every frame while the clip's body moves under it: the speed limit allows each joint what following the
+    target's departure from the motion's hand path takes (it left every frame short when it allowed only the
+    motion's own fastest turn)."""
+    import bpy
+    from test_bake import SAMPLE
+
+    assert bpy.ops.mocap_ik.import_bvh(filepath=str(SAMPLE)) == {'FINISHED'}
+    obj = bpy.context.object
+    obj.mocap_ik.chain = "LEFT_ARM"
+    obj.mocap_ik.mode = 'CLIP'
+    assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=40) == {'FINISHED'}
+    report = json.loads(obj.mocap_ik.report_json)
+    assert report["converged"] == 40 and report["not_converged_frames"] == [], report
+    hand = obj.mocap_ik.chain_bones[-1].bone
+    frames = np.arange(1, 41)
+    pos, _rot = _hand_track(obj, hand, frames)  # read back from the keys
+    tpos, _trot = _target_track(obj.mocap_ik.target, frames)
+    assert (np.linalg.norm(pos - tpos, axis=1) * 1000.0).max() < 0.1

@@ -11,9 +11,10 @@ motion ``r_f`` (a ball turns as ``R_r exp([d]x)``, a hinge as ``theta_r + d``), 
          + kappa^2 sum_f sum_j max(0, |v_fj| - v_max)^2    the speed limit (SPEED_WEIGHT, SPEED_LIMIT)
 
 with ``v_fj = (r_{f+1} - r_f) + (d_{f+1} - d_f)`` joint j's turn from frame f to f + 1 to first order (a ball's
-local rotation vector, a hinge's angle) and ``v_max``
-SPEED_LIMIT times the motion's fastest turn of a chain joint (none when the chain's motion is still, a rest start,
-nor between frames an edit window holds at full strength),
+local rotation vector, a hinge's angle) and ``v_max_j`` SPEED_LIMIT times the larger of the motion's fastest turn of
+a chain joint and the fastest turn joint j alone would make to follow the target's departure from the motion's hand
+path (``|delta (target - hand_r)|`` over the joint's lever, the distance from it to the hand); none when the chain's
+motion is still (a rest start), nor between frames an edit window holds at full strength,
 subject to the hinges' limits and, where Max Lean holds, ``|d_thorax| <= L_f`` (both kept by projection, with
 the bound's direction frozen in the step while the step pushes against it). Each Gauss-Newton step solves the
 block-tridiagonal system
@@ -89,8 +90,8 @@ class _Problem(NamedTuple):
     lean: np.ndarray  # (F,) bound on |d_thorax| (inf: none)
     fixed: np.ndarray  # (F,) frames held where they start
     atol: float  # angle tolerance, radians (ignored without a rotation target)
-    speed: np.ndarray | float = np.inf  # (F - 1,) the speed limit: no joint turns more than this (radians) between
-    # frames f and f + 1 (inf: none)
+    speed: np.ndarray | float = np.inf  # (F - 1, joints) the speed limit: no joint turns more than this (radians)
+    # between frames f and f + 1 (inf: none; joints as :func:`_speeds` orders them)
     turn: np.ndarray | None = None  # (F - 1, n_dof) the motion's own turns between frames (with a speed limit)
 
 
@@ -109,7 +110,7 @@ def _smoothness(k: _ClipKernel, p: _Problem, d: np.ndarray) -> np.ndarray:
     diff = d[1:] - d[:-1]
     out = p.smooth * np.einsum("bi,bi->b", diff, diff)
     if np.isfinite(p.speed).any():
-        over = np.maximum(_speeds(k, p.turn + diff) - np.reshape(p.speed, (-1, 1)), 0.0)
+        over = np.maximum(_speeds(k, p.turn + diff) - p.speed, 0.0)
         out = out + SPEED_WEIGHT ** 2 * np.einsum("bj,bj->b", over, over)
     return out
 
@@ -158,7 +159,7 @@ def _speed_limit(k: _ClipKernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs:
     its residual ``SPEED_WEIGHT (|v| - speed) u`` (``u = v / |v|``), with ``dv/dd_{f+1} = -dv/dd_f = I``."""
     v = p.turn + (d[1:] - d[:-1])
     speeds = _speeds(k, v)
-    limit = np.broadcast_to(np.reshape(p.speed, (-1, 1)), speeds.shape)
+    limit = np.broadcast_to(p.speed, speeds.shape)
     active = speeds > limit
     if not active.any():
         return sub
@@ -185,11 +186,13 @@ def _speed_limit(k: _ClipKernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs:
 
 
 def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float,
-              floor: float = 1e-9, flat: float = 0.0) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
+              floor: float = 1e-9, flat: float = 0.0, trust: float = np.inf
+              ) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
     """Levenberg-Marquardt on E from ``d`` ``(F, n_dof)``: ``(d, iterations, converged (F,), E per iteration)``.
 
     Stops when every frame's last step was below ``stop`` radians or its damping reached the cap (it no longer
-    improves), when a step kept lowers E by less than ``flat`` of it, or after ``iterations``.
+    improves), when a step kept lowers E by less than ``flat`` of it, or after ``iterations``. ``trust``: no frame's
+    step is longer (radians; the polish, whose damping is small, passes ``max_step``).
     """
     f, n = d.shape
     d = k.clip(p.ref, d.copy())
@@ -240,6 +243,12 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
                 h[fb, cols, cols] += FREEZE
                 rhs[fb, cols] += FREEZE * goal
                 step = block_tridiagonal_solve(h, sub, rhs) if coupled else spd_solve(h, rhs)
+            # a trust region where the damping is small (the polish): no frame's step longer than ``trust`` (a step
+            # through a singular pose is cut, not lost to a rejection)
+            norm = np.linalg.norm(step, axis=1)
+            big = norm > trust
+            if big.any():
+                step[big] *= (trust / norm[big])[:, None]
             trial = k.clip(p.ref, d + step)
             if th is not None:
                 r = np.linalg.norm(trial[:, th], axis=1)
@@ -343,7 +352,14 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     # nor inside an edit window at full strength, where the hand is pinned however fast the body moves under it)
     turn = k.difference(ref.take(np.arange(f - 1)), ref.take(np.arange(1, f)))
     motion_speed = float(_speeds(k, turn).max(initial=0.0))
-    speed = np.full(f - 1, SPEED_LIMIT * motion_speed if motion_speed > opts.angle_tolerance else np.inf)
+    # ... nor, joint by joint, than the fastest turn that joint alone would make to follow the target where it departs
+    # from the motion's hand path (a target that jumps, a pin the body moves under): that departure over its lever
+    motion = k.pose(arrays, ref)
+    lever = np.linalg.norm(motion.end[1:, None] - motion.pos[1:, k.balls + k.hinges], axis=2)
+    departs = (np.linalg.norm(np.diff(goal - motion.end, axis=0), axis=1)[:, None] / np.maximum(lever, 1e-9)
+               ).max(axis=0, initial=0.0)
+    speed = np.broadcast_to(SPEED_LIMIT * np.maximum(motion_speed, departs) if motion_speed > opts.angle_tolerance
+                            else np.inf, (f - 1, len(k.joint_cols))).copy()
     if influence is not None:
         full = np.asarray(influence, dtype=np.float64) >= 1.0
         speed[full[1:] & full[:-1]] = np.inf
@@ -367,7 +383,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
                                       opts.damping, LEVEL_ITERATIONS, opts.null_space_tolerance, flat=LEVEL_FLAT)
             total += it
             level /= RHO_STEP
-    motion_far = np.linalg.norm(goal - k.pose(arrays, ref).end, axis=1)
+    motion_far = np.linalg.norm(goal - motion.end, axis=1)
     for _round in range(OUTER_ROUNDS + 1):
         it = 0
         if f > 1:  # (one frame, a drag: only the polish, the smallest damped steps from the pose it has)
@@ -378,7 +394,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         # hand about mu^2 |d| / |J| off); the speed limit stays, so the hand is left short rather than popping
         d, it2, _conv, history = _minimise(k, p._replace(near=0.0, smooth=np.zeros(f - 1)), d, POLISH_DAMPING,
                                            min(2 * LEVEL_ITERATIONS, opts.max_iterations),
-                                           opts.null_space_tolerance, POLISH_DAMPING)
+                                           opts.null_space_tolerance, POLISH_DAMPING, trust=opts.max_step)
         total += it + it2
         if k.ow is None:
             break
