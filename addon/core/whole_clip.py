@@ -57,9 +57,10 @@ __all__ = ["solve_clip"]
 NEAR_WEIGHT = 1e-3
 #: rho, metres per radian: a displacement that changes by 0.1 rad in one frame weighs like 1 mm of hand error
 SMOOTH_WEIGHT = 1e-2
-#: a start farther than this share of the chain's reach from its targets (a rest start) takes the homotopy in rho
+#: a start farther than this share of the chain's reach from its targets (a rest start) is far: its hinges near a
+#: limit start mid-range, and its motion does not anchor the null space in the homotopy
 FAR_REACH = 0.25
-#: a rest start's homotopy in rho: from RHO_START (metres per radian) down by RHO_STEP per level, at most
+#: the homotopy in rho: from RHO_START (metres per radian) down by RHO_STEP per level, at most
 #: LEVEL_ITERATIONS iterations a level (and as many for the regularised solve of each outer round)
 RHO_START = 10.0
 RHO_STEP = 10.0
@@ -93,6 +94,7 @@ class _Problem(NamedTuple):
     speed: np.ndarray | float = np.inf  # (F - 1, joints) the speed limit: no joint turns more than this (radians)
     # between frames f and f + 1 (inf: none; joints as :func:`_speeds` orders them)
     turn: np.ndarray | None = None  # (F - 1, n_dof) the motion's own turns between frames (with a speed limit)
+    anchored: bool = False  # the motion anchors the null space: the damping acts on the task's row space only
 
 
 # ----------------------------------------------------------------------------- the energy and its minimiser
@@ -145,7 +147,17 @@ def _normal_equations(k: _ClipKernel, p: _Problem, d: np.ndarray, ev: tuple, lam
     diff = d[1:] - d[:-1]
     rhs[1:] -= p.smooth[:, None] * diff
     rhs[:-1] += p.smooth[:, None] * diff
-    h += ((p.near + lam * lam + coupling)[:, None, None]) * np.eye(n)
+    h += ((p.near + coupling)[:, None, None]) * np.eye(n)
+    if p.anchored and p.near > 0.0:
+        # the damping on the task's row space only (lambda^2 G^T (G G^T)^-1 G): in the null space the step is the
+        # exact Gauss-Newton step of the quadratic terms, so the redundant joints settle where mu and rho put them
+        # each iteration, as near the motion as the task allows, instead of drifting with the first steps
+        gg = g_task @ np.swapaxes(g_task, 1, 2)
+        eps = 1e-9 * (1.0 + np.trace(gg, axis1=1, axis2=2))
+        row = np.swapaxes(g_task, 1, 2) @ np.linalg.solve(gg + eps[:, None, None] * np.eye(gg.shape[1]), g_task)
+        h += (lam * lam)[:, None, None] * row
+    else:
+        h += (lam * lam)[:, None, None] * np.eye(n)
     sub = -(p.smooth[:, None, None] * np.eye(n)) if p.smooth.any() else None
     if np.isfinite(p.speed).any():
         sub = _speed_limit(k, p, d, h, rhs, sub)
@@ -191,7 +203,8 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
     """Levenberg-Marquardt on E from ``d`` ``(F, n_dof)``: ``(d, iterations, converged (F,), E per iteration)``.
 
     Stops when every frame's last step was below ``stop`` radians or its damping reached the cap (it no longer
-    improves), when a step kept lowers E by less than ``flat`` of it, or after ``iterations``. ``trust``: no frame's
+    improves), when a step kept lowers E by less than ``flat`` of what the solve has lowered it so far, or after
+    ``iterations``. ``trust``: no frame's
     step is longer (radians; the polish, whose damping is small, passes ``max_step``).
     """
     f, n = d.shape
@@ -283,7 +296,8 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
             # done: every frame settled (its last step below ``stop``) or stalled (damped to the cap)
             if keep.any():
                 last = np.where(keep, np.abs(trial - d_before).max(axis=1), last)
-            if ((last < stop) | (lam >= 1e4)).all() or (keep.any() and history[-2] - new_total < flat * new_total):
+            if ((last < stop) | (lam >= 1e4)).all() or \
+                    (keep.any() and history[-2] - new_total < flat * (history[0] - new_total)):
                 break
     return d, it, _converged(p, ev), history
 
@@ -364,8 +378,9 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         full = np.asarray(influence, dtype=np.float64) >= 1.0
         speed[full[1:] & full[:-1]] = np.inf
     p = _Problem(task, ref, NEAR_WEIGHT ** 2, smooth, lean, fixed, float(opts.angle_tolerance), speed, turn)
-    # a start far from its targets (a rest start): the path first as a heavily smoothed one, then less smoothed
-    # level by level (a homotopy in rho), so that every frame settles on the branch of its neighbours
+    # the path first as a heavily smoothed one, then less smoothed level by level (a homotopy in rho), so that every
+    # frame settles on the branch of its neighbours (from the motion with the weak rho frames step on their own at
+    # first and the path can split between branches, which the small rho cannot join again)
     hand = k.pose(arrays, k.state(ref, d))
     far = bool((np.linalg.norm(soft_tp - hand.end, axis=1) > FAR_REACH * reach).any())
     total = 0
@@ -377,17 +392,19 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         mid = np.where(np.isfinite(span), 0.5 * (k.lo + k.hi), theta)
         near = np.isfinite(span) & (np.minimum(theta - k.lo, k.hi - theta) < 0.25 * span)
         d[:, k.hinge_cols] = np.where(near & ~fixed[:, None], mid, theta) - ref.theta
-        level = RHO_START
-        while level > SMOOTH_WEIGHT * 1.01:
-            d, it, _c, _h = _minimise(k, p._replace(smooth=np.maximum(p.smooth, level * level)), d,
-                                      opts.damping, LEVEL_ITERATIONS, opts.null_space_tolerance, flat=LEVEL_FLAT)
-            total += it
-            level /= RHO_STEP
+    level = RHO_START if f > 1 else 0.0
+    while level > SMOOTH_WEIGHT * 1.01:
+        # (a start far from its targets, a rest start, is carried by the damping: its motion is no anchor there)
+        d, it, _c, _h = _minimise(k, p._replace(smooth=np.maximum(p.smooth, level * level), anchored=not far), d,
+                                  opts.damping, LEVEL_ITERATIONS, opts.null_space_tolerance, flat=LEVEL_FLAT)
+        total += it
+        level /= RHO_STEP
     motion_far = np.linalg.norm(goal - motion.end, axis=1)
     for _round in range(OUTER_ROUNDS + 1):
         it = 0
         if f > 1:  # (one frame, a drag: only the polish, the smallest damped steps from the pose it has)
-            d, it, _conv, _history = _minimise(k, p, d, opts.damping, min(LEVEL_ITERATIONS, opts.max_iterations),
+            d, it, _conv, _history = _minimise(k, p._replace(anchored=True), d, opts.damping,
+                                               min(LEVEL_ITERATIONS, opts.max_iterations),
                                                opts.null_space_tolerance, flat=LEVEL_FLAT)
         # the limit of the same energy as its regularisation goes to 0 (where the hand pins the pose): the task met
         # to its tolerance by the smallest damped step, the null space left where it is (a weight mu^2 leaves the
