@@ -163,7 +163,7 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
                         items=CHAIN_ITEMS, default="LEFT_ARM", update=_chain_changed)
     target: PointerProperty(name="Target", description="Object the left hand reaches for (usually an Empty)",
                             type=bpy.types.Object, poll=_poll_target)
-    mode: EnumProperty(name="Mode", description="Solver variant", items=MODE_ITEMS, default="ROBUST")
+    mode: EnumProperty(name="Mode", description="Solver variant", items=MODE_ITEMS, default="CLIP")
     damping: FloatProperty(name="Damping", description="Damping factor lambda of the damped pseudoinverse",
                            default=0.1, min=1e-6, soft_max=1.0, precision=3)
     max_iterations: IntProperty(name="Max Iterations", description="Iteration limit per frame",

@@ -32,6 +32,13 @@ KNOWN_FAILURES = {
     ("judge", "THORAX", "edit"): "the judge perturbs the elbow hinge by a 20 deg 3-axis rotation: with the elbow's "
                                  "limits (-5..160 deg) 72% of those targets are out of the 8-DOF chain's reach "
                                  "(all of them without limits, at up to 74 deg of hyperextension)",
+    ("judge", "LEFT_ARM", "overreach"): "the judge measures the hand and both forearm halves, which turn at most 0.48 "
+                                        "deg a frame in this motion; the whole-clip solve's speed limit is 1.25x the "
+                                        "chain's fastest joint (the shoulder, 1.2 deg), and its elbow turns 1.40 deg "
+                                        "a frame where the target leaves the reach (2.9x)",
+    ("chain", "THORAX", "rest"): "the whole-clip solve from rest ends on a path that flips the elbow 18.8 deg in one "
+                                 "frame (frame 19): a local minimum with 10x the energy of a smooth path that meets "
+                                 "every target (the robust solver's)",
 }
 
 

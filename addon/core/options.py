@@ -53,7 +53,7 @@ class SolverOptions:
             elsewhere is met however far the thorax turns. A clip with frames out of reach is solved twice.
     """
 
-    mode: str = "robust"
+    mode: str = "clip"
     damping: float = 0.1
     max_iterations: int = 100
     tolerance: float = 1e-5

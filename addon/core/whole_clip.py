@@ -19,21 +19,26 @@ subject to the hinges' limits and, where Max Lean holds, ``|d_thorax| <= L_f`` (
 the bound's direction frozen in the step while the step pushes against it). Each Gauss-Newton step solves the
 block-tridiagonal system
 
-    (G_f^T G_f + (mu^2 + lambda_f^2) I + C_f) h_f + S_{f-1} h_{f-1} + S_f^T h_{f+1} = G_f^T e_f - 1/2 dE_rest/dd_f
+    (G_f^T G_f + mu^2 I + lambda_f^2 M_f + C_f) h_f + S_{f-1} h_{f-1} + S_f^T h_{f+1} = G_f^T e_f - 1/2 dE_rest/dd_f
 
 (``G_f`` the task Jacobian in ``d``; ``C_f`` and ``S_f`` the smoothness's ``rho^2`` and the speed limit's
 Gauss-Newton curvature between frames) by block cyclic reduction, or frame by frame
 when no term couples the frames. ``lambda_f`` is each frame's Levenberg-Marquardt damping: a frame whose share of
 ``E`` rises is damped 4x more; the step is kept on the frames whose share falls when that lowers ``E``, else
-whole when that does, else not at all, so ``E`` never rises.
+whole when that does, else not at all, so ``E`` never rises. ``M_f`` is ``I``, or where the motion anchors the
+null space (it moves) ``G^T (G G^T)^-1 G + (mu / lambda_0)^2 I``: a step measured fully in the task's row space and
+at mu / lambda_0 of it in its null space, where E's own curvature is only mu^2 (+ rho^2), so the redundant joints
+settle near the motion each iteration instead of drifting with the first steps.
 
-Around that one loop: targets beyond the chain's reach are eased inside it (:mod:`addon.core.reach`); a start far
-from the targets (farther than FAR_REACH of the reach: a rest start, a target far from the motion) is a homotopy
-in rho, from RHO_START down by RHO_STEP a level (a level, and the regularised solve, done once a step lowers its
-energy by less than LEVEL_FLAT of it), so the whole path settles on one branch; each round ends in the
-energy's limit as mu and rho go to 0 (the polish, the speed limit kept); and with a rotation target, outer rounds
-re-weight the same energy where its answer breaks a promise: a frame farther from its target than the motion's own
-pose counts the hand's rotation half as much.
+Around that one loop: targets beyond the chain's reach are eased inside it (:mod:`addon.core.reach`); every clip
+starts with a homotopy in rho, down by RHO_STEP a level (a level done once a step lowers its energy by less than
+LEVEL_FLAT of it), so the whole path settles on one branch (from the motion with the weak rho, frames step on their
+own at first and the path splits between branches). A start far from its targets (farther than FAR_REACH of the
+reach) or a still motion (a rest start) is carried from RHO_START, the damping alone keeping its null space; an
+anchored start near its targets begins one level lower, its levels' mu LEVEL_NEAR times the regularised solve's.
+Each round ends in the energy's limit as mu and rho go to 0 (the polish, the speed limit kept, no step longer than
+max_step); and with a rotation target, outer rounds re-weight the same energy where its answer breaks a promise: a
+frame farther from its target than the motion's own pose counts the hand's rotation half as much.
 """
 
 from __future__ import annotations
@@ -67,6 +72,10 @@ RHO_STEP = 10.0
 LEVEL_ITERATIONS = 12
 #: a level is done once an iteration lowers its energy by less than this share (it only carries the path on)
 LEVEL_FLAT = 0.01
+#: an anchored path's levels hold the redundant joints this many times as near the motion (mu): the null space
+#: settles where mu puts it within the levels' few iterations (mu's place on the solutions barely depends on its
+#: size), which the regularised solve's weaker mu does too slowly
+LEVEL_NEAR = 3.0
 #: outer rounds that re-weight the energy where its answer breaks a promise (never farther than the motion)
 OUTER_ROUNDS = 4
 #: the last solve of each round (the regularisation's limit at 0) is damped by at least this (metres)
@@ -149,13 +158,14 @@ def _normal_equations(k: _ClipKernel, p: _Problem, d: np.ndarray, ev: tuple, lam
     rhs[:-1] += p.smooth[:, None] * diff
     h += ((p.near + coupling)[:, None, None]) * np.eye(n)
     if p.anchored and p.near > 0.0:
-        # the damping on the task's row space only (lambda^2 G^T (G G^T)^-1 G): in the null space the step is the
-        # exact Gauss-Newton step of the quadratic terms, so the redundant joints settle where mu and rho put them
-        # each iteration, as near the motion as the task allows, instead of drifting with the first steps
+        # the damping measures a step fully in the task's row space (G^T (G G^T)^-1 G) and at mu / lambda_0 of it
+        # in the null space, where the energy's own curvature is only mu^2 (+ rho^2): there a step goes most of the
+        # way to where mu and rho put the redundant joints (near the motion) each iteration, instead of drifting
+        # with the first steps, and a rejected step is still damped in every direction
         gg = g_task @ np.swapaxes(g_task, 1, 2)
         eps = 1e-9 * (1.0 + np.trace(gg, axis1=1, axis2=2))
         row = np.swapaxes(g_task, 1, 2) @ np.linalg.solve(gg + eps[:, None, None] * np.eye(gg.shape[1]), g_task)
-        h += (lam * lam)[:, None, None] * row
+        h += (lam * lam)[:, None, None] * (row + p.near / k.opts.damping ** 2 * np.eye(n))
     else:
         h += (lam * lam)[:, None, None] * np.eye(n)
     sub = -(p.smooth[:, None, None] * np.eye(n)) if p.smooth.any() else None
@@ -203,8 +213,7 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
     """Levenberg-Marquardt on E from ``d`` ``(F, n_dof)``: ``(d, iterations, converged (F,), E per iteration)``.
 
     Stops when every frame's last step was below ``stop`` radians or its damping reached the cap (it no longer
-    improves), when a step kept lowers E by less than ``flat`` of what the solve has lowered it so far, or after
-    ``iterations``. ``trust``: no frame's
+    improves), when a step kept lowers E by less than ``flat`` of it, or after ``iterations``. ``trust``: no frame's
     step is longer (radians; the polish, whose damping is small, passes ``max_step``).
     """
     f, n = d.shape
@@ -296,8 +305,7 @@ def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iteration
             # done: every frame settled (its last step below ``stop``) or stalled (damped to the cap)
             if keep.any():
                 last = np.where(keep, np.abs(trial - d_before).max(axis=1), last)
-            if ((last < stop) | (lam >= 1e4)).all() or \
-                    (keep.any() and history[-2] - new_total < flat * (history[0] - new_total)):
+            if ((last < stop) | (lam >= 1e4)).all() or (keep.any() and history[-2] - new_total < flat * new_total):
                 break
     return d, it, _converged(p, ev), history
 
@@ -392,20 +400,26 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         mid = np.where(np.isfinite(span), 0.5 * (k.lo + k.hi), theta)
         near = np.isfinite(span) & (np.minimum(theta - k.lo, k.hi - theta) < 0.25 * span)
         d[:, k.hinge_cols] = np.where(near & ~fixed[:, None], mid, theta) - ref.theta
-    level = RHO_START if f > 1 else 0.0
+    # the motion anchors the null space unless it is still (a rest start: its reference is the rest pose); a start
+    # far from its targets is carried there all together from RHO_START, the damping alone keeping its null space; a
+    # start near them begins one level lower, at 1 m per rad (a branch flip of 0.1 rad between frames weighs like
+    # 10 cm), its motion anchoring the null space already
+    anchored = motion_speed > opts.angle_tolerance
+    carried = far or not anchored
+    level = (RHO_START if carried else RHO_START / RHO_STEP) if f > 1 else 0.0
     while level > SMOOTH_WEIGHT * 1.01:
-        # (a start far from its targets, a rest start, is carried by the damping: its motion is no anchor there)
-        d, it, _c, _h = _minimise(k, p._replace(smooth=np.maximum(p.smooth, level * level), anchored=not far), d,
-                                  opts.damping, LEVEL_ITERATIONS, opts.null_space_tolerance, flat=LEVEL_FLAT)
+        near = p.near * (1.0 if carried else LEVEL_NEAR ** 2)
+        d, it, _c, _h = _minimise(k, p._replace(smooth=np.maximum(p.smooth, level * level), anchored=not carried,
+                                                near=near), d, opts.damping, min(LEVEL_ITERATIONS, opts.max_iterations),
+                                  opts.null_space_tolerance, flat=LEVEL_FLAT)
         total += it
         level /= RHO_STEP
     motion_far = np.linalg.norm(goal - motion.end, axis=1)
     for _round in range(OUTER_ROUNDS + 1):
         it = 0
-        if f > 1:  # (one frame, a drag: only the polish, the smallest damped steps from the pose it has)
-            d, it, _conv, _history = _minimise(k, p._replace(anchored=True), d, opts.damping,
-                                               min(LEVEL_ITERATIONS, opts.max_iterations),
-                                               opts.null_space_tolerance, flat=LEVEL_FLAT)
+        # (one frame, a drag, too: the near term holds it to the pose it has, its redundant joints settle as a bake's)
+        d, it, _conv, _history = _minimise(k, p._replace(anchored=anchored), d, opts.damping,
+                                           min(LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance)
         # the limit of the same energy as its regularisation goes to 0 (where the hand pins the pose): the task met
         # to its tolerance by the smallest damped step, the null space left where it is (a weight mu^2 leaves the
         # hand about mu^2 |d| / |J| off); the speed limit stays, so the hand is left short rather than popping
