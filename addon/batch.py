@@ -21,7 +21,7 @@ import numpy as np
 __all__ = ["bake_clip", "addon_identity", "OPTIONS"]
 
 #: Settings of ``obj.mocap_ik`` the command line may set (``--set NAME=VALUE`` takes any other).
-OPTIONS = ("mode", "damping", "max_iterations", "settle_iterations", "tolerance", "angle_tolerance",
+OPTIONS = ("mode", "damping", "max_iterations", "tolerance", "angle_tolerance",
            "use_orientation", "orientation_weight", "use_joint_limits")
 
 

@@ -123,10 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--frames", metavar="START:END", help="frames to bake (default: the whole clip)")
     bake.add_argument("--orientation", dest="use_orientation", action="store_true", default=None,
                       help="also match the target's rotation (the original hand rotation with --target-offset)")
-    bake.add_argument("--mode", choices=["ROBUST", "SEED", "CLIP"], help="solver variant")
+    bake.add_argument("--mode", choices=["CLIP", "SEED"], help="solver variant")
     bake.add_argument("--damping", type=float, help="damping lambda of the damped pseudoinverse")
     bake.add_argument("--max-iterations", type=int, help="iteration limit per frame")
-    bake.add_argument("--settle-iterations", type=int, help="iterations toward the original motion once on target")
     bake.add_argument("--tolerance", type=float, help="position tolerance (metres)")
     bake.add_argument("--angle-tolerance", type=float, help="orientation tolerance (radians)")
     bake.add_argument("--orientation-weight", type=float, help="weight of the orientation error")
@@ -220,7 +219,7 @@ def _options(args: argparse.Namespace) -> dict:
             raise UsageError(f"--set: expected NAME=VALUE, got {text!r}")
         name, value = (s.strip() for s in text.split("=", 1))
         settings[name] = _convert_setting(name, value, types)
-    for name in ("mode", "damping", "max_iterations", "settle_iterations", "tolerance", "angle_tolerance",
+    for name in ("mode", "damping", "max_iterations", "tolerance", "angle_tolerance",
                  "use_orientation", "orientation_weight", "use_joint_limits"):
         value = getattr(args, name)
         if value is not None:

@@ -101,9 +101,6 @@ class VIEW3D_PT_mocap_ik_solver(_ArmaturePanel, bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(settings, "damping")
         col.prop(settings, "max_iterations", text="Iterations")
-        sub = col.row(align=True)
-        sub.active = settings.mode == 'ROBUST'
-        sub.prop(settings, "settle_iterations", text="Settle")
         col = layout.column(align=True)
         col.prop(settings, "tolerance")
         col.prop(settings, "angle_tolerance", text="Angle Tol.")

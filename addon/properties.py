@@ -23,11 +23,11 @@ CHAIN_ITEMS = (
     ("CUSTOM", "Custom", "Pick the chain's bones yourself"),
 )
 
+#: (a file saved with the earlier Robust mode, number 0, opens with Whole Clip)
 MODE_ITEMS = (
-    ("ROBUST", "Robust", "Adaptive damping, step clamp, joint limits and a pull toward the original motion"),
-    ("SEED", "Seed", "The original write-up's loop: constant damping, stop when |e_p|^2 + |e_q|^2 < 0.1"),
     ("CLIP", "Whole Clip", "One energy over the whole clip (the task, near the motion, smooth in time, a speed "
-     "limit; the hinge limits and Max Lean as bounds) minimised by one Levenberg-Marquardt loop"),
+     "limit; the hinge limits and Max Lean as bounds) minimised by one Levenberg-Marquardt loop", 'NONE', 0),
+    ("SEED", "Seed", "The original write-up's loop: constant damping, stop when |e_p|^2 + |e_q|^2 < 0.1", 'NONE', 1),
 )
 
 
@@ -168,11 +168,6 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
                            default=0.1, min=1e-6, soft_max=1.0, precision=3)
     max_iterations: IntProperty(name="Max Iterations", description="Iteration limit per frame",
                                 default=100, min=1, soft_max=500)
-    settle_iterations: IntProperty(name="Settle Iterations",
-                                   description="Iterations after the hand has reached the target that move the "
-                                               "redundant joints toward the original motion (THORAX, or position "
-                                               "only). 0 = until settled: smoothest, slowest",
-                                   default=2, min=0, soft_max=50)
     lean_limit: FloatProperty(name="Max Lean", description="Thorax chains: where the target is out of reach, the "
                                                           "farthest the thorax turns from its motion to chase it "
                                                           "(the hand stops short instead; targets within reach are "

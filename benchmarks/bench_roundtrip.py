@@ -2,7 +2,7 @@
 """The four motion-quality round trips (edit, rest, overreach, window) on every clip in ../shared/bvh (or DIR).
 
     python3 build.py bench roundtrip [--frames 900] [--dir DIR] [--scenario edit|rest|overreach|window ...]
-                                     [--mode ROBUST|CLIP] [--native] [--judge] [--doc]
+                                     [--mode CLIP|SEED] [--native] [--judge] [--doc]
 
 One row per clip x chain x scenario: pass, share of frames within tolerance, ratio (the largest frame-to-frame
 chain-bone rotation over the reference motion's; in the window, across the blends, over the judge's reference),
@@ -178,7 +178,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=900)
     ap.add_argument("--dir", type=Path, default=ROOT.parent / "shared" / "bvh")
     ap.add_argument("--scenario", action="append", choices=ALL_SCENARIOS)
-    ap.add_argument("--mode", choices=["ROBUST", "CLIP"], help="the solver mode set in the Solver panel "
+    ap.add_argument("--mode", choices=["CLIP", "SEED"], help="the solver mode set in the Solver panel "
                     "(default: the add-on's default)")
     ap.add_argument("--native", action="store_true", help="bake each case with Blender's IK constraint + nla.bake "
                     "beside ours (the judge's stand-in; implies --judge)")

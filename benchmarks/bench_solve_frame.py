@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Median latency of one single-frame solve (``solve.solve_frame`` and the ``mocap_ik.solve_frame`` operator).
 
-    python3 build.py bench solve_frame [THORAX|LEFT_ARM ...] [--parts] [--mode=ROBUST|CLIP]
+    python3 build.py bench solve_frame [THORAX|LEFT_ARM ...] [--parts] [--mode=CLIP|SEED]
 
 ``static``: the target is where the hand already is (0 iterations: the fixed per-call cost).
 ``drag``: before each call the target moves 2-5 mm (the view layer is updated outside the timed
@@ -97,8 +97,8 @@ def bench(chain: str, n: int = 200) -> dict[str, float]:
 PARTS = (("addon.blender.solve", "ensure_hinge_axes"), ("addon.blender.solve", "current_inputs"),
          ("addon.blender.solve", "_build"), ("addon.blender.solve", "_captured_swing"),
          ("addon.blender.solve", "chain_frames_from_pose"), ("addon.blender.solve", "solver_options"),
-         ("addon.blender.solve", "solve_sequence"), ("addon.core.solver", "_reach"),
-         ("addon.core.solver", "_solve_with_restarts"), ("addon.blender.solve", "_write_pose"))
+         ("addon.blender.solve", "solve_sequence"), ("addon.core.whole_clip", "_reach"),
+         ("addon.core.whole_clip", "_minimise"), ("addon.blender.solve", "_write_pose"))
 
 
 def parts(chain: str, n: int = 200) -> dict[str, float]:

@@ -1,22 +1,19 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Benchmark of the batched DLS solver (robust mode), with ikpy on the same 5-DOF targets.
+"""Benchmark of the whole-clip DLS solver, with ikpy on the same 5-DOF targets.
 
 Run: ``python3 build.py bench solver [-- --frames 10000 --ikpy-frames 200]``
 
 The clip is synthetic and smooth (a 1.7 m figure's left arm, metres): the animated pose
 moves with a few sinusoids, and the targets are the forward kinematics of the animated pose
 plus a smooth edit of about 0.2 rad per DOF (so every target is reachable, with orientation).
-``start="animated"`` is the bake use case (warm start at the frame's animated pose);
-``whole clip`` rows are ``mode="clip"`` (one energy over the clip, :mod:`addon.core.whole_clip`).
-``"previous"`` warm-starts from the previous frame's solution; ``"rest"`` is a cold start.
+``start="animated"`` is the bake use case (the solve starts from the motion); ``"rest"`` is a cold start (balls
+identity, hinges 0).
 ikpy (benchmark-only dependency, never imported by the add-on) solves the same 5-DOF
 position + orientation targets frame by frame from the animated pose.
 
 ``jump deg`` is the largest frame-to-frame change of a chain joint's local rotation in the result
 (the clip's own motion row gives the animated pose's); the targets keep the wrist 1e-3 rad inside
-its limit where the edit would pass it, so the solution has kinks there. ``settle 0`` settles the
-redundant chain's null space to ``null_space_tolerance`` instead of stopping ``settle_iterations``
-(2) iterations after the task tolerance is met.
+its limit where the edit would pass it, so the solution has kinks there.
 """
 
 from __future__ import annotations
@@ -145,18 +142,12 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=10000)
     ap.add_argument("--ikpy-frames", type=int, default=200, help="frames for ikpy (0 skips it)")
     ap.add_argument("--repeats", type=int, default=3, help="timed solves per case (best is reported)")
-    ap.add_argument("--mode", choices=["all", "robust", "clip"], default="all",
-                    help="which solver's rows to run (the others are skipped)")
     args = ap.parse_args()
     f = args.frames
     rows = []
     for kind in ("THORAX", "LEFT_ARM"):
         chain, frames, tp, tr = make_clip(kind, f)
-        runs = [("", "animated", {}), (", independent", "animated", {"coherence": False}), ("", "rest", {}),
-                (", whole clip", "animated", {"mode": "clip"}), (", whole clip", "rest", {"mode": "clip"})]
-        if kind == "THORAX":  # the settling trade-off (redundant chain): settle to null_space_tolerance
-            runs.insert(1, (", settle 0", "animated", {"settle_iterations": 0}))
-        runs = [r for r in runs if args.mode == "all" or (r[2].get("mode", "robust") == args.mode)]
+        runs = [("", "animated", {}), ("", "rest", {})]
         for label, start, options in runs:
             dt, cpu, res = time_solver(chain, frames, tp, tr, start, max(1, args.repeats), **options)
             rows.append((f"{chain.n_dof}-DOF + orientation{label}", start, f, dt / f * 1e6, cpu / f * 1e6,

@@ -62,7 +62,7 @@ def targets_of(chain, frames, q):
     """End positions and rotations ``(F, 3)``, ``(F, 3, 3)`` of a robust-parametrised pose, by independent FK."""
     from fuzz_solver_strategies import chain_fk, locals_from_q
 
-    _, tp, tr = chain_fk(chain, frames, locals_from_q(chain, frames, q, "robust"))
+    _, tp, tr = chain_fk(chain, frames, locals_from_q(chain, frames, q, "rotvec"))
     return tp, tr
 
 

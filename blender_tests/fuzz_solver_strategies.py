@@ -7,7 +7,7 @@ random pre-rotations, random or explicit hinge axes, random limits including loc
 one-sided ones), a few frames of random animation, a target family (near, reachable, far, on
 the root, at or beyond the straight-arm singularity, at the base origin), with or without an
 orientation target, and random options (damping, orientation weight, tolerances, units, start,
-restarts) in either mode. The checks recompute forward kinematics independently of the solver
+iterations) in either mode. The checks recompute forward kinematics independently of the solver
 (their own Rodrigues, Euler and 4x4 products) from the returned ``q`` and rotations.
 
 Only hypothesis APIs that Debian's old hypothesis (Blender 3.4) also has are used.
@@ -57,12 +57,13 @@ def euler_xyz(q: np.ndarray) -> np.ndarray:
 
 
 def locals_from_q(chain: ArmChain, frames: ChainFrames, q: np.ndarray, mode: str) -> np.ndarray:
-    """``(F, n, 3, 3)`` local rotations ``R_fixed @ Rot(q)`` from joint values, per the chain model."""
+    """``(F, n, 3, 3)`` local rotations ``R_fixed @ Rot(q)`` from joint values, per the chain model (``mode``: balls
+    as ``"rotvec"`` rotation vectors, the solver's, or as the seed loop's Euler XYZ)."""
     out = np.array(frames.fixed_rot, dtype=np.float64, copy=True)
     col = 0
     for k, t in enumerate(chain.joint_types):
         if t == BALL:
-            out[:, k] = exp_rotvec(q[:, col:col + 3]) if mode == "robust" else euler_xyz(q[:, col:col + 3])
+            out[:, k] = exp_rotvec(q[:, col:col + 3]) if mode == "rotvec" else euler_xyz(q[:, col:col + 3])
             col += 3
         else:
             out[:, k] = out[:, k] @ rodrigues(chain.hinge_axes[k], q[:, col])
@@ -131,7 +132,7 @@ def _random_rotations(rng: np.random.Generator, shape: tuple[int, ...], scale: f
 def solver_cases(draw: Callable[..., Any], mode: str | None = None, straight: bool | None = None) -> SolverCase:
     """A random chain, frames, target and options (see the module docstring)."""
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    mode = mode or draw(st.sampled_from(["robust", "seed"]))
+    mode = mode or draw(st.sampled_from(["clip", "seed"]))
     n = draw(st.integers(1, 4))
     types = [draw(st.sampled_from([BALL, HINGE])) for _ in range(n)]
     f = draw(st.sampled_from([1, 1, 2, 3, 6]))
@@ -187,14 +188,14 @@ def solver_cases(draw: Callable[..., Any], mode: str | None = None, straight: bo
         lo, hi = lim[col]
         lo_, hi_ = (lo if np.isfinite(lo) else -np.pi), (hi if np.isfinite(hi) else np.pi)
         q_in[:, col] = rng.uniform(lo_, hi_, f) if hi_ > lo_ else lo_
-    local_in = locals_from_q(chain, frames, q_in, "robust")
+    local_in = locals_from_q(chain, frames, q_in, "rotvec")
     joint_pos, reach_end, reach_rot = chain_fk(chain, frames, local_in)
     reach = sum(np.linalg.norm(o) for o in offsets[1:]) + 1e-12
     root = joint_pos[:, 0]
     kind = draw(st.sampled_from(TARGETS))
     if kind in ("straight_end", "beyond_straight"):
         # The chain at q = 0 with identity fixed rotations is straight when 'straight' is set.
-        rest_local = locals_from_q(chain, frames, np.zeros((f, chain.n_dof)), "robust")
+        rest_local = locals_from_q(chain, frames, np.zeros((f, chain.n_dof)), "rotvec")
         _, rest_end, _ = chain_fk(chain, frames, rest_local)
         d = rest_end - root
         tp = rest_end + (d * draw(st.sampled_from([0.01, 0.5, 3.0])) if kind == "beyond_straight" else 0.0)
@@ -224,9 +225,6 @@ def solver_cases(draw: Callable[..., Any], mode: str | None = None, straight: bo
         "orientation_weight": draw(st.sampled_from([0.0, 0.1, 1.0, 5.0])),
         "units_to_metres": units,
         "start": draw(st.sampled_from(["animated", "rest"])),
-        "coherence": draw(st.booleans()),
-        "restarts": draw(st.sampled_from([0, 5])),
-        "null_space_gain": draw(st.sampled_from([0.0, 0.8])),
         "seed_threshold": draw(st.sampled_from([1e-6, 0.1, 10.0])),
     }
     single = f == 1 and draw(st.booleans())
@@ -274,7 +272,7 @@ def check_solver(case: SolverCase) -> str:
     eye = np.broadcast_to(np.eye(3), lr.shape)
     assert np.allclose(lr @ np.swapaxes(lr, -1, -2), eye, atol=1e-9), "local rotations not orthonormal"
     assert np.allclose(np.linalg.det(lr), 1.0, atol=1e-9)
-    mine = locals_from_q(chain, frames, res.q, mode)
+    mine = locals_from_q(chain, frames, res.q, "rotvec" if mode == "clip" else mode)
     assert np.allclose(mine, lr, atol=1e-7), f"q and local_rotations disagree by {np.abs(mine - lr).max():.3g}"
     # Independent FK (4x4 products) of the returned rotations, the ones the Blender layer keys.
     _, p_end, r_end = chain_fk(chain, frames, lr)
@@ -290,7 +288,7 @@ def check_solver(case: SolverCase) -> str:
     if case.target_rot is not None:
         assert np.allclose(res.angle_error, ang, atol=1e-6), (res.angle_error, ang)
     units = float(opts["units_to_metres"])
-    if mode == "robust":
+    if mode == "clip":
         cols = [chain.dof_offsets[k] for k, t in enumerate(chain.joint_types) if t == HINGE]
         lo, hi = chain.limits[cols, 0], chain.limits[cols, 1]
         hq = res.q[:, cols]
@@ -321,7 +319,8 @@ def check_solver(case: SolverCase) -> str:
         if (post[conv] >= opts["seed_threshold"]).any():
             return "seed_converged_but_returned_pose_above_threshold"
     if not res.converged.all():
-        assert any("did not converge" in w or "out of reach" in w for w in res.warnings), res.warnings
+        assert any(s in w for w in res.warnings for s in ("did not converge", "out of reach", "not its rotation",
+                                                          "Max Lean")), res.warnings
     return "converged" if res.converged.all() else "unconverged" if not res.converged.any() else "partial"
 
 
@@ -402,8 +401,8 @@ SOLVER_PROPERTIES: tuple[Property, ...] = (
     # (typical cases take 5-50 ms; the deadline is a hang detector: a case out of reach in a thorax chain is
     # solved twice (Max Lean), and CI runs two suites at once on two cores, where a 5 s deadline was overrun)
     # (CI counts; tools/fuzz.py runs for as long as it is asked)
-    Property("solver_robust", lambda: solver_cases(mode="robust"), check_solver, 300, 20000),
-    Property("solver_robust_straight_arm", lambda: solver_cases(mode="robust", straight=True), check_solver, 100,
+    Property("solver_clip", lambda: solver_cases(mode="clip"), check_solver, 300, 20000),
+    Property("solver_clip_straight_arm", lambda: solver_cases(mode="clip", straight=True), check_solver, 100,
              20000),
     Property("solver_seed", lambda: solver_cases(mode="seed"), check_solver, 150, 20000),
     Property("solver_bad_inputs", bad_cases, check_bad_input, 60, 20000),

@@ -11,9 +11,8 @@ from fuzz_solver_strategies import locals_from_q
 
 from addon.core import whole_clip as wc
 from addon.core.chain import ChainFrames
-from addon.core.clip_kernel import _ClipKernel, block_tridiagonal_solve
 from addon.core.errors import SolverError
-from addon.core.kernel import _reference, _state_from_q, _Task
+from addon.core.kernel import _Kernel, _reference, _state_from_q, _Task, block_tridiagonal_solve
 from addon.core.kinematics import chain_arrays
 from addon.core.solver import SolverOptions, solve_sequence
 from addon.core.transforms import rotation_angle
@@ -44,7 +43,7 @@ def _problem(kind: str, f: int = 40, orient: bool = True):
     t = np.linspace(0.0, 1.0, f)[:, None]
     q = frames.q_animated + 0.4 * np.sin(2 * np.pi * t + rng.uniform(0, 6, chain.n_dof))
     tp, tr = targets_of(chain, frames, q)
-    k = _ClipKernel(chain, SolverOptions(), orient)
+    k = _Kernel(chain, SolverOptions(), orient)
     task = _Task(chain_arrays(chain, frames, 1.0), tp, tr if orient else None, np.full(f, 1e-5), wo=np.ones(f))
     p = wc._Problem(task, _reference(k, frames), wc.NEAR_WEIGHT ** 2, np.full(f - 1, 0.05 ** 2), np.full(f, np.inf),
                     np.zeros(f, dtype=bool), 1e-4)
@@ -98,7 +97,7 @@ def test_the_energy_never_rises_over_the_iterations(kind: str, orient: bool) -> 
 @pytest.mark.parametrize("kind,orient", [("LEFT_ARM", False), ("THORAX", True), ("THORAX", False)])
 def test_a_rest_start_follows_a_smooth_path_smoothly_and_meets_it(kind: str, orient: bool) -> None:
     chain, frames, tp, tr, q = sweep_case(kind)
-    ref = max_jump_deg(locals_from_q(chain, frames, q, "robust"))
+    ref = max_jump_deg(locals_from_q(chain, frames, q, "rotvec"))
     res = solve_sequence(chain, frames, tp, tr if orient else None, SolverOptions(mode="clip", start="rest"))
     assert res.converged.mean() >= 0.99, res.warnings
     assert max_jump_deg(res.local_rotations) <= 2.0 * ref
@@ -115,7 +114,7 @@ def test_out_of_reach_is_reported_and_max_lean_bounds_the_thorax() -> None:
     res = solve_sequence(chain, frames, far, None, SolverOptions(mode="clip", lean_limit=np.radians(20.0)))
     assert (~res.reachable).any()
     assert any("out of reach" in w for w in res.warnings), res.warnings
-    k = _ClipKernel(chain, SolverOptions(), False)
+    k = _Kernel(chain, SolverOptions(), False)
     lean = rotation_angle(_reference(k, frames).ball[:, 0], _state_from_q(k, res.q).ball[:, 0])
     assert np.degrees(lean).max() <= 20.0 + 1e-6
     assert not np.isnan(res.q).any()
@@ -135,8 +134,8 @@ def test_chunks_continue_from_the_given_first_frame_and_influence_blends_in_join
     blended = solve_sequence(chain, frames, tp, None, SolverOptions(mode="clip"), influence=w)
     np.testing.assert_allclose(blended.q[0], np.asarray(frames.q_animated)[0], atol=1e-9)  # weight 0: the motion
     assert blended.converged[-1]  # weight 1: the solve
-    with pytest.raises(SolverError, match="influence"):  # the robust solver has no joint-space blend
-        solve_sequence(chain, frames, tp, None, SolverOptions(mode="robust"), influence=w)
+    with pytest.raises(SolverError, match="influence"):  # the seed loop has no joint-space blend
+        solve_sequence(chain, frames, tp, None, SolverOptions(mode="seed"), influence=w)
 
 
 def test_one_frame_from_a_straight_arm_with_tiny_damping_meets_the_target() -> None:

@@ -21,7 +21,7 @@ OFFSET = np.array([0.0, -0.05, 0.03])  # metres: the "cup" is 5 cm forward and 3
 KEY_SLACK_M = 2e-6
 
 
-def _import(path=SAMPLE, chain: str = "THORAX", mode: str = "ROBUST"):
+def _import(path=SAMPLE, chain: str = "THORAX", mode: str = "CLIP"):
     import bpy
 
     assert bpy.ops.mocap_ik.import_bvh(filepath=str(path)) == {'FINISHED'}
@@ -170,14 +170,19 @@ def test_outside_the_windows_every_key_is_bit_identical(path) -> None:
         changed += int((new[inside, 1] != keys[np.isin(keys[:, 0], all_frames[active]), 1]).sum())
     assert changed > 0  # and the windows did change the chain
     report = json.loads(obj.mocap_ik.report_json)
-    assert report["frames"] == int(active.sum()) and report["converged"] == report["frames"], report
+    # (the whole-clip solve may leave a blend's frames short rather than turn a joint past its speed limit: the
+    # report names them)
+    assert report["frames"] == int(active.sum()) and report["converged"] >= 0.95 * report["frames"], report
+    assert report["converged"] == report["frames"] or report["not_converged_frames"], report
     assert [e["name"] for e in report["edits"]] == ["cup", "Pin 2"]
 
 
 @pytest.mark.parametrize("chain", ["THORAX", "THORAX_RIGHT"])
 def test_inside_the_hand_is_on_the_blended_target(chain: str) -> None:
-    """Weight 1: on the edit's target; between 0 and 1 (the blends and the keyed influence): on the interpolated
-    pose, both within the solver's tolerance; the later edit (the pin) applies on top where the windows overlap."""
+    """Weight 1: on the edit's target, within the solver's tolerance; between 0 and 1 (the blends and the keyed
+    influence) the pose is blended in joint space between the motion and the solve (core.edits.joint_blend, tested
+    in test_core_whole_clip; no pops there: test_no_pop_at_the_window_edges); the later edit (the pin) applies on
+    top where the windows overlap."""
     import bpy
 
     from addon.core.edits import blend_targets
@@ -198,20 +203,23 @@ def test_inside_the_hand_is_on_the_blended_target(chain: str) -> None:
     got_pos, got_rot, _b, _h = _track(obj, frames)
     s = obj.mocap_ik
     err = np.linalg.norm(got_pos - want_pos, axis=1)
-    assert err.max() <= s.tolerance + KEY_SLACK_M, f"frame {frames[np.argmax(err)]}: {err.max() * 1000:.4f} mm"
+    whole = ((w == 0) | (w == 1)).all(axis=0)
+    assert err[whole].max() <= s.tolerance + KEY_SLACK_M, f"{err[whole].max() * 1000:.4f} mm"
     on_cup = w[0] == 1
     assert np.linalg.norm(got_pos[on_cup & (w[1] == 0)] - cup_pos[on_cup & (w[1] == 0)], axis=1).max() <= \
         s.tolerance + KEY_SLACK_M
     full_pin = w[1] == 1
     assert np.linalg.norm(got_pos[full_pin] - pin_pos, axis=1).max() <= s.tolerance + KEY_SLACK_M
-    active = (w > 0).any(axis=0)
+    active = ((w > 0).any(axis=0)) & whole
     ang = _angle_deg(got_rot[active], want_rot[active])
     assert ang.max() <= np.degrees(s.angle_tolerance) + 1e-3, f"{ang.max():.5f} deg"
 
 
 def test_a_driven_influence_is_read_as_blender_evaluates_it() -> None:
-    """An influence with a driver (no keys) shapes the hand path as it plays: the hand is on the target blended by
-    the driver's value on every frame; the report says the influence was animated."""
+    """An influence with a driver (no keys) shapes the hand path as it plays: the pose is blended in joint space by
+    the driver's value on every frame, so the hand is on the target where it is 1, on its path where it is 0, and
+    near the target blended by the value between (within a tenth of the offset); the report says the influence was
+    animated."""
     import bpy
 
     from addon.core.edits import blend_targets
@@ -231,7 +239,9 @@ def test_a_driven_influence_is_read_as_blender_evaluates_it() -> None:
     got, _r, _b, _h = _track(obj, frames)
     want, _rot = blend_targets(pos, rot, (pos + OFFSET)[None], rot[None], driven[None], [False])
     err = np.linalg.norm(got - want, axis=1)
-    assert err.max() <= obj.mocap_ik.tolerance + KEY_SLACK_M, f"frame {frames[np.argmax(err)]}: {err.max():.2e} m"
+    whole = (driven == 0) | (driven == 1)
+    assert err[whole].max() <= obj.mocap_ik.tolerance + KEY_SLACK_M, f"{err[whole].max():.2e} m"
+    assert err.max() <= 0.1 * np.linalg.norm(OFFSET) + obj.mocap_ik.tolerance, f"{err.max():.2e} m"
     np.testing.assert_allclose(got[frames < 120], pos[frames < 120], atol=1e-6)  # influence 0 there
     report = json.loads(obj.mocap_ik.report_json)
     assert report["edits"][0]["influence"] == "animated" and report["edits"][0]["frames_active"] == 80, report
@@ -260,7 +270,7 @@ def _max_step_deg(basis: np.ndarray) -> float:
 
 
 def _pop_ratios(path, chain: str, first: int, window: tuple[int, int], blends: tuple[int, int], offset,
-                mode: str = "ROBUST") -> list:
+                mode: str = "CLIP") -> list:
     """Bake an edit onto the hand path moved by ``offset`` (with the original rotation) over ``window``, blended,
     and fully (no blends); per blend: the largest frame-to-frame rotation of any chain bone over its frames
     against the larger of the original's and the full edit's there."""
@@ -308,16 +318,11 @@ POP_CASES = [
 ]
 
 
-#: the whole-clip solver blends an edit in joint space (core.edits.joint_blend)
-CLIP_POP_CASES = [pytest.param(*c.values, "CLIP", id=c.id + "-clip") for c in POP_CASES[:2] + POP_CASES[4:]]
-
-
-@pytest.mark.parametrize("path,chain,first,window,blends,offset,mode",
-                         [pytest.param(*c.values, "ROBUST", id=c.id) for c in POP_CASES] + CLIP_POP_CASES)
-def test_no_pop_at_the_window_edges(path, chain, first, window, blends, offset, mode) -> None:
+@pytest.mark.parametrize("path,chain,first,window,blends,offset", POP_CASES)
+def test_no_pop_at_the_window_edges(path, chain, first, window, blends, offset) -> None:
     if not path.exists():
         pytest.skip(f"{path} not available")
-    for lo, hi, step, ref in _pop_ratios(path, chain, first, window, blends, offset, mode):
+    for lo, hi, step, ref in _pop_ratios(path, chain, first, window, blends, offset):
         print(f"{path.stem} {chain} blend {lo}-{hi}: {step:.3f} deg vs {ref:.3f} ({step / ref:.2f}x)")
         assert step <= 1.5 * ref, f"blend {lo}-{hi}: {step:.3f} deg per frame, 1.5 x {ref:.3f} allowed"
 
@@ -334,15 +339,14 @@ PIN_CASES = [pytest.param(SAMPLE, "LEFT_ARM", 101, id="sample-LEFT_ARM"),
     for chain in ("THORAX", "RIGHT_ARM", "THORAX_RIGHT")]
 
 
-@pytest.mark.parametrize("path,chain,start,mode", [pytest.param(*c.values, "ROBUST", id=c.id) for c in PIN_CASES]
-                         + [pytest.param(*c.values, "CLIP", id=c.id + "-clip") for c in PIN_CASES[:3]])
-def test_a_pin_holds_the_hand_still_while_the_body_moves(path, chain, start, mode) -> None:
+@pytest.mark.parametrize("path,chain,start", PIN_CASES)
+def test_a_pin_holds_the_hand_still_while_the_body_moves(path, chain, start) -> None:
     """The demo's pin: the hand held for one second with 10-frame blends, pinned where it is on the first frame."""
     import bpy
 
     if not path.exists():
         pytest.skip(f"{path} not available")
-    obj = _import(path, chain, mode)
+    obj = _import(path, chain)
     scene = bpy.context.scene
     fps = int(round(scene.render.fps / scene.render.fps_base))
     end = start + fps

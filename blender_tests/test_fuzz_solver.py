@@ -27,17 +27,17 @@ def ci_settings(name: str):
     return fs.fuzz_settings(prop, prop.ci_examples, derandomize=True)
 
 
-@ci_settings("solver_robust")
-@given(fss.solver_cases(mode="robust"))
-def test_fuzz_solver_robust(case: fss.SolverCase) -> None:
-    """Robust mode on random chains and targets: finite, limits held, convergence flags true to FK."""
+@ci_settings("solver_clip")
+@given(fss.solver_cases(mode="clip"))
+def test_fuzz_solver_clip(case: fss.SolverCase) -> None:
+    """Whole Clip on random chains and targets: finite, limits held, convergence flags true to FK."""
     fss.check_solver(case)
 
 
-@ci_settings("solver_robust_straight_arm")
-@given(fss.solver_cases(mode="robust", straight=True))
-def test_fuzz_solver_robust_straight_arm(case: fss.SolverCase) -> None:
-    """Robust mode on straight (singular) chains, targets at and beyond full reach included."""
+@ci_settings("solver_clip_straight_arm")
+@given(fss.solver_cases(mode="clip", straight=True))
+def test_fuzz_solver_clip_straight_arm(case: fss.SolverCase) -> None:
+    """Whole Clip on straight (singular) chains, targets at and beyond full reach included."""
     fss.check_solver(case)
 
 
@@ -65,7 +65,7 @@ def test_fuzz_solver_independent_fk_matches_a_hand_example() -> None:
     chain, frames = make_chain_frames(np.eye(4)[None], pre, anim, np.array([0.0, 1.0, 0.0]), [BALL, HINGE],
                                       hinge_axes={1: np.array([0.0, 0.0, 1.0])})
     q = np.array([[0.0, 0.0, np.pi / 2, np.pi / 2]])  # ball: 90 deg about z; hinge: 90 deg about z
-    _, end, _ = fss.chain_fk(chain, frames, fss.locals_from_q(chain, frames, q, "robust"))
+    _, end, _ = fss.chain_fk(chain, frames, fss.locals_from_q(chain, frames, q, "rotvec"))
     np.testing.assert_allclose(end[0], [-1.0, -1.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(fss.euler_xyz(np.array([0.3, 0.0, 0.0])), fss.rodrigues(np.eye(3)[0], 0.3))
     assert chain.joint_types == (BALL, HINGE) and HINGE
@@ -78,7 +78,7 @@ def test_fuzz_solver_independent_fk_matches_a_hand_example() -> None:
 def test_fuzz_regression_single_frame_singular_tiny_damping() -> None:
     """A straight two-ball arm, one frame, damping 1e-6, orientation weight 0: finite result, no ValueError.
 
-    Found by solver_robust_straight_arm: the one-frame fast path's Cholesky got a numerically
+    Found by the straight-arm fuzz of the earlier robust solver: the one-frame fast path's Cholesky got a numerically
     singular system (damping at its floor, 1e-12), returned inf/NaN, and ``math.sin(inf)``
     raised ``ValueError: math domain error`` (the batched path rejects such a step instead).
     """
@@ -95,7 +95,6 @@ def test_fuzz_regression_single_frame_singular_tiny_damping() -> None:
                     [0.3652946857856034, -0.15535032798796578, 0.9178377133953632],
                     [-0.5518971813158344, 0.7578635193163346, 0.3479258359839016]]])
     res = solve_sequence(chain, frames, tp, tr, SolverOptions(damping=1e-6, tolerance=1e-7, max_iterations=10,
-                                                              orientation_weight=0.0, restarts=0,
-                                                              null_space_gain=0.0))
+                                                              orientation_weight=0.0))
     assert np.isfinite(res.q).all() and np.isfinite(res.position_error).all()
     assert res.position_error[0] < 1e-6  # the position is reachable; the unweighted rotation is not asked for

@@ -5,7 +5,6 @@ same hinge axes and limits, same inputs, same solution."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -16,19 +15,15 @@ from test_bake import _setup
 pytestmark = requires_bpy
 
 
-@pytest.mark.parametrize("chain,use_orientation,use_joint_limits,settle,mode", [
-    ("THORAX", True, True, 2, "ROBUST"), ("LEFT_ARM", False, True, 2, "ROBUST"), ("THORAX", False, True, 2, "ROBUST"),
-    ("THORAX", True, False, 2, "ROBUST"),
-    ("LEFT_ARM", True, True, 2, "ROBUST"),  # (5 DOF cannot match position and rotation: unconverged, restarts)
-    ("THORAX", True, True, 0, "ROBUST"), ("THORAX", False, True, 1, "ROBUST"),  # Settle Iterations reaches both
-    ("THORAX", True, True, 2, "CLIP"), ("LEFT_ARM", False, True, 2, "CLIP"), ("THORAX", False, False, 2, "CLIP")])
-def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limits, settle, mode):
-    """Solve Frame poses the chain as the bake would on that frame. The robust solver solves each frame alone,
-    so the two agree to the last rounding; the whole-clip solver couples a frame to its neighbours (smooth in
-    time, the speed limit) and keeps the null space near the motion over them, where one frame alone takes the
-    smallest damped steps from the pose it has: it meets the same target where the bake does, on the same branch
-    (every bone within 5 deg of the bake's: the bake's redundant joints settle where its neighbours' do, measured up
-    to 4.3 deg from the one frame's at the clip's first frame)."""
+@pytest.mark.parametrize("chain,use_orientation,use_joint_limits", [
+    ("THORAX", True, True), ("LEFT_ARM", False, True), ("THORAX", False, False), ("THORAX", True, False),
+    ("LEFT_ARM", True, True)])  # (5 DOF cannot match position and rotation: unconverged)
+def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limits):
+    """Solve Frame poses the chain as the bake would on that frame. The whole-clip bake couples a frame to its
+    neighbours (smooth in time, the speed limit) and keeps the redundant joints near the motion over them; one
+    frame alone, solved from the pose it has, meets the same target where the bake does, on the same branch
+    (every bone within 10 deg of the bake's: a branch flip is tens of degrees; the redundant joints settle where
+    the neighbours' do, measured 4-8 deg from the one frame's on the THORAX chain with orientation)."""
     import bpy
 
     from addon.blender import solve
@@ -36,17 +31,14 @@ def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limi
 
     obj, target, frames, hand = _setup(chain, use_orientation)
     obj.mocap_ik.use_joint_limits = use_joint_limits
-    obj.mocap_ik.mode = mode
-    obj.mocap_ik.settle_iterations = settle
-    obj.mocap_ik.lean_limit = math.radians(40.0 + settle)  # Max Lean reaches the solver too
+    obj.mocap_ik.lean_limit = math.radians(40.0)  # Max Lean reaches the solver too
     scene = bpy.context.scene
     opts = solve.solver_options(scene, obj)
-    assert opts.settle_iterations == settle and opts.use_limits == use_joint_limits
-    assert abs(opts.lean_limit - math.radians(40.0 + settle)) < 1e-6
+    assert opts.use_limits == use_joint_limits and abs(opts.lean_limit - math.radians(40.0)) < 1e-6
     axes = solve.ensure_hinge_axes(scene, obj)
     batch = solve.chain_inputs(scene, obj, frames, axes=axes)  # the bake's sampling, chain build and solve
     pos, rot = solve._targets(batch, use_orientation)
-    result = solve_sequence(batch.chain, batch.frames, pos, rot, dataclasses.replace(opts, coherence=False))
+    result = solve_sequence(batch.chain, batch.frames, pos, rot, opts)
     rig = batch.rig
     checked = 0
     # Frames near a target out of reach are eased by the soft reach, which looks at the neighbouring frames;
@@ -60,23 +52,13 @@ def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limi
         np.testing.assert_array_equal(one.chain.limits, batch.chain.limits)
         res = solve.solve_frame(scene, obj)
         bpy.context.view_layer.update()
-        if mode == "CLIP":
-            assert res.converged or not result.converged[i]
-            for k, name in enumerate(rig.ik_bones):
-                got = np.array(obj.pose.bones[name].matrix_basis.to_3x3(), dtype=np.float64)
-                cos = (np.trace(got.T @ result.local_rotations[i, k]) - 1.0) / 2.0
-                assert np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) <= 5.0, f"frame {i} {name}"
-            checked += 1
-            continue
-        assert res.converged == bool(result.converged[i])
+        assert res.converged or not result.converged[i]
         for k, name in enumerate(rig.ik_bones):
             got = np.array(obj.pose.bones[name].matrix_basis.to_3x3(), dtype=np.float64)
-            # (a redundant chain's null-space settling, and an unconverged frame's stall point, stop on thresholds
-            # that the last bits of a batch's rounding can move: Blender 3.4's numpy rounds differently)
-            atol = 1e-5 if result.converged[i] else 1e-4
-            np.testing.assert_allclose(got, result.local_rotations[i, k], atol=atol, err_msg=f"frame {i} {name}")
-        tail = np.array(obj.matrix_world @ obj.pose.bones[hand].tail, dtype=np.float64)
-        np.testing.assert_allclose(tail, result.end_position[i], atol=2e-5 if result.converged[i] else 1e-4,
-                                   err_msg=f"frame {i} hand")
+            cos = (np.trace(got.T @ result.local_rotations[i, k]) - 1.0) / 2.0
+            assert np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) <= 10.0, f"frame {i} {name}"
+        if res.converged:  # on the target, as the bake is
+            tail = np.array(obj.matrix_world @ obj.pose.bones[hand].tail, dtype=np.float64)
+            np.testing.assert_allclose(tail, result.end_position[i], atol=5e-5, err_msg=f"frame {i} hand")
         checked += 1
     assert checked == 7

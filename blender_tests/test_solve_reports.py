@@ -20,7 +20,7 @@ SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
 FIRST, LAST = 21, 28  # the baked frames: scene frames, not the solver's indices 0..7
 FAR = np.array([0.0, -1.2, 0.0])  # metres: the hand path moved beyond what the THORAX chain reaches
 LEAN = math.radians(5.0)  # a small Max Lean: the thorax is held at it chasing FAR
-MODES = ("ROBUST", "CLIP")
+MODES = ("CLIP",)
 
 
 def _armature(mode: str, chain: str, offset, **settings):

@@ -402,7 +402,7 @@ def solver_options(scene: bpy.types.Scene, obj: bpy.types.Object, **overrides: o
     opts = dict(mode=s.mode.lower(), damping=s.damping, max_iterations=s.max_iterations,
                 tolerance=s.tolerance * metres, angle_tolerance=s.angle_tolerance,
                 orientation_weight=s.orientation_weight, units_to_metres=metres,
-                settle_iterations=s.settle_iterations, use_limits=s.use_joint_limits,
+                use_limits=s.use_joint_limits,
                 reach_window=max(1, int(round(0.25 * fps))), lean_limit=min(float(s.lean_limit), float(np.pi)))
     opts.update(overrides)
     return SolverOptions(**opts)  # type: ignore[arg-type]

@@ -1,36 +1,25 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The damped-least-squares (damped pseudoinverse) IK kernel, batched over problems (numpy only).
+"""The chain as the whole-clip solver sees it, and its linear algebra (numpy only).
 
 Model: see :mod:`addon.core.chain`. Per frame the task error is
 
     e = [p_target - p_end ; w_o * log(R_target @ R_end^T)]        (6,)  or  (3,) position only
 
-and the Jacobian (:func:`addon.core.kinematics.jacobian`) has the columns ``[w_i x (p_end - p_i) ; w_o w_i]``.
-A step is
+lengths in metres. A pose is a displacement ``d`` ``(B, n_dof)`` from the reference motion ``r``: a ball's rotation
+is ``R_r exp([d]x)`` (its local rotation vector; no gimbal lock), a hinge's angle ``theta_r + d`` inside its limits.
 
-    dq = (J^T J + lambda^2 I)^-1 J^T e     (n_dof <= rows)   or   dq = J^T (J J^T + lambda^2 I)^-1 e   (else),
-
-the same matrix (push-through identity); the smaller system is solved.
-
-``robust`` mode (default) runs one kernel, :func:`_dls`, for a clip and for one frame alike:
-lengths in metres; a ball turns as ``R <- R exp([dq]x)`` (no gimbal lock), a hinge as
-``theta <- clip(theta + dtheta)`` inside its limits (a hinge held at a limit while the error pushes it
-outward leaves the Jacobian). Levenberg-Marquardt damping per frame: a step that does not lower
-``E = |e|^2`` is rejected and lambda grows 4x, an accepted one shrinks it 10x (floor 1e-7). In redundant
-cases (fewer task rows than DOF) a null-space term pulls toward a pose ``r``:
-``dq = z + J^+ (e - J z)``, ``z = s k (r - q)``; the pull's scale ``s`` doubles on an accepted step and
-shrinks 4x on a rejected one, which while ``s > 0.05`` is blamed on the pull alone (lambda is kept).
-A frame stops when ``|e_p| <= tolerance`` and the angle error ``<= angle_tolerance`` and (redundant) the
-pose has settled, when ``E`` stagnates, or at ``max_iterations``.
-
-The kernel's types: :class:`_Task` (B problems: chain constants, targets, tolerances), :class:`_State` (their
-poses), :class:`_Solved` (a solve's outcome) and :class:`_Kernel` (the chain's bookkeeping, evaluate and step).
-Callers: :mod:`addon.core.solver` (a clip, one frame) and :mod:`addon.core.coherence` (seams, waves, easing).
+- :func:`spd_solve`: batched Cholesky of small symmetric positive definite systems.
+- :func:`block_tridiagonal_solve`: the Gauss-Newton system of the whole clip, one ``n x n`` block per frame coupled
+  to its neighbours, by block cyclic reduction: ``log2(F)`` batched levels, no Python loop over frames; the last
+  DENSE_BLOCKS blocks as one dense system.
+- :class:`_Task` (B problems: chain constants, targets, tolerances), :class:`_State` (their poses) and
+  :class:`_Kernel` (the chain's bookkeeping: DOF columns, hinge limits, task rows, the task error and its Jacobian
+  in ``d``).
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -38,24 +27,12 @@ import numpy as np
 from .chain import BALL, ArmChain, ChainFrames
 from .kinematics import ChainArrays, ChainPose, forward_kinematics, jacobian, local_rotations
 from .options import SolverOptions
-from .transforms import exp_so3, rotation_angle, rotation_log
+from .transforms import exp_so3, rotation_log
 
-#: lowest Levenberg-Marquardt damping
-LAMBDA_FLOOR = 1e-7
 #: spd_solve: up to this many systems go to LAPACK in one call
 SMALL_BATCH = 16
-#: a rejected step is blamed on the null-space pull (which then shrinks) while the pull's scale exceeds this
-PULL_BLAME = 0.05
-#: in redundant cases the null-space pull also pushes a hinge back from a limit it is closer to than this (rad)
-LIMIT_MARGIN = np.radians(10.0)
-#: the weight (metres-equivalent per radian) of a task's prior pose (:attr:`_Task.prior`): 0.05 m per rad, so a joint
-#: 1 deg from it counts like 0.9 mm of hand error
-PRIOR_WEIGHT = 0.05
-#: a frame whose E fell by less than PROGRESS_MIN (relative) over PROGRESS_WINDOW iterations has stagnated
-PROGRESS_WINDOW = 12
-PROGRESS_MIN = 1e-4
-
-# ----------------------------------------------------------------------------- the kernel
+#: block cyclic reduction's deepest levels, at most this many blocks, are solved as one dense system
+DENSE_BLOCKS = 12
 
 
 def spd_solve(m: np.ndarray, b: np.ndarray, small_batch: int = SMALL_BATCH) -> np.ndarray:
@@ -99,21 +76,87 @@ def spd_solve(m: np.ndarray, b: np.ndarray, small_batch: int = SMALL_BATCH) -> n
     return out[..., 0] if vec else out
 
 
+def block_tridiagonal_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve the symmetric positive definite block-tridiagonal system ``A x = b`` by block cyclic reduction.
+
+    Row ``i`` reads ``S_{i-1} x_{i-1} + D_i x_i + S_i^T x_{i+1} = b_i``. Each level eliminates the odd rows
+    (``x_i = D_i^-1 (b_i - S_{i-1} x_{i-1} - S_i^T x_{i+1})``), which leaves a system of the same form over the
+    even rows with ``D'_j = D_j - S_{j-1} D_{j-1}^-1 S_{j-1}^T - S_j^T D_{j+1}^-1 S_j`` and
+    ``S'_j = -S_{j+1} D_{j+1}^-1 S_j``; the odd rows are recovered on the way back. Schur complements of an
+    SPD matrix stay SPD, so every ``D`` is solved by Cholesky (:func:`spd_solve`).
+
+    Args:
+        diag: ``(F, n, n)`` the diagonal blocks ``D``.
+        sub: ``(F - 1, n, n)`` the sub-diagonal blocks ``S`` (``S_i`` couples row ``i + 1`` to ``x_i``).
+        b: ``(F, n)`` right-hand side.
+
+    Returns:
+        ``(F, n)`` the solution.
+    """
+    f, n = b.shape
+    if f <= DENSE_BLOCKS:  # the deepest levels: one dense system, one LAPACK call (a level costs ~250 numpy calls)
+        return _dense_solve(diag, sub, b)
+    odd = np.arange(1, f, 2)
+    has_next = odd + 1 < f
+    right = np.zeros((len(odd), n, n))  # S_i^T: row i (odd) to x_{i+1}
+    right[has_next] = np.swapaxes(sub[odd[has_next]], -1, -2)
+    rhs = np.concatenate([sub[odd - 1], right, b[odd, :, None]], axis=2)  # (O, n, 2n + 1)
+    sol = spd_solve(diag[odd], rhs, small_batch=0)
+    xa, xb, y = sol[..., :n], sol[..., n:2 * n], sol[..., 2 * n]  # D^-1 S_{i-1}, D^-1 S_i^T, D^-1 b_i
+    even = np.arange(0, f, 2)
+    d2 = diag[even].copy()
+    b2 = b[even].copy()
+    # the odd row before an even row j > 0 is j - 1 (index (j - 1) // 2 in ``odd``); the one after it j + 1
+    before = even[1:]
+    ob = (before - 1) // 2
+    s_before = sub[before - 1]  # S_{j-1}: row j to x_{j-1}
+    d2[1:] -= s_before @ xb[ob]
+    b2[1:] -= np.einsum("bij,bj->bi", s_before, y[ob])
+    after = even[even + 1 < f]
+    oa = after // 2
+    s_after_t = np.swapaxes(sub[after], -1, -2)  # S_j^T: row j to x_{j+1}
+    d2[:len(after)] -= s_after_t @ xa[oa]
+    b2[:len(after)] -= np.einsum("bij,bj->bi", s_after_t, y[oa])
+    # S'_j couples even row j + 2 to x_j: -S_{j+1} D_{j+1}^-1 S_j = -S_{j+1} xa_{j+1}
+    pairs = after[after + 2 < f]
+    sub2 = -(sub[pairs + 1] @ xa[pairs // 2])
+    x_even = block_tridiagonal_solve(d2, sub2, b2)
+    x = np.empty((f, n))
+    x[even] = x_even
+    nxt = np.zeros((len(odd), n))
+    nxt[has_next] = x[odd[has_next] + 1]
+    x[odd] = y - np.einsum("bij,bj->bi", xa, x[odd - 1]) - np.einsum("bij,bj->bi", xb, nxt)
+    return x
+
+
+def _dense_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The block-tridiagonal system of :func:`block_tridiagonal_solve` as one dense ``(F n, F n)`` system."""
+    f, n = b.shape
+    a = np.zeros((f, n, f, n))
+    i = np.arange(f)
+    a[i, :, i, :] = diag
+    j = np.arange(f - 1)
+    a[j + 1, :, j, :] = sub
+    a[j, :, j + 1, :] = np.swapaxes(sub, -1, -2)
+    try:
+        return np.linalg.solve(a.reshape(f * n, f * n), b.reshape(-1)).reshape(f, n)
+    except np.linalg.LinAlgError:  # singular: NaN, rejected like any step that does not lower the energy
+        return np.full((f, n), np.nan)
+
+
 class _Task(NamedTuple):
-    """B independent problems in metres: chain constants, targets and position tolerances."""
+    """B independent problems in metres: chain constants, targets, position tolerances, and a per-problem factor
+    on the orientation weight (the outer rounds' re-weighting; None: 1)."""
 
     arrays: ChainArrays
     tp: np.ndarray  # (B, 3)
     tr: np.ndarray | None  # (B, 3, 3)
     tol: np.ndarray  # (B,) metres
-    hold: np.ndarray | None = None  # (B, 3, 3) where the first ball stays (the lean limit): the rest solves
-    prior: _State | None = None  # a pose each problem's joints are kept near (PRIOR_WEIGHT), or None
-    wo: np.ndarray | None = None  # (B,) a factor on the orientation weight (solver._no_farther lowers it)
+    wo: np.ndarray | None = None  # (B,)
 
     def take(self, idx: np.ndarray) -> _Task:
         return _Task(self.arrays.take(idx), self.tp[idx], None if self.tr is None else self.tr[idx], self.tol[idx],
-                     None if self.hold is None else self.hold[idx],
-                     None if self.prior is None else self.prior.take(idx), None if self.wo is None else self.wo[idx])
+                     None if self.wo is None else self.wo[idx])
 
 
 class _State(NamedTuple):
@@ -126,15 +169,8 @@ class _State(NamedTuple):
         return _State(self.ball[idx], self.theta[idx])
 
 
-class _Solved(NamedTuple):
-    state: _State
-    converged: np.ndarray
-    iterations: np.ndarray
-    energy: np.ndarray  # final E
-
-
 class _Kernel:
-    """The chain's index bookkeeping and the kernel's evaluate / step, shared by every solve of one clip."""
+    """A chain's bookkeeping for the whole-clip solver, shared by every solve of one clip."""
 
     def __init__(self, chain: ArmChain, opts: SolverOptions, use_orientation: bool) -> None:
         self.chain, self.opts, self.use_orientation = chain, opts, use_orientation
@@ -149,12 +185,6 @@ class _Kernel:
         if not opts.use_limits:
             lim = np.tile([-np.inf, np.inf], (len(self.hinges), 1))
         self.lo, self.hi = lim[:, 0], lim[:, 1]
-        self.redundant = self.rows < chain.n_dof and opts.null_space_gain > 0.0
-
-    def capped(self, iterations: int) -> _Kernel:
-        """The same kernel with at most ``iterations`` iterations per solve."""
-        return _Kernel(self.chain, replace(self.opts, max_iterations=min(self.opts.max_iterations, iterations)),
-                       self.use_orientation)
 
     def evaluate(self, task: _Task, st: _State) -> tuple[ChainPose, np.ndarray, np.ndarray, np.ndarray]:
         """FK and errors: ``(pose, e (B, rows), |e_p| (B,), angle (B,))``."""
@@ -170,17 +200,6 @@ class _Kernel:
         wo = self.ow if task.wo is None else self.ow * task.wo[:, None]
         return pose, np.concatenate([ep, wo * eo], axis=1), perr, ang
 
-    def energy(self, task: _Task, st: _State, e: np.ndarray) -> np.ndarray:
-        """``(B,)`` what a step must lower: ``|e|^2``, plus ``PRIOR_WEIGHT^2 |prior - q|^2`` with a prior."""
-        out = np.einsum("br,br->b", e, e)
-        if task.prior is not None:
-            d = self.difference(st, task.prior)
-            out = out + PRIOR_WEIGHT ** 2 * np.einsum("bi,bi->b", d, d)
-        return out
-
-    def within(self, task: _Task, perr: np.ndarray, ang: np.ndarray) -> np.ndarray:
-        return (perr <= task.tol) & (ang <= self.opts.angle_tolerance)
-
     def difference(self, st: _State, ref: _State) -> np.ndarray:
         """``(B, n_dof)`` the step that would take ``st`` to ``ref`` (ball: local rotation vector)."""
         z = np.empty((len(st.theta), self.chain.n_dof))
@@ -190,152 +209,56 @@ class _Kernel:
         z[:, self.hinge_cols] = ref.theta - st.theta
         return z
 
-    def advance(self, st: _State, dq: np.ndarray, task: _Task) -> _State:
-        ball = st.ball
-        if self.balls:
-            ball = st.ball @ exp_so3(dq[:, self.ball_cols].reshape(len(dq), len(self.balls), 3))
-            self.hold_first(ball, task)
-        return _State(ball, np.clip(st.theta + dq[:, self.hinge_cols], self.lo, self.hi))
+    @functools.cached_property
+    def joint_cols(self) -> list[np.ndarray]:
+        """Each joint's columns of ``d``, balls first then hinges (the order of ``whole_clip._speeds``)."""
+        return [self.ball_cols[3 * j:3 * j + 3] for j in range(len(self.balls))] + \
+            [self.hinge_cols[j:j + 1] for j in range(len(self.hinges))]
 
-    @staticmethod
-    def hold_first(ball: np.ndarray, task: _Task) -> None:
-        """The first ball put back where the task holds it, if it does (in place in ``ball``)."""
-        if task.hold is not None:
-            ball[:, 0] = task.hold
+    def state(self, ref: _State, d: np.ndarray) -> _State:
+        """The pose of displacements ``d`` ``(B, n_dof)`` from ``ref``."""
+        return _compose(self, ref, d, 1.0)
 
-    def step(self, pose: ChainPose, e: np.ndarray, st: _State, pull: _State | None, lam: np.ndarray,
-             scale: np.ndarray, task: _Task) -> tuple[np.ndarray, np.ndarray]:
-        """The damped step ``dq`` ``(B, n_dof)`` and its norm (before the ``max_step`` clamp): the task's ``wo``
-        scales each problem's orientation rows; a held first ball (:attr:`_Task.hold`) takes no part."""
+    def displacement(self, ref: _State, st: _State) -> np.ndarray:
+        """``(B, n_dof)`` the displacement that takes ``ref`` to ``st`` (the inverse of :meth:`state`)."""
+        return self.difference(ref, st)
+
+    def pose(self, arrays: ChainArrays, st: _State) -> ChainPose:
+        return forward_kinematics(arrays, local_rotations(self.chain, arrays, st.ball, st.theta))
+
+    def task_jacobian(self, pose: ChainPose, d: np.ndarray, wo: np.ndarray | None) -> np.ndarray:
+        """``(B, rows, n_dof)`` the task's Jacobian with respect to the displacement ``d``.
+
+        The kinematic Jacobian (:func:`addon.core.kinematics.jacobian`, a ball turning as ``R exp([dq]x)``) times
+        each ball's right Jacobian of SO(3) at its displacement, ``R_r exp(d + h) = R_r exp(d) exp(J_r(d) h)``:
+        ``J_r(d) = I - (1 - cos t) / t^2 [d]x + (t - sin t) / t^3 [d]x^2``, ``t = |d|``.
+        """
         jac = jacobian(self.chain, pose, self.ow)
-        if task.wo is not None and self.rows == 6:
-            jac[:, 3:] *= task.wo[:, None, None]
-        first = self.ball_cols[:3] if task.hold is not None else None
-        if first is not None:
-            jac[:, :, first] = 0.0
-        grad = np.einsum("bri,br->bi", jac, e)[:, self.hinge_cols]
-        blocked = ((st.theta <= self.lo) & (grad < 0.0)) | ((st.theta >= self.hi) & (grad > 0.0))
-        if blocked.any():
-            keep = np.ones(jac.shape[::2])
-            keep[:, self.hinge_cols] = ~blocked
-            jac = jac * keep[:, None, :]
-        lam2 = (lam * lam)[:, None]
-        if task.prior is not None:
-            # the task rows and PRIOR_WEIGHT * (prior - q): the normal equations of the stacked least squares
-            n = self.chain.n_dof
-            m = np.swapaxes(jac, 1, 2) @ jac
-            m[:, range(n), range(n)] += lam2 + PRIOR_WEIGHT ** 2
-            rhs = np.einsum("bri,br->bi", jac, e) + PRIOR_WEIGHT ** 2 * self.difference(st, task.prior)
-            if first is not None:
-                rhs[:, first] = 0.0
-            dq = spd_solve(m, rhs)
-        elif self.rows < self.chain.n_dof:
-            rhs = e
-            z = None
-            if self.redundant and pull is not None:
-                z = self.difference(st, pull)
-                # hinges near a limit are pushed back from it (LIMIT_MARGIN), so the redundant joints keep
-                # the elbow off its stop instead of running it into the stop and then having to jump
-                z[:, self.hinge_cols] += np.maximum(LIMIT_MARGIN - (st.theta - self.lo), 0.0) \
-                    - np.maximum(LIMIT_MARGIN - (self.hi - st.theta), 0.0)
-                z *= (self.opts.null_space_gain * scale)[:, None]
-                z[:, self.hinge_cols] *= ~blocked
-                if first is not None:
-                    z[:, first] = 0.0
-                rhs = e - np.einsum("bri,bi->br", jac, z)
-            m = jac @ np.swapaxes(jac, 1, 2)
-            m[:, range(self.rows), range(self.rows)] += lam2
-            dq = np.einsum("bri,br->bi", jac, spd_solve(m, rhs))
-            if z is not None:
-                dq += z
-        else:
-            m = np.swapaxes(jac, 1, 2) @ jac
-            n = self.chain.n_dof
-            m[:, range(n), range(n)] += lam2
-            dq = spd_solve(m, np.einsum("bri,br->bi", jac, e))
-        norm = np.linalg.norm(dq, axis=1)
-        big = norm > self.opts.max_step
-        if big.any():
-            dq[big] *= (self.opts.max_step / norm[big])[:, None]
-        return dq, norm
+        if wo is not None and self.rows == 6:
+            jac[:, 3:] *= wo[:, None, None]
+        if self.balls:
+            v = d[:, self.ball_cols].reshape(len(d), len(self.balls), 3)
+            t2 = np.einsum("bki,bki->bk", v, v)
+            t = np.sqrt(t2)
+            small = t < 1e-4
+            ts = np.where(small, 1.0, t)
+            a = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / (ts * ts))
+            c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - np.sin(ts)) / (ts * ts * ts))
+            x = np.zeros(v.shape[:2] + (3, 3))
+            x[..., 0, 1], x[..., 0, 2], x[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+            x[..., 1, 0], x[..., 2, 0], x[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+            jr = np.eye(3) - a[..., None, None] * x + c[..., None, None] * (x @ x)
+            cols = jac[:, :, self.ball_cols].reshape(len(d), jac.shape[1], len(self.balls), 3)
+            jac[:, :, self.ball_cols] = np.einsum("brki,bkij->brkj", cols, jr).reshape(len(d), jac.shape[1], -1)
+        return jac
+
+    def clip(self, ref: _State, d: np.ndarray) -> np.ndarray:
+        """``d`` with each hinge kept inside its limits (in place)."""
+        d[:, self.hinge_cols] = np.clip(ref.theta + d[:, self.hinge_cols], self.lo, self.hi) - ref.theta
+        return d
 
 
-def _dls(k: _Kernel, task: _Task, start: _State, pull: _State | None) -> _Solved:
-    """Solve B problems from ``start`` (null-space pull toward ``pull`` in redundant cases).
-
-    Frames that stop are written out and dropped from the working set (compacted once a fifth of it
-    has stopped), so a few slow frames do not keep the whole batch iterating.
-    """
-    opts = k.opts
-    b = len(start.theta)
-    out = _State(start.ball.copy(), start.theta.copy())
-    conv_out = np.zeros(b, dtype=bool)
-    iters_out = np.zeros(b, dtype=np.int64)
-    energy_out = np.zeros(b)
-    cur = np.arange(b)
-    tk, st, pl = task, _State(start.ball.copy(), start.theta.copy()), pull  # st is updated in place
-    k.hold_first(st.ball, task)  # (a start carried from a neighbour: its first ball where this frame holds it)
-    pose, e, perr, ang = k.evaluate(tk, st)
-    energy = k.energy(tk, st, e)
-    conv = k.within(tk, perr, ang)
-    lam = np.full(b, float(opts.damping))
-    scale = np.ones(b)
-    settled = np.zeros(b, dtype=np.int64)
-    mark = energy.copy()
-    done = np.zeros(b, dtype=bool)
-    # nothing to do for a frame already on target in a non-redundant case
-    done |= conv & (not k.redundant or pull is None)
-    settle_limit = opts.settle_limit
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        for it in range(opts.max_iterations + 1):
-            if done.any():
-                fin = np.flatnonzero(done)
-                g = cur[fin]
-                out.ball[g], out.theta[g] = st.ball[fin], st.theta[fin]
-                conv_out[g], iters_out[g], energy_out[g] = conv[fin], it, energy[fin]
-                keep = ~done
-                if not keep.any():
-                    break
-                cur = cur[keep]
-                tk, st = tk.take(keep), st.take(keep)
-                pl = None if pl is None else pl.take(keep)
-                pose = ChainPose(pose.rot[keep], pose.pos[keep], pose.end[keep])
-                e, energy, conv, lam, scale, settled, mark = (a[keep] for a in (e, energy, conv, lam, scale,
-                                                                                 settled, mark))
-                done = np.zeros(len(cur), dtype=bool)
-            if it == opts.max_iterations:  # the rest stop here (written out above on the way out)
-                g = cur
-                out.ball[g], out.theta[g] = st.ball, st.theta
-                conv_out[g], iters_out[g], energy_out[g] = conv, it, energy
-                break
-            dq, norm = k.step(pose, e, st, pl, lam, scale, tk)
-            trial = k.advance(st, dq, tk)
-            pose_t, e_t, perr_t, ang_t = k.evaluate(tk, trial)
-            energy_t = k.energy(tk, trial, e_t)
-            conv_t = k.within(tk, perr_t, ang_t)
-            ok = np.isfinite(energy_t) & ((energy_t < energy) | (conv & conv_t))
-            # an accepted step that gains almost nothing off target: the least-squares pose (out of reach)
-            flat = ok & ~conv_t & (energy - energy_t <= 1e-10 * energy)
-            blame = ~ok & (scale > PULL_BLAME) if (k.redundant and pl is not None) else np.zeros(len(ok), bool)
-            if ok.any():
-                st.ball[ok], st.theta[ok] = trial.ball[ok], trial.theta[ok]
-                pose.rot[ok], pose.pos[ok], pose.end[ok] = pose_t.rot[ok], pose_t.pos[ok], pose_t.end[ok]
-                e[ok], energy[ok], conv[ok] = e_t[ok], energy_t[ok], conv_t[ok]
-            lam = np.where(ok, np.maximum(lam * 0.1, LAMBDA_FLOOR), np.where(blame, lam, lam * 4.0))
-            scale = np.where(ok, np.minimum(scale * 2.0, 1.0), np.where(blame, scale * 0.25, scale))
-            settled = np.where(conv, settled + 1, 0)
-            if k.redundant and pl is not None:
-                done |= conv & ((norm < opts.null_space_tolerance) | (settled >= settle_limit))
-            else:
-                done |= conv
-            done |= flat
-            if (it + 1) % PROGRESS_WINDOW == 0:
-                done |= ~conv & (energy > mark * (1.0 - PROGRESS_MIN))
-                mark = energy.copy()
-    return _Solved(out, conv_out, iters_out, energy_out)
-
-
-# ----------------------------------------------------------------------------- starts, restarts, displacements
+# ----------------------------------------------------------------------------- poses and displacements
 
 
 def _state_from_q(k: _Kernel, q: np.ndarray) -> _State:
@@ -372,48 +295,3 @@ def _compose(k: _Kernel, base: _State, disp: np.ndarray, factor: float | np.ndar
     if k.balls:
         ball = base.ball @ exp_so3(step[:, k.ball_cols].reshape(len(disp), len(k.balls), 3))
     return _State(ball, np.clip(base.theta + step[:, k.hinge_cols], k.lo, k.hi))
-
-
-def _distance(k: _Kernel, a: _State, b: _State) -> np.ndarray:
-    """Largest joint rotation (radians) between two poses of B problems."""
-    d = np.abs(a.theta - b.theta).max(axis=1) if k.hinges else np.zeros(len(a.theta))
-    if k.balls:
-        d = np.maximum(d, rotation_angle(a.ball, b.ball).max(axis=1))
-    return d
-
-
-def _joint_size(k: _Kernel, dq: np.ndarray) -> np.ndarray:
-    """``(B,)`` the largest joint rotation (radians) in steps ``dq`` ``(B, n_dof)``."""
-    size = np.abs(dq[:, k.hinge_cols]).max(axis=1) if k.hinges else np.zeros(len(dq))
-    if k.balls:
-        size = np.maximum(size, np.linalg.norm(dq[:, k.ball_cols].reshape(len(dq), len(k.balls), 3), axis=2).max(1))
-    return size
-
-
-def _solve_with_restarts(k: _Kernel, task: _Task, start: _State, pull: _State | None,
-                         reachable: np.ndarray) -> _Solved:
-    """:func:`_dls`, then frames that stopped unconverged within reach again from other starts (best kept).
-
-    The starts: hinges at 1/2, 1/100 and 1/4 of their range (a straight arm at its stop is a local
-    minimum), then the shoulder ball turned 86 degrees about its local z and x.
-    """
-    res = _dls(k, task, start, pull)
-    lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)
-    span = np.where(np.isfinite(k.hi - k.lo), k.hi - k.lo, 2.0 * np.pi)
-    plan = ((0.5, None), (0.01, None), (0.25, None), (0.5, (0.0, 0.0, 1.5)), (0.5, (1.5, 0.0, 0.0)))
-    for frac, turn in plan[:k.opts.restarts]:
-        bad = np.flatnonzero(~res.converged & reachable)
-        if not len(bad):
-            break
-        st = start.take(bad)
-        theta = np.broadcast_to(lo + frac * span, st.theta.shape).copy()
-        ball = st.ball.copy()
-        if turn is not None and k.balls:
-            ball[:, -1] = ball[:, -1] @ exp_so3(np.array(turn))
-        again = _dls(k, task.take(bad), _State(ball, theta), None if pull is None else pull.take(bad))
-        better = again.converged | (again.energy < res.energy[bad])
-        g = bad[better]
-        res.state.ball[g], res.state.theta[g] = again.state.ball[better], again.state.theta[better]
-        res.converged[g], res.energy[g] = again.converged[better], again.energy[better]
-        res.iterations[g] = again.iterations[better]
-    return res

@@ -11,7 +11,7 @@ from .errors import SolverError
 
 __all__ = ["SolverOptions", "MODES", "STARTS"]
 
-MODES = ("robust", "seed", "clip")
+MODES = ("clip", "seed")
 STARTS = ("animated", "rest")
 
 
@@ -20,37 +20,26 @@ class SolverOptions:
     """Solver settings, validated once when made (``SolverError`` names the option and its range).
 
     Attributes:
-        mode: ``"clip"`` (the whole-clip solver, :mod:`addon.core.whole_clip`), ``"robust"`` (the per-frame kernel
-            with its coherence stages) or ``"seed"`` (the write-up's loop).
-        damping: lambda > 0 (seed: constant; robust: the initial adaptive damping, J in metres).
-        max_iterations: steps per frame (per solve attempt), >= 1.
-        tolerance: position tolerance in metres, > 0 (robust).
-        angle_tolerance: orientation tolerance in radians, > 0 (robust).
+        mode: ``"clip"`` (the whole-clip solver, :mod:`addon.core.whole_clip`) or ``"seed"`` (the write-up's loop).
+        damping: lambda > 0: the Levenberg-Marquardt damping each solve starts from, metres (seed: constant).
+        max_iterations: at most this many iterations per solve of the loop, >= 1.
+        tolerance: position tolerance in metres, > 0.
+        angle_tolerance: orientation tolerance in radians, > 0.
         orientation_weight: metres per radian of the orientation rows (seed: file units), >= 0.
-        units_to_metres: metres per chain unit (robust), > 0.
-        start: the pose each segment head (and each frame without coherence) starts from:
-            ``"animated"`` or ``"rest"`` (balls identity, hinges 0 clamped into the limits).
+        units_to_metres: metres per chain unit, > 0.
+        start: where the solve starts: ``"animated"`` (the motion) or ``"rest"`` (balls identity, hinges 0 clamped
+            into the limits).
         use_limits: enforce the chain's hinge limits.
-        null_space_gain: gain k of the null-space pull (redundant cases), >= 0.
-        null_space_tolerance: once the task is met, keep settling in the null space until the step
-            is below this many radians (or ``settle_iterations`` passed).
-        settle_iterations: at most this many settling iterations (0: settle to ``null_space_tolerance``).
-        max_step: largest step norm per iteration, radians, > 0.
+        null_space_tolerance: a frame has settled once its last step is below this many radians.
+        max_step: the polish's trust region: no frame's step longer than this, radians, > 0.
         seed_threshold: seed mode's stop threshold on ``|e_p|^2 + |e_q|^2`` (0.1 in the write-up).
-        restarts: frames that stop unconverged (within reach) are solved again from up to this many
-            other starts; the best result is kept (the first solve of each segment head only).
-        coherence: solve each frame warm from its neighbour (see the module docstring); off: every
-            frame independently from ``start``.
-        leak: per frame, the share of the displacement from the reference motion that the null-space
-            pull gives back, in [0, 1].
         soft_reach: fraction of the chain's reach over which targets beyond it are pulled in softly, [0, 0.5).
         reach_window: frames over which that soft reach fades in and out around frames out of reach, >= 0.
         lean_limit: radians, in (0, pi]: in chains with more than one ball (THORAX), the farthest the first
             ball (the thorax) turns from the reference pose where the target is out of the chain's reach: the
             hand stops short with the body near its motion instead of leaning far to gain a few centimetres
-            (default 20 deg; pi: no limit). The limit fades in and out with the soft reach, over
-            ``reach_window`` frames around those frames, from the free solve's own lean; a target within reach
-            elsewhere is met however far the thorax turns. A clip with frames out of reach is solved twice.
+            (default 20 deg; pi: no limit). The bound fades in and out with the soft reach, over ``reach_window``
+            frames around those frames; a target within reach elsewhere is met however far the thorax turns.
     """
 
     mode: str = "clip"
@@ -62,14 +51,9 @@ class SolverOptions:
     units_to_metres: float = 1.0
     start: str = "animated"
     use_limits: bool = True
-    null_space_gain: float = 0.8
     null_space_tolerance: float = 1e-4
-    settle_iterations: int = 2
     max_step: float = 0.6
     seed_threshold: float = 0.1
-    restarts: int = 5
-    coherence: bool = True
-    leak: float = 0.05
     soft_reach: float = 0.05
     reach_window: int = 24
     lean_limit: float = float(np.radians(20.0))
@@ -81,20 +65,14 @@ class SolverOptions:
             raise SolverError(f"start must be one of {STARTS}, got {self.start!r}")
         for name in ("damping", "tolerance", "angle_tolerance", "units_to_metres", "max_step", "seed_threshold"):
             _check(name, getattr(self, name), 0.0, np.inf, open_low=True)
-        for name in ("orientation_weight", "null_space_gain", "null_space_tolerance"):
+        for name in ("orientation_weight", "null_space_tolerance"):
             _check(name, getattr(self, name), 0.0, np.inf)
-        _check("leak", self.leak, 0.0, 1.0)
         _check("lean_limit", self.lean_limit, 0.0, np.pi, open_low=True)
         _check("soft_reach", self.soft_reach, 0.0, 0.5, open_high=True)
-        for name, low in (("max_iterations", 1), ("settle_iterations", 0), ("restarts", 0), ("reach_window", 0)):
+        for name, low in (("max_iterations", 1), ("reach_window", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
                 raise SolverError(f"{name} must be an integer >= {low}, got {v!r}")
-
-    @property
-    def settle_limit(self) -> int:
-        """Settling iterations allowed after the task is met (``settle_iterations``; 0 means no limit)."""
-        return self.settle_iterations if self.settle_iterations > 0 else self.max_iterations
 
 
 def _check(name: str, value: object, low: float, high: float, *, open_low: bool = False,

@@ -1,14 +1,14 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The chain's reach per frame and targets beyond it pulled in softly (:func:`_reach`), so the arm stretches
-toward them without a flip or a snap; and which target steps are smooth (:func:`_smooth_steps`)."""
+toward them without a flip or a snap."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from .chain import BALL
-from .kernel import _Kernel, _State
-from .kinematics import ChainArrays, forward_kinematics, local_rotations
+from .kernel import _Kernel
+from .kinematics import ChainArrays
 from .options import SolverOptions
 from .transforms import axis_angle_matrix
 
@@ -132,39 +132,6 @@ def _knee_scale(d: np.ndarray, length: np.ndarray, fade: np.ndarray, opts: Solve
     soft = np.where(d > knee, knee + zone * np.tanh((d - knee) / zone), d)
     soft = np.where(fade > 0.0, soft, d)
     return np.where(d > 0.0, soft / np.where(d > 0.0, d, 1.0), 1.0), knee
-
-
-def _lean_reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, soft_tp: np.ndarray, held: _State,
-                length: np.ndarray, fade: np.ndarray, hold_at: np.ndarray, opts: SolverOptions
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """With the thorax held (the lean limit, on frames ``hold_at``, its rotation in ``held``): the targets pulled
-    inside what the arm reaches from the shoulder there (``length``, the whole chain's reach, less the bones from
-    the thorax joint to the shoulder), with :func:`_reach`'s knee about that shoulder, the pull weighted by the
-    same fade. Other frames keep ``soft_tp``.
-
-    Returns:
-        ``(targets (F, 3), beyond (F,) metres past what the arm reaches from the held shoulder)``.
-    """
-    pose = forward_kinematics(arrays, local_rotations(k.chain, arrays, held.ball, held.theta))
-    shoulder = pose.pos[:, k.balls[-1]]
-    # the arm's own reach from the shoulder: what :func:`_reach_length` adds after the last ball (the thorax to
-    # shoulder bones are straight lengths there; the straight line between them is shorter, and the arm would
-    # be asked to reach what the bent clavicle keeps, straightening it against the elbow's stop)
-    arm = length - np.linalg.norm(arrays.pre_p[:, 1:k.balls[-1] + 1], axis=-1).sum(axis=1)
-    w = tp - shoulder
-    d = np.linalg.norm(w, axis=1)
-    scale, knee = _knee_scale(d, arm, fade, opts)
-    pulled = hold_at & (d > knee)
-    # (by the fade: where the limit starts to hold, the arm from that shoulder may already miss a target the free
-    # solve missed as well, trading position for rotation; a full pull there would move the target at once)
-    out = np.where(pulled[:, None], soft_tp + fade[:, None] * (shoulder + w * scale[:, None] - soft_tp), soft_tp)
-    return out, np.where(hold_at, np.maximum(d - arm, 0.0), 0.0)
-
-
-def _smooth_steps(tp: np.ndarray, reach: np.ndarray) -> np.ndarray:
-    """``(F,)`` frames whose target moved less than a tenth of the chain's reach since the frame before (frame 0:
-    True): a smooth path. A target that jumps may take the pose with it (no wave, no easing across it)."""
-    return np.r_[True, np.linalg.norm(np.diff(tp, axis=0), axis=1) <= 0.1 * reach[1:]]
 
 
 def _fade(mask: np.ndarray, n: int) -> np.ndarray:

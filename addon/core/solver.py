@@ -2,14 +2,9 @@
 """Damped-least-squares (damped pseudoinverse) Jacobian IK, batched over frames (numpy only): the public API.
 
 :func:`solve_sequence` solves a clip (:func:`solve_dls` one frame) with :class:`SolverOptions`
-(:mod:`addon.core.options`) and returns an :class:`IKResult`. ``robust`` mode (default) passes through
-
-- :mod:`addon.core.reach`: targets beyond the chain's reach pulled in softly;
-- :mod:`addon.core.kernel`: the one DLS kernel (evaluate, step, accept/reject, stop), for a clip and for one
-  frame alike, with restarts;
-- :mod:`addon.core.coherence`: temporal coherence (seams healed by waves, what they cannot heal eased).
-
-``seed`` mode is the write-up's loop, kept as a short separate function (:func:`_seed_loop`).
+(:mod:`addon.core.options`) and returns an :class:`IKResult`: ``clip`` mode (default) minimises one energy over the
+whole clip (:mod:`addon.core.whole_clip`); ``seed`` mode is the write-up's loop, kept as a short separate function
+(:func:`_seed_loop`).
 """
 
 from __future__ import annotations
@@ -19,38 +14,21 @@ from typing import NamedTuple
 import numpy as np
 
 from .chain import BALL, ArmChain, ChainFrames
-from .coherence import _coherent, _ease_rounds, _smooth_path
 from .errors import SolverError
-from .kernel import (
-    _dls,
-    _Kernel,
-    _q_from_state,
-    _reference,
-    _rest_state,
-    _solve_with_restarts,
-    _Solved,
-    _State,
-    _state_from_q,
-    _Task,
-    spd_solve,
-)
-from .kinematics import ChainArrays, chain_arrays, forward_kinematics, local_rotations
+from .kernel import spd_solve
+from .kinematics import ChainArrays, chain_arrays, forward_kinematics
 from .options import MODES, STARTS, SolverOptions
-from .reach import _lean_reach, _reach, _smooth_steps
-from .transforms import axis_angle_matrix, euler_to_matrix, exp_so3, matrix_to_euler, rotation_log
+from .transforms import axis_angle_matrix, euler_to_matrix, matrix_to_euler, rotation_log
 
 __all__ = ["SolverOptions", "IKResult", "solve_sequence", "solve_dls", "MODES", "STARTS"]
-
-#: position tolerance (metres) on frames whose target the soft reach eased (they are reported out of reach)
-EASED_TOLERANCE = 1e-4
 
 
 class IKResult(NamedTuple):
     """Per-frame IK results (F frames, n chain joints, n_dof DOF).
 
     Attributes:
-        q: ``(F, n_dof)`` joint values: a ball gives 3 (robust: rotation vector of its local rotation;
-            seed: Euler XYZ), a hinge 1 (its angle). Radians.
+        q: ``(F, n_dof)`` joint values: a ball gives 3 (the rotation vector of its local rotation; seed: Euler
+            XYZ), a hinge 1 (its angle). Radians.
         local_rotations: ``(F, n, 3, 3)`` full local rotation of each chain joint (the basis rotation).
         converged: ``(F,)`` True when the frame met the tolerances (seed: the write-up's test).
         iterations: ``(F,)`` iterations of the returned solution's solve.
@@ -122,9 +100,11 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         target_pos: ``(F, 3)`` end effector targets, chain units (world frame).
         target_rot: ``(F, 3, 3)`` world rotation targets of the last joint, or None for position only.
         options: :class:`SolverOptions` (defaults when None).
-        first: ``(n_dof,)`` the pose of frame 0 when it is already solved (robust parametrisation, as
-            :attr:`IKResult.q`): a clip solved in chunks passes each chunk's last frame on as the next
-            chunk's frame 0, so the pose path stays continuous across chunks.
+        first: ``(n_dof,)`` the pose of frame 0 when it is already solved (as :attr:`IKResult.q` gives it): a clip
+            solved in chunks passes each chunk's last frame on as the next chunk's frame 0, so the pose path stays
+            continuous across chunks (the seed loop ignores it).
+        influence: ``(F,)`` in [0, 1]: the solve blended in joint space with the motion per frame (an edit window;
+            clip mode).
 
     Returns:
         The :class:`IKResult`.
@@ -133,159 +113,13 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         SolverError: a shape mismatch or NaN/inf in the inputs.
     """
     opts = SolverOptions() if options is None else options
-    if influence is not None and opts.mode != "clip":
-        raise SolverError(f"influence (a joint-space blend of the solve) needs mode 'clip', got {opts.mode!r}")
-    if opts.mode == "clip":
-        from .whole_clip import solve_clip  # (it builds on this module's types)
-        return solve_clip(chain, frames, target_pos, target_rot, opts, first=first, influence=influence)
-    tp, tr = _validate(chain, frames, target_pos, target_rot)
     if opts.mode == "seed":
+        if influence is not None:  # (a first frame it ignores: it solves each frame alone)
+            raise SolverError("influence (a joint-space blend of the solve) needs mode 'clip', got 'seed'")
+        tp, tr = _validate(chain, frames, target_pos, target_rot)
         return _seed_loop(chain, frames, tp, tr, opts)
-    scale = float(opts.units_to_metres)
-    arrays = chain_arrays(chain, frames, scale)
-    use_orientation = tr is not None  # (a zero weight still asks for the angle: it is just not steered)
-    k = _Kernel(chain, opts, use_orientation)
-    soft_tp, beyond, reach, fade = _reach(k, arrays, tp * scale, opts)
-    # Where the soft reach moved the target the hand is not meant to be on the target: the eased target is
-    # met to EASED_TOLERANCE, not to the tolerance (a nearly straight arm converges slowly there).
-    eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
-    ref = _reference(k, frames)
-    start = ref if opts.start == "animated" else _rest_state(k, ref)
-    given = None if first is None else _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1))
-    # frames beyond the reach whose target stands still need no seam healing between them (the arm points at
-    # it; a wave there costs every frame); a target that moves out there is followed smoothly like any other
-    moved = np.r_[np.inf, np.linalg.norm(np.diff(tp, axis=0), axis=1) * scale]
-
-    def solve_path(task: _Task, eased: np.ndarray, beyond: np.ndarray, start: _State = start,
-                   every_step_smooth: bool = False) -> tuple[_Solved, np.ndarray]:
-        """The clip's pose path for ``task`` from ``start``: the solution and the frames eased between branches.
-        ``every_step_smooth``: seams are healed also where the target jumps (see the lean limit below)."""
-        reachable = ~eased  # out of reach, or eased at its edge by the soft reach
-        if opts.coherence and frames.frame_count > 1:
-            still_far = (beyond > opts.tolerance) & (moved <= opts.tolerance)
-            smooth = np.ones(len(tp), dtype=bool) if every_step_smooth else _smooth_steps(task.tp, reach)
-            res = _coherent(k, task, ref, start, reachable, smooth, given, still_far)
-            blended = _ease_rounds(k, task, ref, res, reach, smooth)
-            _smooth_path(k, task, res, smooth, blended)
-            return res, blended
-        return _solve_with_restarts(k, task, start, ref, reachable), np.zeros(frames.frame_count, dtype=bool)
-
-    def tolerances(eased: np.ndarray) -> np.ndarray:
-        return np.where(eased, max(opts.tolerance, EASED_TOLERANCE), opts.tolerance)
-
-    task = _Task(arrays, soft_tp, tr if use_orientation else None, tolerances(eased))
-    # The lean limit holds where the target is out of reach, fading in and out with the soft reach. The clip is
-    # solved free first; then the thorax is held on the free solve's path, except where that leans it farther
-    # from its motion than the limit allows (the limit going from that lean, fade 0, down to Max Lean, fade 1):
-    # there at the free solve's turn scaled back to the allowed lean. That is a smooth path by construction; the
-    # arm alone reaches from it (from the free solve: frames not scaled are solved already), its target pulled
-    # inside what it reaches from the held shoulder.
-    limited = len(k.balls) > 1 and opts.lean_limit < np.pi and bool((fade > 0.0).any())
-    f = frames.frame_count
-    held = over = None
-    if limited:
-        free, _ = solve_path(task, eased, beyond)
-        turn = rotation_log(np.swapaxes(ref.ball[:, 0], -1, -2) @ free.state.ball[:, 0])
-        lean = np.linalg.norm(turn, axis=1)
-        allowed = opts.lean_limit + np.maximum(lean - opts.lean_limit, 0.0) * (1.0 - fade)
-        hold_at = (fade > 0.0) & (lean > allowed)
-        hold = ref.ball[:, 0] @ exp_so3(turn * np.where(hold_at, allowed / np.maximum(lean, 1e-12), 1.0)[:, None])
-        soft_tp, over = _lean_reach(k, arrays, tp * scale, soft_tp, _State(np.concatenate(
-            [hold[:, None], free.state.ball[:, 1:]], axis=1), free.state.theta), reach, fade, hold_at, opts)
-        held = over > opts.tolerance
-        beyond = np.maximum(beyond, over)
-        eased = np.linalg.norm(soft_tp - tp * scale, axis=1) > opts.tolerance
-        task = _Task(arrays, soft_tp, task.tr, tolerances(eased), hold)
-        # the frames not scaled keep the free solve's pose: their target is its hand there (an exact solution
-        # from where they start), so the arm re-solves only where the thorax moved; and it stays near the free
-        # solve's arm (PRIOR_WEIGHT): held, the arm reaching nearly straight while trading position for the hand's
-        # rotation would otherwise sit straight (singular) until the target comes far enough in and then bend at
-        # once (6 deg in one frame on a clip whose reference moves 1.2)
-        done = forward_kinematics(arrays, local_rotations(chain, arrays, free.state.ball, free.state.theta))
-        path = task._replace(prior=free.state, tp=np.where(hold_at[:, None], soft_tp, done.end),
-                             tol=tolerances(eased & hold_at),
-                             tr=None if task.tr is None else np.where(hold_at[:, None, None], task.tr, done.rot[:, -1]))
-        # (the free solve has let the pose follow where the target jumps; with the thorax on a smooth path a seam
-        # left now is the arm alone changing branch, healed like any other)
-        res, blended = solve_path(path, eased & hold_at, np.where(hold_at, beyond, 0.0), free.state, True)
-        k.hold_first(res.state.ball, task)  # (a blend between branches may have moved a held thorax)
-    else:
-        res, blended = solve_path(task, eased, beyond)
-    reachable = ~eased
-    if use_orientation and opts.coherence:  # (a wave's near miss is what leaves such frames)
-        _no_farther(k, task, res, ref, tp * scale, blended)
-    local = local_rotations(chain, arrays, res.state.ball, res.state.theta)
-    pose = forward_kinematics(arrays, local)
-    perr = np.linalg.norm(tp * scale - pose.end, axis=1)
-    ang = np.zeros(f) if tr is None else np.linalg.norm(rotation_log(tr @ np.swapaxes(pose.rot[:, -1], -1, -2)),
-                                                        axis=1)
-    conv = (perr <= opts.tolerance) & (ang <= opts.angle_tolerance if use_orientation else True)
-    warnings = []
-    leaning = np.zeros(f, dtype=bool)
-    if limited:  # held within the lean limit short of the target: out of reach without leaning farther
-        leaning = ~conv & held
-        if leaning.any():
-            lf = np.flatnonzero(leaning)
-            warnings.append(f"{len(lf)} of {f} frames would need the {chain.names[0]} turned more than "
-                            f"{np.degrees(opts.lean_limit):.0f} deg from its motion to chase a target out of reach "
-                            f"(first: frame index {int(lf[0])}): held within that limit (Max Lean), the hand up to "
-                            "{:.3g} mm short".format(float(perr[lf].max()) * 1000.0))
-    if blended.any():
-        bl = np.flatnonzero(blended)
-        warnings.append(f"{len(bl)} of {f} frames ease the arm from one solution branch to another (first: frame "
-                        f"index {int(bl[0])}, the hand up to {float(perr[bl].max()) * 1000.0:.3g} mm off): no "
-                        "smooth pose path reaches the target there")
-    if (~reachable).any():
-        out = np.flatnonzero(~reachable)
-        warnings.append(f"{len(out)} of {f} frames have the target out of reach or at its edge (first: frame index "
-                        f"{int(out[0])}, up to {float(beyond.max()) * 1000.0:.3g} mm beyond): the chain stretches "
-                        "toward it")
-    stuck = ~conv & reachable & ~blended
-    if stuck.any():
-        bad = np.flatnonzero(stuck)
-        warnings.append(f"{len(bad)} of {f} frames did not converge (first: frame index {int(bad[0])}, "
-                        f"max position error {float(perr[bad].max()) * 1000.0:.3g} mm)")
-    return IKResult(_q_from_state(k, res.state), local, conv, res.iterations, perr / scale, perr, ang,
-                    pose.end / scale, pose.rot[:, -1], reachable, beyond, tuple(warnings), leaning)
-
-
-#: rounds of :func:`_no_farther`, each halving the rotation's weight again
-NO_FARTHER_ROUNDS = 6
-
-
-def _no_farther(k: _Kernel, task: _Task, res: _Solved, ref: _State, tp: np.ndarray, blended: np.ndarray) -> None:
-    """Frames the solve leaves farther from their target (``tp`` ``(F, 3)`` metres) than the motion's own pose
-    solved again (in place in ``res``), warm from there, with the hand's rotation counting half as much each
-    round, until the hand is no farther than in the motion.
-
-    Where position and rotation cannot both be met, the least-squares pose trades a little of one for the
-    other; a wave carried through such a frame as a near miss may then end a millimetre farther from the target
-    than the pose the user started from, which a user reads as the solver making things worse. Frames eased
-    between branches (``blended``) miss on purpose and are left alone.
-    """
-    arrays = task.arrays
-
-    def distance(st: _State, idx: np.ndarray) -> np.ndarray:
-        a = arrays.take(idx)
-        return np.linalg.norm(tp[idx] - forward_kinematics(a, local_rotations(k.chain, a, st.ball, st.theta)).end,
-                              axis=1)
-
-    every = np.arange(len(tp))
-    motion = distance(ref, every)
-    now = distance(res.state, every)
-    idx = np.flatnonzero((now > motion) & ~blended)
-    weight = np.ones(len(tp)) if task.wo is None else task.wo.copy()
-    for _ in range(NO_FARTHER_ROUNDS):
-        if not len(idx):
-            return
-        weight[idx] *= 0.5
-        again = _dls(k, task.take(idx)._replace(wo=weight[idx]), res.state.take(idx), ref.take(idx))
-        d = distance(again.state, idx)
-        better = d < now[idx]
-        g = idx[better]
-        res.state.ball[g], res.state.theta[g] = again.state.ball[better], again.state.theta[better]
-        res.iterations[g], now[g] = again.iterations[better], d[better]
-        idx = idx[now[idx] > motion[idx]]
+    from .whole_clip import solve_clip  # (it builds on this module's types)
+    return solve_clip(chain, frames, target_pos, target_rot, opts, first=first, influence=influence)
 
 
 def solve_dls(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,

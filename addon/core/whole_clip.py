@@ -48,13 +48,22 @@ from typing import NamedTuple
 import numpy as np
 
 from .chain import ArmChain, ChainFrames
-from .clip_kernel import _ClipKernel, block_tridiagonal_solve
-from .kernel import _q_from_state, _reference, _rest_state, _State, _state_from_q, _Task, spd_solve
+from .kernel import (
+    _Kernel,
+    _q_from_state,
+    _reference,
+    _rest_state,
+    _State,
+    _state_from_q,
+    _Task,
+    block_tridiagonal_solve,
+    spd_solve,
+)
 from .kinematics import chain_arrays, local_rotations
 from .options import SolverOptions
 from .reach import _reach
-from .solver import EASED_TOLERANCE, IKResult, _validate
-from .transforms import rotation_log
+from .solver import IKResult, _validate
+from .transforms import exp_so3, rotation_log
 
 __all__ = ["solve_clip"]
 
@@ -80,6 +89,8 @@ LEVEL_NEAR = 3.0
 OUTER_ROUNDS = 4
 #: the last solve of each round (the regularisation's limit at 0) is damped by at least this (metres)
 POLISH_DAMPING = 1e-4
+#: position tolerance (metres) on frames whose target the soft reach eased (they are reported out of reach)
+EASED_TOLERANCE = 1e-4
 #: the curvature (m^2 per rad^2) that freezes a direction held by a bound in a step
 FREEZE = 1e6
 #: the polish's speed limit: no joint turns faster from one frame to the next than this share of the fastest turn
@@ -109,14 +120,14 @@ class _Problem(NamedTuple):
 # ----------------------------------------------------------------------------- the energy and its minimiser
 
 
-def _energy(k: _ClipKernel, p: _Problem, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+def _energy(k: _Kernel, p: _Problem, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
     """Each frame's own terms of E ``(F,)``, the terms between frames ``(F - 1,)`` and the task's evaluation."""
     ev = k.evaluate(p.task, k.state(p.ref, d))
     task = np.einsum("br,br->b", ev[1], ev[1])
     return task + p.near * np.einsum("bi,bi->b", d, d), _smoothness(k, p, d), ev
 
 
-def _smoothness(k: _ClipKernel, p: _Problem, d: np.ndarray) -> np.ndarray:
+def _smoothness(k: _Kernel, p: _Problem, d: np.ndarray) -> np.ndarray:
     """The terms between frames ``(F - 1,)``: smoothness relative to the motion, and the speed limit's penalty."""
     diff = d[1:] - d[:-1]
     out = p.smooth * np.einsum("bi,bi->b", diff, diff)
@@ -126,7 +137,7 @@ def _smoothness(k: _ClipKernel, p: _Problem, d: np.ndarray) -> np.ndarray:
     return out
 
 
-def _speeds(k: _ClipKernel, v: np.ndarray) -> np.ndarray:
+def _speeds(k: _Kernel, v: np.ndarray) -> np.ndarray:
     """``(F - 1, joints)`` how far each joint turns (balls, then hinges) given the turns ``v`` ``(F - 1, n_dof)``:
     to first order, the motion's own turn plus the change of the displacement (a ball's local rotation vector)."""
     balls = np.linalg.norm(v[:, k.ball_cols].reshape(len(v), len(k.balls), 3), axis=2)
@@ -141,7 +152,7 @@ def _shares(own: np.ndarray, sm: np.ndarray) -> np.ndarray:
     return out
 
 
-def _normal_equations(k: _ClipKernel, p: _Problem, d: np.ndarray, ev: tuple, lam: np.ndarray
+def _normal_equations(k: _Kernel, p: _Problem, d: np.ndarray, ev: tuple, lam: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
     """The Gauss-Newton model of E at ``d``: diagonal blocks ``(F, n, n)`` (without the smoothness coupling between
     frames, which is ``-rho^2 s_f I``) and the right-hand side ``(F, n)``, which is ``-1/2`` of E's gradient."""
@@ -174,7 +185,7 @@ def _normal_equations(k: _ClipKernel, p: _Problem, d: np.ndarray, ev: tuple, lam
     return h, rhs, sub
 
 
-def _speed_limit(k: _ClipKernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs: np.ndarray,
+def _speed_limit(k: _Kernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs: np.ndarray,
                  sub: np.ndarray | None) -> np.ndarray | None:
     """The speed limit's penalty ``SPEED_WEIGHT^2 max(0, |v| - speed)^2`` per joint turn ``v`` between frames
     added to the Gauss-Newton model (in place in ``h`` and ``rhs``; returns the coupling blocks, None if none):
@@ -207,7 +218,7 @@ def _speed_limit(k: _ClipKernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs:
     return sub
 
 
-def _minimise(k: _ClipKernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float,
+def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float,
               floor: float = 1e-9, flat: float = 0.0, trust: float = np.inf
               ) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
     """Levenberg-Marquardt on E from ``d`` ``(F, n_dof)``: ``(d, iterations, converged (F,), E per iteration)``.
@@ -355,7 +366,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     scale = float(opts.units_to_metres)
     f = frames.frame_count
     arrays = chain_arrays(chain, frames, scale)
-    k = _ClipKernel(chain, opts, tr is not None)
+    k = _Kernel(chain, opts, tr is not None)
     goal = tp * scale
     soft_tp, beyond, reach, fade = _reach(k, arrays, goal, opts)
     eased = np.linalg.norm(soft_tp - goal, axis=1) > opts.tolerance
@@ -434,6 +445,9 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         if not worse.any():
             break
         task.wo[worse] *= 0.5
+    if f > 1:
+        d, it = _restart(k, p._replace(task=task), d, eased, opts)
+        total += it
     # the residuals are the solve's (what the hand was asked); an influence then blends the pose with the motion
     st = k.state(ref, d)
     pose = k.pose(arrays, st)
@@ -453,6 +467,48 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     return IKResult(_q_from_state(k, st), local, conv, np.full(f, total, dtype=np.int64), perr / scale, perr, ang,
                     pose.end / scale, pose.rot[:, -1], ~eased, beyond, tuple(warnings), held,
                     np.asarray(history))
+
+
+def _restart(k: _Kernel, p: _Problem, d: np.ndarray, eased: np.ndarray, opts: SolverOptions
+             ) -> tuple[np.ndarray, int]:
+    """Frames the solve leaves unconverged within reach solved again one by one from other starts, the polish's
+    energy without the terms between frames (hinges at 1/2, 1/100 and 1/4 of their range; the last ball turned 86
+    deg about its z): a frame keeps a start's pose where it converges there and that lowers its share of E."""
+    total = 0
+    lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)
+    span = np.where(np.isfinite(k.hi - k.lo), k.hi - k.lo, 2.0 * np.pi)
+    for frac, turn in ((0.5, None), (0.01, None), (0.25, None), (0.5, (0.0, 0.0, 1.5))):
+        own, sm, ev = _energy(k, p, d)
+        bad = np.flatnonzero(~_converged(p, ev) & ~eased & ~p.fixed)
+        if not len(bad):
+            break
+        ref = p.ref.take(bad)
+        st = k.state(ref, d[bad])
+        theta = np.broadcast_to(lo + frac * span, st.theta.shape).copy()
+        ball = st.ball.copy()
+        if turn is not None and k.balls:
+            ball[:, -1] = ball[:, -1] @ exp_so3(np.array(turn))
+        one = _Problem(p.task.take(bad), ref, 0.0, np.zeros(len(bad) - 1), p.lean[bad],
+                       np.zeros(len(bad), dtype=bool), p.atol)
+        again, it, conv, _h = _minimise(k, one, k.displacement(ref, _State(ball, theta)), opts.damping,
+                                        min(2 * LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance,
+                                        POLISH_DAMPING, trust=opts.max_step)
+        total += it
+        trial = d.copy()
+        trial[bad[conv]] = again[conv]
+        own_t, sm_t, _ev = _energy(k, p, trial)
+        keep = np.zeros(len(d), dtype=bool)
+        keep[bad[conv]] = True
+        # (and no joint turns past the speed limit to or from its neighbours as they are, measured exactly: a
+        # restart does not pop)
+        new, old = k.state(p.ref, trial), k.state(p.ref, d)
+        every = np.arange(len(d))
+        into = _speeds(k, k.difference(old.take(every[:-1]), new.take(every[1:]))) > p.speed  # (f, f + 1)
+        out_of = _speeds(k, k.difference(new.take(every[:-1]), old.take(every[1:]))) > p.speed
+        keep &= (_shares(own_t, sm_t) < _shares(own, sm)) & ~np.r_[False, into.any(axis=1)] \
+            & ~np.r_[out_of.any(axis=1), False]
+        d = np.where(keep[:, None], trial, d)
+    return d, total
 
 
 def _lean_bounds(fade: np.ndarray, opts: SolverOptions) -> np.ndarray:
