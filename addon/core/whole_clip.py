@@ -175,7 +175,7 @@ def _normal_equations(k: _Kernel, p: _Problem, d: np.ndarray, ev: tuple, lam: np
         # with the first steps, and a rejected step is still damped in every direction
         gg = g_task @ np.swapaxes(g_task, 1, 2)
         eps = 1e-9 * (1.0 + np.trace(gg, axis1=1, axis2=2))
-        row = np.swapaxes(g_task, 1, 2) @ np.linalg.solve(gg + eps[:, None, None] * np.eye(gg.shape[1]), g_task)
+        row = np.swapaxes(g_task, 1, 2) @ spd_solve(gg + eps[:, None, None] * np.eye(gg.shape[1]), g_task)
         h += (lam * lam)[:, None, None] * (row + p.near / k.opts.damping ** 2 * np.eye(n))
     else:
         h += (lam * lam)[:, None, None] * np.eye(n)
