@@ -122,7 +122,7 @@ def test_one_frame_is_the_same_solve() -> None:
         r1 = solve_dls(chain, one, tp[i], tr[i], _opts())
         seq = solve_sequence(chain, one, tp[i:i + 1], tr[i:i + 1], _opts())
         assert r1.converged[0] and seq.converged[0]
-        np.testing.assert_array_equal(r1.local_rotations, seq.local_rotations)
+        np.testing.assert_allclose(r1.local_rotations, seq.local_rotations, atol=1e-12)  # (3.4's numpy rounds)
 
 
 def test_hinge_limits_are_respected() -> None:

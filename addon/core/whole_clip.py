@@ -408,8 +408,9 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         # from there the path bends the way the range allows, not into the stop
         theta = ref.theta + d[:, k.hinge_cols]
         span = k.hi - k.lo
-        mid = np.where(np.isfinite(span), 0.5 * (k.lo + k.hi), theta)
-        near = np.isfinite(span) & (np.minimum(theta - k.lo, k.hi - theta) < 0.25 * span)
+        bounded = np.isfinite(span)
+        mid = np.where(bounded, 0.5 * (np.where(bounded, k.lo, 0.0) + np.where(bounded, k.hi, 0.0)), theta)
+        near = bounded & (np.minimum(theta - k.lo, k.hi - theta) < 0.25 * span)
         d[:, k.hinge_cols] = np.where(near & ~fixed[:, None], mid, theta) - ref.theta
     # the motion anchors the null space unless it is still (a rest start: its reference is the rest pose); a start
     # far from its targets is carried there all together from RHO_START, the damping alone keeping its null space; a
