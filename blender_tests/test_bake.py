@@ -576,7 +576,9 @@ def test_import_keeps_the_hinge_axes_of_both_arms():
     obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
     s = obj.mocap_ik
     left = np.array(s.elbow_axis), np.array(s.wrist_axis), np.array(s.elbow_limits)
-    store = obj[HINGE_PROPERTY]
+    # on the armature's data, not the object (Blender copies an object's ID properties on every update of it)
+    assert HINGE_PROPERTY not in obj.keys() and not any(np.size(obj[k]) > 100 for k in obj.keys()), obj.keys()
+    store = obj.data[HINGE_PROPERTY]
     assert set(store.keys()) == {"lradius|lhand", "rradius|rhand"}, list(store.keys())
     right_axis = np.array(store["rradius|rhand"]["elbow_axis"])
     assert np.linalg.norm(right_axis) == pytest.approx(1.0, abs=1e-6)
@@ -670,3 +672,27 @@ def test_baking_part_of_the_clip_keeps_the_rest_of_the_motion():
         # The pose itself changes where the baked range starts (the target is 5 cm off the original hand),
         # but never by a full turn: the new keys are brought next to the old ones.
         assert np.abs(np.diff(new[:, 1])).max() < 1.0, f"{key}: turn where the baked range meets the original"
+
+
+def test_a_hinge_store_saved_on_the_object_by_an_earlier_version_is_read_and_moved_to_the_data():
+    """Files saved before the store moved to the armature's data keep their hinge axes and captured swing: a
+    bake reads them from the object, and the next write moves them to the data (the object keeps nothing)."""
+    import bpy
+
+    from addon.blender import animation
+    from addon.blender.solve import HINGE_PROPERTY
+
+    obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
+    saved = obj.data[HINGE_PROPERTY].to_dict()
+    obj[HINGE_PROPERTY] = saved  # as an earlier version left it
+    del obj.data[HINGE_PROPERTY]
+    action = obj.animation_data.action
+    arm = [fc for fc in animation.iter_fcurves(obj, action) if '"lradius"].rotation' in fc.data_path]
+    assert animation.remove_fcurves(obj, action, arm) == len(arm) > 0  # the elbow's swing comes from the store
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=30) == {'FINISHED'}
+    assert json.loads(obj.mocap_ik.report_json)["converged"] == 30
+    assert bpy.ops.mocap_ik.detect_axes() == {'FINISHED'}  # a write: the store moves
+    assert HINGE_PROPERTY not in obj.keys()
+    moved = obj.data[HINGE_PROPERTY].to_dict()
+    assert set(moved) == set(saved)
+    np.testing.assert_allclose(moved["lradius|lhand"]["quaternions"], saved["lradius|lhand"]["quaternions"])

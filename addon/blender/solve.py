@@ -108,9 +108,12 @@ def _axes(elbow, wrist, elbow_limits, wrist_limits) -> dict[str, np.ndarray] | N
     return out
 
 
-#: Custom property on the armature: per elbow|wrist bone pair (``"lradius|lhand"``), the hinge axes and limits
-#: derived at import (``elbow_axis``, ``wrist_axis``, ``elbow_limits``, ``wrist_limits``) and the hinges'
-#: captured swing per frame (``start``, ``quaternions``: 2 x 4 per frame), for every arm of the rig.
+#: Custom property on the armature's data (``obj.data``, not the object: Blender copies an object's ID properties
+#: on every depsgraph update of the object, which made its own ``nla.bake`` of 600 frames 8-17x slower with this
+#: store there): per elbow|wrist bone pair (``"lradius|lhand"``), the hinge axes and limits derived at import
+#: (``elbow_axis``, ``wrist_axis``, ``elbow_limits``, ``wrist_limits``) and the hinges' captured swing per frame
+#: (``start``, ``quaternions``: 2 x 4 per frame), for every arm of the rig. Files saved by earlier versions hold it
+#: on the object: read there, moved to the data on the next write.
 HINGE_PROPERTY = "mocap_ik_hinges"
 #: The same for one pair only, as files saved by earlier versions hold it (read, never written).
 SWING_PROPERTY = "mocap_ik_hinge_swing"
@@ -118,9 +121,10 @@ SWING_PROPERTY = "mocap_ik_hinge_swing"
 
 def _stored_hinges(obj: bpy.types.Object, key: str):
     """The import's record for the elbow|wrist pair ``key`` (an ID property group), or None."""
-    store = obj.get(HINGE_PROPERTY)
-    if store is not None and key in store:
-        return store[key]
+    for owner in (obj.data, obj):
+        store = owner.get(HINGE_PROPERTY) if owner is not None else None
+        if store is not None and key in store:
+            return store[key]
     legacy = obj.get(SWING_PROPERTY)
     if legacy is not None and legacy.get("bones") == key:
         return legacy
@@ -128,10 +132,17 @@ def _stored_hinges(obj: bpy.types.Object, key: str):
 
 
 def _store_hinges(obj: bpy.types.Object, key: str, **values: object) -> None:
-    """Merge ``values`` into the record of ``key`` in :data:`HINGE_PROPERTY`."""
-    if obj.get(HINGE_PROPERTY) is None:
-        obj[HINGE_PROPERTY] = {}
-    store = obj[HINGE_PROPERTY]
+    """Merge ``values`` into the record of ``key`` in :data:`HINGE_PROPERTY` (on the armature's data)."""
+    data = obj.data
+    if data.get(HINGE_PROPERTY) is None:
+        data[HINGE_PROPERTY] = {}
+    old = obj.get(HINGE_PROPERTY)
+    if old is not None:  # a file saved by an earlier version: its store moves to the data
+        for name, entry in old.to_dict().items():
+            if name not in data[HINGE_PROPERTY]:
+                data[HINGE_PROPERTY][name] = entry
+        del obj[HINGE_PROPERTY]
+    store = data[HINGE_PROPERTY]
     if key not in store:
         store[key] = values
         return
