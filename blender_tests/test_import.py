@@ -161,6 +161,22 @@ def test_malformed_file_reports_line_and_changes_nothing(tmp_path, text):
     assert _snapshot() == before
 
 
+@pytest.mark.parametrize("text, message", [
+    ("# my notes\nnothing here\n", r"line 1: not a BVH file: a BVH text starts with HIERARCHY, found '#'"),
+    ("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 3 Xposition Yposition Zrot",
+     r"line 5: the file ends inside its HIERARCHY \(line 5\): is it truncated\? \(unknown channel name 'Zrot'"),
+])
+def test_a_text_file_and_a_file_cut_in_its_hierarchy_say_so_first(tmp_path, text, message):
+    import bpy
+
+    path = tmp_path / "notes.bvh"
+    path.write_text(text)
+    before = _snapshot()
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.mocap_ik.import_bvh(filepath=str(path))
+    assert _snapshot() == before
+
+
 def test_missing_file_reports_error(tmp_path):
     import bpy
 

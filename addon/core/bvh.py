@@ -241,8 +241,18 @@ class _Parser:
             out.append(canon)
         return tuple(out)
 
+    def truncated(self, err: BvhParseError) -> BvhParseError:
+        """``err`` as it reads when the file ends inside its HIERARCHY (no MOTION line, the error on the last line):
+        that it is cut short is said first, the detail after it."""
+        if err.line != self._last_line() or any(line.lstrip().upper().startswith("MOTION") for line in self.lines):
+            return err
+        return self.error(err.line, f"the file ends inside its HIERARCHY (line {err.line}): is it truncated? "
+                                    f"({err.message})")
+
     def parse_hierarchy(self) -> list[_JointBuilder]:
-        self.expect("HIERARCHY")
+        first = self.take("HIERARCHY")
+        if first.text.upper() != "HIERARCHY":
+            raise self.error(first.line, f"not a BVH file: a BVH text starts with HIERARCHY, found {first.text!r}")
         joints: list[_JointBuilder] = []
         names: dict[str, int] = {}
         stack: list[_JointBuilder] = []
@@ -450,7 +460,10 @@ def parse_bvh(text: str, *, source: str = "", memory_limit: int | None = None) -
         BvhParseError: the text is not a valid BVH file; ``.line`` is the 1-based line.
     """
     p = _Parser(text, source, memory_limit)
-    builders = p.parse_hierarchy()
+    try:
+        builders = p.parse_hierarchy()
+    except BvhParseError as err:
+        raise p.truncated(err) from None
     joints = tuple(Joint(b.name, b.parent, b.offset, b.channels, b.end_site) for b in builders)
     skeleton = Skeleton(joints)
     motion = p.parse_motion(skeleton.channel_count)
