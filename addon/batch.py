@@ -196,16 +196,18 @@ def bake_clip(clip: Path, opts: dict) -> dict:
         bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
         if not clip.is_file():
             raise MocapIKError(f"{clip} is not a file" if clip.exists() else f"{clip} does not exist")
-        bpy.ops.mocap_ik.import_bvh(filepath=str(clip))
+        try:  # (--strict: a truncated file is refused by the import itself)
+            bpy.ops.mocap_ik.import_bvh(filepath=str(clip), refuse_truncated=bool(opts.get("strict")))
+        except RuntimeError as err:
+            text = str(err).strip()
+            if opts.get("strict") and "Refuse Truncated Files" in text:
+                raise MocapIKError("--strict: " + text[text.index("the header says"):]) from None
+            raise
         obj = bpy.context.view_layer.objects.active
         lap("import_s")
         settings = obj.mocap_ik
         imported = json.loads(settings.import_json or "{}")
         result["warnings"] = [f"import: {w}" for w in imported.get("warnings", ())]
-        declared, rows = imported.get("declared_frames"), imported.get("frames")
-        if opts.get("strict") and declared is not None and declared != rows:
-            raise MocapIKError(f"--strict: the header says 'Frames: {declared}' but the file has {rows} complete "
-                               f"rows (truncated or damaged?)")
         settings.chain = opts.get("chain") or "LEFT_ARM"
         for name, value in (opts.get("settings") or {}).items():
             setattr(settings, name, value)

@@ -77,6 +77,12 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
     frame_start: IntProperty(
         name="Start", description="Scene frame of the first BVH frame", default=1, min=0,
     )
+    refuse_truncated: BoolProperty(
+        name="Refuse Truncated Files",
+        description="Refuse a file with fewer (or more) motion rows than its 'Frames:' line says; off: import the "
+                    "complete rows and warn with both counts",
+        default=False,
+    )
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -105,6 +111,7 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
         row = body.row()
         row.enabled = not self.update_scene_fps
         row.prop(self, "use_fps_scale")
+        body.prop(self, "refuse_truncated")
 
     def invoke(self, context: bpy.types.Context, event: bpy.types.Event) -> set[str]:
         problem = missing()
@@ -122,6 +129,12 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
 
         path = Path(self.filepath)
         data = load_bvh(path)
+        rows = int(data.motion.frame_count)
+        if self.refuse_truncated and data.declared_frames is not None and data.declared_frames != rows:
+            from .core.errors import MocapIKError
+
+            raise MocapIKError(f"{path.name}: the header says 'Frames: {data.declared_frames}' but the file has "
+                               f"{rows} complete rows (truncated or damaged?); Refuse Truncated Files is on")
         warnings: list[str] = []
 
         def report(kind: set[str], message: str) -> None:  # every warning is also kept on the armature

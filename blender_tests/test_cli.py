@@ -460,9 +460,10 @@ def test_import_warnings_reach_the_json_the_table_and_the_summary_and_strict_fai
     assert "cut: ok, 251 frames" in captured.err and "'Frames: 480' but 251 complete rows" in captured.err
     assert _main([*argv, "--strict"]) == 1
     result = json.loads((out / "summary.json").read_text())["results"][0]
+    # (--strict imports with Refuse Truncated Files: the import itself refuses the file, with both counts)
     assert result["status"] == "failed" and result["reason"].startswith("--strict: the header says 'Frames: 480' "
                                                                          "but the file has 251 complete rows")
-    assert result["warnings"] == imported
+    assert "Refuse Truncated Files" in result["reason"]
     capsys.readouterr()
     # A whole clip has no import warnings (and the column says 0).
     assert _main(["bake", SAMPLE, "--target-offset", "0,0,0", "--frames", "1:5", "--output", tmp_path / "o2",

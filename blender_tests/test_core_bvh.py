@@ -243,7 +243,8 @@ MALFORMED = [
     ("row too short", edit(l19="0 90 0 0 0 0 1 2"), 19, "row of wrong length: expected 9 values"),
     ("row too long", edit(l19="0 90 0 0 0 0 1 2 3 4"), 19, "row of wrong length: expected 9 values"),
     ("last row too long", edit(l20="0 91 0 0 0 0 4 5 6 7"), 20, "row of wrong length: expected 9 values"),
-    ("final row incomplete", edit(l20="0 91 0 0"), 20, "incomplete final row: expected 9 values, found 4"),
+    ("the only row incomplete", edit(l19="0 90 0 0", l20=None), 19,
+     "incomplete final row: expected 9 values, found 4"),
     ("motion too big for memory", edit(l17="Frames: 1000000000000000"), 17, "too large for memory"),
 ]
 
@@ -617,3 +618,15 @@ def test_twist_samples_are_the_same_clip_under_two_namings(samples: dict[str, Bv
         b = sk.joints[sk.index(child)].offset
         assert sk.parents[sk.index(second)] == sk.index(first)
         assert np.linalg.norm(np.cross(a, b)) < 1e-9 and a @ b > 0
+
+
+def test_a_file_cut_inside_its_last_row_reads_as_one_cut_at_a_row_boundary() -> None:
+    """Both kinds of truncated file import their complete rows, with a warning that gives both counts (the
+    header's frames, the rows found); the cut row is named with its line."""
+    cut_in_row = parse_bvh(edit(l20="0 91 0 0"))
+    cut_at_row = parse_bvh(edit(l20=None))
+    for data in (cut_in_row, cut_at_row):
+        assert data.motion.frame_count == 1 and data.declared_frames == 2
+        np.testing.assert_array_equal(data.motion.values, cut_at_row.motion.values)
+        assert any("'Frames: 2' but 1 complete rows follow" in w for w in data.warnings), data.warnings
+    assert any(w.startswith("line 20: incomplete final row (4 of 9 values)") for w in cut_in_row.warnings)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import requires_bpy, shared_bvh_files
+from conftest import ROOT, requires_bpy, shared_bvh_files
 
 pytestmark = requires_bpy
 
@@ -175,6 +175,31 @@ def test_a_text_file_and_a_file_cut_in_its_hierarchy_say_so_first(tmp_path, text
     with pytest.raises(RuntimeError, match=message):
         bpy.ops.mocap_ik.import_bvh(filepath=str(path))
     assert _snapshot() == before
+
+
+@pytest.mark.parametrize("cut", ["in_row", "at_row"])
+def test_a_truncated_file_imports_its_complete_rows_with_a_warning_or_is_refused_on_request(tmp_path, cut):
+    """A file cut inside its last row imports as one cut at a row boundary: the complete rows, and a warning in
+    the report with the header's frame count and the rows found; with Refuse Truncated Files both are refused and
+    the scene stays as it was."""
+    import json
+
+    import bpy
+
+    lines = (ROOT / "sample_bvh" / "trial001_like_reach.bvh").read_text().splitlines()
+    last = len(lines) - 1 - next(i for i, line in enumerate(reversed(lines)) if line.strip())
+    keep = lines[:last - 100] + ([" ".join(lines[last - 100].split()[:5])] if cut == "in_row" else [])
+    path = tmp_path / "cut.bvh"
+    path.write_text("\n".join(keep) + "\n")
+    before = _snapshot()
+    with pytest.raises(RuntimeError, match=r"the header says 'Frames: \d+' but the file has \d+ complete rows"):
+        bpy.ops.mocap_ik.import_bvh(filepath=str(path), refuse_truncated=True)
+    assert _snapshot() == before
+    assert bpy.ops.mocap_ik.import_bvh(filepath=str(path)) == {'FINISHED'}
+    report = json.loads(bpy.context.object.mocap_ik.import_json)
+    assert report["frames"] < report["declared_frames"]
+    assert any(f"but {report['frames']} complete rows follow" in w for w in report["warnings"]), report
+    assert (cut == "in_row") == any("incomplete final row" in w for w in report["warnings"]), report
 
 
 def test_missing_file_reports_error(tmp_path):

@@ -396,6 +396,11 @@ class _Parser:
         if not rows:
             raise self.error(self._last_line(), f"expected {frames} rows of {width} values after 'Frame Time:', "
                                                 "found none")
+        found = len(lines[rows[-1]].split())
+        if len(rows) > 1 and found < width:  # cut inside its last row: read as one cut at a row boundary is
+            self.warnings.append(f"line {rows[-1] + 1}: incomplete final row ({found} of {width} values): the file "
+                                 "seems cut short; the row is left out")
+            rows = rows[:-1]
         need = len(rows) * width * 8
         if need > limit:
             raise self.error(rows[0] + 1, f"motion too large for memory: {len(rows)} rows x {width} channels "
