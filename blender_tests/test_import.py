@@ -202,6 +202,42 @@ def test_a_truncated_file_imports_its_complete_rows_with_a_warning_or_is_refused
     assert (cut == "in_row") == any("incomplete final row" in w for w in report["warnings"]), report
 
 
+def test_a_wrist_with_three_end_sites_imports_with_the_hand_along_the_one_that_continues_it(tmp_path):
+    """Pose-estimation writers put several End Sites under a wrist: the file imports (it was refused), the hand
+    bone's tail is the End Site along the hand (not the first in the file), the chain resolves and bakes, and the
+    exact export writes all three End Sites back."""
+    import bpy
+
+    from addon.blender.rig import resolve_chain
+    from addon.core.bvh import load_bvh
+
+    text = (ROOT / "sample_bvh" / "trial001_like_reach.bvh").read_text()
+    along = "\t\t\t\t\t\tEnd Site\n\t\t\t\t\t\t{\n\t\t\t\t\t\t\tOFFSET 0.000000 -5.000000 0.000000"
+    assert text.count(along) >= 1
+    sides = "".join(f"\t\t\t\t\t\tEnd Site\n\t\t\t\t\t\t{{\n\t\t\t\t\t\t\tOFFSET {x} -1.0 0.0\n"
+                    "\t\t\t\t\t\t}\n" for x in (2.0, -2.0))
+    head, rest = text.split("JOINT lhand", 1)
+    block, tail = rest.split(along, 1)
+    path = tmp_path / "three_sites.bvh"
+    path.write_text(head + "JOINT lhand" + block + sides + along + tail)
+    data = load_bvh(path)
+    hand = data.skeleton.joints[data.skeleton.names.index("lhand")]
+    np.testing.assert_allclose(hand.end_site, [0.0, -5.0, 0.0])
+    assert [list(s) for s in hand.more_end_sites] == [[2.0, -1.0, 0.0], [-2.0, -1.0, 0.0]]
+    assert bpy.ops.mocap_ik.import_bvh(filepath=str(path)) == {'FINISHED'}
+    obj = bpy.context.object
+    assert obj.data.bones["lhand"].length == pytest.approx(0.05, abs=1e-6)  # 5 cm, not the 2.2 cm side sites
+    assert resolve_chain(obj).hand == "lhand"
+    assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=20) == {'FINISHED'}
+    out = tmp_path / "out.bvh"
+    bpy.ops.mocap_ik.restore_original()
+    assert bpy.ops.mocap_ik.export_bvh(filepath=str(out)) == {'FINISHED'}
+    again = load_bvh(out).skeleton.joints[data.skeleton.names.index("lhand")]
+    np.testing.assert_allclose(again.end_site, hand.end_site)
+    np.testing.assert_allclose(np.array(again.more_end_sites), np.array(hand.more_end_sites))
+
+
 def test_missing_file_reports_error(tmp_path):
     import bpy
 

@@ -73,7 +73,7 @@ class _Token(NamedTuple):
 class _JointBuilder:
     """Mutable record of a joint while its block is being read."""
 
-    __slots__ = ("name", "parent", "line", "offset", "channels", "end_site", "is_end")
+    __slots__ = ("name", "parent", "line", "offset", "channels", "end_sites", "is_end")
 
     def __init__(self, name: str, parent: int, line: int, *, is_end: bool = False) -> None:
         self.name = name
@@ -81,7 +81,7 @@ class _JointBuilder:
         self.line = line
         self.offset: np.ndarray | None = None
         self.channels: tuple[str, ...] | None = None
-        self.end_site: np.ndarray | None = None
+        self.end_sites: list[np.ndarray] = []
         self.is_end = is_end
 
 
@@ -290,8 +290,6 @@ class _Parser:
                 site = self.take("'Site' after 'End'")
                 if site.text.upper() != "SITE" or site.line != tok.line:
                     raise self.error(tok.line, f"expected 'End Site', found 'End {site.text}'")
-                if top.end_site is not None:
-                    raise self.error(tok.line, f"{owner} has a second End Site (one is allowed)")
                 self.same_line(tok.line)  # tolerate trailing words such as "End Site Left_End"
                 self._push(tok, _JointBuilder("End Site", parent_index[-1], tok.line, is_end=True),
                            stack, parent_index, -1)
@@ -330,7 +328,7 @@ class _Parser:
             raise self.error(tok.line, f"expected OFFSET in {owner} (opened on line {top.line}) before '}}'")
         if top.is_end:
             # An End Site belongs to the joint whose block encloses it.
-            joints[top.parent].end_site = top.offset
+            joints[top.parent].end_sites.append(top.offset)
         elif top.channels is None:
             raise self.error(tok.line, f"expected CHANNELS in {owner} (opened on line {top.line}) before '}}'")
 
@@ -448,6 +446,18 @@ class _Parser:
         return self.error(block[0] + 1, "expected numbers in the motion rows")
 
 
+def _joint(b: _JointBuilder) -> Joint:
+    """The joint of a builder; of several End Sites, the one along the joint (the largest share of its length
+    along the joint's own OFFSET; the longest under a root) is its bone's tail, the others are kept in order."""
+    if len(b.end_sites) <= 1:
+        return Joint(b.name, b.parent, b.offset, b.channels, b.end_sites[0] if b.end_sites else None)
+    sites = np.array(b.end_sites)
+    length = np.linalg.norm(b.offset)
+    along = sites @ (b.offset / length) if b.parent >= 0 and length > 0.0 else np.linalg.norm(sites, axis=1)
+    k = int(np.argmax(along))
+    return Joint(b.name, b.parent, b.offset, b.channels, sites[k], tuple(s for i, s in enumerate(sites) if i != k))
+
+
 def parse_bvh(text: str, *, source: str = "", memory_limit: int | None = None) -> BvhData:
     """Parse the text of a BVH file.
 
@@ -469,7 +479,7 @@ def parse_bvh(text: str, *, source: str = "", memory_limit: int | None = None) -
         builders = p.parse_hierarchy()
     except BvhParseError as err:
         raise p.truncated(err) from None
-    joints = tuple(Joint(b.name, b.parent, b.offset, b.channels, b.end_site) for b in builders)
+    joints = tuple(_joint(b) for b in builders)
     skeleton = Skeleton(joints)
     motion = p.parse_motion(skeleton.channel_count)
     return BvhData(skeleton, motion, tuple(p.warnings), p.declared_frames)

@@ -61,8 +61,8 @@ def format_bvh(skeleton: Skeleton, motion: Motion, *, precision: int | None = No
         out.append(f"{pad}\tCHANNELS {len(j.channels)}" + "".join(" " + c for c in j.channels))
         for c in children[i]:
             write(c, depth + 1)
-        if j.end_site is not None:
-            out.extend([f"{pad}\tEnd Site", pad + "\t{", f"{pad}\t\tOFFSET {vec(j.end_site)}", pad + "\t}"])
+        for site in ([] if j.end_site is None else [j.end_site]) + list(j.more_end_sites):
+            out.extend([f"{pad}\tEnd Site", pad + "\t{", f"{pad}\t\tOFFSET {vec(site)}", pad + "\t}"])
         out.append(pad + "}")
 
     for i, j in enumerate(skeleton.joints):

@@ -37,7 +37,9 @@ class Joint(NamedTuple):
         parent: index of the parent joint, -1 for a root.
         offset: ``(3,)`` rest OFFSET in file units.
         channels: canonical channel names in file order, e.g. ``("Zrotation", "Xrotation", "Yrotation")``.
-        end_site: ``(3,)`` End Site OFFSET, or None when the joint has no End Site.
+        end_site: ``(3,)`` End Site OFFSET, or None when the joint has no End Site; of several (pose-estimation
+            writers put a few under a wrist or the head), the one along the joint (its bone's tail).
+        more_end_sites: the joint's other End Sites' OFFSETs, in file order.
     """
 
     name: str
@@ -45,6 +47,7 @@ class Joint(NamedTuple):
     offset: np.ndarray
     channels: tuple[str, ...]
     end_site: np.ndarray | None = None
+    more_end_sites: tuple[np.ndarray, ...] = ()
 
     @property
     def rotation_order(self) -> str:
