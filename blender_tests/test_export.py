@@ -147,6 +147,31 @@ def test_renamed_bones_give_a_generic_export(tmp_path):
     np.testing.assert_allclose(_world_heads(again, frames)[:, order], want, atol=1e-5)
 
 
+def test_an_armature_from_blenders_importer_exports_its_channel_orders_as_blenders_exporter_does(tmp_path):
+    """Blender's importer names each bone's Euler mode after the file's channels as they are (a ZXY joint gets
+    mode 'ZXY'), and its exporter writes the mode's letters back: the generic export of such an armature keeps the
+    file's channel orders (it wrote them reversed: YXZ became ZXY)."""
+    import bpy
+
+    from addon.core.bvh import load_bvh
+
+    clip = tmp_path / "orders.bvh"
+    clip.write_text("HIERARCHY\nROOT Hips\n{\n\tOFFSET 0 0 0\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation "
+                    "Xrotation Yrotation\n\tJOINT Chest\n\t{\n\t\tOFFSET 0 10 0\n\t\tCHANNELS 3 Yrotation Xrotation "
+                    "Zrotation\n\t\tEnd Site\n\t\t{\n\t\t\tOFFSET 0 5 0\n\t\t}\n\t}\n}\nMOTION\nFrames: 2\n"
+                    "Frame Time: 0.04\n0 90 0 10 20 30 5 15 25\n0 91 0 11 21 31 6 16 26\n")
+    source = load_bvh(clip)
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    assert blender_import_bvh(filepath=str(clip)) == {'FINISHED'}
+    assert bpy.context.object.type == 'ARMATURE' and not bpy.context.object.mocap_ik.import_json
+    out = tmp_path / "out.bvh"
+    assert _export(out) == {'FINISHED'}
+    exported = load_bvh(out)
+    orders = {j.name: j.rotation_order for j in source.skeleton.joints}
+    got = {j.name: j.rotation_order for j in exported.skeleton.joints if j.name in orders}
+    assert got == {name: orders[name] for name in got} and len(got) == len(orders), (got, orders)
+
+
 def test_frame_range_selects_rows(tmp_path):
     from addon.core.bvh import load_bvh
 

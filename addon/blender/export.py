@@ -387,12 +387,19 @@ def _missing_source_bones(obj: bpy.types.Object, info: dict) -> list[str]:
 # ------------------------------------------------------------------------------------------ generic export
 
 
-def _generic_rotation_order(pose_bone: bpy.types.PoseBone) -> str:
-    """BVH channel order (multiplication order) for a pose bone: its Euler mode reversed, else ``"ZYX"``."""
+def _generic_rotation_order(pose_bone: bpy.types.PoseBone, ours: bool) -> str:
+    """BVH channel order (multiplication order) for a pose bone.
+
+    An armature our importer made keys each joint in the Euler mode that multiplies as the file's channels do (a
+    ``ZXY`` file's joint turns in mode ``'YXZ'``): its mode reversed gives the file's order back. Any other
+    armature (Blender's own importer names the mode after the file's channels as they are, a rig made by hand)
+    follows Blender's exporter: the mode's letters are the channel order (``'XYZ'`` for quaternion bones).
+    """
     mode = pose_bone.rotation_mode
-    if mode in ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"):
-        return mode[::-1]
-    return "ZYX"  # Blender's default 'XYZ' for quaternion / axis-angle bones
+    euler = mode in ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+    if ours:
+        return mode[::-1] if euler else "ZYX"  # (Blender's default 'XYZ' reversed for quaternion bones)
+    return mode if euler else "XYZ"
 
 
 def _orthonormal(m: np.ndarray) -> np.ndarray:
@@ -459,7 +466,7 @@ def _export_generic(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: 
     for n, k in enumerate(order):
         p = parents[k]
         pn = pos_of[p] if p >= 0 else -1
-        rotation_order = _generic_rotation_order(obj.pose.bones[names[k]])
+        rotation_order = _generic_rotation_order(obj.pose.bones[names[k]], bool(obj.mocap_ik.import_json))
         if pn >= 0:
             offset = heads[n] - heads[pn]
             local = np.swapaxes(world_rot[:, pn], -1, -2) @ world_rot[:, n]
