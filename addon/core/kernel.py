@@ -216,12 +216,11 @@ class _Kernel:
             [self.hinge_cols[j:j + 1] for j in range(len(self.hinges))]
 
     def state(self, ref: _State, d: np.ndarray) -> _State:
-        """The pose of displacements ``d`` ``(B, n_dof)`` from ``ref``."""
-        return _compose(self, ref, d, 1.0)
-
-    def displacement(self, ref: _State, st: _State) -> np.ndarray:
-        """``(B, n_dof)`` the displacement that takes ``ref`` to ``st`` (the inverse of :meth:`state`)."""
-        return self.difference(ref, st)
+        """The pose of displacements ``d`` ``(B, n_dof)`` from ``ref`` (the inverse of :meth:`difference`)."""
+        ball = ref.ball
+        if self.balls:
+            ball = ref.ball @ exp_so3(d[:, self.ball_cols].reshape(len(d), len(self.balls), 3))
+        return _State(ball, np.clip(ref.theta + d[:, self.hinge_cols], self.lo, self.hi))
 
     def pose(self, arrays: ChainArrays, st: _State) -> ChainPose:
         return forward_kinematics(arrays, local_rotations(self.chain, arrays, st.ball, st.theta))
@@ -284,14 +283,3 @@ def _q_from_state(k: _Kernel, st: _State) -> np.ndarray:
         q[:, k.ball_cols] = rotation_log(st.ball).reshape(len(q), len(k.ball_cols))
     q[:, k.hinge_cols] = st.theta
     return q
-
-
-def _compose(k: _Kernel, base: _State, disp: np.ndarray, factor: float | np.ndarray) -> _State:
-    """``base + factor * disp`` with ``disp`` ``(B, n_dof)`` from :meth:`_Kernel.difference` (base to pose);
-    ``factor`` a number or ``(B,)``."""
-    w = np.asarray(factor, dtype=np.float64).reshape(-1, 1)
-    step = disp * w
-    ball = base.ball
-    if k.balls:
-        ball = base.ball @ exp_so3(step[:, k.ball_cols].reshape(len(disp), len(k.balls), 3))
-    return _State(ball, np.clip(base.theta + step[:, k.hinge_cols], k.lo, k.hi))

@@ -114,7 +114,7 @@ class _Problem(NamedTuple):
     speed: np.ndarray | float = np.inf  # (F - 1, joints) the speed limit: no joint turns more than this (radians)
     # between frames f and f + 1 (inf: none; joints as :func:`_speeds` orders them)
     turn: np.ndarray | None = None  # (F - 1, n_dof) the motion's own turns between frames (with a speed limit)
-    anchored: bool = False  # the motion anchors the null space: the damping acts on the task's row space only
+    anchored: bool = False  # the motion anchors the null space: the damping is measured mostly in the task's row space
 
 
 # ----------------------------------------------------------------------------- the energy and its minimiser
@@ -371,11 +371,11 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     soft_tp, beyond, reach, fade = _reach(k, arrays, goal, opts)
     eased = np.linalg.norm(soft_tp - goal, axis=1) > opts.tolerance
     ref = _reference(k, frames)
-    d = k.displacement(ref, ref if opts.start == "animated" else _rest_state(k, ref))
+    d = k.difference(ref, ref if opts.start == "animated" else _rest_state(k, ref))
     fixed = np.zeros(f, dtype=bool)
     if first is not None:
         fixed[0] = True
-        d[0] = k.displacement(ref.take([0]), _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1)))[0]
+        d[0] = k.difference(ref.take([0]), _state_from_q(k, np.asarray(first, dtype=np.float64).reshape(1, -1)))[0]
     smooth = np.full(f - 1, SMOOTH_WEIGHT ** 2)
     thorax = len(k.balls) > 1 and opts.lean_limit < np.pi
     lean = _lean_bounds(fade, opts) if thorax else np.full(f, np.inf)
@@ -400,7 +400,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     # the path first as a heavily smoothed one, then less smoothed level by level (a homotopy in rho), so that every
     # frame settles on the branch of its neighbours (from the motion with the weak rho frames step on their own at
     # first and the path can split between branches, which the small rho cannot join again)
-    hand = k.pose(arrays, k.state(ref, d))
+    hand = motion if not d.any() else k.pose(arrays, k.state(ref, d))  # (an animated start is the motion)
     far = bool((np.linalg.norm(soft_tp - hand.end, axis=1) > FAR_REACH * reach).any())
     total = 0
     if far and f > 1:
@@ -430,12 +430,12 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     for _round in range(OUTER_ROUNDS + 1):
         it = 0
         # (one frame, a drag, too: the near term holds it to the pose it has, its redundant joints settle as a bake's)
-        d, it, _conv, _history = _minimise(k, p._replace(anchored=anchored), d, opts.damping,
+        d, it, _c, _h = _minimise(k, p._replace(anchored=anchored), d, opts.damping,
                                            min(LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance)
         # the limit of the same energy as its regularisation goes to 0 (where the hand pins the pose): the task met
         # to its tolerance by the smallest damped step, the null space left where it is (a weight mu^2 leaves the
         # hand about mu^2 |d| / |J| off); the speed limit stays, so the hand is left short rather than popping
-        d, it2, _conv, history = _minimise(k, p._replace(near=0.0, smooth=np.zeros(f - 1)), d, POLISH_DAMPING,
+        d, it2, met, history = _minimise(k, p._replace(near=0.0, smooth=np.zeros(f - 1)), d, POLISH_DAMPING,
                                            min(2 * LEVEL_ITERATIONS, opts.max_iterations),
                                            opts.null_space_tolerance, POLISH_DAMPING, trust=opts.max_step)
         total += it + it2
@@ -446,8 +446,8 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         if not worse.any():
             break
         task.wo[worse] *= 0.5
-    if f > 1:
-        d, it = _restart(k, p._replace(task=task), d, eased, opts)
+    if f > 1:  # (a drag keeps its one frame's branch)
+        d, it = _restart(k, p._replace(task=task), d, ~met & ~eased & ~fixed, opts)
         total += it
     # the residuals are the solve's (what the hand was asked); an influence then blends the pose with the motion
     st = k.state(ref, d)
@@ -470,17 +470,19 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
                     np.asarray(history))
 
 
-def _restart(k: _Kernel, p: _Problem, d: np.ndarray, eased: np.ndarray, opts: SolverOptions
+def _restart(k: _Kernel, p: _Problem, d: np.ndarray, bad: np.ndarray, opts: SolverOptions
              ) -> tuple[np.ndarray, int]:
-    """Frames the solve leaves unconverged within reach solved again one by one from other starts, the polish's
+    """The frames ``bad`` (left unconverged within reach) solved again one by one from other starts, the polish's
     energy without the terms between frames (hinges at 1/2, 1/100 and 1/4 of their range; the last ball turned 86
-    deg about its z): a frame keeps a start's pose where it converges there and that lowers its share of E."""
+    deg about its z): a frame keeps a start's pose where it converges there, that lowers its share of E, and no
+    joint turns past the speed limit to or from its neighbours as they are (measured exactly: a restart on another
+    branch can look slow to first order and turn 63 deg)."""
     total = 0
+    f = len(d)
+    bad = np.flatnonzero(bad)
     lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)
     span = np.where(np.isfinite(k.hi - k.lo), k.hi - k.lo, 2.0 * np.pi)
     for frac, turn in ((0.5, None), (0.01, None), (0.25, None), (0.5, (0.0, 0.0, 1.5))):
-        own, sm, ev = _energy(k, p, d)
-        bad = np.flatnonzero(~_converged(p, ev) & ~eased & ~p.fixed)
         if not len(bad):
             break
         ref = p.ref.take(bad)
@@ -491,24 +493,28 @@ def _restart(k: _Kernel, p: _Problem, d: np.ndarray, eased: np.ndarray, opts: So
             ball[:, -1] = ball[:, -1] @ exp_so3(np.array(turn))
         one = _Problem(p.task.take(bad), ref, 0.0, np.zeros(len(bad) - 1), p.lean[bad],
                        np.zeros(len(bad), dtype=bool), p.atol)
-        again, it, conv, _h = _minimise(k, one, k.displacement(ref, _State(ball, theta)), opts.damping,
+        again, it, conv, _h = _minimise(k, one, k.difference(ref, _State(ball, theta)), opts.damping,
                                         min(2 * LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance,
                                         POLISH_DAMPING, trust=opts.max_step)
         total += it
+        cand = bad[conv]
+        if not len(cand):
+            continue
         trial = d.copy()
-        trial[bad[conv]] = again[conv]
+        trial[cand] = again[conv]
+        own, sm, _ev = _energy(k, p, d)
         own_t, sm_t, _ev = _energy(k, p, trial)
-        keep = np.zeros(len(d), dtype=bool)
-        keep[bad[conv]] = True
-        # (and no joint turns past the speed limit to or from its neighbours as they are, measured exactly: a
-        # restart does not pop)
-        new, old = k.state(p.ref, trial), k.state(p.ref, d)
-        every = np.arange(len(d))
-        into = _speeds(k, k.difference(old.take(every[:-1]), new.take(every[1:]))) > p.speed  # (f, f + 1)
-        out_of = _speeds(k, k.difference(new.take(every[:-1]), old.take(every[1:]))) > p.speed
-        keep &= (_shares(own_t, sm_t) < _shares(own, sm)) & ~np.r_[False, into.any(axis=1)] \
-            & ~np.r_[out_of.any(axis=1), False]
-        d = np.where(keep[:, None], trial, d)
+        keep = (_shares(own_t, sm_t) < _shares(own, sm))[cand]
+        new = k.state(p.ref.take(cand), trial[cand])
+        for side, pair in ((-1, cand - 1), (1, cand)):  # the pair (f - 1, f), then (f, f + 1)
+            has = (cand + side >= 0) & (cand + side < f)
+            nb = cand[has] + side
+            old = k.state(p.ref.take(nb), d[nb])
+            one_way = (old, new.take(np.flatnonzero(has))) if side < 0 else (new.take(np.flatnonzero(has)), old)
+            keep[has] &= ~(_speeds(k, k.difference(*one_way)) > p.speed[pair[has]]).any(axis=1)
+        d = d.copy()
+        d[cand[keep]] = trial[cand[keep]]
+        bad = np.setdiff1d(bad, cand[keep])
     return d, total
 
 
