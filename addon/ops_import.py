@@ -168,11 +168,11 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
 
         try:
             record_source(obj, path, scale=scale, rotation_mode=self.rotation_mode,
-                          frame_count=data.motion.frame_count)
+                          frame_count=rows)
         except OSError as err:  # the file vanished since it was read: the import stands, the export will be generic
             report({'WARNING'}, f"{path.name}: cannot record the source for an exact export: {err}")
         obj.mocap_ik.import_json = json.dumps({"warnings": warnings, "declared_frames": data.declared_frames,
-                                               "frames": int(data.motion.frame_count)})
+                                               "frames": rows})
         for other in context.view_layer.objects:
             other.select_set(False)
         obj.select_set(True)

@@ -112,7 +112,9 @@ def test_solved_pose_stays() -> None:
     np.testing.assert_allclose(res.local_rotations, frames.anim_rot, atol=1e-9)
 
 
-def test_one_frame_is_the_same_solve() -> None:
+def test_one_frame_meets_its_target_as_independent_forward_kinematics_reads_it() -> None:
+    """``solve_dls`` (a drag step) on frames of random reachable targets: the hand on the target in position and
+    rotation, as an FK written apart from the solver's reads the returned rotations."""
     rng = np.random.default_rng(9)
     f = 40
     chain, frames = _human_chain("THORAX", f, rng)
@@ -120,9 +122,10 @@ def test_one_frame_is_the_same_solve() -> None:
     for i in (0, 17, 39):
         one = ChainFrames(*(np.asarray(a)[i:i + 1] for a in frames))
         r1 = solve_dls(chain, one, tp[i], tr[i], _opts())
-        seq = solve_sequence(chain, one, tp[i:i + 1], tr[i:i + 1], _opts())
-        assert r1.converged[0] and seq.converged[0]
-        np.testing.assert_allclose(r1.local_rotations, seq.local_rotations, atol=1e-12)  # (3.4's numpy rounds)
+        assert r1.converged[0], r1.warnings
+        _, p_end, r_end = chain_fk(chain, one, r1.local_rotations)
+        assert np.linalg.norm(p_end[0] - tp[i]) <= 1e-5
+        assert rotation_angle(r_end[0], tr[i]) <= _opts().angle_tolerance * (1 + 1e-6)
 
 
 def test_hinge_limits_are_respected() -> None:

@@ -136,20 +136,3 @@ def test_chunks_continue_from_the_given_first_frame_and_influence_blends_in_join
     assert blended.converged[-1]  # weight 1: the solve
     with pytest.raises(SolverError, match="influence"):  # the seed loop has no joint-space blend
         solve_sequence(chain, frames, tp, None, SolverOptions(mode="seed"), influence=w)
-
-
-def test_one_frame_from_a_straight_arm_with_tiny_damping_meets_the_target() -> None:
-    """A drag step from a straight (singular) two-ball arm, damping 1e-6, 10 iterations: the polish's trust region
-    cuts the steps through the singular pose (max_step) instead of losing iterations to rejected ones."""
-    from addon.core.chain import BALL, make_chain_frames
-
-    pre = np.broadcast_to(np.eye(4), (1, 2, 4, 4)).copy()
-    pre[0, 0, :3, 3] = [0.0, -0.7, 0.0]
-    pre[0, 1, :3, 3] = [0.0, -0.4, 0.0]
-    chain, frames = make_chain_frames(np.eye(4)[None], pre, np.broadcast_to(np.eye(3), (1, 2, 3, 3)).copy(),
-                                      np.array([0.0, -0.25, 0.0]), [BALL, BALL])
-    tp = np.array([[0.2691750847564609, -1.1937377198599146, 0.05289112606586071]])
-    res = solve_sequence(chain, frames, tp, None, SolverOptions(mode="clip", damping=1e-6, tolerance=1e-7,
-                                                               max_iterations=10))
-    assert np.isfinite(res.q).all() and res.converged[0] and res.position_error[0] < 1e-6
-    np.testing.assert_array_less(np.diff(res.energy), 1e-18)  # (and E never rose)

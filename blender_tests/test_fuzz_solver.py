@@ -80,7 +80,9 @@ def test_fuzz_regression_single_frame_singular_tiny_damping() -> None:
 
     Found by the straight-arm fuzz of the earlier robust solver: the one-frame fast path's Cholesky got a numerically
     singular system (damping at its floor, 1e-12), returned inf/NaN, and ``math.sin(inf)``
-    raised ``ValueError: math domain error`` (the batched path rejects such a step instead).
+    raised ``ValueError: math domain error`` (the batched path rejects such a step instead). The whole-clip
+    solver met it only to 9e-5 in 10 iterations (rejected steps through the singular pose) until its polish got a
+    trust region (max_step); E never rises on the way.
     """
     from addon.core.chain import make_chain_frames
     from addon.core.solver import SolverOptions, solve_sequence
@@ -98,3 +100,4 @@ def test_fuzz_regression_single_frame_singular_tiny_damping() -> None:
                                                               orientation_weight=0.0))
     assert np.isfinite(res.q).all() and np.isfinite(res.position_error).all()
     assert res.position_error[0] < 1e-6  # the position is reachable; the unweighted rotation is not asked for
+    np.testing.assert_array_less(np.diff(res.energy), 1e-18)

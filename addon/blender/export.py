@@ -463,10 +463,11 @@ def _export_generic(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: 
         joints.append(Joint(f"__{k}", -1, np.zeros(3), ()))
     size = max(float(np.ptp(np.concatenate([heads, tails]), axis=0).max()), 1e-9)
     drift = 0.0
+    ours = bool(obj.mocap_ik.import_json)
     for n, k in enumerate(order):
         p = parents[k]
         pn = pos_of[p] if p >= 0 else -1
-        rotation_order = _generic_rotation_order(obj.pose.bones[names[k]], bool(obj.mocap_ik.import_json))
+        rotation_order = _generic_rotation_order(obj.pose.bones[names[k]], ours)
         if pn >= 0:
             offset = heads[n] - heads[pn]
             local = np.swapaxes(world_rot[:, pn], -1, -2) @ world_rot[:, n]

@@ -244,7 +244,7 @@ class _Parser:
     def truncated(self, err: BvhParseError) -> BvhParseError:
         """``err`` as it reads when the file ends inside its HIERARCHY (no MOTION line, the error on the last line):
         that it is cut short is said first, the detail after it."""
-        if err.line != self._last_line() or any(line.lstrip().upper().startswith("MOTION") for line in self.lines):
+        if err.line != self._last_line() or self.motion_line >= 0:  # (the lines up to the last were all read)
             return err
         return self.error(err.line, f"the file ends inside its HIERARCHY (line {err.line}): is it truncated? "
                                     f"({err.message})")
