@@ -197,7 +197,8 @@ def bake_clip(clip: Path, opts: dict) -> dict:
         if not clip.is_file():
             raise MocapIKError(f"{clip} is not a file" if clip.exists() else f"{clip} does not exist")
         try:  # (--strict: a truncated file is refused by the import itself)
-            bpy.ops.mocap_ik.import_bvh(filepath=str(clip), refuse_truncated=bool(opts.get("strict")))
+            bpy.ops.mocap_ik.import_bvh(filepath=str(clip), refuse_truncated=bool(opts.get("strict")),
+                                        joint_positions=opts.get("joint_positions", "AUTO"))
         except RuntimeError as err:
             text = str(err).strip()
             if opts.get("strict") and "Refuse Truncated Files" in text:
@@ -208,6 +209,7 @@ def bake_clip(clip: Path, opts: dict) -> dict:
         settings = obj.mocap_ik
         imported = json.loads(settings.import_json or "{}")
         result["warnings"] = [f"import: {w}" for w in imported.get("warnings", ())]
+        result["joint_positions"] = imported.get("joint_positions")  # (how the import read them)
         settings.chain = opts.get("chain") or "LEFT_ARM"
         for name, value in (opts.get("settings") or {}).items():
             setattr(settings, name, value)

@@ -148,6 +148,10 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--strict", action="store_true",
                       help="fail a clip whose file disagrees with its header (a 'Frames:' count other than the rows "
                            "that follow: a truncated file) instead of baking the rows there are, with a warning")
+    bake.add_argument("--joint-positions", default="AUTO", choices=("AUTO", "REPLACE", "ADD", "IGNORE"),
+                      help="how the import reads the joints' position channels (default AUTO: as the file's values "
+                           "show; REPLACE: the joint's translation, ADD: a displacement from its OFFSET, IGNORE: the "
+                           "joints below the root stay at their OFFSET)")
     bake.add_argument("--allow-failed-clips", action="store_true",
                       help="exit 0 although some clips failed (each is still named with its reason in the table "
                            "and the summary); only a run that cannot work exits non-zero (render farms)")
@@ -245,6 +249,7 @@ def _options(args: argparse.Namespace) -> dict:
         "output": str(Path(args.output).absolute()),
         "formats": list(parse_formats(args.format)),
         "strict": bool(args.strict),
+        "joint_positions": args.joint_positions,
     }
 
 

@@ -15,6 +15,16 @@ from .operators import reports_errors
 
 MENU_LABEL = "Motion Capture for Mocap IK (.bvh)"
 
+POSITION_ITEMS = (
+    ('AUTO', "Auto", "Read the position channels the way the file's values show: as each joint's translation "
+                     "(replacing its OFFSET) or as a displacement from the OFFSET"),
+    ('REPLACE', "Replace the Offset", "Each position channel is the joint's translation from its parent (most files, "
+                                      "and Blender's importer)"),
+    ('ADD', "Add to the Offset", "Each position channel is a displacement from the joint's OFFSET (MakeHuman's "
+                                 "export)"),
+    ('IGNORE', "Ignore Joint Positions", "The joints below the root stay at their OFFSET; only the root moves"),
+)
+
 ROTATION_ITEMS = (
     ('NATIVE', "Euler (Native)", "Each joint keeps the Euler rotation order of its BVH channels"),
     ('QUATERNION', "Quaternion", "Convert every rotation to a quaternion"),
@@ -56,6 +66,10 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
     )
     rotation_mode: EnumProperty(
         name="Rotation", description="How bone rotations are keyed", items=ROTATION_ITEMS, default='NATIVE',
+    )
+    joint_positions: EnumProperty(
+        name="Joint Positions", description="How the position channels of the joints are read",
+        items=POSITION_ITEMS, default='AUTO',
     )
     use_fps_scale: BoolProperty(
         name="Scale FPS",
@@ -103,7 +117,7 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
         sub = row.row(align=True)
         sub.enabled = not self.use_detect_unit
         sub.prop(self, "scale", text="")
-        for prop in ("rotation_mode", "axis_forward", "axis_up"):
+        for prop in ("rotation_mode", "joint_positions", "axis_forward", "axis_up"):
             body.prop(self, prop)
         body = _section(layout, "MOCAP_IK_import_animation", "Animation")
         for prop in ("frame_start", "use_frame_range", "update_scene_fps"):
@@ -124,7 +138,7 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
     def execute(self, context: bpy.types.Context) -> set[str]:
         from .blender.importer import import_bvh_data
         from .core.bvh import load_bvh
-        from .core.skeleton import guess_unit, scene_frame_rate
+        from .core.skeleton import detect_position_convention, guess_unit, scene_frame_rate
         from .properties import refresh_chain
 
         path = Path(self.filepath)
@@ -154,6 +168,11 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
             unit, metres = guess_unit(data.skeleton)
             scale = metres / (context.scene.unit_settings.scale_length or 1.0)
             unit_note = f", detected unit: {unit} (scale {scale:.6g})"
+        positions, why = self.joint_positions, "set in the import options"
+        if positions == 'AUTO':
+            positions, why = detect_position_convention(data.skeleton, data.motion.values)
+        positions_note = "" if why.startswith("no joint") else \
+            f", joint positions: {dict((k, n) for k, n, _d in POSITION_ITEMS)[positions]} ({why})"
         global_matrix = axis_conversion(from_forward=self.axis_forward, from_up=self.axis_up).to_4x4()
 
         obj = import_bvh_data(
@@ -161,17 +180,18 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
             scale=scale, global_matrix=global_matrix, rotation_mode=self.rotation_mode,
             use_fps_scale=self.use_fps_scale, scene_fps=scene_frame_rate(data.motion.frame_time) if
             self.update_scene_fps else None,
-            use_frame_range=self.use_frame_range, frame_start=self.frame_start,
+            use_frame_range=self.use_frame_range, positions=positions, frame_start=self.frame_start,
             view_layer=context.view_layer, report=report,
         )
         from .blender.export import record_source
 
         try:
-            record_source(obj, path, scale=scale, rotation_mode=self.rotation_mode,
+            record_source(obj, path, scale=scale, rotation_mode=self.rotation_mode, positions=positions,
                           frame_count=rows)
         except OSError as err:  # the file vanished since it was read: the import stands, the export will be generic
             report({'WARNING'}, f"{path.name}: cannot record the source for an exact export: {err}")
         obj.mocap_ik.import_json = json.dumps({"warnings": warnings, "declared_frames": data.declared_frames,
+                                               "joint_positions": positions, "joint_positions_why": why,
                                                "frames": rows})
         for other in context.view_layer.objects:
             other.select_set(False)
@@ -184,7 +204,7 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
         fps_note = (f"; scene set to {render.fps / render.fps_base:.6g} fps" if self.update_scene_fps else
                     f"; the scene stays at {render.fps / render.fps_base:.6g} fps")
         self.report({'INFO'}, f"Imported {path.name}: {len(data.skeleton)} bones, {motion.frame_count} frames "
-                              f"at {motion.fps:.6g} fps{unit_note}{fps_note}")
+                              f"at {motion.fps:.6g} fps{unit_note}{positions_note}{fps_note}")
         return {'FINISHED'}
 
 

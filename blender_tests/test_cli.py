@@ -583,3 +583,20 @@ def test_a_resumed_run_of_some_clips_keeps_the_others_in_the_summary(tmp_path, c
     assert _main(["bake", tmp_path / "b.bvh", *base]) == 0
     assert [r["clip"] for r in json.loads((out / "summary.json").read_text())["results"]] == ["b"]
     capsys.readouterr()
+
+
+def test_joint_positions_reach_the_import_and_the_json(tmp_path):
+    """The batch import reads joint positions as the file shows (a displacement file: added to the OFFSET) unless
+    --joint-positions says otherwise; each clip's JSON says how they were read, and the option is part of the recipe
+    --resume compares."""
+    from tools.make_samples import positions_clip
+
+    clip = tmp_path / "displacement.bvh"
+    clip.write_text(positions_clip("displacement"))
+    out = tmp_path / "out"
+    argv = ["bake", clip, "--target-offset", "0,0,0", "--output", out, "--jobs", "0", "--format", "json"]
+    assert _main(argv) == 0
+    assert json.loads((out / "displacement.json").read_text())["joint_positions"] == "ADD"
+    assert _main([*argv, "--joint-positions", "REPLACE", "--resume"]) == 0
+    result = json.loads((out / "displacement.json").read_text())
+    assert result["status"] == "ok" and result["joint_positions"] == "REPLACE"

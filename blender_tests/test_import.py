@@ -388,3 +388,103 @@ def test_menu_entry_and_poll(tmp_path):
     assert not bpy.ops.mocap_ik.import_bvh.poll()
     bpy.ops.object.mode_set(mode='OBJECT')
     assert obj.name in bpy.data.objects and bpy.ops.mocap_ik.import_bvh.poll()
+
+
+#: How the import report names the reading it detected in each kind of :func:`tools.make_samples.positions_clip`
+POSITION_READINGS = {"displacement": "Add to the Offset", "offset": "Replace the Offset",
+                     "stretch": "Replace the Offset"}
+
+
+def _heads(obj, frames) -> np.ndarray:
+    """``(frames, bones, 3)`` world head positions."""
+    import bpy
+
+    out = []
+    for f in frames:
+        bpy.context.scene.frame_set(f)
+        out.append([list(obj.matrix_world @ pb.head) for pb in obj.pose.bones])
+    return np.array(out)
+
+
+def _import_text(path: Path, text: str, **options):
+    import bpy
+
+    path.write_text(text)
+    assert bpy.ops.mocap_ik.import_bvh(filepath=str(path), **options) == {'FINISHED'}
+    return bpy.context.object
+
+
+@pytest.mark.parametrize("kind", sorted(POSITION_READINGS))
+def test_joint_positions_are_read_the_way_the_file_writes_them(tmp_path, kind, capsys):
+    """Displacement channels (MakeHuman's export), OFFSET-valued channels (Mixamo-style) and bones that stretch all
+    stand the figure up as the same clip without joint positions does (the displacement file collapsed into a knot,
+    its arm of zero length); the report says which reading was detected."""
+    from tools.make_samples import make_clip, positions_clip
+
+    frames = (1, 60, 120)
+    ref = _heads(_import_text(tmp_path / "rotations_only.bvh", make_clip(120, "makehuman")), frames)
+    capsys.readouterr()
+    obj = _import_text(tmp_path / f"{kind}.bvh", positions_clip(kind))
+    assert f"joint positions: {POSITION_READINGS[kind]}" in capsys.readouterr().out
+    heads = _heads(obj, frames)
+    names = [pb.name for pb in obj.pose.bones]
+    stretched = np.array([kind == "stretch" and n.endswith(".L") and "arm" in n for n in names])
+    moved = stretched.copy()
+    for i, n in enumerate(names):  # (below a stretched bone, every joint moves with it)
+        parent = obj.pose.bones[n].parent
+        moved[i] |= parent is not None and moved[names.index(parent.name)]
+    np.testing.assert_allclose(heads[:, ~moved], ref[:, ~moved], atol=1e-5)
+    forearm = np.linalg.norm(heads[:, names.index("lowerarm02.L")] - heads[:, names.index("lowerarm01.L")], axis=1)
+    if kind == "stretch":  # 12.5 cm * (1 + 8% sin(2 pi t / 2 s)): the stretch is kept, not either constant
+        np.testing.assert_allclose(forearm, 0.125 * (1.0 + 0.08 * np.sin(np.pi * (np.array(frames) - 1) / 120.0)),
+                                   atol=1e-6)
+    else:
+        np.testing.assert_allclose(forearm, 0.125, atol=1e-6)
+
+
+def test_the_joint_positions_option_overrides_what_is_detected(tmp_path, capsys):
+    """Replace the Offset on a displacement file collapses the arm (what every file was read as before); Ignore
+    Joint Positions on stretching bones keeps them at their OFFSET's length; the report says it was set."""
+    from tools.make_samples import positions_clip
+
+    obj = _import_text(tmp_path / "displacement.bvh", positions_clip("displacement"), joint_positions='REPLACE')
+    assert "joint positions: Replace the Offset (set in the import options)" in capsys.readouterr().out
+    heads = _heads(obj, (1,))[0]
+    names = [pb.name for pb in obj.pose.bones]
+    assert np.linalg.norm(heads[names.index("wrist.L")] - heads[names.index("upperarm01.L")]) < 1e-6
+    obj = _import_text(tmp_path / "stretch.bvh", positions_clip("stretch"), joint_positions='IGNORE')
+    heads = _heads(obj, (1, 30, 60))
+    names = [pb.name for pb in obj.pose.bones]
+    forearm = np.linalg.norm(heads[:, names.index("lowerarm02.L")] - heads[:, names.index("lowerarm01.L")], axis=1)
+    np.testing.assert_allclose(forearm, 0.125, atol=1e-6)
+
+
+def test_a_displacement_file_exports_displacements(tmp_path):
+    """The exact export of a displacement file is the file itself; a bone moved after the import is written back
+    as a displacement from its OFFSET (not as the translation, which would read as twice the OFFSET)."""
+    import bpy
+
+    from addon.core.bvh import load_bvh
+    from tools.make_samples import positions_clip
+
+    src = tmp_path / "displacement.bvh"
+    obj = _import_text(src, positions_clip("displacement"))
+    out = tmp_path / "out.bvh"
+    assert bpy.ops.mocap_ik.export_bvh(filepath=str(out)) == {'FINISHED'}
+    assert out.read_text() == src.read_text()
+    pb = obj.pose.bones["wrist.L"]
+    bpy.context.scene.frame_set(1)
+    before = obj.matrix_world @ pb.head
+    pb.location = (0.0, 0.01, 0.0)  # 1 cm along the bone
+    pb.keyframe_insert("location", frame=1)
+    bpy.context.scene.frame_set(1)
+    moved = np.array(obj.matrix_world @ pb.head - before)
+    assert np.linalg.norm(moved) == pytest.approx(0.01, abs=1e-6)
+    assert bpy.ops.mocap_ik.export_bvh(filepath=str(out)) == {'FINISHED'}
+    data = load_bvh(out)
+    sk = data.skeleton
+    i = sk.names.index("wrist.L")
+    cols = [sk.channel_column(i, c) for c in ("Xposition", "Yposition", "Zposition")]
+    along = sk.joints[i].offset / np.linalg.norm(sk.joints[i].offset)  # the bone's direction in its parent's axes
+    np.testing.assert_allclose(data.motion.values[0, cols], 1.0 * along, atol=1e-4)  # 1 cm from the OFFSET
+    np.testing.assert_allclose(data.motion.values[1:, cols], 0.0, atol=1e-9)

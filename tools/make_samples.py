@@ -52,7 +52,7 @@ from addon.core.skeleton import Joint, Motion, Skeleton  # noqa: E402
 from addon.core.transforms import axis_rotation, matrix_to_euler  # noqa: E402
 
 __all__ = ["snu_skeleton", "cmu_skeleton", "twist_skeleton", "game_skeleton", "make_motion", "make_clip",
-           "write_samples", "SAMPLES", "RIGIFY_NAMES", "GAME_TWIST_SHARE"]
+           "write_samples", "SAMPLES", "RIGIFY_NAMES", "GAME_TWIST_SHARE", "POSITION_KINDS", "positions_clip"]
 
 #: File name -> skeleton kind of the committed samples.
 SAMPLES = (("trial001_like_reach.bvh", "snu"), ("cmu_like_tpose_reach.bvh", "cmu"),
@@ -487,6 +487,49 @@ def make_clip(frames: int = 10000, skeleton: str = "cmu", *, precision: int = 6)
         raise ValueError(f"frames must be >= 1, got {frames}")
     skel = _skeleton(skeleton)
     return format_bvh(skel, make_motion(skel, skeleton, frames), precision=precision)
+
+
+#: The ways :func:`positions_clip` writes joint positions
+POSITION_KINDS = ("displacement", "offset", "stretch")
+
+
+def positions_clip(kind: str, frames: int = 120) -> str:
+    """The twist rig's clip (:func:`twist_skeleton`) with position channels on every joint, written as exporters
+    write them (for the import's joint-position conventions):
+
+    * ``"displacement"``: MakeHuman's own export: the root's OFFSET is the hips' rest position and every position
+      channel the displacement from the joint's OFFSET (the root's: its path minus that; 0 below it);
+    * ``"offset"``: Mixamo-style: the position channels hold each joint's translation, the OFFSET itself (the root's
+      OFFSET 0, its channels the hips' path);
+    * ``"stretch"``: as ``"offset"``, with the left arm's bones stretching: their translations are the OFFSET
+      scaled by 1 + 8% sin(2 pi t / 2 s).
+    """
+    if kind not in POSITION_KINDS:
+        raise ValueError(f"kind must be one of {POSITION_KINDS}, got {kind!r}")
+    base = twist_skeleton("makehuman")
+    motion = make_motion(base, "makehuman", frames)
+    pos = ("Xposition", "Yposition", "Zposition")
+    t = np.arange(frames) / FPS
+    rest_hips = motion.values[0, :3].copy()
+    joints, columns = [], []
+    for i, j in enumerate(base.joints):
+        rot = [c for c in j.channels if c.endswith("rotation")]
+        start = base.channel_start(i)
+        offset = rest_hips if (j.parent < 0 and kind == "displacement") else j.offset
+        if j.parent < 0:
+            path = motion.values[:, start:start + 3]
+            trans = path - rest_hips if kind == "displacement" else path
+        elif kind == "displacement":
+            trans = np.zeros((frames, 3))
+        else:
+            stretch = 1.0 + 0.08 * np.sin(2 * np.pi * t / 2.0) if (kind == "stretch" and j.name.endswith(".L") and
+                                                                    "arm" in j.name) else np.ones(frames)
+            trans = stretch[:, None] * j.offset
+        joints.append(Joint(j.name, j.parent, np.asarray(offset, dtype=np.float64), pos + tuple(rot), j.end_site))
+        columns.append(trans)
+        columns.append(motion.values[:, [base.channel_column(i, c) for c in rot]])
+    skel = Skeleton(tuple(joints))
+    return format_bvh(skel, Motion(frame_time=motion.frame_time, values=np.concatenate(columns, axis=1)))
 
 
 def write_samples(out_dir: Path | None = None) -> list[Path]:

@@ -37,7 +37,7 @@ from ..core import bvh_export
 from ..core.bvh import parse_bvh
 from ..core.bvh_writer import format_bvh
 from ..core.errors import MocapIKError
-from ..core.skeleton import Joint, Motion, Skeleton, tree_diameter
+from ..core.skeleton import Joint, Motion, Skeleton, absolute_positions, file_positions, tree_diameter
 from ..core.transforms import make_euler_continuous, matrix_to_euler
 from . import armature, importer, sampling
 
@@ -61,12 +61,13 @@ def _decode(data: bytes) -> tuple[str, str]:
 
 
 def record_source(obj: bpy.types.Object, path: str | os.PathLike[str], *, scale: float, rotation_mode: str,
-                  frame_count: int) -> None:
+                  frame_count: int, positions: str = "REPLACE") -> None:
     """Remember on ``obj`` (``obj.mocap_ik.source_json``) what an exact export needs later.
 
     Kept: the file's absolute path, size and SHA-256 (to re-read it only when unchanged), the import
-    scale, the frames the rows were keyed on, and the HIERARCHY and MOTION header text verbatim (a few
-    kilobytes), so the hierarchy can be written as the source had it even without the file.
+    scale, how its position channels were read (``positions``), the frames the rows were keyed on, and the
+    HIERARCHY and MOTION header text verbatim (a few kilobytes), so the hierarchy can be written as the source
+    had it even without the file.
     """
     path = Path(path).resolve()
     data = path.read_bytes()
@@ -81,6 +82,7 @@ def record_source(obj: bpy.types.Object, path: str | os.PathLike[str], *, scale:
         "encoding": encoding,
         "scale": float(scale),
         "rotation_mode": rotation_mode,
+        "positions": positions,
         "first_frame": frames[0],
         "frame_step": frames[1],
         "frames": int(frame_count),
@@ -257,7 +259,9 @@ def _export_source(scene: bpy.types.Scene, obj: bpy.types.Object, info: dict, fr
     edited = np.zeros(out.shape, dtype=bool)
 
     rest = armature.rest_rotations(obj.data, names)  # (J, 3, 3)
-    keyed = None if values is None else _import_keys(skeleton, values, rest, scale, info["rotation_mode"], rows)
+    positions = info.get("positions", "REPLACE")
+    keyed = None if values is None else _import_keys(skeleton, absolute_positions(skeleton, values, positions), rest,
+                                                     scale, info["rotation_mode"], rows)
     size = (tree_diameter(skeleton) or 1.0) * scale
     action = obj.animation_data.action if obj.animation_data is not None else None
     edited_joints = []
@@ -288,8 +292,11 @@ def _export_source(scene: bpy.types.Scene, obj: bpy.types.Object, info: dict, fr
                 mask = bvh_export.positions_differ(keyed[i].location, basis[:, :3, 3], size)
             if mask.any():
                 local_pos = (skeleton.offsets[i] * scale + basis[:, :3, 3] @ rb.T) / scale  # (o + Rb t) / scale
+                # as the file's channels read them (IGNORE: the file's own values, which the import did not read)
+                written = file_positions(skeleton, i, local_pos, positions)[:, axes]
+                written = np.where(np.isnan(written), src[:, cols], written)
                 block = out[:, cols]
-                block[mask] = local_pos[mask][:, axes]
+                block[mask] = written[mask]
                 out[:, cols] = block
                 edited[:, cols] |= mask[:, None]
                 touched = True

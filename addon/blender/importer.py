@@ -9,7 +9,7 @@ from collections.abc import Callable
 import bpy
 import numpy as np
 
-from ..core.skeleton import Skeleton
+from ..core.skeleton import Skeleton, absolute_positions
 from ..core.transforms import blender_euler_order
 from . import animation, armature, convert
 
@@ -151,14 +151,16 @@ def _remove_new_ids(before: dict[str, set[int]]) -> None:
 def import_bvh_data(scene: bpy.types.Scene, collection: bpy.types.Collection, data, *, name: str,
                     scale: float = 1.0, global_matrix=None, rotation_mode: str = "NATIVE",
                     use_fps_scale: bool = False, scene_fps: tuple[int, float] | None = None,
-                    use_frame_range: bool = True,
+                    use_frame_range: bool = True, positions: str = "REPLACE",
                     frame_start: int = 1, view_layer: bpy.types.ViewLayer | None = None,
                     report: Callable[[set[str], str], None] | None = None) -> bpy.types.Object:
     """Build an armature for ``data.skeleton`` and key ``data.motion`` on it.
 
     BVH frame ``i`` is keyed at ``frame_start + i`` (times ``scene fps * frame time`` with
     ``use_fps_scale``). Every joint with rotation channels gets rotation keys, every joint with
-    position channels gets location keys (absolute positions, replacing the OFFSET), all LINEAR.
+    position channels gets location keys (read by ``positions``, one of
+    :data:`~addon.core.skeleton.POSITION_CONVENTIONS`: replacing the OFFSET, added to it, or ignored below the
+    root), all LINEAR.
 
     Atomic: on any exception the object, armature and action made here are removed, the scene's
     fps and frame range are restored, and the exception propagates.
@@ -175,6 +177,7 @@ def import_bvh_data(scene: bpy.types.Scene, collection: bpy.types.Collection, da
         scene_fps: ``(fps, fps_base)`` to give the scene (the file's rate, see
             ``core.skeleton.scene_frame_rate``); then no stretching is needed.
         use_frame_range: set the scene frame range to the keyed frames.
+        positions: how the position channels are read (``"REPLACE"``, ``"ADD"``, ``"IGNORE"``).
         frame_start: frame of the first BVH frame.
         view_layer: view layer for edit mode; ``scene.view_layers[0]`` when None.
         report: ``report(type_set, message)`` for warnings (``Operator.report``).
@@ -190,7 +193,7 @@ def import_bvh_data(scene: bpy.types.Scene, collection: bpy.types.Collection, da
     skeleton: Skeleton = data.skeleton
     motion = data.motion
     view_layer = view_layer or scene.view_layers[0]
-    values = np.asarray(motion.values, dtype=np.float64)
+    values = absolute_positions(skeleton, np.asarray(motion.values, dtype=np.float64), positions)
 
     before = _id_pointers()
     state = _scene_state(scene)

@@ -123,7 +123,7 @@ def is_up_to_date(path: Path, outputs: dict[str, Path]) -> bool:
 
 
 #: Options of a run that change what a clip's outputs hold (not where they go or in which formats).
-RECIPE_OPTIONS = ("chain", "settings", "target_offset", "target_path", "edits", "frames", "strict")
+RECIPE_OPTIONS = ("chain", "settings", "target_offset", "target_path", "edits", "frames", "strict", "joint_positions")
 
 
 def _file_digest(path: Path) -> str | None:

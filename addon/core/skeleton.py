@@ -23,7 +23,8 @@ from .transforms import axis_rotation
 
 __all__ = ["CHANNEL_NAMES", "Joint", "Skeleton", "Motion", "local_transforms", "world_transforms",
            "joint_positions", "end_positions", "tree_diameter", "guess_unit", "UNITS",
-           "DIAMETER_PER_STATURE"]
+           "DIAMETER_PER_STATURE", "POSITION_CONVENTIONS", "detect_position_convention", "absolute_positions",
+           "file_positions"]
 
 #: Canonical channel names (the parser maps any capitalisation onto these).
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
@@ -165,6 +166,75 @@ def local_translations(skeleton: Skeleton, values: np.ndarray) -> np.ndarray:
             if col is not None:
                 out[:, i, axis] = values[:, col]
     return out
+
+
+#: How the position channels of a file are read: ``REPLACE`` (the value is the joint's local translation, replacing
+#: its OFFSET: most files, and Blender's importer), ``ADD`` (the value is a displacement from the OFFSET: MakeHuman's
+#: own export), ``IGNORE`` (the joints below the root stay at their OFFSET; the root's values replace its OFFSET).
+POSITION_CONVENTIONS = ("REPLACE", "ADD", "IGNORE")
+
+
+def _positional(skeleton: Skeleton, below_root: bool) -> list[tuple[int, list[int], list[int]]]:
+    """``[(joint, axes, columns)]`` of the joints with position channels (only those below a root: ``below_root``)."""
+    out = []
+    for i, j in enumerate(skeleton.joints):
+        if below_root and j.parent < 0:
+            continue
+        axes = [a for a in range(3) if skeleton.channel_column(i, CHANNEL_NAMES[a]) is not None]
+        if axes:
+            out.append((i, axes, [skeleton.channel_column(i, CHANNEL_NAMES[a]) for a in axes]))
+    return out
+
+
+def detect_position_convention(skeleton: Skeleton, values: np.ndarray) -> tuple[str, str]:
+    """Which :data:`POSITION_CONVENTIONS` the file's position channels follow, from the data: ``(convention, why)``.
+
+    Only the joints below the root decide (a root's values wander with the figure whatever they mean): over all
+    frames, how far their values lie from their OFFSETs against how far from zero. Values that sit on the OFFSET
+    (Mixamo-style files) or move away from it (bones that stretch) are translations: ``REPLACE``. Values near zero
+    under OFFSETs that are not (MakeHuman's export) are displacements: ``ADD``, when zero is less than half as far
+    as the OFFSETs. No position channel below the root: ``REPLACE``, the root's values as every importer reads them.
+    """
+    joints = _positional(skeleton, below_root=True)
+    if not joints:
+        return "REPLACE", "no joint below the root has position channels"
+    values = np.asarray(values, dtype=np.float64)
+    to_offset = to_zero = 0.0
+    for i, axes, cols in joints:
+        v = values[:, cols]
+        to_offset += float(np.linalg.norm(v - skeleton.joints[i].offset[axes], axis=1).mean())
+        to_zero += float(np.linalg.norm(v, axis=1).mean())
+    n = len(joints)
+    if to_zero < 0.5 * to_offset:
+        return "ADD", (f"the position channels of {n} joints below the root hold displacements from the OFFSET "
+                       f"(mean {to_zero / n:.3g} file units from zero, {to_offset / n:.3g} from the OFFSET)")
+    return "REPLACE", (f"the position channels of {n} joints below the root hold the joints' translations "
+                       f"(mean {to_offset / n:.3g} file units from the OFFSET)")
+
+
+def absolute_positions(skeleton: Skeleton, values: np.ndarray, convention: str) -> np.ndarray:
+    """``values`` with every position channel holding the joint's local translation (``REPLACE``'s reading), the
+    form the rest of the add-on reads (``values`` itself for ``REPLACE``; a copy otherwise)."""
+    if convention not in POSITION_CONVENTIONS:
+        raise ValueError(f"convention must be one of {POSITION_CONVENTIONS}, got {convention!r}")
+    if convention == "REPLACE":
+        return values
+    out = np.array(values, dtype=np.float64)
+    for i, axes, cols in _positional(skeleton, below_root=convention == "IGNORE"):
+        offset = skeleton.joints[i].offset[axes]
+        out[:, cols] = offset if convention == "IGNORE" else out[:, cols] + offset
+    return out
+
+
+def file_positions(skeleton: Skeleton, joint: int, translation: np.ndarray, convention: str) -> np.ndarray:
+    """The inverse of :func:`absolute_positions` for one joint: its local translations ``(F, 3)`` as the file's
+    position channels hold them ``(F, 3)`` (NaN where ``IGNORE`` keeps no reading of the file)."""
+    translation = np.asarray(translation, dtype=np.float64)
+    if convention == "REPLACE" or (convention == "IGNORE" and skeleton.joints[joint].parent < 0):
+        return translation
+    if convention == "ADD":
+        return translation - skeleton.joints[joint].offset
+    return np.full(translation.shape, np.nan)
 
 
 def local_rotations(skeleton: Skeleton, values: np.ndarray) -> np.ndarray:
