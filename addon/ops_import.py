@@ -64,6 +64,12 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
         description="Scene units per BVH file unit (with Detect Unit off; 0 also detects the unit)",
         default=1.0, min=0.0, max=1e6, soft_min=0.0, soft_max=100.0, precision=4,
     )
+    use_detect_axes: BoolProperty(
+        name="Detect Axes",
+        description="Tell the file's up axis and the way the figure faces from the figure itself (its feet below "
+                    "its head, its toes), so a Z-up or upside-down file stands up; off: use Forward and Up",
+        default=True,
+    )
     rotation_mode: EnumProperty(
         name="Rotation", description="How bone rotations are keyed", items=ROTATION_ITEMS, default='NATIVE',
     )
@@ -117,8 +123,13 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
         sub = row.row(align=True)
         sub.enabled = not self.use_detect_unit
         sub.prop(self, "scale", text="")
-        for prop in ("rotation_mode", "joint_positions", "axis_forward", "axis_up"):
+        for prop in ("rotation_mode", "joint_positions"):
             body.prop(self, prop)
+        body.prop(self, "use_detect_axes", text="Detect Axes", toggle=True)
+        col = body.column()
+        col.enabled = not self.use_detect_axes
+        col.prop(self, "axis_forward")
+        col.prop(self, "axis_up")
         body = _section(layout, "MOCAP_IK_import_animation", "Animation")
         for prop in ("frame_start", "use_frame_range", "update_scene_fps"):
             body.prop(self, prop)
@@ -173,7 +184,18 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
             positions, why = detect_position_convention(data.skeleton, data.motion.values)
         positions_note = "" if why.startswith("no joint") else \
             f", joint positions: {dict((k, n) for k, n, _d in POSITION_ITEMS)[positions]} ({why})"
-        global_matrix = axis_conversion(from_forward=self.axis_forward, from_up=self.axis_up).to_4x4()
+        forward, up, axes_note = self.axis_forward, self.axis_up, ""
+        # (as for the scale: a script that passes only axes means those axes; the toggle, once set, decides)
+        detect_axes = (self.use_detect_axes if props.is_property_set("use_detect_axes")
+                       else not (props.is_property_set("axis_forward") or props.is_property_set("axis_up")))
+        if detect_axes:
+            from .core.axes import detect_axes as detect
+            from .core.skeleton import absolute_positions
+
+            guess = detect(data.skeleton, absolute_positions(data.skeleton, data.motion.values, positions))
+            forward, up = guess.forward, guess.from_up
+            axes_note = f", axes: {guess.why}"
+        global_matrix = axis_conversion(from_forward=forward, from_up=up).to_4x4()
 
         obj = import_bvh_data(
             context.scene, context.collection, data, name=bpy.path.display_name_from_filepath(str(path)),
@@ -204,7 +226,7 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
         fps_note = (f"; scene set to {render.fps / render.fps_base:.6g} fps" if self.update_scene_fps else
                     f"; the scene stays at {render.fps / render.fps_base:.6g} fps")
         self.report({'INFO'}, f"Imported {path.name}: {len(data.skeleton)} bones, {motion.frame_count} frames "
-                              f"at {motion.fps:.6g} fps{unit_note}{positions_note}{fps_note}")
+                              f"at {motion.fps:.6g} fps{unit_note}{positions_note}{axes_note}{fps_note}")
         return {'FINISHED'}
 
 

@@ -488,3 +488,47 @@ def test_a_displacement_file_exports_displacements(tmp_path):
     along = sk.joints[i].offset / np.linalg.norm(sk.joints[i].offset)  # the bone's direction in its parent's axes
     np.testing.assert_allclose(data.motion.values[0, cols], 1.0 * along, atol=1e-4)  # 1 cm from the OFFSET
     np.testing.assert_allclose(data.motion.values[1:, cols], 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("turn", ["z_up", "z_up_left", "y_down"])
+def test_a_z_up_or_upside_down_file_stands_up_facing_the_front(tmp_path, turn, capsys):
+    """The same clip written Z-up (right- and left-handed) or in a camera's Y-down axes imports standing, as the
+    Y-up file does with Blender's default axes (the left-handed one as its mirror image: its left side is where
+    the file puts it); the report says which axes were detected. Before, all three came in lying or upside down."""
+    from tools.make_samples import make_clip, turned_clip
+
+    frames = (1, 60, 120)
+    ref = _heads(_import_text(tmp_path / "y_up.bvh", make_clip(120, "cmu")), frames)
+    capsys.readouterr()
+    obj = _import_text(tmp_path / f"{turn}.bvh", turned_clip(turn))
+    up = {"z_up": "Z", "z_up_left": "Z", "y_down": "-Y"}[turn]
+    assert f"axes: up {up}, facing" in capsys.readouterr().out
+    mirror = np.diag([-1.0, 1.0, 1.0]) if turn == "z_up_left" else np.eye(3)
+    np.testing.assert_allclose(_heads(obj, frames), ref @ mirror.T, atol=1e-5)
+    names = [pb.name for pb in obj.pose.bones]
+    heads = _heads(obj, (1,))[0]
+    assert heads[names.index("Head"), 2] - heads[names.index("LeftFoot"), 2] > 1.2  # of a 1.7 m figure, along +Z
+
+
+def test_the_axis_options_override_what_is_detected(tmp_path, capsys):
+    """Axes passed by a script mean those axes (the Z-up file lies down with Up = Y), as Detect Axes off does; a
+    Y-up file imports with Blender's default axes either way."""
+    import bpy
+    from mathutils import Matrix
+
+    from tools.make_samples import make_clip, turned_clip
+
+    obj = _import_text(tmp_path / "z_up.bvh", turned_clip("z_up"), axis_forward='-Z', axis_up='Y')
+    assert "axes:" not in capsys.readouterr().out
+    assert np.allclose(np.array(obj.matrix_world), np.array(Matrix(((1, 0, 0, 0), (0, 0, -1, 0), (0, 1, 0, 0),
+                                                                   (0, 0, 0, 1)))), atol=1e-6)
+    obj = _import_text(tmp_path / "z_up_off.bvh", turned_clip("z_up"), use_detect_axes=False)
+    assert np.allclose(np.array(obj.matrix_world), np.array(Matrix(((1, 0, 0, 0), (0, 0, -1, 0), (0, 1, 0, 0),
+                                                                   (0, 0, 0, 1)))), atol=1e-6)
+    obj = _import_text(tmp_path / "z_up_on.bvh", turned_clip("z_up"))
+    assert np.allclose(np.array(obj.matrix_world), np.eye(4), atol=1e-6)
+    obj = _import_text(tmp_path / "y_up.bvh", make_clip(60, "cmu"))
+    assert "axes: up Y, facing Z (its toes): Blender's default axes" in capsys.readouterr().out
+    assert bpy.context.object is obj
+    assert np.allclose(np.array(obj.matrix_world), np.array(Matrix(((1, 0, 0, 0), (0, 0, -1, 0), (0, 1, 0, 0),
+                                                                   (0, 0, 0, 1)))), atol=1e-6)

@@ -52,7 +52,8 @@ from addon.core.skeleton import Joint, Motion, Skeleton  # noqa: E402
 from addon.core.transforms import axis_rotation, matrix_to_euler  # noqa: E402
 
 __all__ = ["snu_skeleton", "cmu_skeleton", "twist_skeleton", "game_skeleton", "make_motion", "make_clip",
-           "write_samples", "SAMPLES", "RIGIFY_NAMES", "GAME_TWIST_SHARE", "POSITION_KINDS", "positions_clip"]
+           "write_samples", "SAMPLES", "RIGIFY_NAMES", "GAME_TWIST_SHARE", "POSITION_KINDS", "positions_clip",
+           "TURNS", "turned_clip"]
 
 #: File name -> skeleton kind of the committed samples.
 SAMPLES = (("trial001_like_reach.bvh", "snu"), ("cmu_like_tpose_reach.bvh", "cmu"),
@@ -530,6 +531,38 @@ def positions_clip(kind: str, frames: int = 120) -> str:
         columns.append(motion.values[:, [base.channel_column(i, c) for c in rot]])
     skel = Skeleton(tuple(joints))
     return format_bvh(skel, Motion(frame_time=motion.frame_time, values=np.concatenate(columns, axis=1)))
+
+
+#: The file axes :func:`turned_clip` writes the CMU-like clip in (``A @ p`` for a Y-up point ``p`` facing +Z):
+#: ``"z_up"``, right-handed, facing -Y (Blender's own axes); ``"z_up_left"``, left-handed, facing +X with Y to the
+#: figure's right (Unreal's axes); ``"y_down"``, a camera's axes (Y down, facing -Z, X to the figure's left)
+TURNS = {"z_up": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+         "z_up_left": np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+         "y_down": np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])}
+
+
+def turned_clip(turn: str, frames: int = 120) -> str:
+    """The CMU-like clip (:func:`cmu_skeleton`, Y up, facing +Z) written in other file axes (:data:`TURNS`): every
+    OFFSET, End Site and root position turned by ``A``, every joint's local rotation by ``A R A^T`` (a proper
+    rotation also where ``A`` mirrors), so the figure and its motion are the same in those axes."""
+    a = TURNS[turn]
+    skel = cmu_skeleton()
+    motion = make_motion(skel, "cmu", frames)
+    joints, columns = [], []
+    for i, j in enumerate(skel.joints):
+        start = skel.channel_start(i)
+        order = j.rotation_order
+        cols = [skel.channel_column(i, f"{x}rotation") for x in order]
+        rot = np.eye(3)
+        for x, c in zip(order, cols):
+            rot = rot @ axis_rotation(x, np.radians(motion.values[:, c]))
+        turned = np.degrees(matrix_to_euler(a @ rot @ a.T, order))
+        pos = motion.values[:, start:start + 3] @ a.T if j.has_position else None
+        end = None if j.end_site is None else a @ j.end_site
+        joints.append(Joint(j.name, j.parent, a @ j.offset, j.channels, end))
+        for ch in j.channels:
+            columns.append(pos[:, "XYZ".index(ch[0])] if ch.endswith("position") else turned[:, order.index(ch[0])])
+    return format_bvh(Skeleton(tuple(joints)), Motion(frame_time=motion.frame_time, values=np.stack(columns, axis=1)))
 
 
 def write_samples(out_dir: Path | None = None) -> list[Path]:
