@@ -219,7 +219,7 @@ def _speed_limit(k: _Kernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs: np.
 
 
 def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float,
-              floor: float = 1e-9, flat: float = 0.0, trust: float = np.inf
+              floor: float = 1e-9, flat: float = 0.0, trust: float = np.inf, stall: float = 0.0
               ) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
     """Levenberg-Marquardt on E from ``d`` ``(F, n_dof)``: ``(d, iterations, converged (F,), E per iteration)``.
 
@@ -307,6 +307,7 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: i
                 keep = np.zeros(f, dtype=bool)
                 lam = np.minimum(lam * 4.0, 1e4)
             d_before = d
+            share = _shares(own, sm)
             if keep.any():
                 d = np.where(keep[:, None], trial, d)
                 own, sm = own_m, sm_m
@@ -315,7 +316,10 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: i
             history.append(new_total)
             # done: every frame settled (its last step below ``stop``) or stalled (damped to the cap)
             if keep.any():
-                last = np.where(keep, np.abs(trial - d_before).max(axis=1), last)
+                moved = np.abs(trial - d_before).max(axis=1)
+                if stall > 0.0:  # (a frame whose kept step lowers its share of E by less than ``stall`` of it)
+                    moved = np.where(share - _shares(own, sm) < stall * share, 0.0, moved)
+                last = np.where(keep, moved, last)
             if ((last < stop) | (lam >= 1e4)).all() or (keep.any() and history[-2] - new_total < flat * new_total):
                 break
     return d, it, _converged(p, ev), history
@@ -437,7 +441,8 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         # hand about mu^2 |d| / |J| off); the speed limit stays, so the hand is left short rather than popping
         d, it2, met, history = _minimise(k, p._replace(near=0.0, smooth=np.zeros(f - 1)), d, POLISH_DAMPING,
                                            min(2 * LEVEL_ITERATIONS, opts.max_iterations),
-                                           opts.null_space_tolerance, POLISH_DAMPING, trust=opts.max_step)
+                                           opts.null_space_tolerance, POLISH_DAMPING, trust=opts.max_step,
+                                           stall=LEVEL_FLAT)
         total += it + it2
         if k.ow is None:
             break
@@ -446,8 +451,8 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         if not worse.any():
             break
         task.wo[worse] *= 0.5
-    if f > 1:  # (a drag keeps its one frame's branch)
-        d, it = _restart(k, p._replace(task=task), d, ~met & ~eased & ~fixed, opts)
+    if f > 1:  # (a drag keeps its one frame's branch; a frame held by Max Lean is held there from any start)
+        d, it = _restart(k, p._replace(task=task), d, ~met & ~eased & ~fixed & ~_at_lean(k, d, lean), opts)
         total += it
     # the residuals are the solve's (what the hand was asked); an influence then blends the pose with the motion
     st = k.state(ref, d)
@@ -460,9 +465,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         d = d * np.where(fixed, 1.0, np.clip(np.asarray(influence, dtype=np.float64), 0.0, 1.0))[:, None]
         st = k.state(ref, d)
         pose = k.pose(arrays, st)
-    held = np.zeros(f, dtype=bool)
-    if thorax:
-        held = np.isfinite(lean) & (np.linalg.norm(d[:, k.ball_cols[:3]], axis=1) >= lean * (1.0 - 1e-6)) & ~conv
+    held = _at_lean(k, d, lean) & ~conv
     local = local_rotations(chain, arrays, st.ball, st.theta)
     warnings = _report(chain, opts, perr, ang, conv, eased, beyond, held, tr is not None)
     return IKResult(_q_from_state(k, st), local, conv, np.full(f, total, dtype=np.int64), perr / scale, perr, ang,
@@ -474,34 +477,38 @@ def _restart(k: _Kernel, p: _Problem, d: np.ndarray, bad: np.ndarray, opts: Solv
              ) -> tuple[np.ndarray, int]:
     """The frames ``bad`` (left unconverged within reach) solved again one by one from other starts, the polish's
     energy without the terms between frames (hinges at 1/2, 1/100 and 1/4 of their range; the last ball turned 86
-    deg about its z): a frame keeps a start's pose where it converges there, that lowers its share of E, and no
-    joint turns past the speed limit to or from its neighbours as they are (measured exactly: a restart on another
-    branch can look slow to first order and turn 63 deg)."""
-    total = 0
-    f = len(d)
+    deg about its z), all starts in one batch: a frame keeps the first start's pose where it converges there, that
+    lowers its share of E, and no joint turns past the speed limit to or from its neighbours as they are (measured
+    exactly: a restart on another branch can look slow to first order and turn 63 deg)."""
     bad = np.flatnonzero(bad)
+    if not len(bad):
+        return d, 0
+    f = len(d)
     lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)
     span = np.where(np.isfinite(k.hi - k.lo), k.hi - k.lo, 2.0 * np.pi)
-    for frac, turn in ((0.5, None), (0.01, None), (0.25, None), (0.5, (0.0, 0.0, 1.5))):
-        if not len(bad):
-            break
-        ref = p.ref.take(bad)
-        st = k.state(ref, d[bad])
-        theta = np.broadcast_to(lo + frac * span, st.theta.shape).copy()
-        ball = st.ball.copy()
+    starts = ((0.5, None), (0.01, None), (0.25, None), (0.5, (0.0, 0.0, 1.5)))
+    every = np.tile(bad, len(starts))
+    ref = p.ref.take(every)
+    st = k.state(ref, d[every])
+    theta = np.concatenate([np.broadcast_to(lo + frac * span, (len(bad), len(lo))) for frac, _t in starts])
+    ball = st.ball.copy()
+    for n, (_frac, turn) in enumerate(starts):
         if turn is not None and k.balls:
-            ball[:, -1] = ball[:, -1] @ exp_so3(np.array(turn))
-        one = _Problem(p.task.take(bad), ref, 0.0, np.zeros(len(bad) - 1), p.lean[bad],
-                       np.zeros(len(bad), dtype=bool), p.atol)
-        again, it, conv, _h = _minimise(k, one, k.difference(ref, _State(ball, theta)), opts.damping,
-                                        min(2 * LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance,
-                                        POLISH_DAMPING, trust=opts.max_step)
-        total += it
-        cand = bad[conv]
-        if not len(cand):
+            ball[n * len(bad):(n + 1) * len(bad), -1] = ball[n * len(bad):(n + 1) * len(bad), -1] @ exp_so3(
+                np.array(turn))
+    one = _Problem(p.task.take(every), ref, 0.0, np.zeros(len(every) - 1), p.lean[every],
+                   np.zeros(len(every), dtype=bool), p.atol)
+    again, total, conv, _h = _minimise(k, one, k.difference(ref, _State(ball, theta)), opts.damping,
+                                       min(2 * LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance,
+                                       POLISH_DAMPING, trust=opts.max_step, stall=LEVEL_FLAT)
+    left = np.ones(len(bad), dtype=bool)
+    for n in range(len(starts)):
+        ok = conv[n * len(bad):(n + 1) * len(bad)] & left
+        if not ok.any():
             continue
+        cand = bad[ok]
         trial = d.copy()
-        trial[cand] = again[conv]
+        trial[cand] = again[n * len(bad):(n + 1) * len(bad)][ok]
         own, sm, _ev = _energy(k, p, d)
         own_t, sm_t, _ev = _energy(k, p, trial)
         keep = (_shares(own_t, sm_t) < _shares(own, sm))[cand]
@@ -514,8 +521,15 @@ def _restart(k: _Kernel, p: _Problem, d: np.ndarray, bad: np.ndarray, opts: Solv
             keep[has] &= ~(_speeds(k, k.difference(*one_way)) > p.speed[pair[has]]).any(axis=1)
         d = d.copy()
         d[cand[keep]] = trial[cand[keep]]
-        bad = np.setdiff1d(bad, cand[keep])
+        left[np.flatnonzero(ok)[keep]] = False
     return d, total
+
+
+def _at_lean(k: _Kernel, d: np.ndarray, lean: np.ndarray) -> np.ndarray:
+    """``(F,)`` the frames whose thorax is at Max Lean's bound."""
+    if len(k.balls) < 2:
+        return np.zeros(len(d), dtype=bool)
+    return np.isfinite(lean) & (np.linalg.norm(d[:, k.ball_cols[:3]], axis=1) >= lean * (1.0 - 1e-6))
 
 
 def _lean_bounds(fade: np.ndarray, opts: SolverOptions) -> np.ndarray:
