@@ -72,7 +72,7 @@ def record_source(obj: bpy.types.Object, path: str | os.PathLike[str], *, scale:
     path = Path(path).resolve()
     data = path.read_bytes()
     text, encoding = _decode(data)
-    layout = bvh_export.split_source(text)
+    layout = bvh_export.split_source(text, rows=False)
     frames = _keyed_frames(obj)
     info = {
         "version": _VERSION,

@@ -17,6 +17,7 @@ around them); see :func:`merge_rotation_channels`.
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
 from typing import NamedTuple
 
 import numpy as np
@@ -58,21 +59,24 @@ class SourceLayout(NamedTuple):
     rows: list[str]
 
 
-def _lines_with_endings(text: str) -> list[tuple[str, str]]:
-    """``(line, ending)`` pairs, splitting on LF, CRLF and lone CR as the parser does."""
-    out = []
-    for m in re.finditer(r"([^\r\n]*)(\r\n|\n|\r|$)", text):
+_LINE = re.compile(r"([^\r\n]*)(\r\n|\n|\r|$)")
+
+
+def _lines_with_endings(text: str, pos: int = 0) -> Iterator[tuple[str, str, int]]:
+    """``(line, ending, end)`` from ``pos`` on, splitting on LF, CRLF and lone CR as the parser does (``end``: where
+    the next line starts)."""
+    for m in _LINE.finditer(text, pos):
         if m.start() == len(text) and not m.group(0):
             break
-        out.append((m.group(1), m.group(2)))
-    return out
+        yield m.group(1), m.group(2), m.end()
 
 
-def split_source(text: str) -> SourceLayout | None:
+def split_source(text: str, *, rows: bool = True) -> SourceLayout | None:
     """Split a BVH text (already parsed successfully) into the parts an export copies.
 
     Args:
         text: the whole source text (a leading BOM is dropped).
+        rows: split the MOTION rows too (``False``: the header only, ``rows`` empty; what an import records).
 
     Returns:
         The :class:`SourceLayout`, or None when the text is laid out in a way this does not
@@ -84,17 +88,20 @@ def split_source(text: str) -> SourceLayout | None:
     if m is None:
         return None
     hierarchy = text[:m.start()]
-    lines = _lines_with_endings(text[m.start():])
-    nonblank = [k for k, (line, _e) in enumerate(lines) if line.strip()]
-    if len(nonblank) < 3 or lines[0][0].strip().upper() != "MOTION":
+    head: list[tuple[str, str]] = []
+    end = m.start()
+    for line, ending, end in _lines_with_endings(text, m.start()):  # MOTION, Frames:, Frame Time:
+        if line.strip() or not head:
+            head.append((line, ending))
+        if len(head) == 3:
+            break
+    if len(head) < 3 or head[0][0].strip().upper() != "MOTION":
         return None
-    frames_k, time_k = nonblank[1], nonblank[2]
-    if not lines[frames_k][0].strip().lower().startswith("frames") or \
-            not lines[time_k][0].strip().lower().startswith("frame"):
+    if not head[1][0].strip().lower().startswith("frames") or not head[2][0].strip().lower().startswith("frame"):
         return None
-    newline = lines[time_k][1] or "\n"
-    rows = [lines[k][0] for k in nonblank[3:]]
-    return SourceLayout(hierarchy, newline, lines[0][0], lines[frames_k][0], lines[time_k][0], rows)
+    newline = head[2][1] or "\n"
+    data = [line for line, _e, _end in _lines_with_endings(text, end) if line.strip()] if rows else []
+    return SourceLayout(hierarchy, newline, head[0][0], head[1][0], head[2][0], data)
 
 
 def frames_line(template: str, count: int) -> str:
