@@ -696,3 +696,50 @@ def test_a_hinge_store_saved_on_the_object_by_an_earlier_version_is_read_and_mov
     moved = obj.data[HINGE_PROPERTY].to_dict()
     assert set(moved) == set(saved)
     np.testing.assert_allclose(moved["lradius|lhand"]["quaternions"], saved["lradius|lhand"]["quaternions"])
+
+
+def test_a_baked_run_ends_on_the_euler_solution_of_the_keys_after_it(tmp_path):
+    """A bake over the first 60 frames, whose neighbours' keys sit on the other Euler solution ``(a + pi, pi - b,
+    c + pi)`` of the same rotations: the run's channels meet the keys after it without a flip (they jumped by about
+    180 deg there, continuous from the frame before the run only)."""
+    import bpy
+
+    from addon.blender import animation
+    from addon.blender.rig import resolve_chain
+
+    obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
+    rig = resolve_chain(obj)
+    action = obj.animation_data.action
+    for name in rig.ik_bones:
+        pb = obj.pose.bones[name]
+        middle = "XYZ".index(pb.rotation_mode[1])
+        for i in range(3):
+            fc = animation.find_fcurve(obj, action, f'pose.bones["{name}"].rotation_euler', i)
+            for kp in fc.keyframe_points:
+                v = kp.co[1]
+                kp.co[1] = np.pi - v if i == middle else v + np.pi
+                kp.handle_left[1] = kp.handle_right[1] = kp.co[1]
+            fc.update()
+    assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=60) == {'FINISHED'}
+    baked = _curves(obj, obj.animation_data.action)
+    source = _curves(obj, action)
+    for name in rig.ik_bones:
+        for i in range(3):
+            key = (f'pose.bones["{name}"].rotation_euler', i)
+            k = baked[key]
+            at = {float(f): v for f, v in k}
+            jump = np.degrees(abs(at[61.0] - at[60.0]))
+            steps = np.degrees(np.abs(np.diff(k[:61, 1])))
+            assert jump < 20.0 and steps.max() < 20.0, (name, i, jump, steps.max())
+            np.testing.assert_array_equal(k[60:], source[key][60:])  # the keys after the run, as they were
+    # the export writes the run in the file's own Euler solution, meeting the file's rows after it
+    from addon.core.bvh import load_bvh
+
+    out = tmp_path / "out.bvh"
+    assert bpy.ops.mocap_ik.export_bvh(filepath=str(out)) == {'FINISHED'}
+    data = load_bvh(out)
+    for name in rig.ik_bones:
+        i = data.skeleton.names.index(name)
+        cols = [data.skeleton.channel_column(i, f"{a}rotation") for a in data.skeleton.joints[i].rotation_order]
+        steps = np.abs(np.diff(data.motion.values[:62, cols], axis=0))
+        assert steps.max() < 20.0, (name, steps.max())

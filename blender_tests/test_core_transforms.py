@@ -157,3 +157,22 @@ def test_make_euler_continuous_equals_the_frame_by_frame_choice(order: str) -> N
     prev = raw[0] + np.array([2 * np.pi, 0.0, -2 * np.pi])
     np.testing.assert_allclose(make_euler_continuous(raw[1:], previous=prev),
                                _euler_continuous_reference(raw[1:], previous=prev), atol=1e-12)
+
+
+def test_anchored_euler_meets_the_frame_after_on_its_solution():
+    """A run of rotations whose continuous Euler path from the frame before ends on the other solution than the frame
+    after it takes, frame by frame, the solution of the values it replaces; both give the same rotations."""
+    from addon.core.transforms import anchored_euler, euler_nearest, euler_to_matrix, make_euler_continuous
+
+    t = np.linspace(0.0, 1.0, 30)
+    principal = np.stack([0.3 + 0.2 * t, 0.4 * t, -0.2 + 0.1 * t], axis=1)  # (a, b, c), order XYZ
+    other = principal + np.array([np.pi, 0.0, np.pi])
+    other[:, 1] = np.pi - principal[:, 1]
+    np.testing.assert_allclose(euler_to_matrix(other, "XYZ"), euler_to_matrix(principal, "XYZ"), atol=1e-12)
+    near = euler_nearest(principal, other + 2 * np.pi)  # (2 pi shifts follow the reference too)
+    np.testing.assert_allclose(near, other + 2 * np.pi, atol=1e-12)
+    cont = make_euler_continuous(principal)  # no frame before: the principal solution, 180 deg off the frame after
+    run = anchored_euler(principal, None, other, other[-1] + 0.01)
+    np.testing.assert_allclose(run, other, atol=1e-12)
+    assert np.abs(cont[-1] - other[-1]).max() > 3.0
+    np.testing.assert_array_equal(anchored_euler(principal, None, None, None), cont)  # nothing to anchor: as before

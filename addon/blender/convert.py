@@ -25,8 +25,8 @@ import numpy as np
 
 from ..core.transforms import (
     AXES,
+    anchored_euler,
     euler_rows_continuous,
-    make_euler_continuous,
     make_quaternions_continuous,
     matrix_to_euler,
     matrix_to_quaternion,
@@ -71,7 +71,8 @@ def local_to_basis_location(rest: np.ndarray, translation: np.ndarray, offset: n
     return np.einsum("jba,fjb->fja", np.asarray(rest, dtype=np.float64), d)
 
 
-def rotations_to_euler(matrices: np.ndarray, orders: Sequence[str], previous: np.ndarray | None = None) -> np.ndarray:
+def rotations_to_euler(matrices: np.ndarray, orders: Sequence[str], previous: np.ndarray | None = None,
+                       reference: np.ndarray | None = None, after: np.ndarray | None = None) -> np.ndarray:
     """Blender ``rotation_euler`` values, continuous over frames, one Euler order per bone.
 
     Args:
@@ -79,6 +80,10 @@ def rotations_to_euler(matrices: np.ndarray, orders: Sequence[str], previous: np
         orders: J Blender rotation modes (``'XYZ'`` .. ``'ZYX'``); Blender's ``'YXZ'`` is
             ``Rz @ Rx @ Ry``, BVH channel order ``"ZXY"``.
         previous: optional ``(J, 3)`` values (x, y, z) of the frame before: the result continues from them.
+        reference: optional ``(F, J, 3)`` values the frames replace, and ``after`` ``(J, 3)`` those of the frame
+            after them: where the continuous values would end on another Euler solution than ``after``, each
+            frame takes the solution nearest its reference instead if that jumps less
+            (:func:`~addon.core.transforms.anchored_euler`).
 
     Returns:
         ``(F, J, 3)`` angles in radians, indexed by axis (x, y, z) as in ``rotation_euler``.
@@ -91,9 +96,12 @@ def rotations_to_euler(matrices: np.ndarray, orders: Sequence[str], previous: np
     for order, idx in by_order.items():
         letters = order[::-1]  # multiplication order
         perm = [letters.index(c) for c in "XYZ"]  # letters -> x, y, z components
-        prev = None if previous is None else np.asarray(previous, dtype=np.float64)[idx][:, ["XYZ".index(c)
-                                                                                              for c in letters]]
-        e = make_euler_continuous(matrix_to_euler(m[:, idx], letters), prev)
+        cols = ["XYZ".index(c) for c in letters]
+
+        def pick(v: np.ndarray | None, idx: list[int] = idx, cols: list[int] = cols) -> np.ndarray | None:
+            return None if v is None else np.asarray(v, dtype=np.float64)[..., idx, :][..., cols]
+
+        e = anchored_euler(matrix_to_euler(m[:, idx], letters), pick(previous), pick(reference), pick(after))
         out[:, idx] = e[..., perm]
     return out
 

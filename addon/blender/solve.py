@@ -601,6 +601,24 @@ def _previous_values(obj: bpy.types.Object, source: bpy.types.Action | None, pat
     return out
 
 
+def _source_values(obj: bpy.types.Object, source: bpy.types.Action | None, path: str, frames: np.ndarray
+                   ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The source's three channels of ``path`` on ``frames`` ``(F, 3)`` and on the frame after them ``(3,)`` (None
+    where a channel has no key on or after that frame), or ``(None, None)`` where a channel is not keyed."""
+    if source is None:
+        return None, None
+    on, after = np.empty((len(frames), 3)), np.empty(3)
+    has_after = True
+    for i in range(3):
+        fc = animation.find_fcurve(obj, source, path, i)
+        if fc is None or not len(fc.keyframe_points):
+            return None, None
+        on[:, i] = sampling.evaluate_fcurve(fc, frames)
+        has_after &= fc.keyframe_points[-1].co[0] >= frames[-1] + 1.0
+        after[i] = sampling.evaluate_fcurve(fc, np.array([frames[-1] + 1.0]))[0]
+    return on, (after if has_after else None)
+
+
 def _bone_curves(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray, source: bpy.types.Action | None,
                  first_frame: float) -> tuple[list[tuple[str, int, str]], list[np.ndarray], list[str]]:
     """F-curve specs and ``(F,)`` values for the IK bones' rotations, in each bone's rotation mode, continuous
@@ -618,8 +636,12 @@ def _bone_curves(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray, so
         prev = None if prev is None else prev[None]
         if quaternion:
             values = convert.rotations_to_quaternion(rotations[:, k:k + 1], prev)[:, 0]
-        else:
-            values = convert.rotations_to_euler(rotations[:, k:k + 1], [pb.rotation_mode], prev)[:, 0]
+        else:  # (the source's own values on the frames and after them keep the run off the other Euler solution)
+            frames = first_frame + np.arange(len(rotations), dtype=np.float64)
+            ref, after = _source_values(obj, source, path, frames)
+            values = convert.rotations_to_euler(rotations[:, k:k + 1], [pb.rotation_mode], prev,
+                                                None if ref is None else ref[:, None],
+                                                None if after is None else after[None])[:, 0]
         for i in range(values.shape[1]):
             curves.append((path, i, name))
             columns.append(values[:, i])

@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .transforms import make_euler_continuous, matrix_to_euler, rotation_angle
+from .transforms import anchored_euler, make_euler_continuous, matrix_to_euler, rotation_angle
 
 __all__ = ["SourceLayout", "split_source", "merge_rotation_channels", "rotations_differ", "positions_differ",
            "format_rows", "assemble_bvh", "frames_line", "ROTATION_TOLERANCE", "POSITION_TOLERANCE"]
@@ -90,7 +90,8 @@ def split_source(text: str, *, rows: bool = True) -> SourceLayout | None:
     hierarchy = text[:m.start()]
     head: list[tuple[str, str]] = []
     end = m.start()
-    for line, ending, end in _lines_with_endings(text, m.start()):  # MOTION, Frames:, Frame Time:
+    for line, ending, next_line in _lines_with_endings(text, m.start()):  # MOTION, Frames:, Frame Time:
+        end = next_line
         if line.strip() or not head:
             head.append((line, ending))
         if len(head) == 3:
@@ -155,7 +156,9 @@ def merge_rotation_channels(source_deg: np.ndarray, order: str, rotations: np.nd
     Each run of edited frames is converted to Euler angles in the joint's own order and made
     continuous starting from the frame before the run (for a run at the start of the clip, from
     the source's own values on that frame), so neither a 2 pi jump nor a switch to the other Euler
-    solution ``(a + pi, pi - b, c + pi)`` appears inside the run or where it begins.
+    solution ``(a + pi, pi - b, c + pi)`` appears inside the run or where it begins; where that path
+    ends on another solution than the frame after the run, each frame takes the triple nearest the
+    source's own values instead, if that jumps less (:func:`~.transforms.anchored_euler`).
 
     Joints with fewer than three rotation channels get the missing axes appended for the
     conversion; the written channels then hold the rotation only when it has no component about
@@ -184,7 +187,11 @@ def merge_rotation_channels(source_deg: np.ndarray, order: str, rotations: np.nd
         anchor[:n] = np.radians(anchor_deg)
         if n < 3:  # the anchor's missing axes are zero; continue from the actual first angles there
             anchor[n:] = angles[0, n:]
-        cont = make_euler_continuous(angles, previous=anchor)
+        if n == 3:  # (continuous from the frame before, or as near the source's values as the frame after is)
+            cont = anchored_euler(angles, anchor, np.radians(source_deg[a:b]),
+                                  np.radians(source_deg[b]) if b < len(out) else None)
+        else:
+            cont = make_euler_continuous(angles, previous=anchor)
         out[a:b] = np.degrees(cont[:, :n])
     return out
 

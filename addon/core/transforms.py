@@ -27,6 +27,8 @@ __all__ = [
     "rotation_angle",
     "make_quaternions_continuous",
     "make_euler_continuous",
+    "euler_nearest",
+    "anchored_euler",
     "euler_rows_continuous",
     "wrap_angle",
     "rotation_log",
@@ -346,3 +348,45 @@ def make_euler_continuous(angles: np.ndarray, previous: np.ndarray | None = None
     a = np.moveaxis(np.asarray(angles, dtype=np.float64), 0, -1)  # (..., 3, F)
     x, y, z = euler_rows_continuous(a[..., 0, :], a[..., 1, :], a[..., 2, :], previous)
     return np.moveaxis(np.stack([x, y, z], axis=-2), -1, 0)
+
+
+def euler_nearest(angles: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``(F, ..., 3)``: for each frame the Euler triple of ``angles``'s rotation nearest ``reference`` on that frame
+    (either solution ``(a, b, c)`` or ``(a + pi, pi - b, c + pi)``, each angle shifted by 2 pi toward it), radians."""
+    a = np.asarray(angles, dtype=np.float64)
+    ref = np.asarray(reference, dtype=np.float64)
+    other = a + np.array([np.pi, 0.0, np.pi])
+    other[..., 1] = np.pi - a[..., 1]
+    best, dist = None, None
+    for cand in (a, other):
+        cand = ref + wrap_angle(cand - ref)
+        d = np.einsum("...i,...i->...", cand - ref, cand - ref)
+        if best is None:
+            best, dist = cand, d
+        else:
+            closer = d < dist
+            best = np.where(closer[..., None], cand, best)
+    return best
+
+
+def anchored_euler(angles: np.ndarray, previous: np.ndarray | None = None, reference: np.ndarray | None = None,
+                   after: np.ndarray | None = None) -> np.ndarray:
+    """A run of Euler triples ``(F, ..., 3)`` between untouched frames: continuous from ``previous`` (the frame before
+    it, :func:`make_euler_continuous`), or, when that lands on another solution than the frame after it
+    (``after``) does, each frame's triple nearest ``reference`` (the untouched values the run replaces, on its
+    frames: :func:`euler_nearest`), whichever jumps least from one frame to the next across the run and at both
+    ends. So a run that ends next to a neighbour on the other Euler solution does not flip there (by 180 deg and
+    more while the rotation turns a few degrees)."""
+    cont = make_euler_continuous(angles, previous)
+    if reference is None:
+        return cont
+    near = euler_nearest(angles, reference)
+
+    def worst(x: np.ndarray) -> float:
+        path = [x] if previous is None else [np.asarray(previous, dtype=np.float64)[None], x]
+        if after is not None:
+            path.append(np.asarray(after, dtype=np.float64)[None])
+        path = np.concatenate(path, axis=0)
+        return float(np.abs(np.diff(path, axis=0)).max(initial=0.0))
+
+    return near if worst(near) < worst(cont) else cont
