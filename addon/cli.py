@@ -43,6 +43,8 @@ CRASH_ENV = "MOCAP_IK_TEST_CRASH_CLIP"
 _cli_handles: list = []
 #: A worker's own log file (the batch tells it, so a worker whose batch was killed removes it and its folder).
 WORKER_LOG_ENV = "MOCAP_IK_WORKER_LOG"
+#: the variables that set how many threads numpy's BLAS (OpenBLAS, MKL, OpenMP) runs in a worker
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 #: Seconds a worker gets to finish cleanly after SIGTERM before it is killed.
 STOP_GRACE_S = 20.0
 
@@ -277,9 +279,15 @@ def _worker_command() -> list[str]:
 class _Worker:
     """One Blender worker process, fed one clip at a time over stdin; results come back on stdout."""
 
-    def __init__(self, config: dict, log_dir: str) -> None:
+    def __init__(self, config: dict, log_dir: str, jobs: int = 1) -> None:
         self.log = tempfile.NamedTemporaryFile("w+", prefix="worker-", suffix=".log", dir=log_dir, delete=False)
         env = {**os.environ, WORKER_LOG_ENV: self.log.name}
+        # the cores shared out between the workers: each numpy's BLAS runs that many threads (unless the user set
+        # it), so that N workers do not run N x cores threads (on two cores two workers, each with OpenBLAS's two
+        # threads, made --jobs 2 1.4x --jobs 1; one thread each, 1.8x)
+        threads = str(max(1, (os.cpu_count() or 1) // max(1, jobs)))
+        for name in BLAS_THREADS:
+            env.setdefault(name, threads)
         try:
             self.proc = subprocess.Popen(_worker_command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                          stderr=self.log, text=True, bufsize=1, env=env)
@@ -356,10 +364,19 @@ def _failed(clip: Path, reason: str) -> dict:
             "report": None, "timing": {}, "outputs": {}}
 
 
+def _size(clip: Path) -> int:
+    try:
+        return os.stat(clip).st_size
+    except OSError:
+        return 0
+
+
 def _run_workers(clips: list[Path], options: dict, jobs: int, per_process: int, done) -> None:
     """Bake ``clips`` in ``jobs`` worker processes; ``done(result)`` is called as each clip finishes."""
     todo: queue.Queue = queue.Queue()
-    for clip in clips:
+    # the largest files first (the longest clips, most of the work): the workers then finish about together, where a
+    # long clip taken last leaves the other workers idle (the results are put back in the input's order)
+    for clip in sorted(clips, key=_size, reverse=True) if jobs > 1 else clips:
         todo.put(clip)
     stopping = threading.Event()
     live: set[_Worker] = set()
@@ -384,7 +401,7 @@ def _run_workers(clips: list[Path], options: dict, jobs: int, per_process: int, 
                             with lock:
                                 if stopping.is_set():
                                     return
-                                worker = _Worker(options, log_dir)
+                                worker = _Worker(options, log_dir, jobs)
                                 live.add(worker)
                         except OSError as err:
                             # Not the clip's fault: the run itself cannot work (it fails even with

@@ -600,3 +600,29 @@ def test_joint_positions_reach_the_import_and_the_json(tmp_path):
     assert _main([*argv, "--joint-positions", "REPLACE", "--resume"]) == 0
     result = json.loads((out / "displacement.json").read_text())
     assert result["status"] == "ok" and result["joint_positions"] == "REPLACE"
+
+
+def test_workers_share_out_the_cores_to_numpy(tmp_path, monkeypatch):
+    """--jobs N gives each worker's numpy BLAS cores / N threads (two workers, each with OpenBLAS's threads on both
+    cores, ran --jobs 2 at 1.4x --jobs 1); a thread count the user set is kept."""
+    import os
+    import subprocess
+
+    from addon import cli
+
+    seen = []
+
+    def popen(cmd, **kwargs):
+        seen.append(kwargs["env"])
+        raise OSError("no Blender here")
+
+    monkeypatch.setattr(subprocess, "Popen", popen)
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    clip = tmp_path / "a.bvh"
+    clip.write_text((ROOT / "sample_bvh" / "trial001_like_reach.bvh").read_text())
+    rc = _main(["bake", clip, "--target-offset", "0,0,0", "--output", tmp_path / "out", "--jobs", "2"])
+    assert rc != 0 and seen
+    assert seen[0]["OPENBLAS_NUM_THREADS"] == str(max(1, (os.cpu_count() or 1) // 2))
+    assert seen[0]["OMP_NUM_THREADS"] == "3"
+    assert cli.BLAS_THREADS == ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
