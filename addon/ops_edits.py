@@ -123,6 +123,7 @@ class MOCAP_IK_OT_add_edit(bpy.types.Operator):
         edit = settings.edits.add()
         edit.name = name
         edit.target = target
+        edit.made_pin = what.startswith("pins")
         edit.frame_start, edit.frame_end = start, end
         edit.blend_in, edit.blend_out = blend_in, blend_out
         edit.use_orientation = use_orientation
@@ -133,7 +134,7 @@ class MOCAP_IK_OT_add_edit(bpy.types.Operator):
 
 
 class MOCAP_IK_OT_remove_edit(bpy.types.Operator):
-    """Remove the selected edit from the stack (its target object stays)"""
+    """Remove the selected edit from the stack, and the pin Empty it made (an object you picked stays)"""
 
     bl_idname = "mocap_ik.remove_edit"
     bl_label = "Remove Edit"
@@ -156,12 +157,20 @@ class MOCAP_IK_OT_remove_edit(bpy.types.Operator):
         index = settings.active_edit if self.index < 0 else self.index
         if not 0 <= index < n:
             raise EditError(f"no edit {index} to remove ({n} edits)")
-        name = settings.edits[index].name
+        edit = settings.edits[index]
+        name, pin = edit.name, (edit.target if edit.made_pin else None)
         _reindex_influence(obj, {i: (None if i == index else i - (i > index)) for i in range(index, n)})
         settings.edits.remove(index)
         settings.active_edit = min(settings.active_edit, max(0, len(settings.edits) - 1))
         _sync(obj)
-        self.report({'INFO'}, f"Removed edit {name!r}")
+        # the pin the edit made goes with it, unless something else of ours still uses it
+        used = pin is not None and any(settings.target == pin or any(e.target == pin for e in settings.edits)
+                                       for settings in (o.mocap_ik for o in bpy.data.objects if o.type == 'ARMATURE'))
+        gone = ""
+        if pin is not None and not used:
+            gone = f" and its pin {pin.name!r}"
+            bpy.data.objects.remove(pin)
+        self.report({'INFO'}, f"Removed edit {name!r}{gone}")
         return {'FINISHED'}
 
 

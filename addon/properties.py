@@ -119,6 +119,8 @@ class MOCAP_IK_PG_edit(bpy.types.PropertyGroup):
                                   "(slerped by the weight)", default=False)
     influence: FloatProperty(name="Influence", description="Strength of the edit, 0 to 1 (animatable: key it to "
                              "shape the hand's path)", default=1.0, min=0.0, max=1.0, subtype='FACTOR')
+    made_pin: BoolProperty(name="Made Its Pin", description="The edit made its target (a pin Empty): removing the "
+                           "edit removes it too", default=False)
 
 
 class MOCAP_IK_PG_chain_bone(bpy.types.PropertyGroup):

@@ -523,3 +523,27 @@ def test_right_chains_resolve_on_every_shared_file(shared_bvh) -> None:
                                                                                    wrist), name
         assert rig.roles == ("Thorax", "Clavicle (fixed)", "Shoulder", "Elbow", "Wrist")
         assert not obj.mocap_ik.chain_error and [r.bone for r in obj.mocap_ik.chain_bones] == list(rig.path)
+
+
+def test_removing_an_edit_removes_the_pin_it_made_and_keeps_a_picked_target() -> None:
+    """Remove Edit used to leave its pin Empty (``<armature>_pin_N``) behind: a few tries left stray Empties. The pin
+    an edit made goes with it; an object the user picked, or a pin another edit also uses, stays."""
+    import bpy
+
+    obj = _import()
+    scene = bpy.context.scene
+    scene.frame_set(100)
+    before = set(bpy.data.objects.keys())
+    pin = _add_edit(obj, frame_start=90, frame_end=130).target
+    assert pin.name not in before and obj.mocap_ik.edits[0].made_pin
+    assert bpy.ops.mocap_ik.remove_edit() == {'FINISHED'}
+    assert set(bpy.data.objects.keys()) == before
+    picked = bpy.data.objects.new("picked", None)
+    scene.collection.objects.link(picked)
+    assert not _add_edit(obj, picked, frame_start=140, frame_end=170).made_pin
+    assert bpy.ops.mocap_ik.remove_edit() == {'FINISHED'}
+    assert "picked" in bpy.data.objects
+    pin = _add_edit(obj, frame_start=90, frame_end=130).target
+    _add_edit(obj, pin, frame_start=10, frame_end=40)  # a second edit onto the first one's pin
+    assert bpy.ops.mocap_ik.remove_edit(index=0) == {'FINISHED'}
+    assert pin.name in bpy.data.objects and obj.mocap_ik.edits[0].target == pin
