@@ -122,8 +122,14 @@ class MOCAP_IK_OT_add_target(bpy.types.Operator):
             frames = np.arange(scene.frame_start, scene.frame_end + 1, dtype=np.float64)
         from . import live
 
-        with live.suspended():  # the path is the animated hand's, not a live-solved one
-            empty, reused = rig.add_target(obj, chain, collection, scene=scene, frames=frames)
+        wm = context.window_manager
+        wm.progress_begin(0, 100)
+        try:
+            with live.suspended():  # the path is the animated hand's, not a live-solved one
+                empty, reused = rig.add_target(obj, chain, collection, scene=scene, frames=frames,
+                                               progress=lambda share: wm.progress_update(int(100 * share)))
+        finally:
+            wm.progress_end()
         verb = "Moved" if reused else "Added"
         where = (f"keyed along the path of {chain.hand!r}, frames {scene.frame_start}-{scene.frame_end}"
                  if frames is not None else f"at the tail of {chain.hand!r}")

@@ -205,6 +205,30 @@ def test_target_along_the_hand_path_bakes_back_the_original_motion():
                                    atol=1e-5, err_msg=f"frame {f}: the unchanged bake moved the hand")
 
 
+@requires_bpy
+def test_the_hand_path_from_the_keys_is_the_one_blender_evaluates():
+    """Add Target along the hand's path reads the path from the keys where they alone pose the hand (it stepped
+    through every frame, 0.4-2.6 s on 3,228 frames without progress); where a constraint takes part it steps through
+    the frames with progress: both give Blender's own hand."""
+    import bpy
+
+    from addon.blender import rig
+
+    obj = _import("THORAX")
+    scene = bpy.context.scene
+    chain = rig.resolve_chain(obj)
+    frames = np.arange(scene.frame_start, scene.frame_end + 1, 7, dtype=np.float64)
+    shares = []
+    fast, fast_rot = rig.hand_path(scene, obj, chain, frames, shares.append)
+    assert not shares  # (no frame stepped through)
+    con = obj.pose.bones["lhand"].constraints.new('COPY_ROTATION')
+    con.influence = 0.0
+    slow, slow_rot = rig.hand_path(scene, obj, chain, frames, shares.append)
+    assert shares and 0.0 <= min(shares) and max(shares) < 1.0
+    np.testing.assert_allclose(fast, slow, atol=1e-6)
+    np.testing.assert_allclose(fast_rot, slow_rot, atol=1e-6)
+
+
 # --- report texts ----------------------------------------------------------------------------------------------
 
 class Reports:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from typing import NamedTuple
 
 import bpy
@@ -196,13 +197,24 @@ def target_name(obj: bpy.types.Object) -> str:
     return f"{obj.name}_hand_target"
 
 
-def hand_path(scene: bpy.types.Scene, obj: bpy.types.Object, chain: RigChain, frames: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """World positions ``(F, 3)`` of the hand bone's tail and its world rotations ``(F, 3, 3)`` on ``frames``."""
-    from .sampling import sample_scene
+def hand_path(scene: bpy.types.Scene, obj: bpy.types.Object, chain: RigChain, frames: np.ndarray,
+              progress: Callable[[float], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """World positions ``(F, 3)`` of the hand bone's tail and its world rotations ``(F, 3, 3)`` on ``frames``:
+    from the keys where they alone pose the hand (no ``frame_set``), else sampled frame by frame (``progress``
+    gets the share done)."""
+    from ..core.chain import pose_matrices
+    from . import sampling
 
-    worlds, pose, _basis = sample_scene(scene, frames, [obj], obj, [chain.hand])
-    hand = worlds[:, 0] @ pose[:, 0]  # (F, 4, 4) hand bone in world space
+    path = sampling.bone_path(obj, chain.hand)
+    if sampling.pose_keys_are_exact(obj, path):
+        rests = np.array([obj.data.bones[n].matrix_local for n in path], dtype=np.float64)
+        pose = pose_matrices(rests, sampling.pose_basis_matrices(obj, path, frames))[:, -1]
+        hand = sampling.object_basis_matrices(obj, frames) @ pose
+    else:
+        worlds, pose, _basis = sampling.sample_scene(
+            scene, frames, [obj], obj, [chain.hand],
+            progress=None if progress is None else (lambda i: progress(i / max(1, len(frames)))))
+        hand = worlds[:, 0] @ pose[:, 0]  # (F, 4, 4) hand bone in world space
     length = obj.data.bones[chain.hand].length
     tails = hand[:, :3, 3] + length * hand[:, :3, 1]  # the tail lies along the bone's local Y axis
     rot = hand[:, :3, :3] / np.linalg.norm(hand[:, :3, :3], axis=-2, keepdims=True)
@@ -221,7 +233,8 @@ def _drop_animation(empty: bpy.types.Object) -> None:
 
 
 def add_target(obj: bpy.types.Object, chain: RigChain, collection: bpy.types.Collection, *,
-               scene: bpy.types.Scene | None = None, frames: np.ndarray | None = None) -> tuple[bpy.types.Object, bool]:
+               scene: bpy.types.Scene | None = None, frames: np.ndarray | None = None,
+               progress: Callable[[float], None] | None = None) -> tuple[bpy.types.Object, bool]:
     """Put an Empty at the hand bone's tail, oriented like the hand bone, and make it ``obj``'s target.
 
     The Empty ``<armature>_hand_target`` is reused when it exists (its old keys are dropped), else it
@@ -250,7 +263,7 @@ def add_target(obj: bpy.types.Object, chain: RigChain, collection: bpy.types.Col
     if frames is not None and scene is not None and len(frames):
         from .animation import key_transform_path
 
-        tails, rot = hand_path(scene, obj, chain, np.asarray(frames, dtype=np.float64))
+        tails, rot = hand_path(scene, obj, chain, np.asarray(frames, dtype=np.float64), progress)
         empty.matrix_world = np.eye(4).tolist()
         key_transform_path(empty, np.asarray(frames, dtype=np.float64), tails, rot)
     else:

@@ -112,6 +112,28 @@ def object_keys_are_exact(obj: bpy.types.Object) -> bool:
     return deltas == ((0, 0, 0), (0, 0, 0), (1, 1, 1), (1, 0, 0, 0))
 
 
+def bone_path(obj: bpy.types.Object, name: str) -> list[str]:
+    """Bone names from the root down to ``name`` (inclusive); empty for ``name == ""``."""
+    out = []
+    bone = obj.data.bones.get(name) if name else None
+    while bone is not None:
+        out.append(bone.name)
+        bone = bone.parent
+    return out[::-1]
+
+
+def pose_keys_are_exact(obj: bpy.types.Object, bones: Sequence[str]) -> bool:
+    """True when the armature's pose of ``bones`` follows from its action's keys alone."""
+    if not object_keys_are_exact(obj):
+        return False
+    for name in bones:
+        pb = obj.pose.bones[name]
+        b = obj.data.bones[name]
+        if len(pb.constraints) or not b.use_inherit_rotation or b.inherit_scale != 'FULL' or not b.use_local_location:
+            return False
+    return True
+
+
 def object_basis_matrices(obj: bpy.types.Object, frames: np.ndarray) -> np.ndarray:
     """``(F, 4, 4)`` local matrices of ``obj`` from its keys (world matrices when it has no parent)."""
     action = _active_action(obj)

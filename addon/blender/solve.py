@@ -55,28 +55,6 @@ class ChainInputs(NamedTuple):
     side_basis: np.ndarray | None = None
 
 
-def _ancestors(obj: bpy.types.Object, name: str) -> list[str]:
-    """Bone names from the root down to ``name`` (inclusive); empty for ``name == ""``."""
-    out = []
-    bone = obj.data.bones.get(name) if name else None
-    while bone is not None:
-        out.append(bone.name)
-        bone = bone.parent
-    return out[::-1]
-
-
-def _keys_are_exact(obj: bpy.types.Object, bones: list[str]) -> bool:
-    """True when the armature's pose of ``bones`` follows from its action's keys alone."""
-    if not sampling.object_keys_are_exact(obj):
-        return False
-    for name in bones:
-        pb = obj.pose.bones[name]
-        b = obj.data.bones[name]
-        if len(pb.constraints) or not b.use_inherit_rotation or b.inherit_scale != 'FULL' or not b.use_local_location:
-            return False
-    return True
-
-
 def _hinge_bones(rig: RigChain) -> str:
     return f"{rig.ik_bones[-2]}|{rig.ik_bones[-1]}"
 
@@ -359,11 +337,11 @@ def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarr
     rig = resolve_chain(obj)
     target = check_target(obj) if use_target else None
     frames = np.asarray(frames, dtype=np.float64)
-    ancestors = _ancestors(obj, rig.base)
+    ancestors = sampling.bone_path(obj, rig.base)
     side = _sampled_side_bones(obj, rig)
     p = len(rig.path)
-    if _keys_are_exact(obj, ancestors + list(rig.path) + side) and (target is None
-                                                                   or sampling.object_keys_are_exact(target)):
+    exact = sampling.pose_keys_are_exact(obj, ancestors + list(rig.path) + side)
+    if exact and (target is None or sampling.object_keys_are_exact(target)):
         arm_world = sampling.object_basis_matrices(obj, frames)
         basis = sampling.pose_basis_matrices(obj, ancestors + list(rig.path) + side, frames)
         rests = np.array([obj.data.bones[n].matrix_local for n in ancestors], dtype=np.float64)
