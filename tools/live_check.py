@@ -8,7 +8,8 @@
 Installs the zip, imports the clip (the scene takes the file's 120 fps), puts a target on the hand's
 path 3 cm higher (``delta_location``: the bake reaches it on every frame), turns Live on and changes the
 frame the ways a user does: ``screen.frame_offset`` (Up/Down Arrow), ``anim.change_frame`` in the
-timeline (a scrub), playback (``screen.animation_play``, then stop). After each, once Blender has
+timeline (a scrub), playback (``screen.animation_play``, then stop), and as a script's timer does (both
+operators called plainly, without an undo push, twice in one call). After each, once Blender has
 finished the frame change, the hand must be on the target. Then, with the Empty active (the user
 selected it to move it): Solve Frame and Bake run on its armature, the Bake's redo panel holds the real
 range, and one undo hides the bake's report. (ui_screenshot.py --select-target shows that the panels
@@ -74,6 +75,8 @@ class Checker:
             self.do_import, self.add_target, self.live_on, self.settle("live on, frame 30"),
             self.frame_offset, self.settle("screen.frame_offset +30"),
             self.change_frame, self.settle("anim.change_frame 200 (timeline)"),
+            self.script_offset, self.settle("a script's timer: screen.frame_offset +1 twice"),
+            self.script_change, self.settle("a script's timer: anim.change_frame 150"),
             self.play, self.during_playback, self.stop, self.settle("playback stopped"),
             self.select_target, self.solve_with_target_active, self.bake_with_target_active,
             self.undo_bake, self.after_undo]
@@ -170,6 +173,20 @@ class Checker:
     def change_frame(self) -> bool:
         result = call(bpy.ops.anim.change_frame, frame=200, area_type='DOPESHEET_EDITOR')
         self.check("anim.change_frame finished", result == {'FINISHED'}, sorted(result))
+        return True
+
+    def script_offset(self) -> bool:
+        """A script's timer steps the frame twice in one call, without an undo push (no click)."""
+        for _ in range(2):
+            with bpy.context.temp_override(**override()):
+                result = bpy.ops.screen.frame_offset(delta=1)
+        self.check("a script's screen.frame_offset finished", result == {'FINISHED'}, sorted(result))
+        return True
+
+    def script_change(self) -> bool:
+        with bpy.context.temp_override(**override('DOPESHEET_EDITOR')):
+            result = bpy.ops.anim.change_frame(frame=150)
+        self.check("a script's anim.change_frame finished", result == {'FINISHED'}, sorted(result))
         return True
 
     def play(self) -> bool:
