@@ -18,7 +18,7 @@ NUMPY_MISSING = ("Mocap IK needs numpy, which this Blender's Python does not hav
                  "(apt-get install python3-numpy on Debian/Ubuntu builds) and restart Blender")
 #: The same, cut into lines that fit a 230 px sidebar.
 NUMPY_MISSING_LINES = ("numpy is missing: Mocap IK", "cannot work without it.", "Install it and restart:",
-                       "apt-get install python3-numpy", "(Debian/Ubuntu Blender builds)")
+                       "apt-get install", "python3-numpy", "(Debian/Ubuntu builds)")
 
 
 def missing() -> str:

@@ -18,6 +18,8 @@ from .operators import armature_of
 
 #: Characters per label line that fit the default sidebar width.
 LINE_CHARS = 30
+#: The end of a helper bone's role (``blender.rig.RIDES_ALONG``: spelled here, the panel must not import bpy logic)
+RIDES_ALONG = "(rides along)"
 
 
 class _MocapIKPanel:
@@ -76,12 +78,22 @@ class VIEW3D_PT_mocap_ik(_MocapIKPanel, bpy.types.Panel):
             box.label(text="Chain not looked up yet", icon='QUESTION')
             box.operator("mocap_ik.detect_axes", text="Find Chain", icon='VIEWZOOM')
         else:
+            col = box.column(align=True)
+            greyed = False
             for item in settings.chain_bones:
-                split = box.split(factor=0.45)
-                # a fixed bone (the clavicle) or a twist/helper bone keeps its motion: shown greyed
-                split.active = not (item.fixed or item.role.endswith("(rides along)"))
-                split.label(text=item.role)
-                split.label(text=item.bone, icon='LOCKED' if item.fixed else 'BONE_DATA')
+                if item.fixed or item.role.endswith(RIDES_ALONG):
+                    # a fixed bone (the clavicle) or a twist/helper bone keeps its motion: greyed, the whole row
+                    # for its name (helper names are the longest: DEF-shoulder_blade.L)
+                    row = col.row()
+                    row.active = greyed = True
+                    row.label(text=item.bone, icon='LOCKED' if item.fixed else 'BONE_DATA')
+                    continue
+                col.label(text=f"{item.role}:")  # (the role above its bone: the bone gets the whole row)
+                col.label(text=item.bone, icon='BONE_DATA')
+            if greyed:
+                row = col.row()
+                row.active = False
+                row.label(text="Greyed: keeps its motion", icon='INFO')
         col = layout.column(align=True)
         col.label(text="Target")
         col.prop(settings, "target", text="")
@@ -89,10 +101,12 @@ class VIEW3D_PT_mocap_ik(_MocapIKPanel, bpy.types.Panel):
 
 
 class VIEW3D_PT_mocap_ik_solver(_ArmaturePanel, bpy.types.Panel):
-    """Solver settings."""
+    """Solver settings (closed at first: the defaults bake; Bake and its report stay in view above)."""
 
     bl_label = "Solver"
     bl_parent_id = "VIEW3D_PT_mocap_ik"
+    bl_options = {'DEFAULT_CLOSED'}
+    bl_order = 3
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
@@ -139,6 +153,7 @@ class VIEW3D_PT_mocap_ik_solve(_ArmaturePanel, bpy.types.Panel):
 
     bl_label = "Solve and Bake"
     bl_parent_id = "VIEW3D_PT_mocap_ik"
+    bl_order = 1
 
     def draw(self, context: bpy.types.Context) -> None:
         from . import live
@@ -159,22 +174,22 @@ class VIEW3D_PT_mocap_ik_solve(_ArmaturePanel, bpy.types.Panel):
         row.prop(context.scene, "frame_start", text="Start")
         row.prop(context.scene, "frame_end", text="End")
         col.operator("mocap_ik.bake", icon='KEYINGSET')
+        if report_is_current(obj):  # (directly under Bake: where the eye is after pressing it)
+            _draw_report(layout, settings.last_bake)
         row = layout.row()
         row.enabled = settings.original_action is not None
         row.operator("mocap_ik.restore_original", icon='LOOP_BACK')
-        if report_is_current(obj):
-            _draw_report(layout, settings.last_bake)
 
 
 class MOCAP_IK_UL_edits(bpy.types.UIList):
-    """The edit stack: target, window and blends per row (later rows apply on top of earlier ones)."""
+    """The edit stack: name and window per row (later rows apply on top of earlier ones)."""
 
     def draw_item(self, _context, layout, _data, item, _icon, _active_data, _active_propname, _index=0) -> None:
-        row = layout.row(align=True)
-        row.active = item.influence > 0.0 and item.target is not None
-        target = item.target.name if item.target is not None else "no target"
-        row.label(text=target, icon='EMPTY_AXIS' if item.target is not None else 'ERROR')
-        row.label(text=f"{item.frame_start}-{item.frame_end} ({item.blend_in}/{item.blend_out})")
+        split = layout.split(factor=0.55, align=True)
+        split.active = item.influence > 0.0 and item.target is not None
+        # the edit's name and its window (its target and blends are below the list, for the selected edit)
+        split.label(text=item.name, icon='EMPTY_AXIS' if item.target is not None else 'ERROR')
+        split.label(text=f"{item.frame_start}-{item.frame_end}")
 
 
 class VIEW3D_PT_mocap_ik_edits(_ArmaturePanel, bpy.types.Panel):
@@ -182,6 +197,7 @@ class VIEW3D_PT_mocap_ik_edits(_ArmaturePanel, bpy.types.Panel):
 
     bl_label = "Edits"
     bl_parent_id = "VIEW3D_PT_mocap_ik"
+    bl_order = 2
 
     def draw(self, context: bpy.types.Context) -> None:
         layout = self.layout
@@ -260,7 +276,7 @@ def _draw_report(layout: bpy.types.UILayout, report) -> None:
     op.frame = report.worst_frame
 
 
-classes = (VIEW3D_PT_mocap_ik, VIEW3D_PT_mocap_ik_solver, VIEW3D_PT_mocap_ik_hinges, VIEW3D_PT_mocap_ik_solve,
-           MOCAP_IK_UL_edits, VIEW3D_PT_mocap_ik_edits)
+classes = (VIEW3D_PT_mocap_ik, VIEW3D_PT_mocap_ik_solve, MOCAP_IK_UL_edits, VIEW3D_PT_mocap_ik_edits,
+           VIEW3D_PT_mocap_ik_solver, VIEW3D_PT_mocap_ik_hinges)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -135,7 +135,7 @@ def test_without_numpy_the_addon_registers_and_every_entry_point_says_what_to_in
     for op in ("import_bvh", "add_target", "detect_axes", "solve_frame", "bake", "add_edit", "bake_edits"):
         assert result[op] == "OK", f"{op}: {result[op]}"
     assert result["chain_error"] == "OK"
-    assert "apt-get install python3-numpy" in result["panel"] and "OPERATOR" not in result["panel"], result["panel"]
+    assert "apt-get install | python3-numpy" in result["panel"] and "OPERATOR" not in result["panel"], result["panel"]
     assert result["subpanels"] == [False, False, False, False]
     assert "apt-get install python3-numpy" in result["preferences"], result["preferences"]  # Preferences > Add-ons
     assert result["numpy_imported"] is False
@@ -382,12 +382,12 @@ def test_panel_lists_the_chain_without_resolving_it_in_draw(monkeypatch):
     monkeypatch.setattr(rig, "resolve_chain", lambda *a, **k: calls.append(1) or original(*a, **k))
     texts = _texts()
     assert not calls, "draw() resolved the chain"
-    assert ("label", "Thorax") in texts and ("label", "thorax") in texts and ("label", "lhand") in texts
+    assert ("label", "Thorax:") in texts and ("label", "thorax") in texts and ("label", "lhand") in texts
     rows = {row.role: (row.bone, row.fixed) for row in obj.mocap_ik.chain_bones}
     assert rows["Clavicle"] == ("lclavicle", True) and rows["Shoulder"] == ("lhumerus", False), rows
     obj.mocap_ik.chain = 'LEFT_ARM'  # a change of settings updates the stored rows
     texts = _draw("VIEW3D_PT_mocap_ik")
-    assert ("label", "Thorax") not in texts and ("label", "Shoulder") in texts
+    assert ("label", "Thorax:") not in texts and ("label", "Shoulder:") in texts
     assert bpy.context.object == obj
 
 

@@ -17,7 +17,8 @@ from pathlib import Path
 from conftest import ROOT
 from helpers import blender_binary, build_legacy_zip, requires_blender_and_xvfb, run_windowed, windowed_env
 
-PANELS = ("VIEW3D_PT_mocap_ik", "VIEW3D_PT_mocap_ik_solver", "VIEW3D_PT_mocap_ik_solve", "VIEW3D_PT_mocap_ik_edits")
+#: the panels open at first (the Solver settings start closed, below Bake and the Edits)
+PANELS = ("VIEW3D_PT_mocap_ik", "VIEW3D_PT_mocap_ik_solve", "VIEW3D_PT_mocap_ik_edits")
 TIMEOUT = 150  # seconds for the whole child run; the script itself gives up after --timeout
 SCREEN = "1280x1024x24"
 

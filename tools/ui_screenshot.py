@@ -33,7 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import windowed  # noqa: E402  (tools/windowed.py, shared with undo_check.py)
 
 CATEGORY = "Mocap IK"
-PANELS = ("VIEW3D_PT_mocap_ik", "VIEW3D_PT_mocap_ik_solver", "VIEW3D_PT_mocap_ik_solve", "VIEW3D_PT_mocap_ik_edits")
+#: the panels open at first (the Solver settings start closed, below Bake and the Edits)
+PANELS = ("VIEW3D_PT_mocap_ik", "VIEW3D_PT_mocap_ik_solve", "VIEW3D_PT_mocap_ik_edits")
 TICK = 0.25  # seconds between timer steps
 DRAG_OFFSETS = (0, -1, 1, -2, 2, -4, 4)  # pixels around the computed edge of the sidebar
 MAX_ERRORS = 20  # draw() exceptions kept in the report (a broken panel raises on every redraw)
