@@ -7,9 +7,9 @@
 
 Each clip is imported, gets a target (the original hand path moved by ``--target-offset``, or the
 path in ``--target-path``), is baked, and is written to ``<output>/<clip>.bvh|.blend|.json``. With
-``--jobs N`` (default 1) the clips run in N Blender worker processes, one clip at a time each, so a
-crash loses only the clip it happened on (that worker is replaced); ``--jobs 0`` runs them in this
-process. At the end ``<output>/summary.json`` is written and a table printed on stdout; progress goes
+``--jobs N`` (default: one per core, at most 8) the clips run in N Blender worker processes, one clip at
+a time each, so a crash loses only the clip it happened on (that worker is replaced); ``--jobs 0`` runs
+them in this process. At the end ``<output>/summary.json`` is written and a table printed on stdout; progress goes
 to stderr, one line per finished clip. Exit status: 0 every clip worked (or was skipped by
 ``--resume``), 1 some failed (each named with its reason), 2 a usage error or an output folder that
 cannot be written. With ``--allow-failed-clips`` (render farms) a clip that fails is a result, not a
@@ -43,6 +43,9 @@ CRASH_ENV = "MOCAP_IK_TEST_CRASH_CLIP"
 _cli_handles: list = []
 #: A worker's own log file (the batch tells it, so a worker whose batch was killed removes it and its folder).
 WORKER_LOG_ENV = "MOCAP_IK_WORKER_LOG"
+#: --jobs by default: one worker per core (the fastest on every machine measured), at most this many
+MAX_DEFAULT_JOBS = 8
+DEFAULT_JOBS = max(1, min(os.cpu_count() or 1, MAX_DEFAULT_JOBS))
 #: the variables that set how many threads numpy's BLAS (OpenBLAS, MKL, OpenMP) runs in a worker
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 #: Seconds a worker gets to finish cleanly after SIGTERM before it is killed.
@@ -137,8 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="any other setting of obj.mocap_ik by its property name (repeatable)")
     bake.add_argument("--output", required=True, metavar="DIR", help="folder for the outputs and summary.json")
     bake.add_argument("--format", default="bvh,json", help="outputs per clip: bvh, blend, json (comma separated)")
-    bake.add_argument("--jobs", type=int, default=1,
-                      help="Blender worker processes, each clip in one of them (0: in this process)")
+    bake.add_argument("--jobs", type=int, default=DEFAULT_JOBS,
+                      help=f"Blender worker processes, each clip in one of them (0: in this process; default: "
+                           f"this machine's cores, at most {MAX_DEFAULT_JOBS}: {DEFAULT_JOBS})")
     bake.add_argument("--clips-per-process", type=int, default=0, metavar="K",
                       help="start a fresh worker after K clips (default 0: never; 1: one Blender per clip)")
     bake.add_argument("--resume", action="store_true",

@@ -626,3 +626,7 @@ def test_workers_share_out_the_cores_to_numpy(tmp_path, monkeypatch):
     assert seen[0]["OPENBLAS_NUM_THREADS"] == str(max(1, (os.cpu_count() or 1) // 2))
     assert seen[0]["OMP_NUM_THREADS"] == "3"
     assert cli.BLAS_THREADS == ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+    seen.clear()  # without --jobs: one worker per core (at most 8), the fastest measured
+    assert _main(["bake", clip, "--target-offset", "0,0,0", "--output", tmp_path / "out2"]) != 0 and seen
+    assert seen[0]["OPENBLAS_NUM_THREADS"] == str(max(1, (os.cpu_count() or 1) // cli.DEFAULT_JOBS))
+    assert cli.DEFAULT_JOBS == max(1, min(os.cpu_count() or 1, 8))
