@@ -65,7 +65,7 @@ class Checker:
         self.bad = Path(tempfile.mkdtemp(prefix="browser_check_")) / "bad.bvh"
         self.bad.write_text(BAD)
         self.steps: list[Callable[[], bool]] = []
-        for n in range(args.rounds):
+        for _round in range(args.rounds):
             self.steps += [self.failed_import, self.open_browser, self.pick_and_import]
         self.round = 0
         self.ticks = 0
