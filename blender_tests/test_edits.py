@@ -17,7 +17,7 @@ from helpers import count_data
 pytestmark = requires_bpy
 SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
 OFFSET = np.array([0.0, -0.05, 0.03])  # metres: the "cup" is 5 cm forward and 3 cm up from the hand path
-#: float32 keys add up to ~1e-6 m to what the solver reached (see the README's demo figures)
+#: float32 keys add up to ~1e-6 m to what the solver reached (see docs/demo.md)
 KEY_SLACK_M = 2e-6
 
 

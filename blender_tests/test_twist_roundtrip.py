@@ -11,7 +11,7 @@ Two ways of picking the bones, both with the design notes' pass rule (roundtrip_
 - ``chain``: the design notes' own words: the anatomical chain the add-on resolves (thorax, shoulder, elbow,
   wrist and the fixed bones between them), its ball joints perturbed in (a), its IK bones' keys deleted in (b).
 
-Cases that fail are strict xfail with the reason measured (also in the README's benchmark table).
+Cases that fail are strict xfail with the reason measured.
 """
 
 from __future__ import annotations
