@@ -9,6 +9,8 @@ import pytest
 from conftest import ROOT, requires_bpy
 
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+#: a file of the repository a doc names (``tools/demo.py``)
+PATH = r"(?<![\w./-])((?:tools|benchmarks|blender_tests|sample_bvh|addon)/[\w/.-]+\.\w+)"
 #: the README is a newcomer's page, the rest lives in docs/
 README_BYTES = 12 * 1024
 
@@ -32,7 +34,7 @@ def test_links_and_paths_point_at_files():
             if target.startswith(("http://", "https://")):
                 continue
             assert (doc.parent / target).exists(), f"{doc.name}: link to {target}"
-        for path in re.findall(r"(?<![\w./-])((?:tools|benchmarks|blender_tests|sample_bvh|addon)/[\w/.-]+\.\w+)", text):
+        for path in re.findall(PATH, text):
             if "<" in path or "*" in path or re.search(r"[A-Z]{2,}", path):  # (a placeholder: bench_NAME.py)
                 continue
             assert (ROOT / path).exists() or (ROOT / "addon" / path).exists(), f"{doc.name}: {path}"
