@@ -154,6 +154,12 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--strict", action="store_true",
                       help="fail a clip whose file disagrees with its header (a 'Frames:' count other than the rows "
                            "that follow: a truncated file) instead of baking the rows there are, with a warning")
+    bake.add_argument("--keys", choices=("every-frame", "sparse"), default=None,
+                      help="which frames the bake keys (default every-frame; sparse: as few as keep the hand within "
+                           "--key-tolerance of the every-frame bake's, every chain bone within 1 deg)")
+    bake.add_argument("--key-tolerance", type=float, default=None, metavar="MM",
+                      help="sparse keys: the hand within this of the every-frame bake's hand, mm per 1.7 m of body "
+                           "(default 0.5)")
     bake.add_argument("--joint-positions", default="AUTO", choices=("AUTO", "REPLACE", "ADD", "IGNORE"),
                       help="how the import reads the joints' position channels (default AUTO: as the file's values "
                            "show; REPLACE: the joint's translation, ADD: a displacement from its OFFSET, IGNORE: the "
@@ -234,6 +240,12 @@ def _options(args: argparse.Namespace) -> dict:
         value = getattr(args, name)
         if value is not None:
             settings[name] = value
+    if args.keys is not None:
+        settings["key_mode"] = "SPARSE" if args.keys == "sparse" else "EVERY_FRAME"
+    if args.key_tolerance is not None:
+        if not args.key_tolerance > 0:
+            raise UsageError(f"--key-tolerance must be > 0, got {args.key_tolerance}")
+        settings["key_tolerance"] = args.key_tolerance
     for name in ("damping", "tolerance", "angle_tolerance"):
         if name in settings and not settings[name] > 0:
             raise UsageError(f"--{name.replace('_', '-')} must be > 0, got {settings[name]}")

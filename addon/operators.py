@@ -196,6 +196,9 @@ def store_report(settings, report: dict, *, static_target: bool) -> None:
     out.max_beyond_mm = report.get("max_beyond_reach_mm", 0.0)
     out.held = report.get("held", 0)
     out.max_held_short_mm = report.get("max_held_short_mm", 0.0)
+    out.keys = report.get("keys", 0)
+    out.every_frame_keys = report.get("every_frame_keys", 0)
+    out.sparse_max_hand_mm = report.get("sparse_max_hand_mm", 0.0)
     out.findings = "\n".join(report["warnings"])
     out.static_target = static_target
 
@@ -213,6 +216,9 @@ def report_bake(op: bpy.types.Operator, report: dict, static: bool = False,
     if report["max_orientation_error_deg"] is not None:
         msg += f", {report['max_orientation_error_deg']:.3f}°"
     msg += f", {report['seconds']:.2f} s"
+    if report.get("keys"):
+        msg += (f"; {report['keys']} sparse keys of {report['every_frame_keys']}, the hand within "
+                f"{report['sparse_max_hand_mm']:.3f} mm of the every-frame bake")
     clauses = finding_clauses(report)
     if not clauses:
         op.report({'INFO'}, msg)

@@ -173,6 +173,12 @@ class VIEW3D_PT_mocap_ik_solve(_ArmaturePanel, bpy.types.Panel):
         row = col.row(align=True)
         row.prop(context.scene, "frame_start", text="Start")
         row.prop(context.scene, "frame_end", text="End")
+        row = col.row(align=True)
+        row.prop(settings, "key_mode", expand=True)
+        if settings.key_mode == 'SPARSE':
+            col.prop(settings, "key_tolerance", text="Hand Tol. mm")
+            if settings.use_orientation:
+                col.prop(settings, "key_angle_tolerance", text="Hand Tol. °")
         col.operator("mocap_ik.bake", icon='KEYINGSET')
         if report_is_current(obj):  # (directly under Bake: where the eye is after pressing it)
             _draw_report(layout, settings.last_bake)
@@ -246,6 +252,9 @@ def _draw_report(layout: bpy.types.UILayout, report) -> None:
     if report.max_angle_deg >= 0.0:
         col.label(text=f"Max angle: {report.max_angle_deg:.3f}°")
     col.label(text=f"Time: {report.seconds:.2f} s")
+    if report.keys:
+        col.label(text=f"Keys: {report.keys} of {report.every_frame_keys}")
+        col.label(text=f"  hand within {report.sparse_max_hand_mm:.3f} mm")
     if report.unreachable:
         col = box.column(align=True)
         col.label(text=f"Out of reach: {report.unreachable}", icon='ERROR')

@@ -153,6 +153,12 @@ class MOCAP_IK_PG_bake_report(bpy.types.PropertyGroup):
                       "of the target")
     max_held_short_mm: FloatProperty(name="Held Short", description="How far short of the target Max Lean left the "
                                      "hand at most (mm)")
+    keys: IntProperty(name="Keys", description="Sparse keys: the keys the bake wrote on the chain's curves (0: "
+                      "every frame)")
+    every_frame_keys: IntProperty(name="Every-Frame Keys", description="Sparse keys: the keys a key on every frame "
+                                  "would have written")
+    sparse_max_hand_mm: FloatProperty(name="Sparse Hand Error", description="Sparse keys: the largest distance of "
+                                      "the hand, as Blender plays the keys, from the every-frame bake's hand (mm)")
     findings: StringProperty(name="Findings", description="What the solve found and the bake's notes, one per line "
                              "(scene frames)")
     show_findings: BoolProperty(name="Show Findings", description="Show what the solve found, line by line")
@@ -188,6 +194,20 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     use_joint_limits: BoolProperty(name="Joint Limits",
                                    description="Keep the elbow and wrist hinges from hyperextending",
                                    default=True)
+    key_mode: EnumProperty(name="Keys", description="Which frames a bake keys",
+                           items=(('EVERY_FRAME', "Every Frame", "A key on every frame for every chain bone"),
+                                  ('SPARSE', "Sparse", "As few keys as keep the hand within Key Tolerance of where "
+                                                       "the every-frame bake puts it, and every chain bone within "
+                                                       "1 deg of its every-frame rotation, on every frame, as "
+                                                       "Blender plays the keys (Bezier keys, one frame set per "
+                                                       "bone)")),
+                           default='EVERY_FRAME')
+    key_tolerance: FloatProperty(name="Key Tolerance", description="Sparse keys: how far the hand may be from the "
+                                 "every-frame bake's hand, millimetres per 1.7 m of body", default=0.5, min=0.001,
+                                 soft_max=10.0, precision=3)
+    key_angle_tolerance: FloatProperty(name="Key Angle", description="Sparse keys, with Orientation on: how far the "
+                                       "hand's rotation may be from the every-frame bake's, degrees", default=0.1,
+                                       min=0.001, soft_max=5.0, precision=3)
     use_twist_distribution: BoolProperty(name="Distribute Forearm Twist",
                                          description="Forearm twist bones between the elbow and the hand (roll "
                                                      "bones, split forearms) take a share of the solved wrist's "

@@ -630,3 +630,13 @@ def test_workers_share_out_the_cores_to_numpy(tmp_path, monkeypatch):
     assert _main(["bake", clip, "--target-offset", "0,0,0", "--output", tmp_path / "out2"]) != 0 and seen
     assert seen[0]["OPENBLAS_NUM_THREADS"] == str(max(1, (os.cpu_count() or 1) // cli.DEFAULT_JOBS))
     assert cli.DEFAULT_JOBS == max(1, min(os.cpu_count() or 1, 8))
+
+
+def test_sparse_keys_from_the_command_line(tmp_path):
+    """--keys sparse --key-tolerance reach the bake: each clip's JSON counts the sparse keys and the hand's error."""
+    out = tmp_path / "out"
+    argv = ["bake", SAMPLE, "--target-offset", "0,-0.05,0", "--output", out, "--jobs", "0", "--format", "json"]
+    assert _main([*argv, "--keys", "sparse", "--key-tolerance", "0.2"]) == 0
+    report = json.loads((out / f"{SAMPLE.stem}.json").read_text())["report"]
+    assert 0 < report["keys"] < report["every_frame_keys"] and report["sparse_max_hand_mm"] <= 0.2 * 1.02
+    assert _main([*argv, "--key-tolerance", "-1"]) == 2

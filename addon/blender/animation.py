@@ -205,6 +205,34 @@ def write_curves(obj: bpy.types.Object, action: bpy.types.Action, curves: Sequen
     return out
 
 
+def write_bezier_curve(obj: bpy.types.Object, action: bpy.types.Action, curve: tuple[str, int, str],
+                       frames: np.ndarray, values: np.ndarray, left: np.ndarray, right: np.ndarray,
+                       bezier: np.ndarray) -> bpy.types.FCurve:
+    """Write one F-curve with keys at ``frames`` ``(N,)``: ``values``, FREE handles at ``left`` / ``right`` ``(N, 2)``
+    (absolute frame, value), BEZIER interpolation where ``bezier`` ``(N,)`` is True, else LINEAR. An F-curve that
+    already exists for the same path and index is replaced."""
+    fcurves, bag = _containers(obj, action, create=True)
+    old = fcurves.find(curve[0], index=curve[1])
+    if old is not None:
+        remove_fcurves(obj, action, [old])
+    fc = _CurveFactory(fcurves, bag).new(*curve)
+    points = fc.keyframe_points
+    n = len(frames)
+    points.add(n)
+    co = np.stack([np.asarray(frames, dtype=np.float64), np.asarray(values, dtype=np.float64)], axis=1)
+    points.foreach_set("co", co.astype(np.float32).ravel())
+    points.foreach_set("handle_left", np.asarray(left, dtype=np.float32).ravel())
+    points.foreach_set("handle_right", np.asarray(right, dtype=np.float32).ravel())
+    items = bpy.types.Keyframe.bl_rna.properties["interpolation"].enum_items
+    ipo = np.where(np.asarray(bezier, dtype=bool), items["BEZIER"].value, items["LINEAR"].value)
+    points.foreach_set("interpolation", ipo.astype(_IPO_DTYPE))
+    free = bpy.types.Keyframe.bl_rna.properties["handle_left_type"].enum_items["FREE"].value
+    types = np.full(n, free, dtype=_IPO_DTYPE)
+    points.foreach_set("handle_left_type", types)
+    points.foreach_set("handle_right_type", types)
+    return fc
+
+
 def key_transform_path(obj: bpy.types.Object, frames: np.ndarray, locations: np.ndarray,
                        rotations: np.ndarray | None = None, *, name: str = "") -> bpy.types.Action:
     """Key ``obj`` (an Empty, say) along a path in one new action: location, and rotation as quaternions.

@@ -687,6 +687,11 @@ class BakeReport:
     held: int = 0
     max_held_short_mm: float = 0.0
     first_held_frames: list[int] = field(default_factory=list)
+    #: the Sparse key mode: keys written on the chain's curves, the keys every frame would have been, and the largest
+    #: distance (mm) of the hand as the keys play from the every-frame solve's hand (0, 0, 0: every frame keyed)
+    keys: int = 0
+    every_frame_keys: int = 0
+    sparse_max_hand_mm: float = 0.0
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))
@@ -756,18 +761,13 @@ def _solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.n
     return rotations, per_frame, findings  # type: ignore[return-value]
 
 
-def _write_bake(obj: bpy.types.Object, source: bpy.types.Action | None, new_action: bpy.types.Action,
-                rig: RigChain, rotations: np.ndarray, all_frames: np.ndarray, err_mm: np.ndarray) -> list[str]:
-    """Key the solved rotations (and the error property) into ``new_action``; frames outside keep the source's."""
-    return _write_runs(obj, source, new_action, rig, [(all_frames, rotations)], all_frames, err_mm)
-
-
 def _write_runs(obj: bpy.types.Object, source: bpy.types.Action | None, new_action: bpy.types.Action,
                 rig: RigChain, runs: list[tuple[np.ndarray, np.ndarray]], err_frames: np.ndarray,
-                err_mm: np.ndarray) -> list[str]:
+                err_mm: np.ndarray, sparse: SparseFit | None = None) -> list[str]:
     """Key the solved rotations of each run ``(frames (F_r,), rotations (F_r, n, 3, 3))`` into ``new_action``,
     each run continuous with the source's key before it; every source key outside the runs is kept as it is.
-    The error property is keyed on ``err_frames``."""
+    The error property is keyed on ``err_frames``. ``sparse`` (the Sparse key mode): each run keyed on the frames
+    it picks per bone instead of every frame."""
     warnings: list[str] = []
     curves: list[tuple[str, int, str]] = []
     per_run = []
@@ -776,10 +776,16 @@ def _write_runs(obj: bpy.types.Object, source: bpy.types.Action | None, new_acti
         curves = curves or c
         warnings += w
         per_run.append(cols)
+    spans = [(float(f[0]), float(f[-1])) for f, _r in runs]
+    if sparse is not None:
+        warnings += _write_sparse(obj, source, new_action, curves, runs, per_run, spans, sparse)
+        obj[ERROR_PROPERTY] = 0.0
+        animation.write_curves(obj, new_action, [(f'["{ERROR_PROPERTY}"]', 0, "Mocap IK")], err_frames,
+                               err_mm[:, None])
+        return warnings
     all_frames = np.concatenate([f for f, _r in runs])
     columns = [np.concatenate([cols[k] for cols in per_run]) for k in range(len(curves))]
-    merged = _merge_outside_range(obj, source, curves, columns, all_frames,
-                                  [(float(f[0]), float(f[-1])) for f, _r in runs])
+    merged = _merge_outside_range(obj, source, curves, columns, all_frames, spans)
     obj[ERROR_PROPERTY] = 0.0
     total = len(all_frames)
     inside_only = [(spec, v) for spec, f, v in merged if len(f) == total]
@@ -791,6 +797,95 @@ def _write_runs(obj: bpy.types.Object, source: bpy.types.Action | None, new_acti
             animation.write_curves(obj, new_action, [spec], f, v[:, None])
     animation.write_curves(obj, new_action, [(f'["{ERROR_PROPERTY}"]', 0, "Mocap IK")], err_frames, err_mm[:, None])
     return warnings
+
+
+class SparseFit:
+    """The Sparse key mode of one bake: per run, the frames to key on each bone (:func:`addon.core.sparse.fit_keys`)
+    such that the hand stays within ``key_tolerance`` (mm per 1.7 m of body) of the every-frame solve's hand, its
+    rotation within ``key_angle_tolerance`` where the bake solves it, and every bone within BONE_ANGLE, as Blender
+    plays the keys; it counts the keys and the largest hand error for the report."""
+
+    #: every chain bone within this of its every-frame rotation (radians)
+    BONE_ANGLE = float(np.radians(1.0))
+
+    def __init__(self, scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain) -> None:
+        s = obj.mocap_ik
+        self.scene, self.obj, self.rig = scene, obj, rig
+        bones = obj.data.bones
+        points = np.array([p for b in bones for p in (b.head_local, b.tail_local)], dtype=np.float64)
+        height = float(np.ptp(points, axis=0).max() * obj.matrix_world.median_scale) if len(points) else 1.0
+        self.tolerance = s.key_tolerance / 1000.0 / (scene.unit_settings.scale_length or 1.0) * height / 1.7
+        self.turn = float(np.radians(s.key_angle_tolerance)) if _uses_orientation(obj) else None
+        self.keys = self.every = 0
+        self.hand_mm = 0.0
+
+    def fit(self, frames: np.ndarray, curves: list[tuple[str, int, str]], columns: list[np.ndarray]
+            ) -> dict[str, np.ndarray]:
+        """The key frames (indices into ``frames``) of each bone of ``curves``."""
+        from ..core.kinematics import chain_arrays, forward_kinematics
+        from ..core.sparse import fit_keys
+
+        inputs = chain_inputs(self.scene, self.obj, frames, axes=_hinge_axes(self.obj, self.rig), use_target=False)
+        arrays = chain_arrays(inputs.chain, inputs.frames, 1.0)
+        names = list(dict.fromkeys(name for _p, _i, name in curves))
+        chans = [np.stack([c for (_p, _i, n), c in zip(curves, columns) if n == name], axis=1) for name in names]
+        modes = [self.obj.pose.bones[n].rotation_mode for n in names]
+        rotation = [lambda v, m=m: sampling.basis_matrix(np.zeros((len(v), 3)), v, np.ones((len(v), 3)), m)[:, :3, :3]
+                    for m in modes]
+        ik = [names.index(n) for n in self.rig.ik_bones]
+        twist = [k for k in range(len(names)) if k not in ik]  # (twist bones: every frame, the hand's FK has none)
+
+        def hand(rots: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:  # (the IK bones' rotations, in order)
+            pose = forward_kinematics(arrays, np.stack(rots, axis=1))
+            return pose.end, pose.rot[:, -1]
+
+        keys, hand_err, _bone_err = fit_keys([chans[k] for k in ik], [rotation[k] for k in ik], hand,
+                                              self.tolerance, self.BONE_ANGLE, self.turn)
+        out = {names[k]: key for k, key in zip(ik, keys)}
+        for k in twist:
+            out[names[k]] = np.arange(len(frames))
+        height_mm = 1000.0 * (self.scene.unit_settings.scale_length or 1.0)
+        self.hand_mm = max(self.hand_mm, hand_err * height_mm)
+        return out
+
+
+def _write_sparse(obj: bpy.types.Object, source: bpy.types.Action | None, new_action: bpy.types.Action,
+                  curves: list[tuple[str, int, str]], runs: list[tuple[np.ndarray, np.ndarray]],
+                  per_run: list[list[np.ndarray]], spans: list[tuple[float, float]], sparse: SparseFit) -> list[str]:
+    """The Sparse key mode's keys: each run's picked frames per bone with the handles that play the every-frame
+    curve's Hermite fit (:func:`addon.core.sparse.handles`), BEZIER (the run's last key LINEAR, to the source's next
+    key), merged with the source's keys outside the runs, as they are (LINEAR)."""
+    from ..core.sparse import handles, slopes
+
+    picked = [sparse.fit(frames_r, curves, cols) for (frames_r, _r), cols in zip(runs, per_run)]
+    for k, spec in enumerate(curves):
+        fc = animation.find_fcurve(obj, source, spec[0], spec[1]) if source is not None else None
+        src = animation.read_curve(fc) if fc is not None else np.empty((0, 2))
+        inside = np.zeros(len(src), dtype=bool)
+        for lo, hi in spans:
+            inside |= (src[:, 0] >= lo) & (src[:, 0] <= hi)
+        outside = src[~inside]
+        parts = [(outside[:, 0], outside[:, 1], np.stack([outside[:, 0], outside[:, 1]], 1),
+                  np.stack([outside[:, 0], outside[:, 1]], 1), np.zeros(len(outside), dtype=bool))]
+        for (frames_r, _r), cols, keys in zip(runs, per_run, picked):
+            idx = keys[spec[2]]
+            col = cols[k][:, None]
+            left, right = handles(idx, col, slopes(col))
+            f = frames_r[idx]
+            v = col[idx, 0]
+            bez = np.ones(len(idx), dtype=bool)
+            bez[-1] = False
+            parts.append((f, v, np.stack([f + left[:, 0, 0], left[:, 0, 1]], 1),
+                          np.stack([f + right[:, 0, 0], right[:, 0, 1]], 1), bez))
+        f = np.concatenate([p[0] for p in parts])
+        order = np.argsort(f, kind="stable")
+        animation.write_bezier_curve(obj, new_action, spec, f[order], np.concatenate([p[1] for p in parts])[order],
+                                     np.concatenate([p[2] for p in parts])[order],
+                                     np.concatenate([p[3] for p in parts])[order],
+                                     np.concatenate([p[4] for p in parts])[order])
+        sparse.keys += sum(len(keys[spec[2]]) for keys in picked)
+        sparse.every += sum(len(fr) for fr, _r in runs)
+    return []
 
 
 def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_end: int, *,
@@ -818,11 +913,13 @@ def bake(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: int, frame_
               solved: tuple[np.ndarray, dict[str, np.ndarray], list[str]]) -> list[str]:
         rotations, res, _findings = solved
         keyed, notes = _keyed_rig(obj, rig, rotations)
-        return _write_bake(obj, source, new_action, keyed, rotations, all_frames,
-                           res["position_error"] * metres * 1000.0) + notes
+        return _write_runs(obj, source, new_action, keyed, [(all_frames, rotations)], all_frames,
+                           res["position_error"] * metres * 1000.0, sparse) + notes
 
+    sparse = SparseFit(scene, obj, rig) if obj.mocap_ik.key_mode == 'SPARSE' else None
     (_rotations, res, findings), warnings = _bake_transaction(obj, solve, write)
-    return _store_report(scene, obj, rig, all_frames, res, findings, warnings, t0, _uses_orientation(obj))
+    return _store_report(scene, obj, rig, all_frames, res, findings, warnings, t0, _uses_orientation(obj),
+                         sparse=sparse)
 
 
 def _keyed_rig(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray) -> tuple[RigChain, list[str]]:
@@ -891,7 +988,7 @@ def _bake_transaction(obj: bpy.types.Object, solve: Callable[[bpy.types.Action |
 
 def _store_report(scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain, all_frames: np.ndarray,
                   res: dict[str, np.ndarray], findings: list[str], notes: list[str], t0: float, use_orientation: bool,
-                  edits: list[dict] | None = None) -> BakeReport:
+                  edits: list[dict] | None = None, sparse: SparseFit | None = None) -> BakeReport:
     """The :class:`BakeReport` of the solved ``all_frames``, also kept as JSON in ``obj.mocap_ik.report_json``.
 
     Its warnings are the solver's ``findings`` (one line each, scene frames), then the bake's own ``notes``; a
@@ -917,7 +1014,9 @@ def _store_report(scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain, 
         worst_frame=int(all_frames[int(np.argmax(err_mm))]), seconds=time.perf_counter() - t0,
         warnings=warnings + notes, edits=list(edits or []), held=int(held.sum()),
         max_held_short_mm=float(err_mm[held].max()) if held.any() else 0.0,
-        first_held_frames=[int(f) for f in all_frames[held][:FIRST_FRAMES]])
+        first_held_frames=[int(f) for f in all_frames[held][:FIRST_FRAMES]],
+        keys=sparse.keys if sparse is not None else 0, every_frame_keys=sparse.every if sparse is not None else 0,
+        sparse_max_hand_mm=sparse.hand_mm if sparse is not None else 0.0)
     obj.mocap_ik.report_json = report.to_json()
     return report
 
@@ -1100,12 +1199,13 @@ def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
             err[a:b] = res["position_error"] * metres * 1000.0
         keyed, notes = _keyed_rig(obj, rig, solved[0][1])
         warnings = _write_runs(obj, source, new_action, keyed, [(f, r) for f, r, _res, _w in solved], frames,
-                               err) + notes
+                               err, sparse) + notes
         for fc in influence_curves:  # keyed influence stays with the action that plays (the copy may lack it)
             if fc.id_data != new_action:
                 animation.copy_fcurve(obj, fc, new_action)
         return warnings
 
+    sparse = SparseFit(scene, obj, rig) if settings.key_mode == 'SPARSE' else None
     solved, warnings = _bake_transaction(obj, solve, write)
     res = {k: np.concatenate([r[k] for _f, _rot, r, _w in solved]) for k in solved[0][2]}
     solved_frames = np.concatenate([f for f, _rot, _r, _w in solved])
@@ -1125,4 +1225,4 @@ def bake_edits(scene: bpy.types.Scene, obj: bpy.types.Object, *,
         warnings.append(f"solved {len(runs)} separate runs of frames: " +
                         ", ".join(f"{int(frames[a])}-{int(frames[b - 1])}" for a, b in runs))
     return _store_report(scene, obj, rig, solved_frames, res, findings, warnings, t0, bool(res["oriented"].any()),
-                         listed)
+                         listed, sparse)

@@ -1,0 +1,126 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Sparse keys with an error bound on the hand (numpy only).
+
+A bake solves every frame; an animator who edits the result wants few keys. :func:`fit_keys` picks, per bone, the
+frames to key (one frame set for all of a bone's channels) so that the curves Blender plays between them keep
+the hand within a tolerance of the every-frame solve's hand and every bone within an angle of its every-frame
+rotation, on every frame.
+
+Between two keys ``a < b`` a channel is the cubic Hermite curve through the every-frame values at ``a`` and ``b``
+with the every-frame slopes there (central differences). Written as Bezier keys whose handles sit a third of the
+way to the neighbouring keys (``handle = key +- (b - a) / 3 * (1, slope)``), Blender's own F-curve evaluation is
+exactly that curve: the handles' frames make the Bezier's frame linear in its parameter, so its value is the
+Hermite polynomial (:func:`hermite` is the same evaluation). The fit starts from the range's first and last frame
+and adds, on each bone, a key where its segment holds the frame most over either bound, until no frame is; each
+round measures the hand through the chain's own forward kinematics (the caller's ``hand`` function).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from .transforms import rotation_angle
+
+__all__ = ["slopes", "hermite", "fit_keys", "handles"]
+
+#: rounds of adding keys before the fit gives up and keys every frame of what is still over a bound
+MAX_ROUNDS = 64
+
+
+def slopes(values: np.ndarray) -> np.ndarray:
+    """``(F, c)`` per-frame slopes of ``values`` ``(F, c)``: central differences, one-sided at the ends."""
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) < 2:
+        return np.zeros_like(v)
+    return np.gradient(v, axis=0)
+
+
+def hermite(keys: np.ndarray, values: np.ndarray, slope: np.ndarray) -> np.ndarray:
+    """``(F, c)``: every frame of ``values`` ``(F, c)`` as the curves through its rows ``keys`` (sorted frame
+    indices, the first and last included) play it: cubic Hermite with the slopes ``slope`` ``(F, c)`` at the keys."""
+    keys = np.asarray(keys, dtype=np.intp)
+    f = len(values)
+    idx = np.clip(np.searchsorted(keys, np.arange(f), side="right") - 1, 0, max(len(keys) - 2, 0))
+    a = keys[idx]
+    b = keys[np.minimum(idx + 1, len(keys) - 1)]
+    dt = np.maximum(b - a, 1).astype(np.float64)
+    t = ((np.arange(f) - a) / dt)[:, None]
+    t2, t3 = t * t, t * t * t
+    h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2
+    dt = dt[:, None]
+    out = h00 * values[a] + h10 * dt * slope[a] + h01 * values[b] + h11 * dt * slope[b]
+    out[keys] = values[keys]
+    return out
+
+
+def handles(keys: np.ndarray, values: np.ndarray, slope: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The Bezier handles ``(left, right)`` ``(K, c, 2)`` (frame offset from the key, value) of the keys that play
+    as :func:`hermite`: a third of the way to the neighbouring key, along the slope (at the ends, one frame)."""
+    keys = np.asarray(keys, dtype=np.float64)
+    gap = np.diff(keys)
+    before = np.concatenate([[1.0], gap])[:, None] / 3.0
+    after = np.concatenate([gap, [1.0]])[:, None] / 3.0
+    s = np.asarray(slope, dtype=np.float64)[keys.astype(np.intp)]
+    v = np.asarray(values, dtype=np.float64)[keys.astype(np.intp)]
+    left = np.stack([np.broadcast_to(-before, s.shape), v - s * before], axis=-1)
+    right = np.stack([np.broadcast_to(after, s.shape), v + s * after], axis=-1)
+    return left, right
+
+
+def fit_keys(channels: Sequence[np.ndarray], rotation: Sequence[Callable[[np.ndarray], np.ndarray]],
+             hand: Callable[[list[np.ndarray]], tuple[np.ndarray, np.ndarray]], tolerance: float, angle: float,
+             turn: float | None = None) -> tuple[list[np.ndarray], float, float]:
+    """Key frames per bone for ``channels`` (one ``(F, c)`` array of channel values per bone, every frame).
+
+    Args:
+        channels: each bone's every-frame channel values.
+        rotation: per bone, its channel values ``(F, c)`` to rotations ``(F, 3, 3)`` (its rotation mode).
+        hand: the bones' rotations (one ``(F, 3, 3)`` per bone) to the hand's position ``(F, 3)`` and world
+            rotation ``(F, 3, 3)``.
+        tolerance: the hand within this of the every-frame hand on every frame (hand's units).
+        angle: every bone within this of its every-frame rotation on every frame (radians).
+        turn: the hand's rotation within this of the every-frame hand's (radians; None: not bounded).
+
+    Returns:
+        ``(keys per bone (sorted frame indices), the largest hand error, the largest bone error)`` of the curves
+        that play between those keys (:func:`hermite`).
+    """
+    f = len(channels[0])
+    exact = [rot(c) for rot, c in zip(rotation, channels)]
+    target, target_rot = hand(exact)
+    grads = [slopes(c) for c in channels]
+    keys = [np.unique([0, f - 1]) for _c in channels]
+
+    def errors(keys: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+        played = [rot(hermite(k, c, g)) for rot, k, c, g in zip(rotation, keys, channels, grads)]
+        pos, rot = hand(played)
+        hand_err = np.linalg.norm(pos - target, axis=1)
+        over = hand_err / tolerance
+        if turn is not None:
+            over = np.maximum(over, rotation_angle(rot, target_rot) / turn)
+        return hand_err, [rotation_angle(p, e) for p, e in zip(played, exact)], over
+
+    for _round in range(MAX_ROUNDS + 1):
+        hand_err, bone_err, over = errors(keys)
+        worst = np.maximum(over, np.max([b / angle for b in bone_err], axis=0))
+        if not (worst > 1.0).any():
+            return keys, float(hand_err.max(initial=0.0)), float(np.max([b.max(initial=0.0) for b in bone_err]))
+        if _round == MAX_ROUNDS:  # (not expected: every frame keyed meets both bounds exactly)
+            keys = [np.union1d(k, np.flatnonzero(worst > 1.0)) for k in keys]
+            continue
+        for n, (k, b) in enumerate(zip(keys, bone_err)):
+            score = np.maximum(over, b / angle)
+            seg = np.clip(np.searchsorted(k, np.arange(f), side="right") - 1, 0, len(k) - 2)
+            bad = np.unique(seg[worst > 1.0])
+            add = []
+            for s in bad:
+                lo, hi = k[s] + 1, k[s + 1]
+                if hi <= lo:
+                    continue
+                add.append(lo + int(np.argmax(score[lo:hi])))
+            if add:
+                keys[n] = np.union1d(k, add)
+    hand_err, bone_err, _over = errors(keys)
+    return keys, float(hand_err.max(initial=0.0)), float(np.max([b.max(initial=0.0) for b in bone_err]))
