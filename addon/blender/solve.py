@@ -839,8 +839,10 @@ class SparseFit:
             pose = forward_kinematics(arrays, np.stack(rots, axis=1))
             return pose.end, pose.rot[:, -1]
 
+        exact = forward_kinematics(arrays, np.stack([rotation[k](chans[k]) for k in ik], axis=1))
+        levers = np.linalg.norm(exact.end[:, None] - exact.pos, axis=2)  # (F, n) each joint's distance to the hand
         keys, hand_err, _bone_err = fit_keys([chans[k] for k in ik], [rotation[k] for k in ik], hand,
-                                              self.tolerance, self.BONE_ANGLE, self.turn)
+                                              self.tolerance, self.BONE_ANGLE, self.turn, levers)
         out = {names[k]: key for k, key in zip(ik, keys)}
         for k in twist:
             out[names[k]] = np.arange(len(frames))

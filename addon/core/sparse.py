@@ -27,6 +27,8 @@ __all__ = ["slopes", "hermite", "fit_keys", "handles"]
 
 #: rounds of adding keys before the fit gives up and keys every frame of what is still over a bound
 MAX_ROUNDS = 64
+#: the fit keeps the errors this share inside the bounds (the keys are stored as float32)
+MARGIN = 0.98
 
 
 def slopes(values: np.ndarray) -> np.ndarray:
@@ -71,7 +73,7 @@ def handles(keys: np.ndarray, values: np.ndarray, slope: np.ndarray) -> tuple[np
 
 def fit_keys(channels: Sequence[np.ndarray], rotation: Sequence[Callable[[np.ndarray], np.ndarray]],
              hand: Callable[[list[np.ndarray]], tuple[np.ndarray, np.ndarray]], tolerance: float, angle: float,
-             turn: float | None = None) -> tuple[list[np.ndarray], float, float]:
+             turn: float | None = None, levers: np.ndarray | None = None) -> tuple[list[np.ndarray], float, float]:
     """Key frames per bone for ``channels`` (one ``(F, c)`` array of channel values per bone, every frame).
 
     Args:
@@ -82,6 +84,8 @@ def fit_keys(channels: Sequence[np.ndarray], rotation: Sequence[Callable[[np.nda
         tolerance: the hand within this of the every-frame hand on every frame (hand's units).
         angle: every bone within this of its every-frame rotation on every frame (radians).
         turn: the hand's rotation within this of the every-frame hand's (radians; None: not bounded).
+        levers: ``(F, bones)`` each bone's distance to the hand (hand's units): where the hand is over its bound,
+            only the bone that moves it most there (its error times its lever) gets a key (None: every bone).
 
     Returns:
         ``(keys per bone (sorted frame indices), the largest hand error, the largest bone error)`` of the curves
@@ -102,6 +106,8 @@ def fit_keys(channels: Sequence[np.ndarray], rotation: Sequence[Callable[[np.nda
             over = np.maximum(over, rotation_angle(rot, target_rot) / turn)
         return hand_err, [rotation_angle(p, e) for p, e in zip(played, exact)], over
 
+    tolerance, angle = MARGIN * tolerance, MARGIN * angle
+    turn = None if turn is None else MARGIN * turn
     for _round in range(MAX_ROUNDS + 1):
         hand_err, bone_err, over = errors(keys)
         worst = np.maximum(over, np.max([b / angle for b in bone_err], axis=0))
@@ -110,10 +116,16 @@ def fit_keys(channels: Sequence[np.ndarray], rotation: Sequence[Callable[[np.nda
         if _round == MAX_ROUNDS:  # (not expected: every frame keyed meets both bounds exactly)
             keys = [np.union1d(k, np.flatnonzero(worst > 1.0)) for k in keys]
             continue
+        # who moves the hand most where it is over: a bone's error times its lever (and, for the hand's rotation,
+        # the error itself); a bone over its own bound is refined there too
+        pull = np.stack([b * (levers[:, n] / tolerance if levers is not None else 1.0) +
+                         (b / turn if turn is not None else 0.0) for n, b in enumerate(bone_err)], axis=1)
+        lead = np.argmax(pull, axis=1)
         for n, (k, b) in enumerate(zip(keys, bone_err)):
-            score = np.maximum(over, b / angle)
+            needs = (b > angle) | ((over > 1.0) & ((lead == n) | (levers is None)))
+            score = np.where(needs, np.maximum(over, b / angle), 0.0)
             seg = np.clip(np.searchsorted(k, np.arange(f), side="right") - 1, 0, len(k) - 2)
-            bad = np.unique(seg[worst > 1.0])
+            bad = np.unique(seg[needs])
             add = []
             for s in bad:
                 lo, hi = k[s] + 1, k[s + 1]

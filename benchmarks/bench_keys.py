@@ -1,0 +1,122 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Benchmark: sparse keys against the every-frame bake, through the operators, on the shared clips.
+
+    python3 build.py bench keys [-- --frames 900 --dir ../shared/bvh --tolerance 0.5 --doc]
+
+For every clip and both chains (LEFT_ARM position only, THORAX with orientation): import, Add Target along the hand's
+path moved 5 cm forward and 3 cm up, bake with a key on every frame, then again with *Keys: Sparse*. Each bake's hand
+and chain bones are read back as Blender plays the keys (``frame_set`` on every frame), and the sparse bake is
+compared with the every-frame one: the hand's largest distance (mm per 1.7 m of body), the chain bones' largest
+turn (deg), the keys on the chain's rotation curves against every frame's, and the bake times. The figures the
+issue asks for: every clip within 0.5 mm and 1 deg, at least 8x fewer keys over all clips, the fit adding at most
+50% to the bake's time. Not a test: nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from common import doc_header, quiet, write_doc_section  # noqa: E402
+
+OFFSET = (0.0, -0.05, 0.03)
+
+
+def bake(path: Path, chain: str, mode: str, frames: int, tolerance: float) -> dict:
+    import bpy
+
+    from addon.blender import animation
+    from addon.blender.rig import resolve_chain
+
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    with quiet():
+        assert bpy.ops.mocap_ik.import_bvh(filepath=str(path)) == {'FINISHED'}
+    obj = bpy.context.object
+    scene = bpy.context.scene
+    scene.frame_end = min(scene.frame_end, scene.frame_start + frames - 1)
+    s = obj.mocap_ik
+    s.chain, s.use_orientation, s.key_mode, s.key_tolerance = chain, chain == "THORAX", mode, tolerance
+    with quiet():
+        assert bpy.ops.mocap_ik.add_target(placement='PATH') == {'FINISHED'}
+    s.target.delta_location = OFFSET
+    t0 = time.perf_counter()
+    with quiet():
+        assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
+    seconds = time.perf_counter() - t0
+    rig = resolve_chain(obj)
+    hand, basis = [], []
+    for f in range(scene.frame_start, scene.frame_end + 1):
+        scene.frame_set(f)
+        hand.append(np.array(obj.matrix_world @ obj.pose.bones[rig.hand].tail))
+        basis.append([np.array(obj.pose.bones[b].matrix_basis.to_3x3()) for b in rig.ik_bones])
+    lo, hi = scene.frame_start, scene.frame_end  # (the keys in the baked range; outside, the clip's own stay)
+    keys = sum(int(((co[:, 0] >= lo) & (co[:, 0] <= hi)).sum())
+               for co in (animation.read_curve(fc) for fc in animation.iter_fcurves(obj, obj.animation_data.action)
+                          if "rotation" in fc.data_path and any(f'"{b}"' in fc.data_path for b in rig.ik_bones)))
+    bones = np.array([p for b in obj.data.bones for p in (b.head_local, b.tail_local)])
+    height = float(np.ptp(bones, axis=0).max() * obj.matrix_world.median_scale)
+    return {"hand": np.array(hand), "basis": np.array(basis), "keys": keys, "seconds": seconds, "height": height,
+            "report": json.loads(s.report_json), "frames": scene.frame_end - scene.frame_start + 1}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=900)
+    ap.add_argument("--dir", type=Path, default=ROOT.parent / "shared" / "bvh")
+    ap.add_argument("--tolerance", type=float, default=0.5, help="Key Tolerance, mm per 1.7 m of body")
+    ap.add_argument("--doc", action="store_true", help="write the table into docs/benchmarks.md")
+    args = ap.parse_args(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:])
+    import bpy
+
+    import addon
+    from addon.core.transforms import rotation_angle
+
+    addon.register()
+    rows = []
+    for path in sorted(args.dir.glob("*.bvh")):
+        for chain in ("LEFT_ARM", "THORAX"):
+            every = bake(path, chain, "EVERY_FRAME", args.frames, args.tolerance)
+            sparse = bake(path, chain, "SPARSE", args.frames, args.tolerance)
+            mm = float(np.linalg.norm(sparse["hand"] - every["hand"], axis=1).max()) * 1000.0 * 1.7 / every["height"]
+            deg = float(np.degrees(rotation_angle(sparse["basis"], every["basis"])).max())
+            rows.append((path.stem, chain, every["frames"], every["keys"], sparse["keys"], mm, deg,
+                         every["seconds"], sparse["seconds"], sparse["report"]["sparse_max_hand_mm"]))
+            print(f"{path.stem:36} {chain:8} {rows[-1][2]:5d} frames: keys {sparse['keys']:6d} of {every['keys']:6d} "
+                  f"({every['keys'] / max(1, sparse['keys']):.1f}x), hand {mm:.3f} mm/1.7 m, bones {deg:.3f} deg, "
+                  f"bake {sparse['seconds']:.2f} s against {every['seconds']:.2f} s", flush=True)
+    every_keys, sparse_keys = sum(r[3] for r in rows), sum(r[4] for r in rows)
+    t_every, t_sparse = sum(r[7] for r in rows), sum(r[8] for r in rows)
+    within = sum(r[5] <= args.tolerance * 1.0001 and r[6] <= 1.0 + 1e-6 for r in rows)
+    summary = (f"{len(rows)} clip-chains, {within} within {args.tolerance} mm per 1.7 m and 1 deg on every frame; keys "
+               f"{sparse_keys} against {every_keys} every frame ({every_keys / max(1, sparse_keys):.1f}x fewer); bake "
+               f"time {t_sparse:.1f} s against {t_every:.1f} s (+{100.0 * (t_sparse / t_every - 1.0):.0f}%)")
+    print(summary)
+    if args.doc:
+        import os
+
+        load = os.getloadavg()
+        lines = ["## bench keys", "", doc_header("python3 build.py bench keys -- --doc") + f"; load {load[0]:.2f}.",
+                 "", "- every clip and chain of the folder, target along the hand's path + 5 cm forward, 3 cm up; "
+                 "the sparse bake read back as Blender plays it (frame_set), against the every-frame bake",
+                 f"- {summary}", "",
+                 "| clip | chain | frames | keys every frame | sparse keys | fewer | hand mm (per 1.7 m) | bones deg "
+                 "| bake s every frame | bake s sparse | report's hand mm |",
+                 "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]} | {r[3] / max(1, r[4]):.1f}x | {r[5]:.3f} | "
+                         f"{r[6]:.3f} | {r[7]:.2f} | {r[8]:.2f} | {r[9]:.3f} |")
+        write_doc_section(ROOT / "docs" / "benchmarks.md", "bench keys", "\n".join(lines) + "\n")
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+
+
+if __name__ == "__main__":
+    main()
