@@ -857,7 +857,7 @@ def _write_sparse(obj: bpy.types.Object, source: bpy.types.Action | None, new_ac
     """The Sparse key mode's keys: each run's picked frames per bone with the handles that play the every-frame
     curve's Hermite fit (:func:`addon.core.sparse.handles`), BEZIER (the run's last key LINEAR, to the source's next
     key), merged with the source's keys outside the runs, as they are (LINEAR)."""
-    from ..core.sparse import handles, slopes
+    from ..core.sparse import fitted_slopes, handles, slopes
 
     picked = [sparse.fit(frames_r, curves, cols) for (frames_r, _r), cols in zip(runs, per_run)]
     for k, spec in enumerate(curves):
@@ -872,7 +872,8 @@ def _write_sparse(obj: bpy.types.Object, source: bpy.types.Action | None, new_ac
         for (frames_r, _r), cols, keys in zip(runs, per_run, picked):
             idx = keys[spec[2]]
             col = cols[k][:, None]
-            left, right = handles(idx, col, slopes(col))
+            slope = fitted_slopes(idx, col, slopes(col)) if len(idx) < len(col) else slopes(col)  # (as fit_keys)
+            left, right = handles(idx, col, slope)
             f = frames_r[idx]
             v = col[idx, 0]
             bez = np.ones(len(idx), dtype=bool)

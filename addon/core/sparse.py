@@ -29,6 +29,8 @@ __all__ = ["slopes", "hermite", "fit_keys", "handles"]
 MAX_ROUNDS = 64
 #: the fit keeps the errors this share inside the bounds (the keys are stored as float32)
 MARGIN = 0.98
+#: the weight (per frame of fit) holding a key's slope to the every-frame curve's
+SLOPE_PRIOR = 1e-3
 
 
 def slopes(values: np.ndarray) -> np.ndarray:
@@ -54,6 +56,40 @@ def hermite(keys: np.ndarray, values: np.ndarray, slope: np.ndarray) -> np.ndarr
     dt = dt[:, None]
     out = h00 * values[a] + h10 * dt * slope[a] + h01 * values[b] + h11 * dt * slope[b]
     out[keys] = values[keys]
+    return out
+
+
+def fitted_slopes(keys: np.ndarray, values: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    """``(F, c)``: ``prior`` with the rows ``keys`` set to the slopes whose Hermite curves through the keys' own values
+    lie nearest ``values`` over every frame (least squares; each slope held weakly, SLOPE_PRIOR, to ``prior``,
+    which decides it where no frame lies between its key and the next). A capture's jitter then bends no tangent
+    as a central difference on a jittery frame does. Tridiagonal normal equations, one channel at a time."""
+    from .kernel import block_tridiagonal_solve
+
+    keys = np.asarray(keys, dtype=np.intp)
+    v = np.asarray(values, dtype=np.float64)
+    out = np.asarray(prior, dtype=np.float64).copy()
+    n = len(keys)
+    if n < 2:
+        return out
+    frames = np.arange(len(v))
+    seg = np.clip(np.searchsorted(keys, frames, side="right") - 1, 0, n - 2)
+    a, b = keys[seg], keys[seg + 1]
+    dt = (b - a).astype(np.float64)
+    t = (frames - a) / dt
+    t2, t3 = t * t, t * t * t
+    u, w = (t3 - 2 * t2 + t) * dt, (t3 - t2) * dt  # the slopes' weights at the segment's keys
+    rest = v - (2 * t3 - 3 * t2 + 1)[:, None] * v[a] - (-2 * t3 + 3 * t2)[:, None] * v[b]
+    diag = np.full(n, SLOPE_PRIOR)
+    np.add.at(diag, seg, u * u)
+    np.add.at(diag, seg + 1, w * w)
+    sub = np.zeros(n - 1)
+    np.add.at(sub, seg, u * w)
+    rhs = SLOPE_PRIOR * out[keys]
+    np.add.at(rhs, seg, u[:, None] * rest)
+    np.add.at(rhs, seg + 1, w[:, None] * rest)
+    for ch in range(v.shape[1]):
+        out[keys, ch] = block_tridiagonal_solve(diag[:, None, None], sub[:, None, None], rhs[:, ch:ch + 1])[:, 0]
     return out
 
 
@@ -98,7 +134,7 @@ def fit_keys(channels: Sequence[np.ndarray], rotation: Sequence[Callable[[np.nda
     keys = [np.unique([0, f - 1]) for _c in channels]
 
     def errors(keys: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
-        played = [rot(hermite(k, c, g)) for rot, k, c, g in zip(rotation, keys, channels, grads)]
+        played = [rot(hermite(k, c, fitted_slopes(k, c, g))) for rot, k, c, g in zip(rotation, keys, channels, grads)]
         pos, rot = hand(played)
         hand_err = np.linalg.norm(pos - target, axis=1)
         over = hand_err / tolerance
