@@ -473,6 +473,10 @@ def _worker_main() -> int:
 
     parent = os.getppid()
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+    if hasattr(signal, "SIGPIPE"):
+        # a result written to a batch killed meanwhile raises BrokenPipeError here (below: the batch is gone, clean
+        # up) instead of SIGPIPE ending the worker on the spot with its log and Blender session folder left behind
+        signal.signal(signal.SIGPIPE, signal.SIG_IGN)
     ended = False  # the input ended (the run is over, or the batch was killed) or the worker was stopped
     with _StopSignals() as signals:
         try:
@@ -491,8 +495,12 @@ def _worker_main() -> int:
                     os._exit(134)  # as abrupt as a segfault: no result line, no cleanup
                 result = bake_clip(clip, options)
                 signals.check()  # stopped inside an operator: no result for this clip
-                sys.stdout.write(RESULT_MARK + json.dumps(result) + "\n")
-                sys.stdout.flush()
+                try:
+                    sys.stdout.write(RESULT_MARK + json.dumps(result) + "\n")
+                    sys.stdout.flush()
+                except BrokenPipeError:  # the batch is gone (killed): nobody reads the result
+                    ended = True
+                    return 0
             ended = True
             return 0
         except _Stopped as stop:
@@ -778,8 +786,11 @@ def _run_as_script() -> None:
         _remove_session_tempdir()
         os._exit(1)
         raise
-    sys.stdout.flush()
-    sys.stderr.flush()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except OSError:  # (a worker whose batch was killed: nobody reads its output)
+            pass
     _remove_session_tempdir()
     os._exit(code)  # Blender swallows SystemExit from --python scripts on some versions
 

@@ -640,3 +640,22 @@ def test_sparse_keys_from_the_command_line(tmp_path):
     report = json.loads((out / f"{SAMPLE.stem}.json").read_text())["report"]
     assert 0 < report["keys"] < report["every_frame_keys"] and report["sparse_max_hand_mm"] <= 0.2 * 1.02
     assert _main([*argv, "--key-tolerance", "-1"]) == 2
+
+
+def test_a_worker_whose_batch_is_gone_cleans_up_after_its_clip(tmp_path):
+    """A worker that finishes a clip after its batch was killed (nobody reads its output any more) ends normally,
+    its Blender session folder removed: a SIGPIPE used to end it on the spot, leaving that folder (and its log)."""
+    from addon import cli
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    options = cli._options(cli.build_parser().parse_args(
+        ["bake", str(SAMPLE), "--target-offset", "0,0,0", "--frames", "1:5", "--output", str(tmp_path / "out")]))
+    proc = subprocess.Popen(_script_command(CLI, ["worker"]), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(tmp)})
+    proc.stdout.close()  # the batch is gone: the result line will find no reader
+    proc.stdin.write(json.dumps(options) + "\n" + json.dumps({"clip": str(SAMPLE)}) + "\n")
+    proc.stdin.close()
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 0, err[-2000:]
+    assert not [p.name for p in tmp.iterdir() if p.name.startswith("blender_")], err[-2000:]

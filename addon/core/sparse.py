@@ -63,7 +63,7 @@ def fitted_slopes(keys: np.ndarray, values: np.ndarray, prior: np.ndarray) -> np
     """``(F, c)``: ``prior`` with the rows ``keys`` set to the slopes whose Hermite curves through the keys' own values
     lie nearest ``values`` over every frame (least squares; each slope held weakly, SLOPE_PRIOR, to ``prior``,
     which decides it where no frame lies between its key and the next). A capture's jitter then bends no tangent
-    as a central difference on a jittery frame does. Tridiagonal normal equations, one channel at a time."""
+    as a central difference on a jittery frame does. Tridiagonal normal equations, the channels solved together."""
     from .kernel import block_tridiagonal_solve
 
     keys = np.asarray(keys, dtype=np.intp)
@@ -80,16 +80,13 @@ def fitted_slopes(keys: np.ndarray, values: np.ndarray, prior: np.ndarray) -> np
     t2, t3 = t * t, t * t * t
     u, w = (t3 - 2 * t2 + t) * dt, (t3 - t2) * dt  # the slopes' weights at the segment's keys
     rest = v - (2 * t3 - 3 * t2 + 1)[:, None] * v[a] - (-2 * t3 + 3 * t2)[:, None] * v[b]
-    diag = np.full(n, SLOPE_PRIOR)
-    np.add.at(diag, seg, u * u)
-    np.add.at(diag, seg + 1, w * w)
-    sub = np.zeros(n - 1)
-    np.add.at(sub, seg, u * w)
-    rhs = SLOPE_PRIOR * out[keys]
-    np.add.at(rhs, seg, u[:, None] * rest)
-    np.add.at(rhs, seg + 1, w[:, None] * rest)
-    for ch in range(v.shape[1]):
-        out[keys, ch] = block_tridiagonal_solve(diag[:, None, None], sub[:, None, None], rhs[:, ch:ch + 1])[:, 0]
+    diag = SLOPE_PRIOR + np.bincount(seg, u * u, n) + np.bincount(seg + 1, w * w, n)
+    sub = np.bincount(seg, u * w, n - 1)
+    c = v.shape[1]
+    rhs = SLOPE_PRIOR * out[keys] + np.stack([np.bincount(seg, u * rest[:, ch], n) +
+                                             np.bincount(seg + 1, w * rest[:, ch], n) for ch in range(c)], axis=1)
+    eye = np.eye(c)  # (the channels side by side: one system whose blocks are diagonal)
+    out[keys] = block_tridiagonal_solve(diag[:, None, None] * eye, sub[:, None, None] * eye, rhs)
     return out
 
 
