@@ -653,9 +653,12 @@ def test_a_worker_whose_batch_is_gone_cleans_up_after_its_clip(tmp_path):
         ["bake", str(SAMPLE), "--target-offset", "0,0,0", "--frames", "1:5", "--output", str(tmp_path / "out")]))
     proc = subprocess.Popen(_script_command(CLI, ["worker"]), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(tmp)})
-    proc.stdout.close()  # the batch is gone: the result line will find no reader
     proc.stdin.write(json.dumps(options) + "\n" + json.dumps({"clip": str(SAMPLE)}) + "\n")
     proc.stdin.close()
+    for line in proc.stdout:  # the worker is at work on the clip (its import reported) ...
+        if "Imported" in line:
+            break
+    proc.stdout.close()  # ... when the batch goes: its reports and its result line find no reader
     err = proc.stderr.read()
     assert proc.wait(timeout=120) == 0, err[-2000:]
     assert not [p.name for p in tmp.iterdir() if p.name.startswith("blender_")], err[-2000:]
