@@ -17,6 +17,7 @@ EXPECTED = (
     "anim.change_frame 200 (timeline): the hand is on the target (frame 200)",
     "a script's timer: screen.frame_offset +1 twice: the hand is on the target (frame 202)",
     "a script's timer: anim.change_frame 150: the hand is on the target (frame 150)",
+    "a script's own timer: 20 frame steps, 0.02 s apart: the hand is on the target (frame 170)",
     "still playing before the stop", "playback stopped", "playback moved the frame",
     "the Empty active: Solve Frame runs on its armature", "the Empty active: Bake runs on its armature",
     "the bake reached the lifted target on every frame", "the Bake's redo panel shows the real range",

@@ -77,6 +77,7 @@ class Checker:
             self.change_frame, self.settle("anim.change_frame 200 (timeline)"),
             self.script_offset, self.settle("a script's timer: screen.frame_offset +1 twice"),
             self.script_change, self.settle("a script's timer: anim.change_frame 150"),
+            self.script_steps, self.wait_steps, self.settle("a script's own timer: 20 frame steps, 0.02 s apart"),
             self.play, self.during_playback, self.stop, self.settle("playback stopped"),
             self.select_target, self.solve_with_target_active, self.bake_with_target_active,
             self.undo_bake, self.after_undo]
@@ -188,6 +189,22 @@ class Checker:
             result = bpy.ops.anim.change_frame(frame=150)
         self.check("a script's anim.change_frame finished", result == {'FINISHED'}, sorted(result))
         return True
+
+    def script_steps(self) -> bool:
+        """A script registers its own timer that steps the frame 20 times, 0.02 s apart (a custom playback)."""
+        self.saved["steps"] = 0
+
+        def step() -> float | None:
+            with bpy.context.temp_override(**override()):
+                bpy.ops.screen.frame_offset(delta=1)
+            self.saved["steps"] += 1
+            return 0.02 if self.saved["steps"] < 20 else None
+
+        bpy.app.timers.register(step, first_interval=0.0)
+        return True
+
+    def wait_steps(self) -> bool:
+        return self.saved["steps"] >= 20
 
     def play(self) -> bool:
         self.saved["play_from"] = bpy.context.scene.frame_current
