@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -31,13 +32,26 @@ from common import doc_header, quiet, write_doc_section  # noqa: E402
 OFFSET = (0.0, -0.05, 0.03)
 
 
+def _fresh() -> None:
+    """An empty scene: the factory file headless; in a window (Decimate), the data removed by hand (reading the
+    home file from a startup script there crashes Blender 3.4)."""
+    import bpy
+
+    if bpy.app.background:
+        bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+        return
+    for coll in (bpy.data.objects, bpy.data.armatures, bpy.data.actions):
+        for item in list(coll):
+            coll.remove(item)
+
+
 def bake(path: Path, chain: str, mode: str, frames: int, tolerance: float) -> dict:
     import bpy
 
     from addon.blender import animation
     from addon.blender.rig import resolve_chain
 
-    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    _fresh()
     with quiet():
         assert bpy.ops.mocap_ik.import_bvh(filepath=str(path)) == {'FINISHED'}
     obj = bpy.context.object
@@ -68,14 +82,56 @@ def bake(path: Path, chain: str, mode: str, frames: int, tolerance: float) -> di
             "report": json.loads(s.report_json), "frames": scene.frame_end - scene.frame_start + 1}
 
 
+def decimate(path: Path, chain: str, frames: int, tolerance: float, keep: float) -> tuple[np.ndarray, int]:
+    """Blender's own Decimate (``graph.decimate``, by ratio) on the every-frame bake's chain rotation keys in the
+    range, keeping ``keep`` of them (the sparse bake's share): the hand ``(F, 3)`` as Blender then plays it, and the
+    keys left. Needs a window (a Graph Editor): run the script in a windowed Blender (``--decimate``)."""
+    import bpy
+
+    from addon.blender import animation
+    from addon.blender.rig import resolve_chain
+
+    bake(path, chain, "EVERY_FRAME", frames, tolerance)
+    obj = bpy.context.object
+    scene = bpy.context.scene
+    rig = resolve_chain(obj)
+    win = bpy.context.window_manager.windows[0]
+    area = max(win.screen.areas, key=lambda a: a.width * a.height)
+    area.type = 'GRAPH_EDITOR'
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    space = area.spaces.active
+    space.dopesheet.show_only_selected = False
+    space.dopesheet.show_hidden = True
+    lo, hi = scene.frame_start, scene.frame_end
+    chain_curves = []
+    for fc in animation.iter_fcurves(obj, obj.animation_data.action):
+        fc.select = "rotation" in fc.data_path and any(f'"{b}"' in fc.data_path for b in rig.ik_bones)
+        if fc.select:
+            chain_curves.append(fc)
+        for kp in fc.keyframe_points:
+            kp.select_control_point = fc.select and lo <= kp.co[0] <= hi
+    region = next(r for r in area.regions if r.type == 'WINDOW')
+    with bpy.context.temp_override(window=win, screen=win.screen, area=area, region=region):
+        bpy.ops.graph.decimate(mode='RATIO', factor=float(np.clip(1.0 - keep, 0.0, 1.0)))
+    left = sum(int(((co[:, 0] >= lo) & (co[:, 0] <= hi)).sum()) for co in map(animation.read_curve, chain_curves))
+    hand = []
+    for f in range(lo, hi + 1):
+        scene.frame_set(f)
+        hand.append(np.array(obj.matrix_world @ obj.pose.bones[rig.hand].tail))
+    return np.array(hand), left
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=900)
     ap.add_argument("--dir", type=Path, default=ROOT.parent / "shared" / "bvh")
     ap.add_argument("--tolerance", type=float, default=0.5, help="Key Tolerance, mm per 1.7 m of body")
     ap.add_argument("--doc", action="store_true", help="write the table into docs/benchmarks.md")
+    ap.add_argument("--decimate", action="store_true", help="also Blender's graph.decimate at the same key count "
+                    "(needs a window: xvfb-run blender --factory-startup --python benchmarks/bench_keys.py -- "
+                    "--decimate)")
     args = ap.parse_args(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:])
-    import bpy
 
     import addon
     from addon.core.transforms import rotation_angle
@@ -88,34 +144,49 @@ def main() -> None:
             sparse = bake(path, chain, "SPARSE", args.frames, args.tolerance)
             mm = float(np.linalg.norm(sparse["hand"] - every["hand"], axis=1).max()) * 1000.0 * 1.7 / every["height"]
             deg = float(np.degrees(rotation_angle(sparse["basis"], every["basis"])).max())
+            dec = (np.nan, 0)
+            if args.decimate:
+                hand, left = decimate(path, chain, args.frames, args.tolerance,
+                                      sparse["keys"] / max(1, every["keys"]))
+                dec = (float(np.linalg.norm(hand - every["hand"], axis=1).max()) * 1000.0 * 1.7 / every["height"],
+                       left)
             rows.append((path.stem, chain, every["frames"], every["keys"], sparse["keys"], mm, deg,
-                         every["seconds"], sparse["seconds"], sparse["report"]["sparse_max_hand_mm"]))
+                         every["seconds"], sparse["seconds"], sparse["report"]["sparse_max_hand_mm"], *dec))
             print(f"{path.stem:36} {chain:8} {rows[-1][2]:5d} frames: keys {sparse['keys']:6d} of {every['keys']:6d} "
                   f"({every['keys'] / max(1, sparse['keys']):.1f}x), hand {mm:.3f} mm/1.7 m, bones {deg:.3f} deg, "
-                  f"bake {sparse['seconds']:.2f} s against {every['seconds']:.2f} s", flush=True)
+                  f"bake {sparse['seconds']:.2f} s against {every['seconds']:.2f} s"
+                  + (f"; Decimate to {dec[1]} keys: hand {dec[0]:.3f} mm/1.7 m" if args.decimate else ""), flush=True)
     every_keys, sparse_keys = sum(r[3] for r in rows), sum(r[4] for r in rows)
     t_every, t_sparse = sum(r[7] for r in rows), sum(r[8] for r in rows)
     within = sum(r[5] <= args.tolerance * 1.0001 and r[6] <= 1.0 + 1e-6 for r in rows)
     summary = (f"{len(rows)} clip-chains, {within} within {args.tolerance} mm per 1.7 m and 1 deg on every frame; keys "
                f"{sparse_keys} against {every_keys} every frame ({every_keys / max(1, sparse_keys):.1f}x fewer); bake "
                f"time {t_sparse:.1f} s against {t_every:.1f} s (+{100.0 * (t_sparse / t_every - 1.0):.0f}%)")
+    if args.decimate:
+        summary += (f"; Blender's Decimate (by ratio) to {sum(r[11] for r in rows)} keys: the hand up to "
+                    f"{max(r[10] for r in rows):.1f} mm per 1.7 m from the every-frame bake, over 0.5 mm on "
+                    f"{sum(r[10] > args.tolerance for r in rows)} of {len(rows)} clip-chains")
     print(summary)
     if args.doc:
-        import os
-
         load = os.getloadavg()
-        lines = ["## bench keys", "", doc_header("python3 build.py bench keys -- --doc") + f"; load {load[0]:.2f}.",
+        command = ("xvfb-run blender --factory-startup --python benchmarks/bench_keys.py -- --decimate --doc"
+                   if args.decimate else "python3 build.py bench keys -- --doc")
+        lines = ["## bench keys", "", doc_header(command) + f"; load {load[0]:.2f}.",
                  "", "- every clip and chain of the folder, target along the hand's path + 5 cm forward, 3 cm up; "
                  "the sparse bake read back as Blender plays it (frame_set), against the every-frame bake",
                  f"- {summary}", "",
                  "| clip | chain | frames | keys every frame | sparse keys | fewer | hand mm (per 1.7 m) | bones deg "
-                 "| bake s every frame | bake s sparse | report's hand mm |",
-                 "|---|---|---|---|---|---|---|---|---|---|---|"]
+                 "| bake s every frame | bake s sparse | report's hand mm | Decimate keys | Decimate hand mm |",
+                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in rows:
             lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]} | {r[3] / max(1, r[4]):.1f}x | {r[5]:.3f} | "
-                         f"{r[6]:.3f} | {r[7]:.2f} | {r[8]:.2f} | {r[9]:.3f} |")
+                         f"{r[6]:.3f} | {r[7]:.2f} | {r[8]:.2f} | {r[9]:.3f} | "
+                         + (f"{r[11]} | {r[10]:.3f} |" if args.decimate else "- | - |"))
         write_doc_section(ROOT / "docs" / "benchmarks.md", "bench keys", "\n".join(lines) + "\n")
-    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    _fresh()
+    if args.decimate:
+        sys.stdout.flush()
+        os._exit(0)  # (a windowed Blender: leave once the run is done)
 
 
 if __name__ == "__main__":
