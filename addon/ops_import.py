@@ -190,9 +190,8 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
                        else not (props.is_property_set("axis_forward") or props.is_property_set("axis_up")))
         if detect_axes:
             from .core.axes import detect_axes as detect
-            from .core.skeleton import absolute_positions
 
-            guess = detect(data.skeleton, absolute_positions(data.skeleton, data.motion.values, positions))
+            guess = detect(data.skeleton, data.motion.values, positions)
             forward, up = guess.forward, guess.from_up
             axes_note = f", axes: {guess.why}"
         global_matrix = axis_conversion(from_forward=forward, from_up=up).to_4x4()

@@ -626,6 +626,17 @@ def _bone_curves(obj: bpy.types.Object, rig: RigChain, rotations: np.ndarray, so
     return curves, columns, warnings
 
 
+def _keys_outside(obj: bpy.types.Object, source: bpy.types.Action | None, spec: tuple[str, int, str],
+                  spans: list[tuple[float, float]]) -> np.ndarray:
+    """``(N, 2)`` the source's keys of the curve ``spec`` outside every ``(first, last)`` frame span."""
+    fc = animation.find_fcurve(obj, source, spec[0], spec[1]) if source is not None else None
+    k = animation.read_curve(fc) if fc is not None else np.empty((0, 2))
+    inside = np.zeros(len(k), dtype=bool)
+    for lo, hi in spans:
+        inside |= (k[:, 0] >= lo) & (k[:, 0] <= hi)
+    return k[~inside]
+
+
 def _merge_outside_range(obj: bpy.types.Object, source: bpy.types.Action | None, curves: list[tuple[str, int, str]],
                          columns: list[np.ndarray], frames: np.ndarray,
                          spans: list[tuple[float, float]] | None = None
@@ -635,12 +646,7 @@ def _merge_outside_range(obj: bpy.types.Object, source: bpy.types.Action | None,
     spans = [(frames[0], frames[-1])] if spans is None else spans
     out = []
     for spec, values in zip(curves, columns):
-        fc = animation.find_fcurve(obj, source, spec[0], spec[1]) if source is not None else None
-        k = animation.read_curve(fc) if fc is not None else np.empty((0, 2))
-        inside = np.zeros(len(k), dtype=bool)
-        for lo, hi in spans:
-            inside |= (k[:, 0] >= lo) & (k[:, 0] <= hi)
-        outside = k[~inside]
+        outside = _keys_outside(obj, source, spec, spans)
         f = np.concatenate([outside[:, 0], frames])
         v = np.concatenate([outside[:, 1], values])
         order = np.argsort(f, kind="stable")
@@ -820,10 +826,11 @@ class SparseFit:
         self.hand_mm = 0.0
 
     def fit(self, frames: np.ndarray, curves: list[tuple[str, int, str]], columns: list[np.ndarray]
-            ) -> dict[str, np.ndarray]:
-        """The key frames (indices into ``frames``) of each bone of ``curves``."""
+            ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Per bone of ``curves``: its key frames (indices into ``frames``) and its channels' key slopes ``(F, c)``
+        (on the key rows; twist bones: every frame, central differences)."""
         from ..core.kinematics import chain_arrays, forward_kinematics
-        from ..core.sparse import fit_keys
+        from ..core.sparse import fit_keys, slopes
 
         inputs = chain_inputs(self.scene, self.obj, frames, axes=_hinge_axes(self.obj, self.rig), use_target=False)
         arrays = chain_arrays(inputs.chain, inputs.frames, 1.0)
@@ -835,19 +842,16 @@ class SparseFit:
         ik = [names.index(n) for n in self.rig.ik_bones]
         twist = [k for k in range(len(names)) if k not in ik]  # (twist bones: every frame, the hand's FK has none)
 
-        def hand(rots: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:  # (the IK bones' rotations, in order)
+        def hand(rots: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # (the IK bones', in order)
             pose = forward_kinematics(arrays, np.stack(rots, axis=1))
-            return pose.end, pose.rot[:, -1]
+            return pose.end, pose.rot[:, -1], pose.pos
 
-        exact = forward_kinematics(arrays, np.stack([rotation[k](chans[k]) for k in ik], axis=1))
-        levers = np.linalg.norm(exact.end[:, None] - exact.pos, axis=2)  # (F, n) each joint's distance to the hand
-        keys, hand_err, _bone_err = fit_keys([chans[k] for k in ik], [rotation[k] for k in ik], hand,
-                                              self.tolerance, self.BONE_ANGLE, self.turn, levers)
-        out = {names[k]: key for k, key in zip(ik, keys)}
+        keys, slope, hand_err, _bone_err = fit_keys([chans[k] for k in ik], [rotation[k] for k in ik], hand,
+                                                     self.tolerance, self.BONE_ANGLE, self.turn)
+        out = {names[k]: (key, g) for k, key, g in zip(ik, keys, slope)}
         for k in twist:
-            out[names[k]] = np.arange(len(frames))
-        height_mm = 1000.0 * (self.scene.unit_settings.scale_length or 1.0)
-        self.hand_mm = max(self.hand_mm, hand_err * height_mm)
+            out[names[k]] = (np.arange(len(frames)), slopes(chans[k]))
+        self.hand_mm = max(self.hand_mm, hand_err * 1000.0 * (self.scene.unit_settings.scale_length or 1.0))
         return out
 
 
@@ -857,23 +861,17 @@ def _write_sparse(obj: bpy.types.Object, source: bpy.types.Action | None, new_ac
     """The Sparse key mode's keys: each run's picked frames per bone with the handles that play the every-frame
     curve's Hermite fit (:func:`addon.core.sparse.handles`), BEZIER (the run's last key LINEAR, to the source's next
     key), merged with the source's keys outside the runs, as they are (LINEAR)."""
-    from ..core.sparse import fitted_slopes, handles, slopes
+    from ..core.sparse import handles
 
     picked = [sparse.fit(frames_r, curves, cols) for (frames_r, _r), cols in zip(runs, per_run)]
+    channel = [sum(1 for c in curves[:k] if c[2] == spec[2]) for k, spec in enumerate(curves)]  # (within its bone)
     for k, spec in enumerate(curves):
-        fc = animation.find_fcurve(obj, source, spec[0], spec[1]) if source is not None else None
-        src = animation.read_curve(fc) if fc is not None else np.empty((0, 2))
-        inside = np.zeros(len(src), dtype=bool)
-        for lo, hi in spans:
-            inside |= (src[:, 0] >= lo) & (src[:, 0] <= hi)
-        outside = src[~inside]
-        parts = [(outside[:, 0], outside[:, 1], np.stack([outside[:, 0], outside[:, 1]], 1),
-                  np.stack([outside[:, 0], outside[:, 1]], 1), np.zeros(len(outside), dtype=bool))]
+        outside = _keys_outside(obj, source, spec, spans)
+        parts = [(outside[:, 0], outside[:, 1], outside, outside, np.zeros(len(outside), dtype=bool))]
         for (frames_r, _r), cols, keys in zip(runs, per_run, picked):
-            idx = keys[spec[2]]
+            idx, slope = keys[spec[2]]
             col = cols[k][:, None]
-            slope = fitted_slopes(idx, col, slopes(col)) if len(idx) < len(col) else slopes(col)  # (as fit_keys)
-            left, right = handles(idx, col, slope)
+            left, right = handles(idx, col, slope[:, channel[k]:channel[k] + 1])
             f = frames_r[idx]
             v = col[idx, 0]
             bez = np.ones(len(idx), dtype=bool)
@@ -886,7 +884,7 @@ def _write_sparse(obj: bpy.types.Object, source: bpy.types.Action | None, new_ac
                                      np.concatenate([p[2] for p in parts])[order],
                                      np.concatenate([p[3] for p in parts])[order],
                                      np.concatenate([p[4] for p in parts])[order])
-        sparse.keys += sum(len(keys[spec[2]]) for keys in picked)
+        sparse.keys += sum(len(keys[spec[2]][0]) for keys in picked)
         sparse.every += sum(len(fr) for fr, _r in runs)
     return []
 

@@ -27,7 +27,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .naming import split_name
-from .skeleton import Skeleton, tree_diameter, world_transforms
+from .skeleton import Skeleton, absolute_positions, tree_diameter, world_transforms
 
 __all__ = ["AxesGuess", "detect_axes", "DEFAULT_FORWARD", "DEFAULT_UP"]
 
@@ -98,16 +98,17 @@ def _members(skeleton: Skeleton, top: int) -> list[int]:
     return out
 
 
-def detect_axes(skeleton: Skeleton, values: np.ndarray) -> AxesGuess:
-    """The file's up axis and the way the figure faces, from the hierarchy and the motion ``values`` ``(F, C)``
-    (position channels as local translations: :func:`~addon.core.skeleton.absolute_positions`)."""
+def detect_axes(skeleton: Skeleton, values: np.ndarray, positions: str = "REPLACE") -> AxesGuess:
+    """The file's up axis and the way the figure faces, from the hierarchy and the motion ``values`` ``(F, C)`` as
+    the file has them, its position channels read by ``positions`` (:data:`~.skeleton.POSITION_CONVENTIONS`)."""
     values = np.asarray(values, dtype=np.float64)
     default = AxesGuess(None, None, DEFAULT_FORWARD, DEFAULT_UP, False, "")
     split = _subtrees(skeleton)
     if split is None or not len(values):
         return default._replace(why="the hierarchy has no legs and upper body to tell up by: Y up, as the options")
     upper, legs = split
-    rows = values[np.unique(np.linspace(0, len(values) - 1, min(SAMPLE_FRAMES, len(values))).astype(int))]
+    rows = absolute_positions(skeleton, values[np.unique(np.linspace(0, len(values) - 1, min(SAMPLE_FRAMES, len(
+        values))).astype(int))], positions)
     world = world_transforms(skeleton, rows)  # (S, J, 4, 4)
     tips = world[:, :, :3, 3].copy()  # a leaf's tip: its End Site, else the joint
     for i, j in enumerate(skeleton.joints):

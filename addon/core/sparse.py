@@ -105,34 +105,38 @@ def handles(keys: np.ndarray, values: np.ndarray, slope: np.ndarray) -> tuple[np
 
 
 def fit_keys(channels: Sequence[np.ndarray], rotation: Sequence[Callable[[np.ndarray], np.ndarray]],
-             hand: Callable[[list[np.ndarray]], tuple[np.ndarray, np.ndarray]], tolerance: float, angle: float,
-             turn: float | None = None, levers: np.ndarray | None = None) -> tuple[list[np.ndarray], float, float]:
+             hand: Callable[[list[np.ndarray]], tuple[np.ndarray, np.ndarray, np.ndarray]], tolerance: float,
+             angle: float, turn: float | None = None
+             ) -> tuple[list[np.ndarray], list[np.ndarray], float, float]:
     """Key frames per bone for ``channels`` (one ``(F, c)`` array of channel values per bone, every frame).
 
     Args:
         channels: each bone's every-frame channel values.
         rotation: per bone, its channel values ``(F, c)`` to rotations ``(F, 3, 3)`` (its rotation mode).
-        hand: the bones' rotations (one ``(F, 3, 3)`` per bone) to the hand's position ``(F, 3)`` and world
-            rotation ``(F, 3, 3)``.
+        hand: the bones' rotations (one ``(F, 3, 3)`` per bone) to the hand's position ``(F, 3)``, its world
+            rotation ``(F, 3, 3)`` and the bones' joint positions ``(F, bones, 3)``.
         tolerance: the hand within this of the every-frame hand on every frame (hand's units).
         angle: every bone within this of its every-frame rotation on every frame (radians).
         turn: the hand's rotation within this of the every-frame hand's (radians; None: not bounded).
-        levers: ``(F, bones)`` each bone's distance to the hand (hand's units): where the hand is over its bound,
-            only the bone that moves it most there (its error times its lever) gets a key (None: every bone).
+
+    Where the hand is over its bound, only the bone that moves it most there gets a key: its error times its lever
+    (its joint's distance to the hand in the every-frame pose), plus its error over ``turn``.
 
     Returns:
-        ``(keys per bone (sorted frame indices), the largest hand error, the largest bone error)`` of the curves
-        that play between those keys (:func:`hermite`).
+        ``(keys per bone (sorted frame indices), slopes per bone ((F, c), set on the key rows: the handles'
+        :func:`fitted_slopes`), the largest hand error, the largest bone error)`` of the curves that play between
+        those keys (:func:`hermite`).
     """
     f = len(channels[0])
     exact = [rot(c) for rot, c in zip(rotation, channels)]
-    target, target_rot = hand(exact)
+    target, target_rot, joints = hand(exact)
+    levers = np.linalg.norm(target[:, None] - joints, axis=2)  # (F, bones)
     grads = [slopes(c) for c in channels]
     keys = [np.unique([0, f - 1]) for _c in channels]
 
     def errors(keys: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
         played = [rot(hermite(k, c, fitted_slopes(k, c, g))) for rot, k, c, g in zip(rotation, keys, channels, grads)]
-        pos, rot = hand(played)
+        pos, rot, _joints = hand(played)
         hand_err = np.linalg.norm(pos - target, axis=1)
         over = hand_err / tolerance
         if turn is not None:
@@ -145,17 +149,17 @@ def fit_keys(channels: Sequence[np.ndarray], rotation: Sequence[Callable[[np.nda
         hand_err, bone_err, over = errors(keys)
         worst = np.maximum(over, np.max([b / angle for b in bone_err], axis=0))
         if not (worst > 1.0).any():
-            return keys, float(hand_err.max(initial=0.0)), float(np.max([b.max(initial=0.0) for b in bone_err]))
-        if _round == MAX_ROUNDS:  # (not expected: every frame keyed meets both bounds exactly)
-            keys = [np.union1d(k, np.flatnonzero(worst > 1.0)) for k in keys]
-            continue
+            break
+        if _round == MAX_ROUNDS:  # (not expected) every frame keyed: the every-frame curves, both bounds met
+            keys = [np.arange(f) for _k in keys]
+            break
         # who moves the hand most where it is over: a bone's error times its lever (and, for the hand's rotation,
         # the error itself); a bone over its own bound is refined there too
-        pull = np.stack([b * (levers[:, n] / tolerance if levers is not None else 1.0) +
-                         (b / turn if turn is not None else 0.0) for n, b in enumerate(bone_err)], axis=1)
+        pull = np.stack([b * levers[:, n] / tolerance + (b / turn if turn is not None else 0.0)
+                         for n, b in enumerate(bone_err)], axis=1)
         lead = np.argmax(pull, axis=1)
         for n, (k, b) in enumerate(zip(keys, bone_err)):
-            needs = (b > angle) | ((over > 1.0) & ((lead == n) | (levers is None)))
+            needs = (b > angle) | ((over > 1.0) & (lead == n))
             score = np.where(needs, np.maximum(over, b / angle), 0.0)
             seg = np.clip(np.searchsorted(k, np.arange(f), side="right") - 1, 0, len(k) - 2)
             bad = np.unique(seg[needs])
@@ -168,4 +172,5 @@ def fit_keys(channels: Sequence[np.ndarray], rotation: Sequence[Callable[[np.nda
             if add:
                 keys[n] = np.union1d(k, add)
     hand_err, bone_err, _over = errors(keys)
-    return keys, float(hand_err.max(initial=0.0)), float(np.max([b.max(initial=0.0) for b in bone_err]))
+    return (keys, [fitted_slopes(k, c, g) for k, c, g in zip(keys, channels, grads)],
+            float(hand_err.max(initial=0.0)), float(np.max([b.max(initial=0.0) for b in bone_err])))
