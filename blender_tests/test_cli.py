@@ -625,11 +625,12 @@ def test_workers_share_out_the_cores_to_numpy(tmp_path, monkeypatch):
     assert rc != 0 and seen
     assert seen[0]["OPENBLAS_NUM_THREADS"] == str(max(1, (os.cpu_count() or 1) // 2))
     assert seen[0]["OMP_NUM_THREADS"] == "3"
-    assert cli.BLAS_THREADS == ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-    seen.clear()  # without --jobs: one worker per core (at most 8), the fastest measured
+    # without --jobs: one worker per core (at most 8)
+    assert cli.build_parser().parse_args(["bake", str(clip), "--output", "o"]).jobs == min(os.cpu_count() or 1, 8)
+    seen.clear()
     assert _main(["bake", clip, "--target-offset", "0,0,0", "--output", tmp_path / "out2"]) != 0 and seen
-    assert seen[0]["OPENBLAS_NUM_THREADS"] == str(max(1, (os.cpu_count() or 1) // cli.DEFAULT_JOBS))
-    assert cli.DEFAULT_JOBS == max(1, min(os.cpu_count() or 1, 8))
+    cores = os.cpu_count() or 1
+    assert seen[0]["OPENBLAS_NUM_THREADS"] == str(max(1, cores // min(cores, 8)))
 
 
 def test_sparse_keys_from_the_command_line(tmp_path):

@@ -144,21 +144,10 @@ class Checker:
 
 
 def main() -> None:
+    """Install the add-on now; the checks run from a timer once the window exists."""
     args = parse_args(sys.argv)
     args.out, args.bvh = args.out.resolve(), args.bvh.resolve()
-    report: dict[str, Any] = {"_start": time.monotonic(), "blender": bpy.app.version_string,
-                              "background": bpy.app.background, "checks": [], "errors": [], "steps": []}
-    windowed.start_watchdog(args.timeout + 10, report,
-                            lambda code: windowed.exit_with_report(args.out, report, code, "browser_check"))
-    try:
-        if bpy.app.background:
-            raise RuntimeError("run Blender with a window (under xvfb-run)")
-        windowed.install_addon(args.zip.resolve())
-        bpy.context.preferences.view.show_splash = False
-    except Exception:
-        report["errors"].append(traceback.format_exc())
-        windowed.exit_with_report(args.out, report, 1, "browser_check")
-    bpy.app.timers.register(Checker(args, report), first_interval=1.0)
+    windowed.run_checks("browser_check", args, lambda report: Checker(args, report))
 
 
 main()

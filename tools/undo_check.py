@@ -285,18 +285,7 @@ def main() -> None:
     args = parse_args(sys.argv)
     args.out = args.out.resolve()
     args.bvh = args.bvh.resolve()
-    report: dict[str, Any] = {"_start": time.monotonic(), "blender": bpy.app.version_string,
-                              "background": bpy.app.background, "checks": [], "errors": [], "steps": []}
-    windowed.start_watchdog(args.timeout + 10, report, lambda code: finish(args.out, report, code))
-    try:
-        if bpy.app.background:
-            raise RuntimeError("run Blender with a window (under xvfb-run): undo needs one")
-        windowed.install_addon(args.zip.resolve())
-        bpy.context.preferences.view.show_splash = False
-    except Exception:
-        report["errors"].append(traceback.format_exc())
-        finish(args.out, report, 1)
-    bpy.app.timers.register(Checker(args, report), first_interval=1.0)
+    windowed.run_checks("undo_check", args, lambda report: Checker(args, report))
 
 
 main()

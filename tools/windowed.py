@@ -11,6 +11,7 @@ import os
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -52,3 +53,26 @@ def start_watchdog(seconds: float, report: dict[str, Any], finish: Callable[[int
     thread = threading.Timer(seconds, fire)
     thread.daemon = True
     thread.start()
+
+
+def run_checks(name: str, args: Any, make_checker: Callable[[dict[str, Any]], Callable[[], float | None]],
+               **fields: Any) -> None:
+    """The start of a timer-driven windowed check (``args.out``, ``args.zip``, ``args.timeout``): its report (with
+    ``fields``), a watchdog, the add-on installed (a window is needed), then ``make_checker(report)`` as the timer
+    that runs the steps; every way out writes the report (``exit_with_report``)."""
+    report: dict[str, Any] = {"_start": time.monotonic(), "blender": bpy.app.version_string,
+                              "background": bpy.app.background, "checks": [], "errors": [], "steps": [], **fields}
+
+    def finish(code: int) -> None:
+        exit_with_report(args.out, report, code, name)
+
+    start_watchdog(args.timeout + 10, report, finish)
+    try:
+        if bpy.app.background:
+            raise RuntimeError("run Blender with a window (under xvfb-run)")
+        install_addon(args.zip.resolve())
+        bpy.context.preferences.view.show_splash = False
+    except Exception:
+        report["errors"].append(traceback.format_exc())
+        finish(1)
+    bpy.app.timers.register(make_checker(report), first_interval=1.0)
