@@ -69,7 +69,7 @@ def test_the_gauss_newton_right_hand_side_is_half_the_energys_descent(kind: str,
     p = p._replace(speed=0.15, turn=turn)
     assert (wc._speeds(k, turn + d[1:] - d[:-1]) > 0.15).mean() > 0.3
     _own, _sm, ev = wc._energy(k, p, d)
-    _h, rhs, _sub = wc._normal_equations(k, p, d, ev, np.zeros(len(d)))
+    _h, rhs, _sub, _metric = wc._normal_equations(k, p, d, ev)
     h = 1e-6
     checked = 0
     for fr, i in [(0, 0), (3, 1), (10, 2), (20, k.chain.n_dof - 1), (39, k.chain.n_dof - 2), (25, 4)]:
@@ -92,6 +92,40 @@ def test_the_energy_never_rises_over_the_iterations(kind: str, orient: bool) -> 
     e = np.array(history)
     assert it > 1 and e[-1] < e[0]
     assert (np.diff(e) <= 1e-15 * e[:-1]).all(), e
+
+
+@pytest.mark.parametrize("meet", [False, True])
+def test_a_solve_goes_on_with_its_moving_frames_alone_on_the_whole_clips_energy(monkeypatch, meet: bool) -> None:
+    """Once half the frames are done the rest are solved alone (their neighbours held): the energies it records
+    are still the whole clip's, they never rise, and the frames that were done are left exactly as they were."""
+    k, p, rng = _problem("THORAX", f=120, orient=True)
+    # (a weak coupling, within which frames meet their targets to a millimetre)
+    p = p._replace(near=0.0, smooth=np.full(119, 1e-4), task=p.task._replace(tol=np.full(120, 1e-3)), atol=1e-2)
+    solved, _it, conv, _h = wc._minimise(k, p, np.zeros((120, k.chain.n_dof)), 0.1, 60, 1e-9)
+    assert conv[:70].sum() >= 60
+    d0 = solved.copy()
+    d0[70:] += rng.normal(0.0, 0.2, (50, k.chain.n_dof))  # (the first 70 frames are done)
+    d0 = k.clip(p.ref, d0)
+    moving, before = [], []
+    original = wc._minimise_active
+
+    def spy(k_, p_, d_, *args):
+        moving.append(args[2].copy())
+        before.append(d_.copy())
+        return original(k_, p_, d_, *args)
+
+    monkeypatch.setattr(wc, "_minimise_active", spy)
+    d, _it, conv, history = wc._minimise(k, p, d0, 0.1, 60, 1e-6, meet=meet)
+    assert moving and moving[0].sum() * 2 <= len(d0)
+    own, sm, ev = wc._energy(k, p, d)
+    assert history[-1] == pytest.approx(float(own.sum() + sm.sum()), rel=1e-9)
+    e = np.array(history)
+    assert (np.diff(e) <= 1e-15 * e[:-1]).all(), e
+    held = ~moving[0]
+    held[1:] &= ~moving[0][:-1]
+    held[:-1] &= ~moving[0][1:]
+    assert held.any() and np.array_equal(d[held], before[0][held])
+    np.testing.assert_array_equal(conv, wc._converged(p, ev))
 
 
 @pytest.mark.parametrize("kind,orient", [("LEFT_ARM", False), ("THORAX", True), ("THORAX", False)])

@@ -29,34 +29,33 @@ from .kinematics import ChainArrays, ChainPose, forward_kinematics, jacobian, lo
 from .options import SolverOptions
 from .transforms import exp_so3, rotation_log
 
-#: spd_solve: up to this many systems go to LAPACK in one call
-SMALL_BATCH = 16
+#: spd_solve: up to this many systems with several right-hand sides go to LAPACK in one call
+SMALL_BATCH = 256
 #: block cyclic reduction's deepest levels, at most this many blocks, are solved as one dense system
 DENSE_BLOCKS = 12
 
 
 def spd_solve(m: np.ndarray, b: np.ndarray, small_batch: int = SMALL_BATCH) -> np.ndarray:
-    """Solve ``m x = b`` for symmetric positive definite ``(B, k, k)`` systems by Cholesky; ``b`` is ``(B, k)`` or
+    """Solve ``m x = b`` for symmetric positive definite ``(B, k, k)`` systems; ``b`` is ``(B, k)`` or
     ``(B, k, r)`` (r right-hand sides per system, as the whole-clip solver's block cyclic reduction has).
 
-    Written out on frames-last rows (each line below runs over all B systems at once; right-looking, so a column's
-    update of the rows below it is one call): numpy's batched
-    ``linalg.solve`` pays LAPACK's per-matrix overhead and, with a threaded BLAS on two cores, ran 7x
-    slower than this (52 ms against 7 ms for 5,000 6x6 systems) while the rest of the process computes.
-    A system that is not positive definite (rounding with a tiny damping) gives NaN, which the kernel
-    rejects like any step that does not lower the error. A handful of systems (one frame: a live drag) go
-    to LAPACK in one call instead (up to ``small_batch`` systems): there the written-out rows' ~60 numpy calls are
-    the cost.
+    One right-hand side, or up to ``small_batch`` systems, go to numpy's batched LAPACK ``solve`` in one call
+    (measured with numpy 1.24-1.26 on 8x8 systems: as fast as the rows below from 900 systems up and up to 20x faster
+    on a few, whose ~80 numpy calls are the cost). Many systems with many right-hand sides (block cyclic reduction's
+    first levels) are solved by a Cholesky factorisation written out on frames-last rows (each line below runs over
+    all B systems at once; right-looking, so a column's update of the rows below it is one call), which there beats
+    LAPACK's per-matrix overhead with a threaded BLAS. A singular system gives NaN (a system that is not positive
+    definite does in the rows below), which the kernel rejects like any step that does not lower the error.
     """
     vec = b.ndim == 2
     rhs = b[..., None] if vec else b
     k = m.shape[-1]
-    if len(m) <= small_batch:
+    if len(m) <= small_batch or rhs.shape[-1] == 1:
         try:
             x = np.linalg.solve(m, rhs)
-        except np.linalg.LinAlgError:  # singular: NaN, rejected like a non positive definite system
-            x = np.full(rhs.shape, np.nan)
-        return x[..., 0] if vec else x
+            return x[..., 0] if vec else x
+        except np.linalg.LinAlgError:  # singular: below, where only the singular systems give NaN
+            pass
     # right-looking: each column's update of the trailing block in one call, the right-hand sides alongside
     a = np.moveaxis(m, 0, -1).copy()  # (k, k, B)
     x = np.moveaxis(rhs, 0, -1).copy()  # (k, r, B)
@@ -101,7 +100,7 @@ def block_tridiagonal_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) ->
     right = np.zeros((len(odd), n, n))  # S_i^T: row i (odd) to x_{i+1}
     right[has_next] = np.swapaxes(sub[odd[has_next]], -1, -2)
     rhs = np.concatenate([sub[odd - 1], right, b[odd, :, None]], axis=2)  # (O, n, 2n + 1)
-    sol = spd_solve(diag[odd], rhs, small_batch=0)
+    sol = spd_solve(diag[odd], rhs)
     xa, xb, y = sol[..., :n], sol[..., n:2 * n], sol[..., 2 * n]  # D^-1 S_{i-1}, D^-1 S_i^T, D^-1 b_i
     even = np.arange(0, f, 2)
     d2 = diag[even].copy()

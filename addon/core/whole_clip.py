@@ -28,7 +28,11 @@ when no term couples the frames. ``lambda_f`` is each frame's Levenberg-Marquard
 whole when that does, else not at all, so ``E`` never rises. ``M_f`` is ``I``, or where the motion anchors the
 null space (it moves) ``G^T (G G^T)^-1 G + (mu / lambda_0)^2 I``: a step measured fully in the task's row space and
 at mu / lambda_0 of it in its null space, where E's own curvature is only mu^2 (+ rho^2), so the redundant joints
-settle near the motion each iteration instead of drifting with the first steps.
+settle near the motion each iteration instead of drifting with the first steps. A rejected step leaves ``d``
+and so the model as they were: only the damping changes. Once half of a solve's frames are done (their last step
+below the tolerance where they meet their targets, or damped to the cap), the others go on alone with their
+neighbours held as they are, which leaves every term of ``E`` between done frames as it is; in the limit solves (the
+polish, the restarts) a frame that meets its target is done.
 
 Around that one loop: targets beyond the chain's reach are eased inside it (:mod:`addon.core.reach`); every clip
 starts with a homotopy in rho, down by RHO_STEP a level (a level done once a step lowers its energy by less than
@@ -152,10 +156,11 @@ def _shares(own: np.ndarray, sm: np.ndarray) -> np.ndarray:
     return out
 
 
-def _normal_equations(k: _Kernel, p: _Problem, d: np.ndarray, ev: tuple, lam: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """The Gauss-Newton model of E at ``d``: diagonal blocks ``(F, n, n)`` (without the smoothness coupling between
-    frames, which is ``-rho^2 s_f I``) and the right-hand side ``(F, n)``, which is ``-1/2`` of E's gradient."""
+def _normal_equations(k: _Kernel, p: _Problem, d: np.ndarray, ev: tuple
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """The Gauss-Newton model of E at ``d``: the diagonal blocks ``(F, n, n)``, the right-hand side ``(F, n)``
+    (``-1/2`` of E's gradient), the blocks coupling the frames ``(F - 1, n, n)`` (None: none) and the damping's
+    metric ``M`` ``(F, n, n)``, which each frame's ``lambda_f^2`` scales onto the diagonal blocks."""
     f, n = d.shape
     pose, e, _perr, _ang = ev
     g_task = k.task_jacobian(pose, d, p.task.wo)
@@ -175,14 +180,14 @@ def _normal_equations(k: _Kernel, p: _Problem, d: np.ndarray, ev: tuple, lam: np
         # with the first steps, and a rejected step is still damped in every direction
         gg = g_task @ np.swapaxes(g_task, 1, 2)
         eps = 1e-9 * (1.0 + np.trace(gg, axis1=1, axis2=2))
-        row = np.swapaxes(g_task, 1, 2) @ spd_solve(gg + eps[:, None, None] * np.eye(gg.shape[1]), g_task)
-        h += (lam * lam)[:, None, None] * (row + p.near / k.opts.damping ** 2 * np.eye(n))
+        metric = np.swapaxes(g_task, 1, 2) @ spd_solve(gg + eps[:, None, None] * np.eye(gg.shape[1]), g_task)
+        metric += p.near / k.opts.damping ** 2 * np.eye(n)
     else:
-        h += (lam * lam)[:, None, None] * np.eye(n)
+        metric = np.broadcast_to(np.eye(n), (f, n, n))
     sub = -(p.smooth[:, None, None] * np.eye(n)) if p.smooth.any() else None
     if np.isfinite(p.speed).any():
         sub = _speed_limit(k, p, d, h, rhs, sub)
-    return h, rhs, sub
+    return h, rhs, sub, metric
 
 
 def _speed_limit(k: _Kernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs: np.ndarray,
@@ -218,28 +223,35 @@ def _speed_limit(k: _Kernel, p: _Problem, d: np.ndarray, h: np.ndarray, rhs: np.
     return sub
 
 
-def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: int, stop: float,
-              floor: float = 1e-9, flat: float = 0.0, trust: float = np.inf, stall: float = 0.0
-              ) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
+def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float | np.ndarray, iterations: int, stop: float,
+              floor: float = 1e-9, flat: float = 0.0, trust: float = np.inf, stall: float = 0.0,
+              meet: bool = False) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
     """Levenberg-Marquardt on E from ``d`` ``(F, n_dof)``: ``(d, iterations, converged (F,), E per iteration)``.
 
     Stops when every frame's last step was below ``stop`` radians or its damping reached the cap (it no longer
-    improves), when a step kept lowers E by less than ``flat`` of it, or after ``iterations``. ``trust``: no frame's
-    step is longer (radians; the polish, whose damping is small, passes ``max_step``).
+    improves) or, with ``meet``, it meets its target; when a step kept lowers E by less than ``flat`` of it; or
+    after ``iterations``. ``trust``: no frame's step is longer (radians; the polish, whose damping is small, passes
+    ``max_step``). ``lam0``: the first damping, one for all frames or ``(F,)``.
     """
     f, n = d.shape
     d = k.clip(p.ref, d.copy())
     own, sm, ev = _energy(k, p, d)
-    lam = np.full(f, lam0)
+    lam = np.broadcast_to(np.asarray(lam0, dtype=np.float64), (f,)).copy()
     eye = np.eye(n)
     th = k.ball_cols[:3] if len(k.balls) > 1 and np.isfinite(p.lean).any() else None  # Max Lean's columns
     history = [float(own.sum() + sm.sum())]
     last = np.full(f, np.inf)
     it = 0
     with np.errstate(over="ignore", under="ignore", invalid="ignore", divide="ignore"):
+        model = None
         for count in range(1, iterations + 1):
             it = count
-            h, rhs, sub = _normal_equations(k, p, d, ev, lam)
+            if model is None:  # (a rejected step leaves d, and so the model, as they were: only lambda changes)
+                model = _normal_equations(k, p, d, ev)
+            h0, rhs0, sub0, metric = model
+            h = h0 + (lam * lam)[:, None, None] * metric
+            rhs = rhs0.copy()
+            sub = None if sub0 is None else sub0.copy()
             # bounds the step pushes against are frozen in it: a hinge at its limit, a thorax at Max Lean
             theta = p.ref.theta + d[:, k.hinge_cols]
             g_h = rhs[:, k.hinge_cols]
@@ -309,6 +321,7 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: i
             d_before = d
             share = _shares(own, sm)
             if keep.any():
+                model = None
                 d = np.where(keep[:, None], trial, d)
                 own, sm = own_m, sm_m
                 ev = _select(keep, ev_t, ev)
@@ -320,9 +333,46 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float, iterations: i
                 if stall > 0.0:  # (a frame whose kept step lowers its share of E by less than ``stall`` of it)
                     moved = np.where(share - _shares(own, sm) < stall * share, 0.0, moved)
                 last = np.where(keep, moved, last)
-            if ((last < stop) | (lam >= 1e4)).all() or (keep.any() and history[-2] - new_total < flat * new_total):
+            met = _converged(p, ev)
+            settled = (last < stop) | (lam >= 1e4) | (met if meet else False)
+            if settled.all() or (keep.any() and history[-2] - new_total < flat * new_total):
                 break
+            done = settled & (met | (lam >= 1e4))
+            if count < iterations and (~done).sum() * 2 <= f:
+                # most frames are done (settled where they meet their target, or stalled): the rest go on alone,
+                # their neighbours held as they are
+                return _minimise_active(k, p, d, ev, lam, ~done, iterations - count, stop, floor, flat, trust,
+                                        stall, meet, it, history)
     return d, it, _converged(p, ev), history
+
+
+def _minimise_active(k: _Kernel, p: _Problem, d: np.ndarray, ev: tuple, lam: np.ndarray, moving: np.ndarray,
+                     iterations: int, stop: float, floor: float, flat: float, trust: float, stall: float,
+                     meet: bool, done: int, history: list[float]) -> tuple[np.ndarray, int, np.ndarray, list[float]]:
+    """:func:`_minimise` continued on the frames still ``moving``, their neighbours held as they are (the terms of E
+    between frames neither of which moves stay as they are, so the same steps lower the same E)."""
+    near = moving.copy()
+    near[1:] |= moving[:-1]
+    near[:-1] |= moving[1:]
+    idx = np.flatnonzero(near)
+    pair = idx[:-1]
+    adjacent = np.diff(idx) == 1
+    speed = p.speed
+    if np.ndim(speed):
+        speed = np.where(adjacent[:, None], speed[pair], np.inf)
+    sub = _Problem(p.task.take(idx), p.ref.take(idx), p.near, np.where(adjacent, p.smooth[pair], 0.0),
+                   p.lean[idx], p.fixed[idx] | ~moving[idx], p.atol, speed,
+                   None if p.turn is None else p.turn[pair], p.anchored)
+    own, sm, _ev = _energy(k, sub, d[idx])
+    rest = history[-1] - float(own.sum() + sm.sum())  # (the terms that stay as they are)
+    part = max(history[-1] - rest, 1e-300)
+    d_sub, it, conv_sub, hist_sub = _minimise(k, sub, d[idx], lam[idx], iterations, stop, floor,
+                                              flat * history[-1] / part, trust, stall, meet)
+    out = d.copy()
+    out[idx] = d_sub
+    conv = _converged(p, ev)
+    conv[idx] = conv_sub
+    return out, done + it, conv, history + [rest + e for e in hist_sub[1:]]
 
 
 def _select(keep: np.ndarray, new: tuple, old: tuple) -> tuple:
@@ -442,7 +492,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         d, it2, met, history = _minimise(k, p._replace(near=0.0, smooth=np.zeros(f - 1)), d, POLISH_DAMPING,
                                            min(2 * LEVEL_ITERATIONS, opts.max_iterations),
                                            opts.null_space_tolerance, POLISH_DAMPING, trust=opts.max_step,
-                                           stall=LEVEL_FLAT)
+                                           stall=LEVEL_FLAT, meet=True)
         total += it + it2
         if k.ow is None:
             break
@@ -500,7 +550,7 @@ def _restart(k: _Kernel, p: _Problem, d: np.ndarray, bad: np.ndarray, opts: Solv
                    np.zeros(len(every), dtype=bool), p.atol)
     again, total, conv, _h = _minimise(k, one, k.difference(ref, _State(ball, theta)), opts.damping,
                                        min(2 * LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance,
-                                       POLISH_DAMPING, trust=opts.max_step, stall=LEVEL_FLAT)
+                                       POLISH_DAMPING, trust=opts.max_step, stall=LEVEL_FLAT, meet=True)
     left = np.ones(len(bad), dtype=bool)
     for n in range(len(starts)):
         ok = conv[n * len(bad):(n + 1) * len(bad)] & left
