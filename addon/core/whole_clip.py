@@ -40,7 +40,8 @@ LEVEL_FLAT of it), so the whole path settles on one branch (from the motion with
 own at first and the path splits between branches). A start far from its targets (farther than FAR_REACH of the
 reach) or a still motion (a rest start) is carried from RHO_START, the damping alone keeping its null space; an
 anchored start near its targets begins one level lower, its levels' mu LEVEL_NEAR times the regularised solve's.
-Each round ends in the energy's limit as mu and rho go to 0 (the polish, the speed limit kept, no step longer than
+Each round solves the regularised energy (done, as a level, once a step lowers it by less than LEVEL_FLAT) and
+ends in the energy's limit as mu and rho go to 0 (the polish, the speed limit kept, no step longer than
 max_step); and with a rotation target, outer rounds re-weight the same energy where its answer breaks a promise: a
 frame farther from its target than the motion's own pose counts the hand's rotation half as much.
 """
@@ -83,7 +84,7 @@ FAR_REACH = 0.25
 RHO_START = 10.0
 RHO_STEP = 10.0
 LEVEL_ITERATIONS = 12
-#: a level is done once an iteration lowers its energy by less than this share (it only carries the path on)
+#: a level (and the regularised solve) is done once an iteration lowers its energy by less than this share
 LEVEL_FLAT = 0.01
 #: an anchored path's levels hold the redundant joints this many times as near the motion (mu): the null space
 #: settles where mu puts it within the levels' few iterations (mu's place on the solutions barely depends on its
@@ -485,7 +486,8 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         it = 0
         # (one frame, a drag, too: the near term holds it to the pose it has, its redundant joints settle as a bake's)
         d, it, _c, _h = _minimise(k, p._replace(anchored=anchored), d, opts.damping,
-                                           min(LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance)
+                                  min(LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance,
+                                  flat=LEVEL_FLAT)
         # the limit of the same energy as its regularisation goes to 0 (where the hand pins the pose): the task met
         # to its tolerance by the smallest damped step, the null space left where it is (a weight mu^2 leaves the
         # hand about mu^2 |d| / |J| off); the speed limit stays, so the hand is left short rather than popping
