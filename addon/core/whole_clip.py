@@ -529,7 +529,7 @@ def _restart(k: _Kernel, p: _Problem, d: np.ndarray, bad: np.ndarray, opts: Solv
              ) -> tuple[np.ndarray, int]:
     """The frames ``bad`` (left unconverged within reach) solved again one by one from other starts, the polish's
     energy without the terms between frames (hinges at 1/2, 1/100 and 1/4 of their range; the last ball turned 86
-    deg about its z), all starts in one batch: a frame keeps the first start's pose where it converges there, that
+    deg about its z), all starts in one batch of at most LEVEL_ITERATIONS iterations: a frame keeps the first start's pose where it converges there, that
     lowers its share of E, and no joint turns past the speed limit to or from its neighbours as they are (measured
     exactly: a restart on another branch can look slow to first order and turn 63 deg)."""
     bad = np.flatnonzero(bad)
@@ -551,7 +551,7 @@ def _restart(k: _Kernel, p: _Problem, d: np.ndarray, bad: np.ndarray, opts: Solv
     one = _Problem(p.task.take(every), ref, 0.0, np.zeros(len(every) - 1), p.lean[every],
                    np.zeros(len(every), dtype=bool), p.atol)
     again, total, conv, _h = _minimise(k, one, k.difference(ref, _State(ball, theta)), opts.damping,
-                                       min(2 * LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance,
+                                       min(LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance,
                                        POLISH_DAMPING, trust=opts.max_step, stall=LEVEL_FLAT, meet=True)
     left = np.ones(len(bad), dtype=bool)
     for n in range(len(starts)):
