@@ -529,9 +529,10 @@ def _restart(k: _Kernel, p: _Problem, d: np.ndarray, bad: np.ndarray, opts: Solv
              ) -> tuple[np.ndarray, int]:
     """The frames ``bad`` (left unconverged within reach) solved again one by one from other starts, the polish's
     energy without the terms between frames (hinges at 1/2, 1/100 and 1/4 of their range; the last ball turned 86
-    deg about its z), all starts in one batch of at most LEVEL_ITERATIONS iterations: a frame keeps the first start's pose where it converges there, that
-    lowers its share of E, and no joint turns past the speed limit to or from its neighbours as they are (measured
-    exactly: a restart on another branch can look slow to first order and turn 63 deg)."""
+    deg about its z), all starts in one batch of at most LEVEL_ITERATIONS iterations: a frame keeps the first start's
+    pose where it converges there, that lowers its share of E, and no joint turns past the speed limit to or from its
+    neighbours as they are (measured exactly: a restart on another branch can look slow to first order and turn 63
+    deg)."""
     bad = np.flatnonzero(bad)
     if not len(bad):
         return d, 0
