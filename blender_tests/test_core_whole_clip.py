@@ -96,8 +96,9 @@ def test_the_energy_never_rises_over_the_iterations(kind: str, orient: bool) -> 
 
 @pytest.mark.parametrize("meet", [False, True])
 def test_a_solve_goes_on_with_its_moving_frames_alone_on_the_whole_clips_energy(monkeypatch, meet: bool) -> None:
-    """Once half the frames are done the rest are solved alone (their neighbours held): the energies it records
-    are still the whole clip's, they never rise, and the frames that were done are left exactly as they were."""
+    """In a limit solve (``meet``), once half the frames are done the rest are solved alone (their neighbours held):
+    the energies it records are still the whole clip's, they never rise, and the frames that were done are left
+    exactly as they were. A regularised solve goes on with every frame (its redundant joints settle together)."""
     k, p, rng = _problem("THORAX", f=120, orient=True)
     # (a weak coupling, within which frames meet their targets to a millimetre)
     p = p._replace(near=0.0, smooth=np.full(119, 1e-4), task=p.task._replace(tol=np.full(120, 1e-3)), atol=1e-2)
@@ -116,6 +117,9 @@ def test_a_solve_goes_on_with_its_moving_frames_alone_on_the_whole_clips_energy(
 
     monkeypatch.setattr(wc, "_minimise_active", spy)
     d, _it, conv, history = wc._minimise(k, p, d0, 0.1, 60, 1e-6, meet=meet)
+    if not meet:
+        assert not moving
+        return
     assert moving and moving[0].sum() * 2 <= len(d0)
     own, sm, ev = wc._energy(k, p, d)
     assert history[-1] == pytest.approx(float(own.sum() + sm.sum()), rel=1e-9)
@@ -145,7 +149,9 @@ def test_out_of_reach_is_reported_and_max_lean_bounds_the_thorax() -> None:
     frames = ChainFrames(*(np.broadcast_to(np.asarray(a)[:1], np.shape(a)).copy() for a in frames))
     tp, tr = targets_of(chain, frames, np.asarray(frames.q_animated))
     far = tp + np.array([0.0, -1.5, 0.0]) * np.sin(np.linspace(0, np.pi, f))[:, None]
-    res = solve_sequence(chain, frames, far, None, SolverOptions(mode="clip", lean_limit=np.radians(20.0)))
+    # (the soft reach fading over 24 frames, 0.25 s at 96 fps: Max Lean's bound rises only as that fade falls)
+    res = solve_sequence(chain, frames, far, None, SolverOptions(mode="clip", lean_limit=np.radians(20.0),
+                                                                 reach_window=24))
     assert (~res.reachable).any()
     assert any("out of reach" in w for w in res.warnings), res.warnings
     k = _Kernel(chain, SolverOptions(), False)

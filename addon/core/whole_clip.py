@@ -29,10 +29,10 @@ whole when that does, else not at all, so ``E`` never rises. ``M_f`` is ``I``, o
 null space (it moves) ``G^T (G G^T)^-1 G + (mu / lambda_0)^2 I``: a step measured fully in the task's row space and
 at mu / lambda_0 of it in its null space, where E's own curvature is only mu^2 (+ rho^2), so the redundant joints
 settle near the motion each iteration instead of drifting with the first steps. A rejected step leaves ``d``
-and so the model as they were: only the damping changes. Once half of a solve's frames are done (their last step
-below the tolerance where they meet their targets, or damped to the cap), the others go on alone with their
-neighbours held as they are, which leaves every term of ``E`` between done frames as it is; in the limit solves (the
-polish, the restarts) a frame that meets its target is done.
+and so the model as they were: only the damping changes. In the limit solves (the polish, the restarts) a frame
+that meets its target is done, and once half of the frames are done (met, or damped to the cap) the others go on
+alone with their neighbours held as they are, which leaves every term of ``E`` between done frames as it is (a
+regularised solve goes on with every frame: its redundant joints settle together).
 
 Around that one loop: targets beyond the chain's reach are eased inside it (:mod:`addon.core.reach`); every clip
 starts with a homotopy in rho, down by RHO_STEP a level (a level done once a step lowers its energy by less than
@@ -40,8 +40,7 @@ LEVEL_FLAT of it), so the whole path settles on one branch (from the motion with
 own at first and the path splits between branches). A start far from its targets (farther than FAR_REACH of the
 reach) or a still motion (a rest start) is carried from RHO_START, the damping alone keeping its null space; an
 anchored start near its targets begins one level lower, its levels' mu LEVEL_NEAR times the regularised solve's.
-Each round solves the regularised energy (done, as a level, once a step lowers it by less than LEVEL_FLAT) and
-ends in the energy's limit as mu and rho go to 0 (the polish, the speed limit kept, no step longer than
+Each round ends in the energy's limit as mu and rho go to 0 (the polish, the speed limit kept, no step longer than
 max_step); and with a rotation target, outer rounds re-weight the same energy where its answer breaks a promise: a
 frame farther from its target than the motion's own pose counts the hand's rotation half as much.
 """
@@ -84,7 +83,7 @@ FAR_REACH = 0.25
 RHO_START = 10.0
 RHO_STEP = 10.0
 LEVEL_ITERATIONS = 12
-#: a level (and the regularised solve) is done once an iteration lowers its energy by less than this share
+#: a level is done once an iteration lowers its energy by less than this share (it only carries the path on)
 LEVEL_FLAT = 0.01
 #: an anchored path's levels hold the redundant joints this many times as near the motion (mu): the null space
 #: settles where mu puts it within the levels' few iterations (mu's place on the solutions barely depends on its
@@ -339,9 +338,9 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float | np.ndarray, 
             if settled.all() or (keep.any() and history[-2] - new_total < flat * new_total):
                 break
             done = settled & (met | (lam >= 1e4))
-            if count < iterations and (~done).sum() * 2 <= f:
-                # most frames are done (settled where they meet their target, or stalled): the rest go on alone,
-                # their neighbours held as they are
+            if meet and count < iterations and (~done).sum() * 2 <= f:
+                # a limit solve whose frames are mostly done (they meet their target, or stalled): the rest go on
+                # alone, their neighbours held as they are
                 return _minimise_active(k, p, d, ev, lam, ~done, iterations - count, stop, floor, flat, trust,
                                         stall, meet, it, history)
     return d, it, _converged(p, ev), history
@@ -486,8 +485,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         it = 0
         # (one frame, a drag, too: the near term holds it to the pose it has, its redundant joints settle as a bake's)
         d, it, _c, _h = _minimise(k, p._replace(anchored=anchored), d, opts.damping,
-                                  min(LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance,
-                                  flat=LEVEL_FLAT)
+                                           min(LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance)
         # the limit of the same energy as its regularisation goes to 0 (where the hand pins the pose): the task met
         # to its tolerance by the smallest damped step, the null space left where it is (a weight mu^2 leaves the
         # hand about mu^2 |d| / |J| off); the speed limit stays, so the hand is left short rather than popping
