@@ -18,11 +18,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-__all__ = ["bake_clip", "addon_identity", "OPTIONS"]
-
-#: Settings of ``obj.mocap_ik`` the command line may set (``--set NAME=VALUE`` takes any other).
-OPTIONS = ("mode", "damping", "max_iterations", "tolerance", "angle_tolerance",
-           "use_orientation", "orientation_weight", "use_joint_limits")
+__all__ = ["bake_clip", "addon_identity"]
 
 
 def _hand_path(obj: bpy.types.Object, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -105,6 +105,25 @@ def _option_types() -> dict[str, tuple[str, object]]:
     return out
 
 
+def _add_setting_flags(bake: argparse.ArgumentParser) -> None:
+    """The solver's settings as flags, from their one table (:mod:`addon.settings`)."""
+    from .settings import SOLVER_SETTINGS
+
+    for setting in SOLVER_SETTINGS:
+        if not setting.cli_flag:
+            continue
+        text = setting.help[0].lower() + setting.help[1:] + {"LENGTH": " (metres)", "ROTATION": " (radians)"}.get(
+            setting.unit, "")
+        if setting.kind is bool:
+            bake.add_argument(setting.cli_flag, dest=setting.name, default=None,
+                              action="store_false" if setting.default else "store_true",
+                              help=("turn off: " if setting.default else "") + text)
+        elif setting.kind is str:
+            bake.add_argument(setting.cli_flag, dest=setting.name, choices=[i[0] for i in setting.items], help=text)
+        else:
+            bake.add_argument(setting.cli_flag, dest=setting.name, type=setting.kind, help=text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``bake`` command line (a hidden ``worker`` command serves the worker processes)."""
     parser = argparse.ArgumentParser(prog="mocap_ik", description="Mocap IK batch baking")
@@ -126,16 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "its own target (the original hand moved by an offset, pinned on a frame, or a CSV "
                              "path); see the README")
     bake.add_argument("--frames", metavar="START:END", help="frames to bake (default: the whole clip)")
-    bake.add_argument("--orientation", dest="use_orientation", action="store_true", default=None,
-                      help="also match the target's rotation (the original hand rotation with --target-offset)")
-    bake.add_argument("--mode", choices=["CLIP", "SEED"], help="solver variant")
-    bake.add_argument("--damping", type=float, help="damping lambda of the damped pseudoinverse")
-    bake.add_argument("--max-iterations", type=int, help="iteration limit per frame")
-    bake.add_argument("--tolerance", type=float, help="position tolerance (metres)")
-    bake.add_argument("--angle-tolerance", type=float, help="orientation tolerance (radians)")
-    bake.add_argument("--orientation-weight", type=float, help="weight of the orientation error")
-    bake.add_argument("--no-joint-limits", dest="use_joint_limits", action="store_false", default=None,
-                      help="let the elbow and wrist hinges hyperextend")
+    _add_setting_flags(bake)
     bake.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                       help="any other setting of obj.mocap_ik by its property name (repeatable)")
     bake.add_argument("--output", required=True, metavar="DIR", help="folder for the outputs and summary.json")
@@ -208,6 +218,7 @@ def _convert_setting(name: str, text: str, types: dict) -> object:
 def _options(args: argparse.Namespace) -> dict:
     """The per-clip options (JSON-serialisable, sent to the workers) from parsed arguments."""
     from .core.batch import UsageError, parse_edits, parse_formats, parse_frames, parse_vector
+    from .settings import SETTINGS, SOLVER_SETTINGS, check
 
     if args.target_offset is None and args.target_path is None and args.edits is None:
         raise UsageError("give the target: --target-offset X,Y,Z, --target-path CSV or --edits JSON")
@@ -235,23 +246,22 @@ def _options(args: argparse.Namespace) -> dict:
             raise UsageError(f"--set: expected NAME=VALUE, got {text!r}")
         name, value = (s.strip() for s in text.split("=", 1))
         settings[name] = _convert_setting(name, value, types)
-    for name in ("mode", "damping", "max_iterations", "tolerance", "angle_tolerance",
-                 "use_orientation", "orientation_weight", "use_joint_limits"):
-        value = getattr(args, name)
+        why = check(SETTINGS[name], settings[name]) if name in SETTINGS else None
+        if why is not None:
+            raise UsageError(f"--set {name}: {why}")
+    for setting in SOLVER_SETTINGS:
+        value = getattr(args, setting.name, None)
         if value is not None:
-            settings[name] = value
+            why = check(setting, value)
+            if why is not None:
+                raise UsageError(f"{setting.cli_flag} {why}")
+            settings[setting.name] = value
     if args.keys is not None:
         settings["key_mode"] = "SPARSE" if args.keys == "sparse" else "EVERY_FRAME"
     if args.key_tolerance is not None:
         if not args.key_tolerance > 0:
             raise UsageError(f"--key-tolerance must be > 0, got {args.key_tolerance}")
         settings["key_tolerance"] = args.key_tolerance
-    for name in ("damping", "tolerance", "angle_tolerance"):
-        if name in settings and not settings[name] > 0:
-            raise UsageError(f"--{name.replace('_', '-')} must be > 0, got {settings[name]}")
-    for name in ("max_iterations",):
-        if name in settings and settings[name] < 1:
-            raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {settings[name]}")
     target_path = None
     if args.target_path is not None:
         target_path = str(Path(args.target_path).absolute())

@@ -15,6 +15,8 @@ from bpy.props import (
     StringProperty,
 )
 
+from .settings import SOLVER_SETTINGS, property_args
+
 CHAIN_ITEMS = (
     ("LEFT_ARM", "Left Arm (5 DOF)", "Shoulder 3 DOF, elbow 1, wrist 1; joints above the shoulder keep their motion"),
     ("THORAX", "Thorax (8 DOF)", "Thorax 3 DOF plus the left arm; the clavicle keeps its motion"),
@@ -23,12 +25,6 @@ CHAIN_ITEMS = (
     ("CUSTOM", "Custom", "Pick the chain's bones yourself"),
 )
 
-#: (a file saved with the earlier Robust mode, number 0, opens with Whole Clip)
-MODE_ITEMS = (
-    ("CLIP", "Whole Clip", "One energy over the whole clip (the task, near the motion, smooth in time, a speed "
-     "limit; the hinge limits and Max Lean as bounds) minimised by one Levenberg-Marquardt loop", 'NONE', 0),
-    ("SEED", "Seed", "The original write-up's loop: constant damping, stop when |e_p|^2 + |e_q|^2 < 0.1", 'NONE', 1),
-)
 
 
 def _poll_target(_self: bpy.types.PropertyGroup, obj: bpy.types.Object) -> bool:
@@ -165,35 +161,13 @@ class MOCAP_IK_PG_bake_report(bpy.types.PropertyGroup):
 
 
 class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
-    """Mocap IK settings of one armature."""
+    """Mocap IK settings of one armature (the solver's own, from :data:`addon.settings.SOLVER_SETTINGS`, are added
+    below the class)."""
 
     chain: EnumProperty(name="Chain", description="Which joints the solver moves to reach the target",
                         items=CHAIN_ITEMS, default="LEFT_ARM", update=_chain_changed)
     target: PointerProperty(name="Target", description="Object the left hand reaches for (usually an Empty)",
                             type=bpy.types.Object, poll=_poll_target)
-    mode: EnumProperty(name="Mode", description="Solver variant", items=MODE_ITEMS, default="CLIP")
-    damping: FloatProperty(name="Damping", description="Damping factor lambda of the damped pseudoinverse",
-                           default=0.1, min=1e-6, soft_max=1.0, precision=3)
-    max_iterations: IntProperty(name="Max Iterations", description="Iteration limit per frame",
-                                default=100, min=1, soft_max=500)
-    lean_limit: FloatProperty(name="Max Lean", description="Thorax chains: where the target is out of reach, the "
-                                                          "farthest the thorax turns from its motion to chase it "
-                                                          "(the hand stops short instead; targets within reach are "
-                                                          "met however far it turns). 180 degrees: no limit",
-                              default=0.34906585, min=0.0174533, max=3.14159265, subtype='ANGLE', unit='ROTATION')
-    tolerance: FloatProperty(name="Tolerance", description="Position tolerance of the hand (scene units)",
-                             default=1e-5, min=1e-9, soft_max=0.01, precision=6, subtype='DISTANCE', unit='LENGTH')
-    angle_tolerance: FloatProperty(name="Angle Tolerance", description="Orientation tolerance of the hand",
-                                   default=0.0001745, min=1e-9, soft_max=0.1, subtype='ANGLE', unit='ROTATION')
-    use_orientation: BoolProperty(name="Orientation", description="Also match the target's rotation with the hand",
-                                  default=False)
-    orientation_weight: FloatProperty(name="Orientation Weight",
-                                      description="Weight of the orientation error against the position error "
-                                                  "(0 = position only)",
-                                      default=1.0, min=0.0, soft_max=10.0)
-    use_joint_limits: BoolProperty(name="Joint Limits",
-                                   description="Keep the elbow and wrist hinges from hyperextending",
-                                   default=True)
     key_mode: EnumProperty(name="Keys", description="Which frames a bake keys",
                            items=(('EVERY_FRAME', "Every Frame", "A key on every frame for every chain bone"),
                                   ('SPARSE', "Sparse", "As few keys as keep the hand within Key Tolerance of where "
@@ -267,6 +241,10 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     edit_markers: StringProperty(name="Edit Markers", description="Timeline markers made for the edits' windows "
                                  "(JSON: scene, name, frame)", options={'HIDDEN'})
 
+
+_PROPERTY = {bool: BoolProperty, int: IntProperty, float: FloatProperty, str: EnumProperty}
+for _setting in SOLVER_SETTINGS:  # (the solver's settings, each declared once in addon/settings.py)
+    MOCAP_IK_PG_settings.__annotations__[_setting.name] = _PROPERTY[_setting.kind](**property_args(_setting))
 
 classes = (MOCAP_IK_PG_edit, MOCAP_IK_PG_chain_bone, MOCAP_IK_PG_bake_report, MOCAP_IK_PG_settings)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)

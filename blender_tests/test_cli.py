@@ -117,7 +117,7 @@ def test_a_bug_in_an_operator_fails_the_clip_with_its_traceback(tmp_path, monkey
     (["--target-offset", "0,0,0", "--format", "bvh,fbx", "--output", "{out}"], "--format"),
     (["--target-offset", "0,0,0", "--set", "dampin=0.2", "--output", "{out}"], "unknown setting 'dampin'"),
     (["--target-offset", "0,0,0", "--set", "mode=FAST", "--output", "{out}"], "CLIP"),
-    (["--target-offset", "0,0,0", "--damping", "0", "--output", "{out}"], "must be > 0"),
+    (["--target-offset", "0,0,0", "--damping", "0", "--output", "{out}"], "--damping must be a finite number > 0"),
     (["--target-offset", "0,0,0", "--jobs", "-1", "--output", "{out}"], "--jobs"),
     (["--target-offset", "0,0,0", "--target-path", "x.csv", "--output", "{out}"], "not allowed with"),
     (["--target-offset", "0,0,0"], "--output"),

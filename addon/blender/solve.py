@@ -29,6 +29,7 @@ from ..core.reports import FIRST_FRAMES, scene_frames
 from ..core.solver import IKResult, SolverOptions, solve_sequence
 from ..core.transforms import matrix_to_quaternion, quaternion_to_matrix
 from ..core.twist import distribute_forearm_twist, follow_twist, joint_twist
+from ..settings import REACH_SECONDS, SOLVER_SETTINGS
 from . import animation, convert, sampling
 from .rig import RigChain, check_target, resolve_chain, resolve_preset
 
@@ -388,11 +389,15 @@ def solver_options(scene: bpy.types.Scene, obj: bpy.types.Object, **overrides: o
     s = obj.mocap_ik
     metres = scene.unit_settings.scale_length or 1.0
     fps = scene.render.fps / (scene.render.fps_base or 1.0)
-    opts = dict(mode=s.mode.lower(), damping=s.damping, max_iterations=s.max_iterations,
-                tolerance=s.tolerance * metres, angle_tolerance=s.angle_tolerance,
-                orientation_weight=s.orientation_weight, units_to_metres=metres,
-                use_limits=s.use_joint_limits,
-                reach_window=max(1, int(round(0.25 * fps))), lean_limit=min(float(s.lean_limit), float(np.pi)))
+    opts: dict = {}
+    for setting in SOLVER_SETTINGS:  # (each user setting declared once, in addon/settings.py)
+        if setting.field:
+            value = getattr(s, setting.name)
+            opts[setting.field] = value.lower() if setting.kind is str else \
+                value * metres if setting.unit == "LENGTH" else value
+    # (a float property stores pi a little above it)
+    opts.update(units_to_metres=metres, reach_window=max(1, int(round(REACH_SECONDS * fps))),
+                lean_limit=min(float(s.lean_limit), float(np.pi)))
     opts.update(overrides)
     return SolverOptions(**opts)  # type: ignore[arg-type]
 
