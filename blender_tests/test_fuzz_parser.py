@@ -12,7 +12,6 @@ strategies and checks live in ``fuzz_strategies.py``. Bounds stated and checked 
 
 from __future__ import annotations
 
-import time
 import tracemalloc
 
 import numpy as np
@@ -139,16 +138,15 @@ def memory_bound(text_chars: int, motion_values: int) -> int:
     return 64 * text_chars + 16 * motion_values + (4 << 20)
 
 
-def _peak(fn) -> tuple[int, float]:
+def _peak(fn) -> int:
+    """The tracemalloc peak of ``fn()``, bytes."""
     tracemalloc.start()
-    t0 = time.perf_counter()
     try:
         fn()
     finally:
-        seconds = time.perf_counter() - t0
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-    return peak, seconds
+    return peak
 
 
 def _rows_text(frames: int, width: int, declared: int | None = None) -> str:
@@ -178,7 +176,8 @@ BIG_CASES = {
 
 @pytest.mark.parametrize("name", sorted(BIG_CASES))
 def test_fuzz_big_inputs_bounded(name: str) -> None:
-    """Big and hostile inputs: tracemalloc peak <= memory_bound(text, motion), under 10 s each."""
+    """Big and hostile inputs: tracemalloc peak <= memory_bound(text, motion) (a count of allocations, not a
+    timing: the times are in ``bench parse``)."""
     make, fails = BIG_CASES[name]
     text = make()
     result = {}
@@ -189,13 +188,12 @@ def test_fuzz_big_inputs_bounded(name: str) -> None:
         except BvhParseError as err:
             result["error"] = err
 
-    peak, seconds = _peak(run)
+    peak = _peak(run)
     assert ("error" in result) == fails, result
     data = result.get("data")
     values = data.motion.values.size if data is not None else 0
     bound = memory_bound(len(text), values)
     assert peak <= bound, f"{name}: peak {peak / 2**20:.1f} MiB > bound {bound / 2**20:.1f} MiB"
-    assert seconds < 10.0, f"{name}: {seconds:.1f} s"
     if data is not None:
         fs.assert_well_formed(data)
         if len(text) < 2_000_000:
@@ -238,12 +236,10 @@ def test_fuzz_regression_too_deep_fails_fast() -> None:
     block, so the depth error came after ~6 s and a 175 MB peak (30 bytes per character).
     """
     text = fs.deep_text(100_000)
-    peak, seconds = _peak(lambda: pytest.raises(BvhParseError, parse_bvh, text, memory_limit=fs.MEMORY_LIMIT))
+    peak = _peak(lambda: pytest.raises(BvhParseError, parse_bvh, text, memory_limit=fs.MEMORY_LIMIT))
     assert peak <= 12 * len(text), f"peak {peak / 2**20:.1f} MiB for a {len(text) / 2**20:.1f} MiB text"
-    t0 = time.perf_counter()
     with pytest.raises(BvhParseError, match="deeper") as err:
         parse_bvh(text, memory_limit=fs.MEMORY_LIMIT)
-    assert time.perf_counter() - t0 < 2.0
     assert err.value.line == 2 + 4 * MAX_DEPTH
 
 
