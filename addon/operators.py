@@ -335,13 +335,13 @@ class MOCAP_IK_OT_detect_axes(bpy.types.Operator):
 
     @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from .blender import solve
+        from .blender import hinge_axes
         from .properties import forget_derived, refresh_chain
 
         obj = armature_of(context)
         forget_derived(obj.mocap_ik)
         refresh_chain(obj)
-        axes = solve.ensure_hinge_axes(context.scene, obj, fresh=True)
+        axes = hinge_axes.ensure_hinge_axes(context.scene, obj, fresh=True)
         fmt = ", ".join
         self.report({'INFO'}, f"Elbow axis ({fmt(f'{v:.3f}' for v in axes['elbow'])}), "
                               f"wrist axis ({fmt(f'{v:.3f}' for v in axes['wrist'])})")

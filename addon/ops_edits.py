@@ -45,7 +45,7 @@ def _reindex_influence(obj: bpy.types.Object, mapping: dict[int, int | None]) ->
     """Keep keyed influences with their edits when the list changes: curve of edit ``old`` -> ``new``
     (removed for None). Blender does not move animation with collection items."""
     from .blender import animation
-    from .blender.solve import influence_path
+    from .blender.edit_bake import influence_path
 
     for action in _influence_actions(obj):
         moved = []
@@ -252,10 +252,10 @@ class MOCAP_IK_OT_bake_edits(bpy.types.Operator):
 
     @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
-        from .blender import solve
+        from .blender import edit_bake
 
         obj = armature_of(context)
-        report = run_bake(context, obj, lambda progress: solve.bake_edits(context.scene, obj, progress=progress))
+        report = run_bake(context, obj, lambda progress: edit_bake.bake_edits(context.scene, obj, progress=progress))
         _show_chain(obj)
         store_report(obj.mocap_ik, report, static_target=False)
         return report_bake(self, report, what=f"Baked {len(report['edits'])} edits:")

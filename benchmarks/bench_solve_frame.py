@@ -95,10 +95,10 @@ def bench(chain: str, n: int = 200) -> dict[str, float]:
 
 #: (module, function) pairs --parts times, in the order of a solve
 PARTS = (("addon.blender.solve", "ensure_hinge_axes"), ("addon.blender.solve", "current_inputs"),
-         ("addon.blender.solve", "_build"), ("addon.blender.solve", "_captured_swing"),
-         ("addon.blender.solve", "chain_frames_from_pose"), ("addon.blender.solve", "solver_options"),
+         ("addon.blender.inputs", "build_inputs"), ("addon.blender.inputs", "captured_swing"),
+         ("addon.blender.inputs", "chain_frames_from_pose"), ("addon.blender.solve", "solver_options"),
          ("addon.blender.solve", "solve_sequence"), ("addon.core.whole_clip", "_reach"),
-         ("addon.core.whole_clip", "_minimise"), ("addon.blender.solve", "_write_pose"))
+         ("addon.core.whole_clip", "_minimise"), ("addon.blender.solve", "write_pose"))
 
 
 def parts(chain: str, n: int = 200) -> dict[str, float]:

@@ -334,7 +334,7 @@ def test_with_the_target_active_the_buttons_act_on_its_armature():
 def test_failure_during_bake_leaves_the_original_untouched(monkeypatch):
     import bpy
 
-    from addon.blender import solve
+    from addon.blender import keys, solve
 
     obj, _target, _frames, _hand = _setup("THORAX", True)
     before = _state(obj)
@@ -342,7 +342,7 @@ def test_failure_during_bake_leaves_the_original_untouched(monkeypatch):
     def broken(*_args, **_kwargs):
         raise RuntimeError("injected failure after solving")
 
-    monkeypatch.setattr(solve, "_bone_curves", broken)  # after the solve, before any key is written
+    monkeypatch.setattr(keys, "_bone_curves", broken)  # after the solve, before any key is written
     with pytest.raises(RuntimeError, match="injected"):
         solve.bake(bpy.context.scene, obj, 1, 100)
     _assert_same_state(obj, before)
@@ -571,7 +571,7 @@ def test_import_keeps_the_hinge_axes_of_both_arms():
     import bpy
 
     from addon.blender import animation
-    from addon.blender.solve import HINGE_PROPERTY
+    from addon.blender.hinge_axes import HINGE_PROPERTY
 
     obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
     s = obj.mocap_ik
@@ -680,7 +680,7 @@ def test_a_hinge_store_saved_on_the_object_by_an_earlier_version_is_read_and_mov
     import bpy
 
     from addon.blender import animation
-    from addon.blender.solve import HINGE_PROPERTY
+    from addon.blender.hinge_axes import HINGE_PROPERTY
 
     obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
     saved = obj.data[HINGE_PROPERTY].to_dict()

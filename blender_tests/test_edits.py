@@ -99,7 +99,7 @@ def _add_edit(obj, target=None, **window):
 def _weights(obj, frames) -> np.ndarray:
     """``(E, F)`` the weights the edits should have (core.edits on the settings, influence from its curve)."""
     from addon.blender import animation
-    from addon.blender.solve import influence_path
+    from addon.blender.edit_bake import influence_path
     from addon.core.edits import EditWindow, edit_weights
 
     action = obj.mocap_ik.original_action or obj.animation_data.action

@@ -53,7 +53,7 @@ def test_the_user_defaults_solve_with_the_solver_options_defaults() -> None:
     core's tests solve with the user's defaults."""
     import bpy
 
-    from addon.blender.solve import solver_options
+    from addon.blender.inputs import solver_options
     from addon.core.options import SolverOptions
 
     obj = _armature()
@@ -84,7 +84,7 @@ def test_solver_options_refuse_each_setting_outside_its_range_with_the_tables_wo
 def test_the_panel_settings_reach_the_solver_in_its_units() -> None:
     import bpy
 
-    from addon.blender.solve import solver_options
+    from addon.blender.inputs import solver_options
 
     obj = _armature()
     bpy.context.scene.unit_settings.scale_length = 0.01

@@ -26,18 +26,18 @@ def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limi
     the neighbours' do, measured 4-8 deg from the one frame's on the THORAX chain with orientation)."""
     import bpy
 
-    from addon.blender import solve
+    from addon.blender import hinge_axes, inputs, solve
     from addon.core.solver import solve_sequence
 
     obj, target, frames, hand = _setup(chain, use_orientation)
     obj.mocap_ik.use_joint_limits = use_joint_limits
     obj.mocap_ik.lean_limit = math.radians(40.0)  # Max Lean reaches the solver too
     scene = bpy.context.scene
-    opts = solve.solver_options(scene, obj)
+    opts = inputs.solver_options(scene, obj)
     assert opts.use_limits == use_joint_limits and abs(opts.lean_limit - math.radians(40.0)) < 1e-6
-    axes = solve.ensure_hinge_axes(scene, obj)
-    batch = solve.chain_inputs(scene, obj, frames, axes=axes)  # the bake's sampling, chain build and solve
-    pos, rot = solve._targets(batch, use_orientation)
+    axes = hinge_axes.ensure_hinge_axes(scene, obj)
+    batch = inputs.chain_inputs(scene, obj, frames, axes=axes)  # the bake's sampling, chain build and solve
+    pos, rot = inputs.target_arrays(batch, use_orientation)
     result = solve_sequence(batch.chain, batch.frames, pos, rot, opts)
     rig = batch.rig
     # Frames near a target out of reach are eased by the soft reach, which looks at the neighbouring frames;
@@ -46,7 +46,7 @@ def test_solve_frame_matches_batched_path(chain, use_orientation, use_joint_limi
     assert len(plain) >= 7
     for i in plain[np.linspace(0, len(plain) - 1, 7).astype(int)]:
         scene.frame_set(int(frames[i]))
-        one = solve.current_inputs(scene, obj, axes=axes)
+        one = inputs.current_inputs(scene, obj, axes=axes)
         np.testing.assert_allclose(one.chain.hinge_axes, batch.chain.hinge_axes, atol=1e-12)
         np.testing.assert_array_equal(one.chain.limits, batch.chain.limits)
         res = solve.solve_frame(scene, obj)

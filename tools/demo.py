@@ -211,8 +211,8 @@ def run(out: Path) -> dict:
     """Do the whole demo; return what the picture and the summary need."""
     bpy = _setup_blender()
     from addon.blender import animation
+    from addon.blender.keys import ERROR_PROPERTY
     from addon.blender.rig import resolve_chain
-    from addon.blender.solve import ERROR_PROPERTY
 
     t_start = time.perf_counter()
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
@@ -317,7 +317,7 @@ def run(out: Path) -> dict:
 def _pin(bpy, scene, obj, hand: str, frames: np.ndarray, orig_tail: np.ndarray) -> dict:
     """The edit: pin the left hand on PIN_START for one second (PIN_BLEND-frame blends), THORAX, bake_edits."""
     from addon.blender import animation
-    from addon.blender.solve import ERROR_PROPERTY
+    from addon.blender.keys import ERROR_PROPERTY
 
     fps = scene.render.fps / scene.render.fps_base
     start, end = PIN_START, PIN_START + int(round(fps))

@@ -224,7 +224,7 @@ def import_bvh_data(scene: bpy.types.Scene, collection: bpy.types.Collection, da
             scene.frame_end = max(end, frame_start)
         # The hinge axes come from the whole motion, which is all there now (a later edit that deletes the
         # arm's keys must not make them come from a static pose).
-        from .solve import derive_hinge_axes
+        from .hinge_axes import derive_hinge_axes
 
         derive_hinge_axes(scene, obj)
     except BaseException:
