@@ -18,7 +18,7 @@ from . import (  # noqa: E402  (bl_info 1st)
     cli,
     dependencies,
     live,
-    operators,
+    ops_chain,
     ops_edits,
     ops_export,
     ops_import,
@@ -26,7 +26,7 @@ from . import (  # noqa: E402  (bl_info 1st)
     properties,
 )
 
-_modules = (dependencies, properties, live, ops_import, ops_export, operators, ops_edits, panels, cli)
+_modules = (dependencies, properties, live, ops_import, ops_export, ops_chain, ops_edits, panels, cli)
 
 
 def register() -> None:

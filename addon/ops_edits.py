@@ -6,14 +6,14 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty
 
-from .operators import _poll_armature, _show_chain, armature_of, report_bake, reports_errors, run_bake, store_report
+from .op_common import armature_of, poll_armature, report_bake, reports_errors, run_bake, show_chain, store_report
 
 #: Blend length (frames) of a new edit when none is given; shortened to fit the window.
 DEFAULT_BLEND = 10
 
 
 def _poll_edits(cls, context: bpy.types.Context) -> bool:
-    if not _poll_armature(cls, context, need_target=False):
+    if not poll_armature(cls, context, need_target=False):
         return False
     if not len(armature_of(context).mocap_ik.edits):
         cls.poll_message_set("No edits: use Add Edit")
@@ -88,7 +88,7 @@ class MOCAP_IK_OT_add_edit(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_armature(cls, context, need_target=False)
+        return poll_armature(cls, context, need_target=False)
 
     @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
@@ -181,8 +181,9 @@ class MOCAP_IK_OT_move_edit(bpy.types.Operator):
     bl_label = "Move Edit"
     bl_options = {'REGISTER', 'UNDO'}
 
-    direction: EnumProperty(name="Direction", items=(('UP', "Up", "Earlier in the stack"),
-                                                     ('DOWN', "Down", "Later in the stack")), default='UP')
+    direction: EnumProperty(name="Direction", description="Which way the edit moves in the stack",
+                            items=(('UP', "Up", "Earlier in the stack"), ('DOWN', "Down", "Later in the stack")),
+                            default='UP')
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
@@ -248,7 +249,7 @@ class MOCAP_IK_OT_bake_edits(bpy.types.Operator):
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
         # not _poll_edits: a script that bakes an empty stack gets the error that says why
-        return _poll_armature(cls, context, need_target=False)
+        return poll_armature(cls, context, need_target=False)
 
     @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
@@ -256,7 +257,7 @@ class MOCAP_IK_OT_bake_edits(bpy.types.Operator):
 
         obj = armature_of(context)
         report = run_bake(context, obj, lambda progress: edit_bake.bake_edits(context.scene, obj, progress=progress))
-        _show_chain(obj)
+        show_chain(obj)
         store_report(obj.mocap_ik, report, static_target=False)
         return report_bake(self, report, what=f"Baked {len(report['edits'])} edits:")
 

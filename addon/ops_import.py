@@ -11,7 +11,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 from bpy_extras.io_utils import ImportHelper, axis_conversion, orientation_helper
 
 from .dependencies import missing
-from .operators import reports_errors
+from .op_common import reports_errors
 
 MENU_LABEL = "Motion Capture for Mocap IK (.bvh)"
 

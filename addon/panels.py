@@ -14,7 +14,7 @@ import textwrap
 import bpy
 
 from .dependencies import NUMPY_MISSING_LINES, missing
-from .operators import armature_of
+from .op_common import armature_of
 
 #: Characters per label line that fit the default sidebar width.
 LINE_CHARS = 30

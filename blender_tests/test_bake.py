@@ -494,13 +494,15 @@ def test_rebake_keeps_the_action_name():
 def test_every_property_and_operator_has_a_tooltip():
     import bpy
 
-    import addon.operators
+    import addon.ops_chain
+    import addon.ops_edits
+    import addon.ops_export
     import addon.ops_import
     from addon.properties import MOCAP_IK_PG_settings
 
     missing = []
     groups = [("settings", MOCAP_IK_PG_settings.bl_rna)]
-    for module in (addon.operators, addon.ops_import):
+    for module in (addon.ops_chain, addon.ops_import, addon.ops_edits, addon.ops_export):
         for cls in module.classes:
             if not (cls.__doc__ or "").strip():
                 missing.append(f"{cls.__name__} (operator)")
@@ -571,7 +573,7 @@ def test_import_keeps_the_hinge_axes_of_both_arms():
     import bpy
 
     from addon.blender import animation
-    from addon.blender.hinge_axes import HINGE_PROPERTY
+    from addon.blender.hinge_store import HINGE_PROPERTY
 
     obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
     s = obj.mocap_ik
@@ -680,7 +682,7 @@ def test_a_hinge_store_saved_on_the_object_by_an_earlier_version_is_read_and_mov
     import bpy
 
     from addon.blender import animation
-    from addon.blender.hinge_axes import HINGE_PROPERTY
+    from addon.blender.hinge_store import HINGE_PROPERTY
 
     obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
     saved = obj.data[HINGE_PROPERTY].to_dict()

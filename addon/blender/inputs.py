@@ -18,7 +18,7 @@ from ..core.hinges import body_front
 from ..core.solver import SolverOptions
 from ..settings import REACH_SECONDS, SOLVER_SETTINGS
 from . import sampling
-from .hinge_axes import captured_swing
+from .hinge_store import captured_swing
 from .rig import RigChain, check_target, resolve_chain
 from .twist_bones import sampled_side_bones
 

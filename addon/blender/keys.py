@@ -10,7 +10,7 @@ import bpy
 import numpy as np
 
 from . import animation, convert, sampling
-from .hinge_axes import stored_axes
+from .hinge_store import stored_axes
 from .inputs import chain_inputs, uses_orientation
 from .rig import RigChain
 from .twist_bones import distributed_twist_bones

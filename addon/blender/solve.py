@@ -65,7 +65,7 @@ def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
     pos, rot = target_arrays(inputs, uses_orientation(obj))
     result = solve_sequence(inputs.chain, inputs.frames, pos, rot, solver_options(scene, obj))
     rotations = result.local_rotations[:1].copy()
-    twist = distribute_twist(obj, inputs, rotations)
+    twist = distribute_twist(obj, inputs.rig, inputs.path_basis, inputs.side_basis, rotations)
     if twist is None:
         write_pose(obj, inputs.rig, rotations[0])
     else:
@@ -157,7 +157,7 @@ def solve_range(scene: bpy.types.Scene, obj: bpy.types.Object, all_frames: np.nd
         result: IKResult = solve_sequence(inputs.chain, inputs.frames, pos, rot, opts, first=last, influence=influence)
         last = result.q[-1]
         local = result.local_rotations.copy()
-        twist = distribute_twist(obj, inputs, local)  # after the solve: the next chunk starts from its q
+        twist = distribute_twist(obj, inputs.rig, inputs.path_basis, inputs.side_basis, local)  # (after the solve)
         if twist is not None:
             local = np.concatenate([local, twist[1]], axis=1)
         if rotations is None:

@@ -5,16 +5,11 @@ solved twist they take (computed by ``core.twist``); the hand stays where the so
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import bpy
 import numpy as np
 
 from ..core.twist import distribute_forearm_twist, follow_twist, joint_twist
 from .rig import RigChain
-
-if TYPE_CHECKING:
-    from .inputs import ChainInputs
 
 __all__ = ["forearm_twist_bones", "side_twist_bones", "distributed_twist_bones", "sampled_side_bones",
            "distribute_twist"]
@@ -96,9 +91,10 @@ def _follow_side_twist(obj: bpy.types.Object, rig: RigChain, side_basis: np.ndar
     return out
 
 
-def distribute_twist(obj: bpy.types.Object, inputs: ChainInputs, rotations: np.ndarray
-                      ) -> tuple[tuple[str, ...], np.ndarray] | None:
-    """With *Distribute Forearm Twist* on: the basis rotations ``(F, m + K, 3, 3)`` of the bones that follow the
+def distribute_twist(obj: bpy.types.Object, rig: RigChain, path_basis: np.ndarray | None,
+                     side_basis: np.ndarray | None, rotations: np.ndarray) -> tuple[tuple[str, ...], np.ndarray] | None:
+    """With *Distribute Forearm Twist* on, given the sampled basis matrices of the chain's path and of the side
+    twist bones (:class:`~.inputs.ChainInputs`): the basis rotations ``(F, m + K, 3, 3)`` of the bones that follow the
     solved twist (:func:`distributed_twist_bones`), and the wrist's compensated rotation written into
     ``rotations`` (``(F, n, 3, 3)``, changed in place). None when the setting is off or there is no such bone.
 
@@ -106,14 +102,13 @@ def distribute_twist(obj: bpy.types.Object, inputs: ChainInputs, rotations: np.n
     (``core.twist.distribute_forearm_twist``); the twist bones beside the arm follow the solved joints
     (:func:`_follow_side_twist`, from the wrist's twist before that compensation): nothing hangs from them."""
     s = obj.mocap_ik
-    rig = inputs.rig
-    if not s.use_twist_distribution or inputs.path_basis is None:
+    if not s.use_twist_distribution or path_basis is None:
         return None
     names = forearm_twist_bones(rig)
-    side = side_twist_bones(obj, rig) if inputs.side_basis is not None else ()
+    side = side_twist_bones(obj, rig) if side_basis is not None else ()
     if not names and not side:
         return None
-    side_rot = _follow_side_twist(obj, rig, inputs.side_basis, rotations, s.twist_share) if side else None
+    side_rot = _follow_side_twist(obj, rig, side_basis, rotations, s.twist_share) if side else None
     if not names:
         return tuple(n for n, _p in side), side_rot
     bones = obj.data.bones
@@ -121,7 +116,7 @@ def distribute_twist(obj: bpy.types.Object, inputs: ChainInputs, rotations: np.n
     rel = np.array([np.linalg.inv(np.array(bones[n].parent.matrix_local)) @ np.array(bones[n].matrix_local)
                     for n in chain], dtype=np.float64)
     path = list(rig.path)
-    twist = inputs.path_basis[:, [path.index(n) for n in names], :3, :3]
+    twist = path_basis[:, [path.index(n) for n in names], :3, :3]
     twist = twist / np.linalg.norm(twist, axis=-2, keepdims=True)
     basis = np.concatenate([twist, rotations[:, -1:]], axis=1)
     out = distribute_forearm_twist(rel[:, :3, :3], rel[:, :3, 3], basis, s.twist_share)

@@ -1,95 +1,32 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Operators acting on an armature's chain: add target, solve a frame, bake, restore, jump to worst frame."""
+"""Operators acting on an armature's chain: add target, solve a frame, bake, restore, detect hinge axes, jump to the
+worst frame."""
 
 from __future__ import annotations
-
-import dataclasses
-import functools
-from collections.abc import Callable
 
 import bpy
 from bpy.props import EnumProperty, IntProperty
 
-from .dependencies import missing
+from .op_common import (
+    armature_of,
+    poll_armature,
+    report_bake,
+    reports_errors,
+    run_bake,
+    show_chain,
+    store_report,
+    target_is_static,
+)
 
 PLACEMENT_ITEMS = (
     ('HAND', "At the Hand", "An Empty where the hand is on this frame; it stays there (move or key it yourself)"),
     ('PATH', "Along the Hand's Path", "An Empty keyed on every frame of the scene range where the hand is: a bake "
                                       "onto it gives the original motion, and editing its keys edits the motion"),
 )
+
+
 #: Share of the baked frames below which a bake onto a target that stands still gets the static-target hint.
 STATIC_HINT_BELOW = 0.5
-
-
-def armature_of(context: bpy.types.Context) -> bpy.types.Object | None:
-    """The armature the sidebar and the operators act on: the active object if it is an armature,
-    else the armature whose target (or an edit's target) the active object is (so selecting the Empty to move
-    it keeps the chain's buttons working)."""
-    obj = context.object
-    if obj is None:
-        return None
-    if obj.type == 'ARMATURE':
-        return obj
-    scene = context.scene
-    if scene is None:
-        return None
-    for other in scene.objects:
-        if other.type == 'ARMATURE' and other.mocap_ik.target == obj:
-            return other
-    for other in scene.objects:  # the target of one of its edits (a pin, say)
-        if other.type == 'ARMATURE' and any(edit.target == obj for edit in other.mocap_ik.edits):
-            return other
-    return None
-
-
-def _poll_armature(cls, context: bpy.types.Context, *, need_target: bool) -> bool:
-    obj = armature_of(context)
-    if obj is None:
-        cls.poll_message_set("Select an armature or its target")
-        return False
-    if obj.mode == 'EDIT':
-        cls.poll_message_set("Leave Edit Mode first")
-        return False
-    if need_target and obj.mocap_ik.target is None:
-        cls.poll_message_set("Pick a target or use Add Target")
-        return False
-    return True
-
-
-def reports_errors(execute: Callable) -> Callable:
-    """Wrap an operator's ``execute``: a missing numpy or a :class:`MocapIKError` becomes one ERROR report
-    and ``{'CANCELLED'}`` (so ``bpy.ops`` raises RuntimeError in scripts); any other exception is a bug
-    and keeps its traceback."""
-
-    @functools.wraps(execute)
-    def wrapper(self: bpy.types.Operator, context: bpy.types.Context) -> set[str]:
-        problem = missing()
-        if problem:
-            self.report({'ERROR'}, problem)
-            return {'CANCELLED'}
-        from .core.errors import MocapIKError
-
-        try:
-            return execute(self, context)
-        except MocapIKError as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-
-    return wrapper
-
-
-def _show_chain(obj: bpy.types.Object, *, only_if_missing: bool = False) -> None:
-    """Keep the panel's list of the chain's bones in step with the chain the operator just used.
-
-    ``only_if_missing``: only when nothing is listed yet (Solve Frame runs at every drag step; a change
-    of the chain settings refreshes the list through their update callback anyway).
-    """
-    settings = obj.mocap_ik
-    if only_if_missing and len(settings.chain_bones) and not settings.chain_error:
-        return
-    from .blender import rig
-
-    rig.describe_chain(obj)
 
 
 class MOCAP_IK_OT_add_target(bpy.types.Operator):
@@ -104,7 +41,7 @@ class MOCAP_IK_OT_add_target(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_armature(cls, context, need_target=False)
+        return poll_armature(cls, context, need_target=False)
 
     @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
@@ -114,7 +51,7 @@ class MOCAP_IK_OT_add_target(bpy.types.Operator):
 
         obj = armature_of(context)
         chain = rig.resolve_chain(obj)
-        _show_chain(obj)
+        show_chain(obj)
         collection = obj.users_collection[0] if obj.users_collection else context.scene.collection
         scene = context.scene
         frames = None
@@ -155,7 +92,7 @@ class MOCAP_IK_OT_solve_frame(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_armature(cls, context, need_target=True)
+        return poll_armature(cls, context, need_target=True)
 
     @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
@@ -163,72 +100,13 @@ class MOCAP_IK_OT_solve_frame(bpy.types.Operator):
 
         obj = armature_of(context)
         res = solve.solve_frame(context.scene, obj)
-        _show_chain(obj, only_if_missing=True)
+        show_chain(obj, only_if_missing=True)
         settings = obj.mocap_ik
         use_orientation = settings.use_orientation and settings.orientation_weight > 0.0
         level = {'INFO'} if res.converged else {'WARNING'}
         self.report(level, _solve_frame_message(res.converged, res.position_error_mm, res.angle_error_deg,
                                                 res.iterations, use_orientation, res.reachable, res.beyond_reach_mm))
         return {'FINISHED'}
-
-
-def target_is_static(target: bpy.types.Object) -> bool:
-    """True when nothing moves ``target`` over time: no keys, drivers, parent or constraints."""
-    adt = target.animation_data
-    animated = adt is not None and (adt.action is not None or len(adt.drivers) > 0 or len(adt.nla_tracks) > 0)
-    return not animated and target.parent is None and len(target.constraints) == 0
-
-
-def store_report(settings, report: dict, *, static_target: bool) -> None:
-    """Copy the bake's report into the typed ``settings.last_bake`` that the panel reads."""
-    out = settings.last_bake
-    out.frames = report["frames"]
-    out.converged = report["converged"]
-    out.max_error_mm = report["max_position_error_mm"]
-    out.mean_error_mm = report["mean_position_error_mm"]
-    angle = report["max_orientation_error_deg"]
-    out.max_angle_deg = -1.0 if angle is None else angle
-    out.seconds = report["seconds"]
-    out.worst_frame = report["worst_frame"]
-    failed = report["not_converged_frames"]
-    out.failed = ", ".join(str(f) for f in failed[:3]) + (f" (+{len(failed) - 3})" if len(failed) > 3 else "")
-    out.unreachable = len(report.get("unreachable_frames", ()))
-    out.max_beyond_mm = report.get("max_beyond_reach_mm", 0.0)
-    out.held = report.get("held", 0)
-    out.max_held_short_mm = report.get("max_held_short_mm", 0.0)
-    out.keys = report.get("keys", 0)
-    out.every_frame_keys = report.get("every_frame_keys", 0)
-    out.sparse_max_hand_mm = report.get("sparse_max_hand_mm", 0.0)
-    out.findings = "\n".join(report["warnings"])
-    out.static_target = static_target
-
-
-def report_bake(op: bpy.types.Operator, report: dict, static: bool = False,
-                target: bpy.types.Object | None = None, *, what: str = "Baked") -> set[str]:
-    """The bake's reports: its warnings (what the solve found, then the bake's notes), then one summary that also
-    names each finding in short (a WARNING when frames failed, the hint last)."""
-    from .core.reports import finding_clauses
-
-    for warning in report["warnings"]:
-        op.report({'WARNING'}, warning)
-    msg = (f"{what} {report['frames']} frames ({report['converged']} converged), max error "
-           f"{report['max_position_error_mm']:.3f} mm")
-    if report["max_orientation_error_deg"] is not None:
-        msg += f", {report['max_orientation_error_deg']:.3f}°"
-    msg += f", {report['seconds']:.2f} s"
-    if report.get("keys"):
-        msg += (f"; {report['keys']} sparse keys of {report['every_frame_keys']}, the hand within "
-                f"{report['sparse_max_hand_mm']:.3f} mm of the every-frame bake")
-    clauses = finding_clauses(report)
-    if not clauses:
-        op.report({'INFO'}, msg)
-        return {'FINISHED'}
-    # The status bar shows the last report: the one that says what to do comes last.
-    op.report({'WARNING'}, "; ".join([msg, *clauses]))
-    if static and target is not None:
-        op.report({'WARNING'}, f"The target {target.name!r} stands still while the hand moves: animate or "
-                               f"parent it, bake a shorter range, or use Add Target > Along the Hand's Path")
-    return {'FINISHED'}
 
 
 class MOCAP_IK_OT_bake(bpy.types.Operator):
@@ -246,7 +124,7 @@ class MOCAP_IK_OT_bake(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_armature(cls, context, need_target=True)
+        return poll_armature(cls, context, need_target=True)
 
     @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
@@ -257,7 +135,7 @@ class MOCAP_IK_OT_bake(bpy.types.Operator):
         self.frame_start, self.frame_end = start, end  # the Adjust Last Operation panel shows the real range
         obj = armature_of(context)
         report = self._bake(context, obj, start, end)
-        _show_chain(obj)
+        show_chain(obj)
         target = obj.mocap_ik.target
         hand_moves = obj.mocap_ik.original_action is not None  # the bake started from an animation
         static = (target is not None and hand_moves and report["converged"] < STATIC_HINT_BELOW * report["frames"]
@@ -272,29 +150,6 @@ class MOCAP_IK_OT_bake(bpy.types.Operator):
 
         return run_bake(context, obj, lambda progress: solve.bake(context.scene, obj, start, end, progress=progress),
                         long=end - start >= 2000)
-
-
-def run_bake(context: bpy.types.Context, obj: bpy.types.Object, bake: Callable, *, long: bool = False) -> dict:
-    """Run ``bake(progress)`` (a ``blender.solve`` bake) with progress shown and live follow suspended; its report
-    as a dict. ``long``: also print the progress every 10% (a headless batch shows it on the console)."""
-    from . import live
-
-    wm = context.window_manager
-    wm.progress_begin(0, 100)
-    last = [-1]
-
-    def progress(fraction: float) -> None:
-        wm.progress_update(int(100 * fraction))
-        pct = int(100 * fraction) // 10 * 10
-        if long and pct != last[0]:
-            last[0] = pct
-            print(f"Mocap IK bake {obj.name}: {pct}%", flush=True)
-
-    try:
-        with live.suspended():
-            return dataclasses.asdict(bake(progress))
-    finally:
-        wm.progress_end()
 
 
 class MOCAP_IK_OT_restore_original(bpy.types.Operator):
@@ -331,7 +186,7 @@ class MOCAP_IK_OT_detect_axes(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context: bpy.types.Context) -> bool:
-        return _poll_armature(cls, context, need_target=False)
+        return poll_armature(cls, context, need_target=False)
 
     @reports_errors
     def execute(self, context: bpy.types.Context) -> set[str]:
