@@ -29,6 +29,7 @@ def _hand_path(obj: bpy.types.Object, frames: np.ndarray) -> tuple[np.ndarray, n
     the hand: ~100x faster than a ``frame_set`` loop, and the same values.
     """
     from .blender import rig, sampling
+    from .core.chain import pose_matrices
 
     hand = rig.resolve_chain(obj).hand
     bones = obj.data.bones
@@ -37,10 +38,8 @@ def _hand_path(obj: bpy.types.Object, frames: np.ndarray) -> tuple[np.ndarray, n
         path.append(bones[path[-1]].parent.name)
     path.reverse()
     basis = sampling.pose_basis_matrices(obj, path, frames)  # (F, B, 4, 4)
-    pose = np.array(obj.matrix_world) @ np.array(bones[path[0]].matrix_local) @ basis[:, 0]
-    for k in range(1, len(path)):
-        rel = np.linalg.inv(np.array(bones[path[k - 1]].matrix_local)) @ np.array(bones[path[k]].matrix_local)
-        pose = pose @ rel @ basis[:, k]
+    rests = np.array([bones[n].matrix_local for n in path], dtype=np.float64)
+    pose = np.array(obj.matrix_world) @ pose_matrices(rests, basis)[:, -1]
     tail = pose @ np.array([0.0, bones[hand].length, 0.0, 1.0])
     rot = pose[:, :3, :3]
     rot = rot / np.linalg.norm(rot, axis=1, keepdims=True)  # drop object / bone scale

@@ -77,13 +77,8 @@ def _front(obj: bpy.types.Object, rig: RigChain, base_world: np.ndarray, parent_
     while root.parent is not None:
         root = root.parent
     shoulder = bones[rig.ik_bones[-3]]
-    front = body_front(np.array(root.head_local), np.array(upper.tail_local), np.array(shoulder.head_local),
-                       left="RIGHT" not in rig.kind)
-    if front is None:
-        return None
-    if parent_rest is not None:  # armature space -> the chain parent's bone frame
-        front = np.linalg.solve(parent_rest[:3, :3], front)
-    return base_world[:3, :3] @ front
+    return body_front(np.array(root.head_local), np.array(upper.tail_local), np.array(shoulder.head_local),
+                      left="RIGHT" not in rig.kind, parent_rest=parent_rest, base_world=base_world)
 
 
 def chain_inputs(scene: bpy.types.Scene, obj: bpy.types.Object, frames: np.ndarray, *,

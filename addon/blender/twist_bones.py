@@ -8,6 +8,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from ..core.chain import relative_rest, rest_direction
 from ..core.twist import distribute_forearm_twist, follow_twist, joint_twist
 from .rig import RigChain
 
@@ -59,17 +60,15 @@ def _rest(obj: bpy.types.Object, name: str) -> np.ndarray:
 
 
 def _rel_rest(obj: bpy.types.Object, name: str) -> np.ndarray:
-    """``rest_parent^-1 @ rest`` (``(4, 4)``) of a bone (its armature-space rest for a root bone)."""
+    """The bone's rest relative to its parent's (``core.chain.relative_rest``)."""
     parent = obj.data.bones[name].parent
-    rest = _rest(obj, name)
-    return rest if parent is None else np.linalg.inv(_rest(obj, parent.name)) @ rest
+    return relative_rest(_rest(obj, name), None if parent is None else _rest(obj, parent.name))
 
 
 def _axis(obj: bpy.types.Object, frame: str, toward: str) -> np.ndarray:
     """The direction from bone ``frame``'s head to bone ``toward``'s head, in ``frame``'s rest frame."""
     bones = obj.data.bones
-    d = np.array(bones[toward].head_local, dtype=np.float64) - np.array(bones[frame].head_local, dtype=np.float64)
-    return _rest(obj, frame)[:3, :3].T @ d
+    return rest_direction(_rest(obj, frame), bones[frame].head_local, bones[toward].head_local)
 
 
 def _follow_side_twist(obj: bpy.types.Object, rig: RigChain, side_basis: np.ndarray, rotations: np.ndarray,
@@ -111,10 +110,8 @@ def distribute_twist(obj: bpy.types.Object, rig: RigChain, path_basis: np.ndarra
     side_rot = _follow_side_twist(obj, rig, side_basis, rotations, s.twist_share) if side else None
     if not names:
         return tuple(n for n, _p in side), side_rot
-    bones = obj.data.bones
     chain = list(names) + [rig.hand]
-    rel = np.array([np.linalg.inv(np.array(bones[n].parent.matrix_local)) @ np.array(bones[n].matrix_local)
-                    for n in chain], dtype=np.float64)
+    rel = np.array([_rel_rest(obj, n) for n in chain])
     path = list(rig.path)
     twist = path_basis[:, [path.index(n) for n in names], :3, :3]
     twist = twist / np.linalg.norm(twist, axis=-2, keepdims=True)

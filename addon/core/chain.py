@@ -435,6 +435,19 @@ def _rigid_inverse(m: np.ndarray) -> np.ndarray:
     return out
 
 
+def relative_rest(rest: np.ndarray, parent_rest: np.ndarray | None = None) -> np.ndarray:
+    """A bone's rest relative to its parent's, ``parent_rest^-1 @ rest`` (``(..., 4, 4)``; the rest itself for a
+    root bone): what a pose basis turns, in Blender's pose relation."""
+    rest = np.asarray(rest, dtype=np.float64)
+    return rest if parent_rest is None else _rigid_inverse(np.asarray(parent_rest, dtype=np.float64)) @ rest
+
+
+def rest_direction(rest: np.ndarray, head: np.ndarray, toward: np.ndarray) -> np.ndarray:
+    """The direction ``(3,)`` from ``head`` to ``toward`` (armature space) in the frame of the rest ``rest``."""
+    return np.asarray(rest, dtype=np.float64)[:3, :3].T @ (np.asarray(toward, dtype=np.float64)
+                                                           - np.asarray(head, dtype=np.float64))
+
+
 def pose_matrices(rests: np.ndarray, basis: np.ndarray) -> np.ndarray:
     """Armature-space pose matrices ``(F, B, 4, 4)`` of a root-first bone path.
 
@@ -448,7 +461,7 @@ def pose_matrices(rests: np.ndarray, basis: np.ndarray) -> np.ndarray:
     rests = np.asarray(rests, dtype=np.float64)
     out = np.empty(np.shape(basis))
     for b in range(len(rests)):
-        rel = rests[0] if b == 0 else _rigid_inverse(rests[b - 1]) @ rests[b]
+        rel = relative_rest(rests[b], rests[b - 1] if b else None)
         out[:, b] = (rel @ basis[:, 0]) if b == 0 else out[:, b - 1] @ rel @ basis[:, b]
     return out
 

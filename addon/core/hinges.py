@@ -107,10 +107,13 @@ def _geometric_axis(u: np.ndarray, d: np.ndarray) -> np.ndarray:
     return _unit(e - (e @ dd) * dd)  # type: ignore[return-value]
 
 
-def body_front(root: np.ndarray, upper: np.ndarray, shoulder: np.ndarray, *, left: bool = True) -> np.ndarray | None:
+def body_front(root: np.ndarray, upper: np.ndarray, shoulder: np.ndarray, *, left: bool = True,
+               parent_rest: np.ndarray | None = None, base_world: np.ndarray | None = None) -> np.ndarray | None:
     """The body's front (unit ``(3,)``) from three joint positions: ``up`` from the root (hips) to ``upper``
     (the joint the clavicle hangs from), the side from ``upper`` to the chain's ``shoulder`` (the left one
-    when ``left``), front = left x up. None where the points are degenerate."""
+    when ``left``), front = left x up. None where the points are degenerate. Given the points in armature space,
+    the front is taken into the frame of the rest ``parent_rest`` (a chain's parent bone), then by ``base_world``
+    (that frame's world matrix) into world space, where given."""
     up = _unit(np.asarray(upper, dtype=np.float64) - np.asarray(root, dtype=np.float64), 1e-6)
     side = np.asarray(shoulder, dtype=np.float64) - np.asarray(upper, dtype=np.float64)
     if up is None:
@@ -118,7 +121,12 @@ def body_front(root: np.ndarray, upper: np.ndarray, shoulder: np.ndarray, *, lef
     side = _unit(side - (side @ up) * up, 1e-6)
     if side is None:
         return None
-    return _unit(np.cross(side, up) if left else np.cross(up, side))
+    front = _unit(np.cross(side, up) if left else np.cross(up, side))
+    if front is not None and parent_rest is not None:
+        front = np.linalg.solve(np.asarray(parent_rest, dtype=np.float64)[:3, :3], front)
+    if front is not None and base_world is not None:
+        front = np.asarray(base_world, dtype=np.float64)[:3, :3] @ front
+    return front
 
 
 def _anatomical_axis(d: np.ndarray, front_loc: np.ndarray) -> np.ndarray | None:
