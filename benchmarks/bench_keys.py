@@ -7,7 +7,9 @@ For every clip and both chains (LEFT_ARM position only, THORAX with orientation)
 path moved 5 cm forward and 3 cm up, bake with a key on every frame, then again with *Keys: Sparse*. Each bake's hand
 and chain bones are read back as Blender plays the keys (``frame_set`` on every frame), and the sparse bake is
 compared with the every-frame one: the hand's largest distance (mm per 1.7 m of body), the chain bones' largest
-turn (deg), the keys on the chain's rotation curves against every frame's, and the bake times. The figures the
+turn (deg), the keys on the chain's rotation curves against every frame's, and the bake times. The sparse bake is
+also saved and played back in a fresh Blender process that never loaded the add-on (``--no-fresh`` skips it): the
+hand and bones as that Blender plays the saved file, against the every-frame bake's. The figures the
 issue asks for: every clip within 0.5 mm and 1 deg, at least 8x fewer keys over all clips, the fit adding at most
 50% to the bake's time. Not a test: nothing is asserted.
 """
@@ -31,6 +33,25 @@ from common import doc_header, quiet, write_doc_section  # noqa: E402
 
 OFFSET = (0.0, -0.05, 0.03)
 
+#: run by a fresh Blender (``python -c``) that never loads the add-on: play each saved file and keep the hand and
+#: the chain bones' basis rotations per frame
+READBACK = """
+import json, sys
+import bpy
+import numpy as np
+assert not hasattr(bpy.types.Object, "mocap_ik"), "the add-on is loaded"
+for item in json.loads(sys.argv[1]):
+    bpy.ops.wm.open_mainfile(filepath=item["blend"])
+    assert not hasattr(bpy.types.Object, "mocap_ik"), "the add-on is loaded"
+    obj, scene = bpy.data.objects[item["object"]], bpy.context.scene
+    hand, basis = [], []
+    for f in range(item["lo"], item["hi"] + 1):
+        scene.frame_set(f)
+        hand.append(list(obj.matrix_world @ obj.pose.bones[item["hand"]].tail))
+        basis.append([[list(r) for r in obj.pose.bones[b].matrix_basis.to_3x3()] for b in item["bones"]])
+    np.savez(item["out"], hand=np.array(hand), basis=np.array(basis))
+"""
+
 
 def _fresh() -> None:
     """An empty scene: the factory file headless; in a window (Decimate), the data removed by hand (reading the
@@ -45,7 +66,7 @@ def _fresh() -> None:
             coll.remove(item)
 
 
-def bake(path: Path, chain: str, mode: str, frames: int, tolerance: float) -> dict:
+def bake(path: Path, chain: str, mode: str, frames: int, tolerance: float, save: Path | None = None) -> dict:
     import bpy
 
     from addon.blender import animation
@@ -78,8 +99,36 @@ def bake(path: Path, chain: str, mode: str, frames: int, tolerance: float) -> di
                           if "rotation" in fc.data_path and any(f'"{b}"' in fc.data_path for b in rig.ik_bones)))
     bones = np.array([p for b in obj.data.bones for p in (b.head_local, b.tail_local)])
     height = float(np.ptp(bones, axis=0).max() * obj.matrix_world.median_scale)
+    saved = None
+    if save is not None:
+        with quiet():
+            bpy.ops.wm.save_as_mainfile(filepath=str(save), copy=True)
+        saved = {"blend": str(save), "object": obj.name, "hand": rig.hand, "bones": list(rig.ik_bones), "lo": lo,
+                 "hi": hi, "out": str(save.with_suffix(".npz"))}
     return {"hand": np.array(hand), "basis": np.array(basis), "keys": keys, "seconds": seconds, "height": height,
-            "report": json.loads(s.report_json), "frames": scene.frame_end - scene.frame_start + 1}
+            "report": json.loads(s.report_json), "frames": scene.frame_end - scene.frame_start + 1, "saved": saved}
+
+
+def play_fresh(items: list[dict]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The hand ``(F, 3)`` and bone rotations ``(F, n, 3, 3)`` of each saved file as a fresh Blender without the
+    add-on plays it (this Python's bpy, or the Blender binary that runs this script)."""
+    import subprocess
+
+    import bpy
+
+    args = json.dumps(items)
+    if bpy.app.binary_path:  # (a Blender binary; the bpy module has none)
+        cmd = [bpy.app.binary_path, "-b", "--factory-startup", "--python-expr",
+               "import sys; sys.argv = [''] + sys.argv[sys.argv.index('--') + 1:]; exec(" + repr(READBACK) + ")",
+               "--", args]
+    else:
+        cmd = [sys.executable, "-c", READBACK, args]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    out = []
+    for item in items:
+        with np.load(item["out"]) as data:
+            out.append((data["hand"], data["basis"]))
+    return out
 
 
 def decimate(path: Path, chain: str, frames: int, tolerance: float, keep: float) -> tuple[np.ndarray, int]:
@@ -128,20 +177,28 @@ def main() -> None:
     ap.add_argument("--dir", type=Path, default=ROOT.parent / "shared" / "bvh")
     ap.add_argument("--tolerance", type=float, default=0.5, help="Key Tolerance, mm per 1.7 m of body")
     ap.add_argument("--doc", action="store_true", help="write the table into docs/benchmarks.md")
+    ap.add_argument("--no-fresh", action="store_true", help="skip playing the saved sparse bakes in a fresh Blender")
     ap.add_argument("--decimate", action="store_true", help="also Blender's graph.decimate at the same key count "
                     "(needs a window: xvfb-run blender --factory-startup --python benchmarks/bench_keys.py -- "
                     "--decimate)")
     args = ap.parse_args(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:])
+
+    import tempfile
 
     import addon
     from addon.core.transforms import rotation_angle
 
     addon.register()
     rows = []
+    tmp = Path(tempfile.mkdtemp(prefix="bench_keys_"))
+    saved, everys = [], []
     for path in sorted(args.dir.glob("*.bvh")):
         for chain in ("LEFT_ARM", "THORAX"):
             every = bake(path, chain, "EVERY_FRAME", args.frames, args.tolerance)
-            sparse = bake(path, chain, "SPARSE", args.frames, args.tolerance)
+            sparse = bake(path, chain, "SPARSE", args.frames, args.tolerance,
+                          save=None if args.no_fresh else tmp / f"{path.stem}_{chain}.blend")
+            saved.append(sparse["saved"])
+            everys.append(every)
             mm = float(np.linalg.norm(sparse["hand"] - every["hand"], axis=1).max()) * 1000.0 * 1.7 / every["height"]
             deg = float(np.degrees(rotation_angle(sparse["basis"], every["basis"])).max())
             dec = (np.nan, 0)
@@ -156,6 +213,14 @@ def main() -> None:
                   f"({every['keys'] / max(1, sparse['keys']):.1f}x), hand {mm:.3f} mm/1.7 m, bones {deg:.3f} deg, "
                   f"bake {sparse['seconds']:.2f} s against {every['seconds']:.2f} s"
                   + (f"; Decimate to {dec[1]} keys: hand {dec[0]:.3f} mm/1.7 m" if args.decimate else ""), flush=True)
+    fresh = []
+    if not args.no_fresh:
+        for (hand, basis), every in zip(play_fresh(saved), everys):
+            fresh.append((float(np.linalg.norm(hand - every["hand"], axis=1).max()) * 1000.0 * 1.7 / every["height"],
+                          float(np.degrees(rotation_angle(basis, every["basis"])).max())))
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
     every_keys, sparse_keys = sum(r[3] for r in rows), sum(r[4] for r in rows)
     t_every, t_sparse = sum(r[7] for r in rows), sum(r[8] for r in rows)
     within = sum(r[5] <= args.tolerance * 1.0001 and r[6] <= 1.0 + 1e-6 for r in rows)
@@ -166,6 +231,11 @@ def main() -> None:
         summary += (f"; Blender's Decimate (by ratio) to {sum(r[11] for r in rows)} keys: the hand up to "
                     f"{max(r[10] for r in rows):.1f} mm per 1.7 m from the every-frame bake, over 0.5 mm on "
                     f"{sum(r[10] > args.tolerance for r in rows)} of {len(rows)} clip-chains")
+    if fresh:
+        within_fresh = sum(mm <= args.tolerance * 1.0001 and deg <= 1.0 + 1e-6 for mm, deg in fresh)
+        summary += (f"; played in a fresh Blender without the add-on from the saved files: {within_fresh} of "
+                    f"{len(fresh)} within (the hand up to {max(mm for mm, _d in fresh):.3f} mm per 1.7 m, the bones "
+                    f"{max(d for _m, d in fresh):.3f} deg)")
     print(summary)
     if args.doc:
         load = os.getloadavg()
@@ -176,11 +246,13 @@ def main() -> None:
                  "the sparse bake read back as Blender plays it (frame_set), against the every-frame bake",
                  f"- {summary}", "",
                  "| clip | chain | frames | keys every frame | sparse keys | fewer | hand mm (per 1.7 m) | bones deg "
-                 "| bake s every frame | bake s sparse | report's hand mm | Decimate keys | Decimate hand mm |",
-                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-        for r in rows:
+                 "| bake s every frame | bake s sparse | report's hand mm | fresh Blender hand mm "
+                 "| fresh Blender bones deg | Decimate keys | Decimate hand mm |",
+                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for k, r in enumerate(rows):
             lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]} | {r[3] / max(1, r[4]):.1f}x | {r[5]:.3f} | "
                          f"{r[6]:.3f} | {r[7]:.2f} | {r[8]:.2f} | {r[9]:.3f} | "
+                         + (f"{fresh[k][0]:.3f} | {fresh[k][1]:.3f} | " if fresh else "- | - | ")
                          + (f"{r[11]} | {r[10]:.3f} |" if args.decimate else "- | - |"))
         write_doc_section(ROOT / "docs" / "benchmarks.md", "bench keys", "\n".join(lines) + "\n")
     _fresh()
