@@ -66,7 +66,7 @@ from .kernel import (
 from .kinematics import chain_arrays, local_rotations
 from .options import SolverOptions
 from .reach import _reach
-from .solver import IKResult, _validate
+from .result import IKResult, validate_inputs
 from .transforms import exp_so3, rotation_log
 
 __all__ = ["solve_clip"]
@@ -416,7 +416,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         SolverError: a shape mismatch or NaN/inf in the inputs.
     """
     opts = SolverOptions() if options is None else options
-    tp, tr = _validate(chain, frames, target_pos, target_rot)
+    tp, tr = validate_inputs(chain, frames, target_pos, target_rot)
     scale = float(opts.units_to_metres)
     f = frames.frame_count
     arrays = chain_arrays(chain, frames, scale)
