@@ -202,9 +202,9 @@ def bake_clip(clip: Path, opts: dict) -> dict:
         obj = bpy.context.view_layer.objects.active
         lap("import_s")
         settings = obj.mocap_ik
-        imported = json.loads(settings.import_json or "{}")
-        result["warnings"] = [f"import: {w}" for w in imported.get("warnings", ())]
-        result["joint_positions"] = imported.get("joint_positions")  # (how the import read them)
+        imported = settings.last_import
+        result["warnings"] = [f"import: {w}" for w in imported.warnings.splitlines()]
+        result["joint_positions"] = imported.joint_positions or None  # (how the import read them)
         settings.chain = opts.get("chain") or "LEFT_ARM"
         for name, value in (opts.get("settings") or {}).items():
             setattr(settings, name, value)
@@ -233,8 +233,7 @@ def bake_clip(clip: Path, opts: dict) -> dict:
         if "bvh" in outputs:
             bpy.ops.mocap_ik.export_bvh(filepath=str(outputs["bvh"]))
             result["outputs"]["bvh"] = str(outputs["bvh"])
-            exported = json.loads(settings.export_json or "{}")
-            result["warnings"] += [f"export: {w}" for w in exported.get("warnings", ())]
+            result["warnings"] += [f"export: {w}" for w in settings.last_export.warnings.splitlines()]
         if "blend" in outputs:
             _save_blend_atomic(outputs["blend"])
             result["outputs"]["blend"] = str(outputs["blend"])

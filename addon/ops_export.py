@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import json
-
 import bpy
 from bpy.props import FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, axis_conversion, orientation_helper
@@ -86,7 +84,8 @@ class MOCAP_IK_OT_export_bvh(bpy.types.Operator, ExportHelper):
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
         if hasattr(context.object, "mocap_ik"):
-            context.object.mocap_ik.export_json = json.dumps({"warnings": warnings, "mode": summary["mode"]})
+            found = context.object.mocap_ik.last_export
+            found.mode, found.warnings = summary["mode"], "\n".join(warnings)
         how = {
             "source": "untouched channels exact from the re-read source file",
             "keys": "every channel from the keys (source file not available)",

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import bpy
@@ -211,9 +210,11 @@ class MOCAP_IK_OT_import_bvh(bpy.types.Operator, ImportHelper):
                           frame_count=rows)
         except OSError as err:  # the file vanished since it was read: the import stands, the export will be generic
             report({'WARNING'}, f"{path.name}: cannot record the source for an exact export: {err}")
-        obj.mocap_ik.import_json = json.dumps({"warnings": warnings, "declared_frames": data.declared_frames,
-                                               "joint_positions": positions, "joint_positions_why": why,
-                                               "frames": rows})
+        found = obj.mocap_ik.last_import
+        found.done, found.frames = True, rows
+        found.declared_frames = rows if data.declared_frames is None else data.declared_frames  # (None: not given)
+        found.joint_positions, found.joint_positions_why = positions, why
+        found.warnings = "\n".join(warnings)
         for other in context.view_layer.objects:
             other.select_set(False)
         obj.select_set(True)

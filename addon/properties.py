@@ -160,6 +160,25 @@ class MOCAP_IK_PG_bake_report(bpy.types.PropertyGroup):
     show_findings: BoolProperty(name="Show Findings", description="Show what the solve found, line by line")
 
 
+class MOCAP_IK_PG_import_report(bpy.types.PropertyGroup):
+    """What the BVH import found, written by the import (the batch command reports it)."""
+
+    done: BoolProperty(name="Imported", description="Mocap IK's import made this armature")
+    frames: IntProperty(name="Frames", description="Frames imported (the file's complete rows)")
+    declared_frames: IntProperty(name="Declared Frames", description="Frames the file's header declares")
+    joint_positions: StringProperty(name="Joint Positions", description="How the joints' position channels were read "
+                                    "(REPLACE, ADD or IGNORE)")
+    joint_positions_why: StringProperty(name="Why", description="Why the import read the joint positions that way")
+    warnings: StringProperty(name="Warnings", description="The import's warnings, one per line")
+
+
+class MOCAP_IK_PG_export_report(bpy.types.PropertyGroup):
+    """What the last BVH export of this armature found, written by the export (the batch command reports it)."""
+
+    mode: StringProperty(name="Mode", description="How the export was written (from the source file, or the keys)")
+    warnings: StringProperty(name="Warnings", description="The export's warnings, one per line")
+
+
 class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     """Mocap IK settings of one armature (the solver's own, from :data:`addon.settings.SOLVER_SETTINGS`, are added
     below the class)."""
@@ -226,10 +245,10 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     report_json: StringProperty(name="Last Bake Report", description="Summary of the last bake (JSON)")
     source_json: StringProperty(name="Import Record", description="Source file, scale and header of the BVH "
                                 "import (JSON), for an exact BVH export", options={'HIDDEN'})
-    import_json: StringProperty(name="Import Report", description="What the BVH import found (JSON: its warnings, "
-                                "the header's frame count and the rows read)", options={'HIDDEN'})
-    export_json: StringProperty(name="Export Report", description="What the last BVH export of this armature found "
-                                "(JSON: its warnings and how it was written)", options={'HIDDEN'})
+    last_import: PointerProperty(name="Last Import", description="What the BVH import that made this armature "
+                                 "found", type=MOCAP_IK_PG_import_report)
+    last_export: PointerProperty(name="Last Export", description="What the last BVH export of this armature found",
+                                 type=MOCAP_IK_PG_export_report)
     last_bake: PointerProperty(name="Last Bake", description="Summary of the last bake, as the panel shows it",
                                type=MOCAP_IK_PG_bake_report)
     chain_bones: CollectionProperty(name="Chain Bones", description="The resolved chain's bones, as the panel "
@@ -246,7 +265,8 @@ _PROPERTY = {bool: BoolProperty, int: IntProperty, float: FloatProperty, str: En
 for _setting in SOLVER_SETTINGS:  # (the solver's settings, each declared once in addon/settings.py)
     MOCAP_IK_PG_settings.__annotations__[_setting.name] = _PROPERTY[_setting.kind](**property_args(_setting))
 
-classes = (MOCAP_IK_PG_edit, MOCAP_IK_PG_chain_bone, MOCAP_IK_PG_bake_report, MOCAP_IK_PG_settings)
+classes = (MOCAP_IK_PG_edit, MOCAP_IK_PG_chain_bone, MOCAP_IK_PG_bake_report, MOCAP_IK_PG_import_report,
+           MOCAP_IK_PG_export_report, MOCAP_IK_PG_settings)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
 
 

@@ -163,7 +163,7 @@ def test_an_armature_from_blenders_importer_exports_its_channel_orders_as_blende
     source = load_bvh(clip)
     bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
     assert blender_import_bvh(filepath=str(clip)) == {'FINISHED'}
-    assert bpy.context.object.type == 'ARMATURE' and not bpy.context.object.mocap_ik.import_json
+    assert bpy.context.object.type == 'ARMATURE' and not bpy.context.object.mocap_ik.last_import.done
     out = tmp_path / "out.bvh"
     assert _export(out) == {'FINISHED'}
     exported = load_bvh(out)

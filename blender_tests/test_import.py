@@ -182,7 +182,6 @@ def test_a_truncated_file_imports_its_complete_rows_with_a_warning_or_is_refused
     """A file cut inside its last row imports as one cut at a row boundary: the complete rows, and a warning in
     the report with the header's frame count and the rows found; with Refuse Truncated Files both are refused and
     the scene stays as it was."""
-    import json
 
     import bpy
 
@@ -196,10 +195,11 @@ def test_a_truncated_file_imports_its_complete_rows_with_a_warning_or_is_refused
         bpy.ops.mocap_ik.import_bvh(filepath=str(path), refuse_truncated=True)
     assert _snapshot() == before
     assert bpy.ops.mocap_ik.import_bvh(filepath=str(path)) == {'FINISHED'}
-    report = json.loads(bpy.context.object.mocap_ik.import_json)
-    assert report["frames"] < report["declared_frames"]
-    assert any(f"but {report['frames']} complete rows follow" in w for w in report["warnings"]), report
-    assert (cut == "in_row") == any("incomplete final row" in w for w in report["warnings"]), report
+    found = bpy.context.object.mocap_ik.last_import
+    warnings = found.warnings.splitlines()
+    assert found.done and found.frames < found.declared_frames
+    assert any(f"but {found.frames} complete rows follow" in w for w in warnings), warnings
+    assert (cut == "in_row") == any("incomplete final row" in w for w in warnings), warnings
 
 
 def test_a_wrist_with_three_end_sites_imports_with_the_hand_along_the_one_that_continues_it(tmp_path):

@@ -470,7 +470,7 @@ def _export_generic(scene: bpy.types.Scene, obj: bpy.types.Object, frame_start: 
         joints.append(Joint(f"__{k}", -1, np.zeros(3), ()))
     size = max(float(np.ptp(np.concatenate([heads, tails]), axis=0).max()), 1e-9)
     drift = 0.0
-    ours = bool(obj.mocap_ik.import_json)
+    ours = obj.mocap_ik.last_import.done
     for n, k in enumerate(order):
         p = parents[k]
         pn = pos_of[p] if p >= 0 else -1
