@@ -2,7 +2,7 @@
 """One clip of the batch command, through the public operators only.
 
 import_bvh -> settings -> add_target -> key the target (hand path + offset, or a CSV path) ->
-bake -> read ``obj.mocap_ik.report_json`` -> export_bvh / save a .blend copy / write the JSON.
+bake -> read its report (``blender.solve.last_report``) -> export_bvh / save a .blend copy / write the JSON.
 Every step runs in a fresh empty scene; any failure becomes a failed clip with its reason.
 """
 
@@ -171,6 +171,7 @@ def bake_clip(clip: Path, opts: dict) -> dict:
         the rows fails the clip.
     """
     from .blender.export import write_text_atomic
+    from .blender.solve import last_report
     from .core.batch import bake_recipe, clip_name, output_paths
     from .core.errors import MocapIKError
 
@@ -226,7 +227,7 @@ def bake_clip(clip: Path, opts: dict) -> dict:
             _key_target(scene, obj, target, np.arange(start, end + 1, dtype=np.float64), opts, clip)
             lap("target_s")
             bpy.ops.mocap_ik.bake(frame_start=start, frame_end=end)
-        result["report"] = json.loads(settings.report_json)
+        result["report"] = last_report(obj)
         result["warnings"] += list(result["report"].get("warnings") or ())
         lap("bake_s")
         outputs = output_paths(Path(opts["output"]), clip, tuple(opts.get("formats") or ("bvh", "json")))

@@ -95,27 +95,8 @@ def target_is_static(target: bpy.types.Object) -> bool:
 
 
 def store_report(settings, report: dict, *, static_target: bool) -> None:
-    """Copy the bake's report into the typed ``settings.last_bake`` that the panel reads."""
-    out = settings.last_bake
-    out.frames = report["frames"]
-    out.converged = report["converged"]
-    out.max_error_mm = report["max_position_error_mm"]
-    out.mean_error_mm = report["mean_position_error_mm"]
-    angle = report["max_orientation_error_deg"]
-    out.max_angle_deg = -1.0 if angle is None else angle
-    out.seconds = report["seconds"]
-    out.worst_frame = report["worst_frame"]
-    failed = report["not_converged_frames"]
-    out.failed = ", ".join(str(f) for f in failed[:3]) + (f" (+{len(failed) - 3})" if len(failed) > 3 else "")
-    out.unreachable = len(report.get("unreachable_frames", ()))
-    out.max_beyond_mm = report.get("max_beyond_reach_mm", 0.0)
-    out.held = report.get("held", 0)
-    out.max_held_short_mm = report.get("max_held_short_mm", 0.0)
-    out.keys = report.get("keys", 0)
-    out.every_frame_keys = report.get("every_frame_keys", 0)
-    out.sparse_max_hand_mm = report.get("sparse_max_hand_mm", 0.0)
-    out.findings = "\n".join(report["warnings"])
-    out.static_target = static_target
+    """The bake stored its report in ``settings.last_bake`` (``BakeReport.store``); add the operator's own hint."""
+    settings.last_bake.static_target = static_target
 
 
 def report_bake(op: bpy.types.Operator, report: dict, static: bool = False,

@@ -263,10 +263,13 @@ def _draw_report(layout: bpy.types.UILayout, report) -> None:
         col = box.column(align=True)
         col.label(text=f"Held by Max Lean: {report.held}", icon='ERROR')
         col.label(text=f"up to {report.max_held_short_mm:.1f} mm short", icon='BLANK1')
-    if report.failed:
+    runs = report.not_converged_runs
+    failed = sum(run.last - run.first + 1 for run in runs)
+    if failed:
+        first = [f for run in runs[:3] for f in range(run.first, min(run.last, run.first + 2) + 1)][:3]
         col = box.column(align=True)
         col.label(text="Not converged:", icon='ERROR')
-        col.label(text=report.failed, icon='BLANK1')
+        col.label(text=", ".join(map(str, first)) + (f" (+{failed - 3})" if failed > 3 else ""), icon='BLANK1')
     if report.findings:
         lines = report.findings.split("\n")
         col = box.column(align=True)

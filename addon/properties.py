@@ -127,6 +127,29 @@ class MOCAP_IK_PG_chain_bone(bpy.types.PropertyGroup):
     fixed: BoolProperty(name="Fixed", description="The bone keeps its own motion (the solver does not move it)")
 
 
+class MOCAP_IK_PG_frame_run(bpy.types.PropertyGroup):
+    """A run of consecutive frames of a bake's report (frames not converged, out of reach, held by Max Lean)."""
+
+    first: IntProperty(name="First", description="First frame of the run")
+    last: IntProperty(name="Last", description="Last frame of the run")
+
+
+class MOCAP_IK_PG_edit_report(bpy.types.PropertyGroup):
+    """One edit of a Bake Edits: its window, blends and target, and the frames it pulled the hand on."""
+
+    target: StringProperty(name="Target", description="The edit's target object")
+    frame_start: IntProperty(name="Start", description="First frame of the window")
+    frame_end: IntProperty(name="End", description="Last frame of the window")
+    blend_in: IntProperty(name="Blend In", description="Frames of the blend in")
+    blend_out: IntProperty(name="Blend Out", description="Frames of the blend out")
+    use_orientation: BoolProperty(name="Orientation", description="The edit turned the hand too")
+    influence_kind: StringProperty(name="Influence", description="The influence as baked: 'animated', 'keyed', or "
+                                   "empty for the value")
+    influence: FloatProperty(name="Influence Value", description="The influence's value (when not animated or keyed)")
+    frames_active: IntProperty(name="Frames Active", description="Frames where the edit pulled the hand")
+    frames_full: IntProperty(name="Frames Full", description="Frames where it pulled at full strength")
+
+
 class MOCAP_IK_PG_bake_report(bpy.types.PropertyGroup):
     """Summary of the last bake, written by the Bake operator; the panel shows it while the baked action is active."""
 
@@ -138,7 +161,14 @@ class MOCAP_IK_PG_bake_report(bpy.types.PropertyGroup):
                                  "rotation (degrees); negative when orientation was not solved", default=-1.0)
     seconds: FloatProperty(name="Seconds", description="Time the bake took")
     worst_frame: IntProperty(name="Worst Frame", description="Frame with the largest position error")
-    failed: StringProperty(name="Not Converged", description="The first frames that did not converge")
+    chain: StringProperty(name="Chain", description="The chain baked")
+    not_converged_runs: CollectionProperty(name="Not Converged", description="Frames within reach that did not "
+                                           "converge, as runs", type=MOCAP_IK_PG_frame_run)
+    unreachable_runs: CollectionProperty(name="Out of Reach Frames", description="Frames whose target is beyond "
+                                         "the chain's reach or at its edge, as runs", type=MOCAP_IK_PG_frame_run)
+    first_held_runs: CollectionProperty(name="First Held Frames", description="The first frames Max Lean held short "
+                                        "of the target, as runs", type=MOCAP_IK_PG_frame_run)
+    edits: CollectionProperty(name="Edits", description="Bake Edits: the edits baked", type=MOCAP_IK_PG_edit_report)
     unreachable: IntProperty(name="Out of Reach", description="Frames whose target is beyond the chain's reach "
                              "or at its edge (the arm stretches toward it)")
     max_beyond_mm: FloatProperty(name="Beyond Reach", description="How far the farthest target lies beyond the "
@@ -242,14 +272,13 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
                                 "to (derived at import, from the whole motion)", options={'HIDDEN'})
     resolved_chain: StringProperty(name="Resolved Chain", description="Bones of the chain as last resolved (JSON; "
                                    "cleared when the chain settings change)", options={'HIDDEN'})
-    report_json: StringProperty(name="Last Bake Report", description="Summary of the last bake (JSON)")
     source_json: StringProperty(name="Import Record", description="Source file, scale and header of the BVH "
                                 "import (JSON), for an exact BVH export", options={'HIDDEN'})
     last_import: PointerProperty(name="Last Import", description="What the BVH import that made this armature "
                                  "found", type=MOCAP_IK_PG_import_report)
     last_export: PointerProperty(name="Last Export", description="What the last BVH export of this armature found",
                                  type=MOCAP_IK_PG_export_report)
-    last_bake: PointerProperty(name="Last Bake", description="Summary of the last bake, as the panel shows it",
+    last_bake: PointerProperty(name="Last Bake", description="The last bake's report (the panel shows it)",
                                type=MOCAP_IK_PG_bake_report)
     chain_bones: CollectionProperty(name="Chain Bones", description="The resolved chain's bones, as the panel "
                                     "lists them", type=MOCAP_IK_PG_chain_bone)
@@ -265,7 +294,8 @@ _PROPERTY = {bool: BoolProperty, int: IntProperty, float: FloatProperty, str: En
 for _setting in SOLVER_SETTINGS:  # (the solver's settings, each declared once in addon/settings.py)
     MOCAP_IK_PG_settings.__annotations__[_setting.name] = _PROPERTY[_setting.kind](**property_args(_setting))
 
-classes = (MOCAP_IK_PG_edit, MOCAP_IK_PG_chain_bone, MOCAP_IK_PG_bake_report, MOCAP_IK_PG_import_report,
+classes = (MOCAP_IK_PG_edit, MOCAP_IK_PG_chain_bone, MOCAP_IK_PG_frame_run, MOCAP_IK_PG_edit_report,
+           MOCAP_IK_PG_bake_report, MOCAP_IK_PG_import_report,
            MOCAP_IK_PG_export_report, MOCAP_IK_PG_settings)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
 

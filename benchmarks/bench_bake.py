@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import statistics
 import sys
@@ -357,6 +356,7 @@ def _solve_line(label: str, times: list[float], errors: list[tuple[float, float]
 
 
 def main() -> None:
+    from addon.blender.solve import last_report
     args = _args()
     bvh = args.bvh
     if not bvh.is_file():
@@ -397,7 +397,7 @@ def main() -> None:
 
         # --- ours -------------------------------------------------------------------------------
         ours = _our_bakes(obj, args.repeat)
-        report = json.loads(obj.mocap_ik.report_json)
+        report = last_report(obj)
         our_err = _hand_errors(scene, obj, rig.hand, empty, frames)
         elbow, wrist = np.array(obj.mocap_ik.elbow_axis), np.array(obj.mocap_ik.wrist_axis)
         with quiet():
@@ -447,7 +447,7 @@ def main() -> None:
         # Exactly Blender's 8 DOF for ours too: hinges about the bone axes lock_ik leaves free.
         obj.mocap_ik.elbow_axis, obj.mocap_ik.wrist_axis = _bone_axis(elbow), _bone_axis(wrist)
         ours_same = _our_bakes(obj, args.repeat)
-        same_report = json.loads(obj.mocap_ik.report_json)
+        same_report = last_report(obj)
         same_err = _hand_errors(scene, obj, rig.hand, empty, frames)
         with quiet():
             bpy.ops.mocap_ik.restore_original()

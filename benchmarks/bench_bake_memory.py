@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import resource
 import sys
 import time
@@ -100,6 +99,7 @@ def setup(chain: str, orientation: bool) -> bpy.types.Object:
 
 def bake_once(obj: bpy.types.Object, frames: int, *, trace: bool) -> dict:
     """One bake of 1..frames; returns seconds, RSS before/peak/after (MB) and the tracemalloc peak (MB)."""
+    from addon.blender.solve import last_report
     gc.collect()
     rss0 = _status_kb("VmRSS")
     exact_peak = _reset_peak_rss()
@@ -115,7 +115,7 @@ def bake_once(obj: bpy.types.Object, frames: int, *, trace: bool) -> dict:
         if trace:
             tracemalloc.stop()
     peak_kb = _status_kb("VmHWM") if exact_peak else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     out = {"seconds": seconds, "rss_before_mb": (rss0 or 0) / 1024.0, "rss_peak_mb": (peak_kb or 0) / 1024.0,
            "rss_after_mb": (_status_kb("VmRSS") or 0) / 1024.0, "tracemalloc_peak_mb": traced,
            "exact_peak": exact_peak, "frames": report["frames"], "converged": report["converged"]}

@@ -71,6 +71,7 @@ def bake(path: Path, chain: str, mode: str, frames: int, tolerance: float, save:
 
     from addon.blender import animation
     from addon.blender.rig import resolve_chain
+    from addon.blender.solve import last_report
 
     _fresh()
     with quiet():
@@ -106,7 +107,7 @@ def bake(path: Path, chain: str, mode: str, frames: int, tolerance: float, save:
         saved = {"blend": str(save), "object": obj.name, "hand": rig.hand, "bones": list(rig.ik_bones), "lo": lo,
                  "hi": hi, "out": str(save.with_suffix(".npz"))}
     return {"hand": np.array(hand), "basis": np.array(basis), "keys": keys, "seconds": seconds, "height": height,
-            "report": json.loads(s.report_json), "frames": scene.frame_end - scene.frame_start + 1, "saved": saved}
+            "report": last_report(obj), "frames": scene.frame_end - scene.frame_start + 1, "saved": saved}
 
 
 def play_fresh(items: list[dict]) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -170,3 +170,10 @@ def run_windowed_check(tmp_path, script: str, expected: tuple[str, ...], *, scre
     failed = [c for c in report["checks"] if not c["ok"]]
     assert not failed, json.dumps(failed, indent=1)
     assert "Traceback" not in stderr, stderr[-3000:]
+
+
+def last_report(obj) -> dict | None:
+    """The armature's last bake report as a dict (``addon.blender.solve.last_report``; imported here, under bpy)."""
+    from addon.blender.solve import last_report as read
+
+    return read(obj)

@@ -8,7 +8,6 @@ Undo/redo needs a window and lives in test_undo_windowed.py.
 from __future__ import annotations
 
 import ast
-import json
 import random
 import re
 import sys
@@ -16,7 +15,7 @@ import sys
 import numpy as np
 import pytest
 from conftest import ROOT, requires_bpy
-from helpers import count_data
+from helpers import count_data, last_report
 from test_bake import ERROR_PROPERTY, SAMPLE, _assert_same_state, _curves, _hand_track, _setup, _state, _target_track
 from test_import import MALFORMED
 
@@ -155,7 +154,7 @@ def test_bake_one_frame():
     obj, target, _frames, hand = _setup("THORAX", True)
     original = obj.animation_data.action
     assert bpy.ops.mocap_ik.bake(frame_start=100, frame_end=100) == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert report["frames"] == 1 and report["worst_frame"] == 100
     baked = obj.animation_data.action
     assert baked != original
@@ -187,7 +186,7 @@ def test_bake_long_range_completes_and_holds_the_last_pose():
     obj, _target, _frames, _hand = _setup("LEFT_ARM", False)
     bpy.context.scene.frame_end = n  # the armature's and the target's keys hold their last value
     assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert report["frames"] == n
     curves = _curves(obj, obj.animation_data.action)
     rig = resolve_chain(obj)
@@ -548,13 +547,13 @@ def test_two_armatures_each_bake_their_own_chain():
         before = _state(other)
         assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=120) == {'FINISHED'}
         after = _state(other)
-        for key in ("assigned", "slot", "original_action", "baked_action", "error_property", "report_json"):
+        for key in ("assigned", "slot", "original_action", "baked_action", "error_property", "report"):
             assert after[key] == before[key], f"{other.name} {key}: {before[key]!r} -> {after[key]!r}"
         for name, curves in before["keys"].items():  # every action that existed: keys untouched
             for key, keys in curves.items():
                 np.testing.assert_array_equal(after["keys"][name][key], keys, err_msg=f"{name} {key}")
     for obj, target, hand in ((a, ta, hand_a), (b, tb, hand_b)):
-        report = json.loads(obj.mocap_ik.report_json)
+        report = last_report(obj)
         assert report["chain"] == ("LEFT_ARM" if obj == a else "THORAX")
         ok = ~np.isin(frames, report["not_converged_frames"] + report["unreachable_frames"])
         assert ok.mean() > 0.5, report

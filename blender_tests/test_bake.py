@@ -10,7 +10,7 @@ import subprocess
 import numpy as np
 import pytest
 from conftest import ROOT, requires_bpy
-from helpers import blender_import_bvh, blender_subprocess_command, count_data
+from helpers import blender_import_bvh, blender_subprocess_command, count_data, last_report
 
 pytestmark = requires_bpy
 SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
@@ -91,7 +91,7 @@ def test_bake_reaches_target_and_keys_every_frame(chain, use_orientation, rotati
     original = obj.animation_data.action
     before = _curves(obj, original)
     assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     baked = obj.animation_data.action
     assert baked != original and obj.mocap_ik.original_action == original
     assert report["frames"] == len(frames)
@@ -135,7 +135,7 @@ def test_baked_file_plays_back_without_the_addon(tmp_path):
 
     obj, target, frames, hand = _setup("THORAX", True)
     assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     path = tmp_path / "baked.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
     script = (
@@ -248,7 +248,7 @@ def _state(obj) -> dict:
         "original_action": s.original_action.name if s.original_action else None,
         "baked_action": s.baked_action.name if s.baked_action else None,
         "error_property": obj.get(ERROR_PROPERTY),
-        "report_json": s.report_json,
+        "report": last_report(obj),
         "frame": bpy.context.scene.frame_current,
         "rotation_modes": [pb.rotation_mode for pb in obj.pose.bones],
     }
@@ -421,7 +421,7 @@ def test_chain_resolves_on_blenders_own_bvh_import():
     assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
     obj.mocap_ik.target.location.z += 0.03
     assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=40) == {'FINISHED'}
-    assert json.loads(obj.mocap_ik.report_json)["converged"] == 40
+    assert last_report(obj)["converged"] == 40
 
 
 @pytest.mark.parametrize("names", [
@@ -622,7 +622,7 @@ def test_bake_honours_target_parents_and_constraints():
     limit = target.constraints.new('LIMIT_LOCATION')
     limit.use_max_z, limit.max_z = True, 1.2
     assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=120) == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert report["converged"] == 120, report
     check = frames[:120:7]
     pos, _rot = _hand_track(obj, hand, check)
@@ -640,7 +640,7 @@ def test_long_bake_prints_progress_to_the_console(capsys):
     assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=2500) == {'FINISHED'}
     out = capsys.readouterr().out
     assert f"Mocap IK bake {obj.name}: 100%" in out, out
-    assert json.loads(obj.mocap_ik.report_json)["frames"] == 2500
+    assert last_report(obj)["frames"] == 2500
 
 
 def test_orientation_weight_zero_means_position_only():
@@ -649,7 +649,7 @@ def test_orientation_weight_zero_means_position_only():
     obj, _target, _frames, _hand = _setup("THORAX", True)
     obj.mocap_ik.orientation_weight = 0.0
     assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=60) == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert report["converged"] == 60 and report["max_orientation_error_deg"] is None, report
 
 
@@ -692,7 +692,7 @@ def test_a_hinge_store_saved_on_the_object_by_an_earlier_version_is_read_and_mov
     arm = [fc for fc in animation.iter_fcurves(obj, action) if '"lradius"].rotation' in fc.data_path]
     assert animation.remove_fcurves(obj, action, arm) == len(arm) > 0  # the elbow's swing comes from the store
     assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=30) == {'FINISHED'}
-    assert json.loads(obj.mocap_ik.report_json)["converged"] == 30
+    assert last_report(obj)["converged"] == 30
     assert bpy.ops.mocap_ik.detect_axes() == {'FINISHED'}  # a write: the store moves
     assert HINGE_PROPERTY not in obj.keys()
     moved = obj.data[HINGE_PROPERTY].to_dict()

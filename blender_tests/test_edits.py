@@ -7,12 +7,10 @@ when absent), with short frame ranges so that each test takes a few seconds.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from conftest import ROOT, SHARED_BVH, requires_bpy
-from helpers import count_data
+from helpers import count_data, last_report
 
 pytestmark = requires_bpy
 SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
@@ -169,7 +167,7 @@ def test_outside_the_windows_every_key_is_bit_identical(path) -> None:
         inside = np.isin(new[:, 0], all_frames[active])
         changed += int((new[inside, 1] != keys[np.isin(keys[:, 0], all_frames[active]), 1]).sum())
     assert changed > 0  # and the windows did change the chain
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     # (the whole-clip solve may leave a blend's frames short rather than turn a joint past its speed limit: the
     # report names them)
     assert report["frames"] == int(active.sum()) and report["converged"] >= 0.95 * report["frames"], report
@@ -243,7 +241,7 @@ def test_a_driven_influence_is_read_as_blender_evaluates_it() -> None:
     assert err[whole].max() <= obj.mocap_ik.tolerance + KEY_SLACK_M, f"{err[whole].max():.2e} m"
     assert err.max() <= 0.1 * np.linalg.norm(OFFSET) + obj.mocap_ik.tolerance, f"{err.max():.2e} m"
     np.testing.assert_allclose(got[frames < 120], pos[frames < 120], atol=1e-6)  # influence 0 there
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert report["edits"][0]["influence"] == "animated" and report["edits"][0]["frames_active"] == 80, report
     assert bpy.context.scene.frame_current == 140, "the frame the user was on"
 
@@ -294,7 +292,7 @@ def _pop_ratios(path, chain: str, first: int, window: tuple[int, int], blends: t
     _p, _r, full, _h = _track(obj, frames, bones)
     edit.blend_in, edit.blend_out = blends
     assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert report["converged"] == report["frames"], report
     _p, _r, blended, _h = _track(obj, frames, bones)
     out = []
@@ -356,7 +354,7 @@ def test_a_pin_holds_the_hand_still_while_the_body_moves(path, chain, start) -> 
     frames = np.arange(start + 10, end - 10 + 1)  # weight 1
     _p, _r, _b, base_before = _track(obj, frames)
     assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert report["converged"] == report["frames"], report
     pos, _r, _b, base = _track(obj, frames)
     np.testing.assert_allclose(base, base_before, atol=1e-6 if chain in ("LEFT_ARM", "RIGHT_ARM") else 1.0)
@@ -378,7 +376,7 @@ def _state(obj) -> dict:
 
     adt = obj.animation_data
     return dict(count_data(), action=adt.action.name if adt and adt.action else None,
-                actions=sorted(a.name for a in bpy.data.actions), report=obj.mocap_ik.report_json,
+                actions=sorted(a.name for a in bpy.data.actions), report=last_report(obj),
                 baked=obj.mocap_ik.baked_action, error="mocap_ik_error_mm" in obj.keys())
 
 
@@ -479,7 +477,7 @@ def test_list_operations_keep_keyed_influence_and_markers_in_step() -> None:
     obj.mocap_ik.edits[1].frame_end = 110
     assert ("Pin 1 ]", 110) in [(m.name, m.frame) for m in scene.timeline_markers]
     assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert [e["influence"] for e in report["edits"]] == [1.0, "keyed"]
     # the keyed influence stays with the action that plays; removing its edit removes the curve
     baked = obj.animation_data.action

@@ -13,6 +13,7 @@ import re
 import numpy as np
 import pytest
 from conftest import ROOT, requires_bpy
+from helpers import last_report
 from test_bake import _hand_track
 from test_first_session import Reports, _draw
 
@@ -54,7 +55,7 @@ def _bake(obj, reports: Reports) -> tuple[dict, list[str]]:
     reports.lines()
     assert bpy.ops.mocap_ik.bake(frame_start=FIRST, frame_end=LAST) == {'FINISHED'}
     lines = reports.lines()
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert lines[:-1] == [f"Warning: {w}" for w in report["warnings"]], lines  # every line reported, in order
     return report, lines
 
@@ -139,7 +140,7 @@ def test_an_edit_bake_reports_what_the_solve_found_per_run(mode, capsys):
     reports.lines()
     assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
     lines = reports.lines()
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert lines[:-1] == [f"Warning: {w}" for w in report["warnings"]], lines
     findings = [w for w in report["warnings"] if w.startswith("frames ")]
     for start, end in runs:  # each run's findings with its own frames (the window's ends have weight 0)

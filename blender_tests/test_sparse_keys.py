@@ -4,11 +4,10 @@ the keys, every chain bone within 1 deg; the report says how many keys and how f
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from conftest import ROOT, requires_bpy
+from helpers import last_report
 
 pytestmark = requires_bpy
 
@@ -49,7 +48,7 @@ def _bake(chain: str, mode: str, tolerance: float = 0.5, edits: bool = False):
     curves = {(fc.data_path, fc.array_index): (np.array([p.co[:] for p in fc.keyframe_points]),
                                                [p.interpolation for p in fc.keyframe_points])
               for fc in animation.iter_fcurves(obj, obj.animation_data.action)}
-    return np.array(hand), np.array(basis), curves, json.loads(obj.mocap_ik.report_json), rig
+    return np.array(hand), np.array(basis), curves, last_report(obj), rig
 
 
 @pytest.mark.parametrize("chain", ["LEFT_ARM", "THORAX"])

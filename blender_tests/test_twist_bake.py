@@ -8,11 +8,10 @@ bake) puts the hand on the target from the baked keys alone while every helper k
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from conftest import ROOT, requires_bpy
+from helpers import last_report
 from test_bake import _hand_track
 
 pytestmark = requires_bpy
@@ -136,7 +135,7 @@ def test_bake_through_twist_bones_reaches_the_target(name: str, chain: str, rest
     before = _curves(obj, original)
 
     assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     baked = obj.animation_data.action
     assert baked != original
     after = _curves(obj, baked)

@@ -8,11 +8,10 @@ axes of a twist rig span both halves of the forearm.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from conftest import ROOT, requires_bpy
+from helpers import last_report
 from test_bake import _hand_track
 
 pytestmark = requires_bpy
@@ -134,7 +133,7 @@ def test_on_the_twist_bone_takes_the_share_and_the_hand_stays(chain: str, share:
     obj.mocap_ik.use_twist_distribution = True
     obj.mocap_ik.twist_share = share
     assert bpy.ops.mocap_ik.bake(frame_start=int(inside[0]), frame_end=int(inside[-1])) == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert report["converged"] == len(inside)
     pos_on, rot_on = _hand_track(obj, "wrist.L", inside)
     np.testing.assert_allclose(pos_on, pos_off, atol=2e-6)  # metres: float32 keys
@@ -187,7 +186,7 @@ def test_on_without_forearm_twist_bones_says_so() -> None:
     assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
     before = {k: v.copy() for k, v in _curves(obj, obj.animation_data.action, "lradius").items()}
     assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=20) == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert any("nothing to distribute" in w for w in report["warnings"]), report["warnings"]
     assert _curves(obj, obj.animation_data.action, "lradius").keys() == before.keys()
 

@@ -12,11 +12,10 @@ trips of ../shared/DESIGN.md pass on the sample.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from conftest import ROOT, requires_bpy
+from helpers import last_report
 from roundtrip_cases import SCENARIOS, assert_passes, run
 
 pytestmark = requires_bpy
@@ -204,7 +203,7 @@ def test_on_the_side_twist_bones_follow_the_solved_twist(chain: str, share: floa
     obj.mocap_ik.twist_share = share
     assert bpy.ops.mocap_ik.bake(frame_start=int(inside[0]), frame_end=int(inside[-1])) == {'FINISHED'}
     assert obj.mocap_ik.original_action == original and obj.animation_data.action != original
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert report["converged"] == len(inside), report
     assert not any("nothing to distribute" in w for w in report["warnings"])
     tw = _twists(obj, s, inside)

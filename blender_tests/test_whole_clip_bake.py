@@ -4,11 +4,10 @@ keys (the hand on the target, no pops), and its findings in the bake report."""
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 from conftest import requires_bpy
+from helpers import last_report
 from test_bake import _angle_deg, _hand_track, _setup, _target_track
 
 pytestmark = requires_bpy
@@ -25,7 +24,7 @@ def test_a_whole_clip_bake_puts_the_hand_on_the_target_smoothly(chain, use_orien
     original = _basis(obj, bones, frames)
     obj.mocap_ik.mode = 'CLIP'
     assert bpy.ops.mocap_ik.bake() == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert report["frames"] == len(frames)
     converged = np.ones(len(frames), dtype=bool)
     converged[np.isin(frames, report["not_converged_frames"] + report["unreachable_frames"])] = False
@@ -77,7 +76,7 @@ def test_a_target_left_where_it_was_added_is_met_while_the_body_moves_under_it()
     obj.mocap_ik.mode = 'CLIP'
     assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
     assert bpy.ops.mocap_ik.bake(frame_start=1, frame_end=40) == {'FINISHED'}
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     assert report["converged"] == 40 and report["not_converged_frames"] == [], report
     hand = obj.mocap_ik.chain_bones[-1].bone
     frames = np.arange(1, 41)

@@ -209,6 +209,7 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def run(out: Path) -> dict:
     """Do the whole demo; return what the picture and the summary need."""
+    from addon.blender.solve import last_report
     bpy = _setup_blender()
     from addon.blender import animation
     from addon.blender.keys import ERROR_PROPERTY
@@ -276,7 +277,7 @@ def run(out: Path) -> dict:
         bpy.context.view_layer.objects.active = obj
         if bpy.ops.mocap_ik.bake() != {'FINISHED'}:
             raise DemoError(f"baking {chain} failed (see the messages above)")
-        report = json.loads(obj.mocap_ik.report_json)
+        report = last_report(obj)
         if report["converged"] != report["frames"]:
             raise DemoError(f"{chain}: only {report['converged']}/{report['frames']} frames converged on a "
                             f"reachable target (worst frame {report['worst_frame']})")
@@ -318,6 +319,7 @@ def _pin(bpy, scene, obj, hand: str, frames: np.ndarray, orig_tail: np.ndarray) 
     """The edit: pin the left hand on PIN_START for one second (PIN_BLEND-frame blends), THORAX, bake_edits."""
     from addon.blender import animation
     from addon.blender.keys import ERROR_PROPERTY
+    from addon.blender.solve import last_report
 
     fps = scene.render.fps / scene.render.fps_base
     start, end = PIN_START, PIN_START + int(round(fps))
@@ -337,7 +339,7 @@ def _pin(bpy, scene, obj, hand: str, frames: np.ndarray, orig_tail: np.ndarray) 
         raise DemoError("mocap_ik.bake_edits failed (see the messages above)")
     if baked is not None and obj.animation_data.action == baked:
         raise DemoError("bake_edits did not make a new action")
-    report = json.loads(obj.mocap_ik.report_json)
+    report = last_report(obj)
     if report["converged"] != report["frames"]:
         raise DemoError(f"pin: only {report['converged']}/{report['frames']} frames converged")
     tails, _rots, err = _sample_hand(scene, obj, hand, frames, ERROR_PROPERTY)

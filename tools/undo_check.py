@@ -65,6 +65,20 @@ def call(op: Callable, *args: Any, **kwargs: Any) -> set[str]:
         return op('EXEC_DEFAULT', True, *args, **kwargs)
 
 
+def last_report(obj: bpy.types.Object) -> dict:
+    """The values of the armature's stored bake report (``obj.mocap_ik.last_bake``), collections as lists."""
+    def values(group) -> dict:
+        out = {}
+        for prop in group.bl_rna.properties:
+            if prop.identifier == "rna_type":
+                continue
+            value = getattr(group, prop.identifier)
+            out[prop.identifier] = [values(item) for item in value] if prop.type == 'COLLECTION' else value
+        return out
+
+    return values(obj.mocap_ik.last_bake)
+
+
 def action_keys(obj: bpy.types.Object, action: bpy.types.Action | None) -> dict[str, list]:
     """Every F-curve of ``action`` for ``obj`` as ``{"path[index]": [[frame, value], ...]}``."""
     if action is None:
@@ -194,7 +208,7 @@ class Checker:
         baked = obj.animation_data.action
         self.check("bake assigned a new action", baked is not None and baked.name != original.name)
         self.saved.update(baked=baked.name, baked_keys=action_keys(obj, baked),
-                          report_json=obj.mocap_ik.report_json)
+                          report=last_report(obj))
 
     def after_bake_undo(self) -> None:
         s = self.saved
@@ -229,7 +243,7 @@ class Checker:
         self.check("redo bake: baked/original actions recorded",
                    getattr(settings.baked_action, "name", None) == s["baked"]
                    and getattr(settings.original_action, "name", None) == s["original"])
-        self.check("redo bake: the report is back", settings.report_json == s["report_json"])
+        self.check("redo bake: the report is back", last_report(obj) == s["report"])
         original = bpy.data.actions.get(s["original"])
         self.check("redo bake: the original keys are still intact",
                    original is not None and action_keys(obj, original) == s["original_keys"])
@@ -249,11 +263,11 @@ class Checker:
         obj = self.armature()
         self.saved.update(before_edits=obj.animation_data.action.name,
                           before_edits_keys=action_keys(obj, obj.animation_data.action),
-                          before_edits_report=obj.mocap_ik.report_json)
+                          before_edits_report=last_report(obj))
         result = call(bpy.ops.mocap_ik.bake_edits)
         self.check("bake_edits finished", result == {'FINISHED'}, sorted(result))
         action = obj.animation_data.action
-        self.saved.update(edits_baked_keys=action_keys(obj, action), edits_report=obj.mocap_ik.report_json)
+        self.saved.update(edits_baked_keys=action_keys(obj, action), edits_report=last_report(obj))
 
     def after_edits_undo(self) -> None:
         s = self.saved
@@ -262,7 +276,7 @@ class Checker:
         self.check("one undo of bake_edits: the previous bake is back",
                    action is not None and action.name == s["before_edits"]
                    and action_keys(obj, action) == s["before_edits_keys"], getattr(action, "name", None))
-        self.check("one undo of bake_edits: its report is back", obj.mocap_ik.report_json == s["before_edits_report"])
+        self.check("one undo of bake_edits: its report is back", last_report(obj) == s["before_edits_report"])
         self.check("one undo of bake_edits: the edit and its pin stay",
                    len(obj.mocap_ik.edits) == s["edits"] and s["pin"] in bpy.data.objects)
 
@@ -272,7 +286,7 @@ class Checker:
         action = obj.animation_data.action if obj.animation_data else None
         self.check("redo bake_edits: the edits' keys are back",
                    action is not None and action_keys(obj, action) == s["edits_baked_keys"])
-        self.check("redo bake_edits: its report is back", obj.mocap_ik.report_json == s["edits_report"])
+        self.check("redo bake_edits: its report is back", last_report(obj) == s["edits_report"])
 
 
 def finish(out: Path, report: dict[str, Any], code: int) -> None:

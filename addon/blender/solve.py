@@ -13,7 +13,6 @@ by ``core.solver``.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -43,7 +42,7 @@ from .twist_bones import distribute_twist
 CHUNK_FRAMES = 20000
 
 __all__ = ["CHUNK_FRAMES", "FrameResult", "solve_frame", "BakeReport", "TargetsFn", "solve_range", "bake",
-           "bake_transaction", "record_report", "restore_original"]
+           "bake_transaction", "record_report", "restore_original", "last_report"]
 
 
 class FrameResult(NamedTuple):
@@ -79,7 +78,7 @@ def solve_frame(scene: bpy.types.Scene, obj: bpy.types.Object) -> FrameResult:
 
 @dataclass(frozen=True)
 class BakeReport:
-    """What a bake did (also kept as JSON in ``obj.mocap_ik.report_json`` for the panel)."""
+    """What a bake did, kept in ``obj.mocap_ik.last_bake`` (:meth:`store`, :meth:`load`; the panel shows it)."""
 
     chain: str
     frames: int
@@ -106,16 +105,72 @@ class BakeReport:
     every_frame_keys: int = 0
     sparse_max_hand_mm: float = 0.0
 
-    def to_json(self) -> str:
-        return json.dumps(asdict(self))
+    def store(self, out: bpy.types.PropertyGroup) -> None:
+        """Keep the report in ``out``, the typed ``obj.mocap_ik.last_bake`` (the one place it is kept; frame lists as
+        runs of frames)."""
+        out.chain, out.frames, out.converged = self.chain, self.frames, self.converged
+        out.max_error_mm, out.mean_error_mm = self.max_position_error_mm, self.mean_position_error_mm
+        out.max_angle_deg = -1.0 if self.max_orientation_error_deg is None else self.max_orientation_error_deg
+        out.seconds, out.worst_frame = self.seconds, self.worst_frame
+        _store_runs(out.not_converged_runs, self.not_converged_frames)
+        _store_runs(out.unreachable_runs, self.unreachable_frames)
+        _store_runs(out.first_held_runs, self.first_held_frames)
+        out.unreachable, out.max_beyond_mm = len(self.unreachable_frames), self.max_beyond_reach_mm
+        out.held, out.max_held_short_mm = self.held, self.max_held_short_mm
+        out.keys, out.every_frame_keys = self.keys, self.every_frame_keys
+        out.sparse_max_hand_mm = self.sparse_max_hand_mm
+        out.findings = "\n".join(self.warnings)
+        out.edits.clear()
+        for edit in self.edits:
+            item = out.edits.add()
+            item.name, item.target = edit["name"], edit["target"]
+            item.frame_start, item.frame_end = edit["frame_start"], edit["frame_end"]
+            item.blend_in, item.blend_out, item.use_orientation = edit["blend_in"], edit["blend_out"], \
+                edit["use_orientation"]
+            kind = edit["influence"]
+            item.influence_kind, item.influence = (kind, 0.0) if isinstance(kind, str) else ("", float(kind))
+            item.frames_active, item.frames_full = edit["frames_active"], edit["frames_full"]
 
     @classmethod
-    def from_json(cls, text: str) -> BakeReport | None:
-        """The report stored by :meth:`to_json`, or None (empty, or written by an older version)."""
-        try:
-            return cls(**json.loads(text))
-        except (TypeError, ValueError):
+    def load(cls, stored: bpy.types.PropertyGroup) -> BakeReport | None:
+        """The report kept by :meth:`store`, or None (no bake yet)."""
+        if stored.frames <= 0:
             return None
+        edits = [{"name": e.name, "target": e.target, "frame_start": e.frame_start, "frame_end": e.frame_end,
+                  "blend_in": e.blend_in, "blend_out": e.blend_out, "use_orientation": e.use_orientation,
+                  "influence": e.influence_kind or e.influence, "frames_active": e.frames_active,
+                  "frames_full": e.frames_full} for e in stored.edits]
+        return cls(chain=stored.chain, frames=stored.frames, converged=stored.converged,
+                   max_position_error_mm=stored.max_error_mm, mean_position_error_mm=stored.mean_error_mm,
+                   max_orientation_error_deg=None if stored.max_angle_deg < 0.0 else stored.max_angle_deg,
+                   not_converged_frames=_load_runs(stored.not_converged_runs),
+                   unreachable_frames=_load_runs(stored.unreachable_runs), max_beyond_reach_mm=stored.max_beyond_mm,
+                   worst_frame=stored.worst_frame, seconds=stored.seconds,
+                   warnings=stored.findings.split("\n") if stored.findings else [], edits=edits, held=stored.held,
+                   max_held_short_mm=stored.max_held_short_mm, first_held_frames=_load_runs(stored.first_held_runs),
+                   keys=stored.keys, every_frame_keys=stored.every_frame_keys,
+                   sparse_max_hand_mm=stored.sparse_max_hand_mm)
+
+
+def _store_runs(runs: bpy.types.bpy_prop_collection, frames: list[int]) -> None:
+    runs.clear()
+    f = np.asarray(frames, dtype=np.int64)
+    if not f.size:
+        return
+    cut = np.flatnonzero(np.diff(f) != 1)
+    for first, last in zip(f[np.r_[0, cut + 1]], f[np.r_[cut, f.size - 1]]):
+        run = runs.add()
+        run.first, run.last = int(first), int(last)
+
+
+def _load_runs(runs: bpy.types.bpy_prop_collection) -> list[int]:
+    return [f for run in runs for f in range(run.first, run.last + 1)]
+
+
+def last_report(obj: bpy.types.Object) -> dict | None:
+    """The armature's last bake report as a dict (the :class:`BakeReport`'s fields), or None: no bake yet."""
+    report = BakeReport.load(obj.mocap_ik.last_bake)
+    return None if report is None else asdict(report)
 
 
 #: ``targets(inputs, idx)``: the hand's ``(F, 3)`` target positions, ``(F, 3, 3)`` rotations (or None) and ``(F,)``
@@ -262,7 +317,7 @@ def bake_transaction(obj: bpy.types.Object, solve: Callable[[bpy.types.Action | 
 def record_report(scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain, all_frames: np.ndarray,
                   res: dict[str, np.ndarray], findings: list[str], notes: list[str], t0: float, use_orientation: bool,
                   edits: list[dict] | None = None, sparse: SparseFit | None = None) -> BakeReport:
-    """The :class:`BakeReport` of the solved ``all_frames``, also kept as JSON in ``obj.mocap_ik.report_json``.
+    """The :class:`BakeReport` of the solved ``all_frames``, also kept in ``obj.mocap_ik.last_bake``.
 
     Its warnings are the solver's ``findings`` (one line each, scene frames), then the bake's own ``notes``; a
     line of frames out of reach is added only where the solver's findings do not name them.
@@ -290,7 +345,7 @@ def record_report(scene: bpy.types.Scene, obj: bpy.types.Object, rig: RigChain, 
         first_held_frames=[int(f) for f in all_frames[held][:FIRST_FRAMES]],
         keys=sparse.keys if sparse is not None else 0, every_frame_keys=sparse.every if sparse is not None else 0,
         sparse_max_hand_mm=sparse.hand_mm if sparse is not None else 0.0)
-    obj.mocap_ik.report_json = report.to_json()
+    report.store(obj.mocap_ik.last_bake)
     return report
 
 

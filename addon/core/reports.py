@@ -4,7 +4,7 @@ short clauses of a bake's one-line summary (the status bar, the batch command's 
 
 The solver names frames by their index in the arrays it solved (``"frame index 3"``); the Blender layer knows
 which scene frame each index is and rewrites the notes with :func:`scene_frames`. :func:`finding_clauses` reads
-a bake report as ``blender.solve.BakeReport.to_json`` writes it (a plain dict).
+a bake report as a plain dict (``blender.solve.last_report``: the ``BakeReport``'s fields).
 """
 
 from __future__ import annotations
