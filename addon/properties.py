@@ -39,7 +39,7 @@ def forget_derived(settings: bpy.types.PropertyGroup) -> None:
     settings.elbow_limits = (0.0, 0.0)
     settings.wrist_limits = (0.0, 0.0)
     settings.hinge_bones = ""
-    settings.resolved_chain = ""
+    settings.resolved.valid = False
 
 
 def refresh_chain(obj: bpy.types.Object) -> None:
@@ -67,7 +67,7 @@ def _reset_axes(self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> N
 def _chain_changed(self: bpy.types.PropertyGroup, _context: bpy.types.Context) -> None:
     # Another preset: resolve its bones again; the hinge axes stay while its elbow and wrist are the same bones
     # (``hinge_bones`` says which ones they belong to).
-    self.resolved_chain = ""
+    self.resolved.valid = False
     obj = self.id_data
     if isinstance(obj, bpy.types.Object) and obj.type == 'ARMATURE':
         refresh_chain(obj)
@@ -125,6 +125,59 @@ class MOCAP_IK_PG_chain_bone(bpy.types.PropertyGroup):
     role: StringProperty(name="Role", description="What the bone does in the chain (Shoulder, Elbow, ...)")
     bone: StringProperty(name="Bone", description="Name of the bone")
     fixed: BoolProperty(name="Fixed", description="The bone keeps its own motion (the solver does not move it)")
+
+
+class MOCAP_IK_PG_name(bpy.types.PropertyGroup):
+    """One name of a list (its ``name``): a bone of a resolved chain, a setting it was resolved with."""
+
+
+class MOCAP_IK_PG_resolved_chain(bpy.types.PropertyGroup):
+    """The chain as last resolved on this armature (``blender.rig.RigChain``), reused while the settings it was
+    resolved with and its bones are unchanged (a drag does not match names again)."""
+
+    valid: BoolProperty(name="Valid", description="A chain is kept (cleared when the chain settings change)")
+    key: CollectionProperty(name="Settings", description="The chain settings it was resolved with",
+                            type=MOCAP_IK_PG_name)
+    kind: StringProperty(name="Kind", description="The preset it was resolved as")
+    base: StringProperty(name="Base", description="The parent bone of the first IK bone")
+    hand: StringProperty(name="Hand", description="The hand bone")
+    ik_bones: CollectionProperty(name="IK Bones", description="The chain's joints, base first", type=MOCAP_IK_PG_name)
+    path: CollectionProperty(name="Path", description="Every bone from the first IK bone to the hand",
+                             type=MOCAP_IK_PG_name)
+    roles: CollectionProperty(name="Roles", description="The panel's labels", type=MOCAP_IK_PG_name)
+    bones: CollectionProperty(name="Bones", description="The bones the panel lists", type=MOCAP_IK_PG_name)
+    helpers: CollectionProperty(name="Helpers", description="Twist and other bones that ride along",
+                                type=MOCAP_IK_PG_name)
+
+
+class MOCAP_IK_PG_marker(bpy.types.PropertyGroup):
+    """A timeline marker an edit made (its ``name``), so that a sync removes exactly those."""
+
+    scene: StringProperty(name="Scene", description="The scene the marker is in")
+    frame: IntProperty(name="Frame", description="The marker's frame")
+
+
+class MOCAP_IK_PG_source(bpy.types.PropertyGroup):
+    """What an exact BVH export needs of the file the armature was imported from (written by the import)."""
+
+    version: IntProperty(name="Version", description="The record's version (0: none)")
+    path: StringProperty(name="Path", description="The source file's absolute path", subtype='FILE_PATH')
+    size: StringProperty(name="Size", description="The source file's size in bytes (to re-read it only unchanged)")
+    sha256: StringProperty(name="SHA-256", description="The source file's digest (to re-read it only unchanged)")
+    encoding: StringProperty(name="Encoding", description="The source file's text encoding")
+    # (numbers an exact export divides by are kept as their repr: a float property keeps 24 bits)
+    scale: StringProperty(name="Scale", description="The import's scale")
+    rotation_mode: StringProperty(name="Rotation Mode", description="The import's rotation mode")
+    positions: StringProperty(name="Joint Positions", description="How the position channels were read")
+    first_frame: StringProperty(name="First Frame", description="The frame of the first row's keys")
+    frame_step: StringProperty(name="Frame Step", description="Frames between two rows' keys")
+    frames: IntProperty(name="Frames", description="Rows keyed")
+    has_layout: BoolProperty(name="Has Layout", description="The header's text is kept below")
+    hierarchy: StringProperty(name="Hierarchy", description="The HIERARCHY text verbatim")
+    newline: StringProperty(name="Newline", description="The file's line ending")
+    motion_line: StringProperty(name="MOTION Line", description="The MOTION line verbatim")
+    frames_line: StringProperty(name="Frames Line", description="The Frames: line verbatim")
+    frame_time_line: StringProperty(name="Frame Time Line", description="The Frame Time: line verbatim")
 
 
 class MOCAP_IK_PG_frame_run(bpy.types.PropertyGroup):
@@ -270,10 +323,10 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
                                   type=bpy.types.Action)
     hinge_bones: StringProperty(name="Hinge Bones", description="Elbow and wrist bones the stored hinge axes belong "
                                 "to (derived at import, from the whole motion)", options={'HIDDEN'})
-    resolved_chain: StringProperty(name="Resolved Chain", description="Bones of the chain as last resolved (JSON; "
-                                   "cleared when the chain settings change)", options={'HIDDEN'})
-    source_json: StringProperty(name="Import Record", description="Source file, scale and header of the BVH "
-                                "import (JSON), for an exact BVH export", options={'HIDDEN'})
+    resolved: PointerProperty(name="Resolved Chain", description="The chain as last resolved",
+                              type=MOCAP_IK_PG_resolved_chain, options={'HIDDEN'})
+    source: PointerProperty(name="Import Record", description="Source file, scale and header of the BVH import, "
+                            "for an exact BVH export", type=MOCAP_IK_PG_source, options={'HIDDEN'})
     last_import: PointerProperty(name="Last Import", description="What the BVH import that made this armature "
                                  "found", type=MOCAP_IK_PG_import_report)
     last_export: PointerProperty(name="Last Export", description="What the last BVH export of this armature found",
@@ -286,15 +339,16 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     edits: CollectionProperty(name="Edits", description="Edit stack: each edit pulls the hand toward its target "
                               "over a window; later edits apply on top of earlier ones", type=MOCAP_IK_PG_edit)
     active_edit: IntProperty(name="Active Edit", description="Edit selected in the list", default=0, min=0)
-    edit_markers: StringProperty(name="Edit Markers", description="Timeline markers made for the edits' windows "
-                                 "(JSON: scene, name, frame)", options={'HIDDEN'})
+    edit_markers: CollectionProperty(name="Edit Markers", description="Timeline markers made for the edits' "
+                                     "windows", type=MOCAP_IK_PG_marker, options={'HIDDEN'})
 
 
 _PROPERTY = {bool: BoolProperty, int: IntProperty, float: FloatProperty, str: EnumProperty}
 for _setting in SOLVER_SETTINGS:  # (the solver's settings, each declared once in addon/settings.py)
     MOCAP_IK_PG_settings.__annotations__[_setting.name] = _PROPERTY[_setting.kind](**property_args(_setting))
 
-classes = (MOCAP_IK_PG_edit, MOCAP_IK_PG_chain_bone, MOCAP_IK_PG_frame_run, MOCAP_IK_PG_edit_report,
+classes = (MOCAP_IK_PG_edit, MOCAP_IK_PG_chain_bone, MOCAP_IK_PG_name, MOCAP_IK_PG_resolved_chain,
+           MOCAP_IK_PG_marker, MOCAP_IK_PG_source, MOCAP_IK_PG_frame_run, MOCAP_IK_PG_edit_report,
            MOCAP_IK_PG_bake_report, MOCAP_IK_PG_import_report,
            MOCAP_IK_PG_export_report, MOCAP_IK_PG_settings)
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)

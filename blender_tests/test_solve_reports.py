@@ -88,6 +88,9 @@ def test_a_bake_names_the_frames_out_of_reach_and_held_by_max_lean(mode, capsys)
     lean = [w for w in warnings if "Max Lean" in w]
     assert len(lean) == 1 and "mm short" in lean[0] and _names(lean[0], FIRST), warnings
     assert report["unreachable_frames"] == list(range(FIRST, LAST + 1))
+    # (kept once, typed: the frames as one run, not one entry per frame)
+    runs = obj.mocap_ik.last_bake.unreachable_runs
+    assert [(r.first, r.last) for r in runs] == [(FIRST, LAST)]
     assert report["held"] == LAST - FIRST + 1 and report["first_held_frames"][0] == FIRST, report
     assert 0.0 < report["max_held_short_mm"] <= report["max_position_error_mm"] + 1e-9
     status = lines[-1]
@@ -197,3 +200,32 @@ def test_solver_frame_indices_become_scene_frames_and_clauses_name_each_finding(
     results = [{"clip": "a", "report": {"warnings": ["w1", "w2"]}}, {"clip": "b", "report": None}]
     assert format_findings(results) == "findings:\n  a: w1\n  a: w2"
     assert format_findings(results[1:]) == ""
+
+
+@requires_bpy
+def test_what_the_add_on_keeps_on_an_armature_is_typed_not_json(capsys):
+    """After an import, a bake and an export, no string the add-on keeps in ``obj.mocap_ik`` (at any depth) is
+    JSON: the reports, the import record, the resolved chain and the markers are property groups."""
+    import bpy
+
+    obj = _armature("CLIP", "THORAX", FAR, lean_limit=LEAN)
+    _bake(obj, Reports(capsys))
+    assert obj.mocap_ik.source.version and obj.mocap_ik.resolved.valid and obj.mocap_ik.last_import.done
+
+    def strings(group, where):
+        for prop in group.bl_rna.properties:
+            if prop.identifier == "rna_type":
+                continue
+            value = getattr(group, prop.identifier)
+            if prop.type == 'STRING':
+                yield where + prop.identifier, value
+            elif prop.type == 'POINTER' and isinstance(value, bpy.types.PropertyGroup):
+                yield from strings(value, f"{where}{prop.identifier}.")
+            elif prop.type == 'COLLECTION':
+                for k, item in enumerate(value):
+                    yield from strings(item, f"{where}{prop.identifier}[{k}].")
+
+    found = dict(strings(obj.mocap_ik, ""))
+    assert "last_bake.findings" in found and "source.hierarchy" in found, sorted(found)
+    looks_like_json = {k: v[:40] for k, v in found.items() if v.lstrip()[:1] in ("{", "[")}
+    assert not looks_like_json, looks_like_json

@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """BVH export of an armature: exact for clips our importer made, generic for any other armature.
 
-**Source export** (the armature has ``obj.mocap_ik.source_json``, written by the importer): the
+**Source export** (the armature has ``obj.mocap_ik.source``, written by the importer): the
 source file is re-read when it is still at the recorded path with the recorded size and SHA-256.
 Its HIERARCHY, ``Frame Time:`` line and every untouched MOTION value are then copied exactly; the
 joints whose keys differ from the source on a frame (beyond float32 rounding) get new values on that
@@ -21,7 +21,6 @@ failure never leaves a partial file.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import re
 import stat
@@ -46,6 +45,8 @@ _POSITIONS = ("Xposition", "Yposition", "Zposition")
 __all__ = ["record_source", "export_armature", "write_text_atomic", "source_info"]
 
 _VERSION = 1
+#: the header's lines an exact export writes as the source had them
+_LAYOUT = ("hierarchy", "newline", "motion_line", "frames_line", "frame_time_line")
 
 
 def _no_report(_type: set[str], _message: str) -> None:
@@ -62,7 +63,7 @@ def _decode(data: bytes) -> tuple[str, str]:
 
 def record_source(obj: bpy.types.Object, path: str | os.PathLike[str], *, scale: float, rotation_mode: str,
                   frame_count: int, positions: str = "REPLACE") -> None:
-    """Remember on ``obj`` (``obj.mocap_ik.source_json``) what an exact export needs later.
+    """Remember on ``obj`` (``obj.mocap_ik.source``) what an exact export needs later.
 
     Kept: the file's absolute path, size and SHA-256 (to re-read it only when unchanged), the import
     scale, how its position channels were read (``positions``), the frames the rows were keyed on, and the
@@ -74,24 +75,13 @@ def record_source(obj: bpy.types.Object, path: str | os.PathLike[str], *, scale:
     text, encoding = _decode(data)
     layout = bvh_export.split_source(text, rows=False)
     frames = _keyed_frames(obj)
-    info = {
-        "version": _VERSION,
-        "path": str(path),
-        "size": len(data),
-        "sha256": hashlib.sha256(data).hexdigest(),
-        "encoding": encoding,
-        "scale": float(scale),
-        "rotation_mode": rotation_mode,
-        "positions": positions,
-        "first_frame": frames[0],
-        "frame_step": frames[1],
-        "frames": int(frame_count),
-        "layout": None if layout is None else {
-            "hierarchy": layout.hierarchy, "newline": layout.newline, "motion_line": layout.motion_line,
-            "frames_line": layout.frames_line, "frame_time_line": layout.frame_time_line,
-        },
-    }
-    obj.mocap_ik.source_json = json.dumps(info)
+    out = obj.mocap_ik.source
+    out.version, out.path, out.size, out.sha256 = _VERSION, str(path), str(len(data)), hashlib.sha256(data).hexdigest()
+    out.encoding, out.scale, out.rotation_mode, out.positions = encoding, repr(float(scale)), rotation_mode, positions
+    out.first_frame, out.frame_step, out.frames = repr(float(frames[0])), repr(float(frames[1])), int(frame_count)
+    out.has_layout = layout is not None
+    for name in _LAYOUT:
+        setattr(out, name, "" if layout is None else getattr(layout, name))
 
 
 def _keyed_frames(obj: bpy.types.Object) -> tuple[float, float]:
@@ -112,14 +102,13 @@ def _keyed_frames(obj: bpy.types.Object) -> tuple[float, float]:
 
 def source_info(obj: bpy.types.Object) -> dict | None:
     """The import record of ``obj`` (see :func:`record_source`), or None for armatures we did not import."""
-    text = getattr(obj.mocap_ik, "source_json", "")
-    if not text:
+    rec = getattr(obj.mocap_ik, "source", None)
+    if rec is None or rec.version != _VERSION:
         return None
-    try:
-        info = json.loads(text)
-    except ValueError:
-        return None
-    return info if isinstance(info, dict) and info.get("version") == _VERSION else None
+    return {"version": rec.version, "path": rec.path, "size": int(rec.size or 0), "sha256": rec.sha256,
+            "encoding": rec.encoding, "scale": float(rec.scale), "rotation_mode": rec.rotation_mode,
+            "positions": rec.positions, "first_frame": float(rec.first_frame), "frame_step": float(rec.frame_step),
+            "frames": rec.frames, "layout": {name: getattr(rec, name) for name in _LAYOUT} if rec.has_layout else None}
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str, *, encoding: str = "utf-8") -> Path:

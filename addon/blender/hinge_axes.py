@@ -102,7 +102,7 @@ def derive_hinge_axes(scene: bpy.types.Scene, obj: bpy.types.Object) -> bool:
     try:
         rig = resolve_chain(obj)
     except ChainError:
-        obj.mocap_ik.resolved_chain = ""
+        obj.mocap_ik.resolved.valid = False
         return False
     adt = obj.animation_data
     if adt is None or adt.action is None or not sampling.object_keys_are_exact(obj):

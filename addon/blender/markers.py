@@ -7,8 +7,6 @@ those (never a marker the user made) and adds the current ones, in every scene t
 
 from __future__ import annotations
 
-import json
-
 import bpy
 
 __all__ = ["sync_edit_markers", "marker_names"]
@@ -19,12 +17,8 @@ def marker_names(name: str) -> tuple[str, str]:
     return f"[ {name}", f"{name} ]"
 
 
-def _recorded(obj: bpy.types.Object) -> list[list]:
-    try:
-        rows = json.loads(obj.mocap_ik.edit_markers or "[]")
-    except ValueError:
-        return []
-    return [r for r in rows if isinstance(r, list) and len(r) == 3]
+def _recorded(obj: bpy.types.Object) -> list[tuple[str, str, int]]:
+    return [(m.scene, m.name, m.frame) for m in obj.mocap_ik.edit_markers]
 
 
 def sync_edit_markers(obj: bpy.types.Object) -> None:
@@ -45,6 +39,9 @@ def sync_edit_markers(obj: bpy.types.Object) -> None:
             for name, frame in zip(marker_names(edit.name), (edit.frame_start, edit.frame_end)):
                 scene.timeline_markers.new(name, frame=frame)
                 made.append([scene.name, name, frame])
-    text = json.dumps(made)
-    if obj.mocap_ik.edit_markers != text:
-        obj.mocap_ik.edit_markers = text
+    if _recorded(obj) != [tuple(row) for row in made]:
+        recorded = obj.mocap_ik.edit_markers
+        recorded.clear()
+        for scene_name, name, frame in made:
+            item = recorded.add()
+            item.scene, item.name, item.frame = scene_name, name, frame

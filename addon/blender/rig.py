@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -67,18 +66,12 @@ def _settings_key(obj: bpy.types.Object) -> list[str]:
 
 def _remembered(obj: bpy.types.Object) -> RigChain | None:
     """The chain stored by an earlier resolve, if the settings and the bones still match it."""
-    text = obj.mocap_ik.resolved_chain
-    if not text:
+    stored = obj.mocap_ik.resolved
+    if not stored.valid or [k.name for k in stored.key] != _settings_key(obj):
         return None
-    try:
-        stored = json.loads(text)
-        if len(stored["chain"]) != len(RigChain._fields):  # stored by an older version
-            return None
-        chain = RigChain(*(tuple(v) if isinstance(v, list) else v for v in stored["chain"]))
-    except (ValueError, KeyError, TypeError):
-        return None
-    if stored.get("key") != _settings_key(obj):
-        return None
+    names = {f: tuple(item.name for item in getattr(stored, f)) for f in ("ik_bones", "path", "roles", "bones",
+                                                                          "helpers")}
+    chain = RigChain(kind=stored.kind, base=stored.base, hand=stored.hand, **names)
     bones = obj.data.bones
     parent = chain.base
     for name in chain.path:  # every bone still there, still hanging from the one before
@@ -89,10 +82,21 @@ def _remembered(obj: bpy.types.Object) -> RigChain | None:
     return chain
 
 
+def _remember(obj: bpy.types.Object, chain: RigChain) -> None:
+    stored = obj.mocap_ik.resolved
+    for field, names in (("key", _settings_key(obj)), ("ik_bones", chain.ik_bones), ("path", chain.path),
+                         ("roles", chain.roles), ("bones", chain.bones), ("helpers", chain.helpers)):
+        items = getattr(stored, field)
+        items.clear()
+        for name in names:
+            items.add().name = name
+    stored.kind, stored.base, stored.hand, stored.valid = chain.kind, chain.base, chain.hand, True
+
+
 def resolve_chain(obj: bpy.types.Object, *, remember: bool = True) -> RigChain:
     """Resolve ``obj.mocap_ik.chain`` on the armature ``obj``.
 
-    The result is kept in ``obj.mocap_ik.resolved_chain`` (with ``remember``; not possible from a
+    The result is kept in ``obj.mocap_ik.resolved`` (with ``remember``; not possible from a
     panel's draw) and reused while the settings and the chain's bones are unchanged, so solving
     during a drag does not match names again.
 
@@ -105,7 +109,7 @@ def resolve_chain(obj: bpy.types.Object, *, remember: bool = True) -> RigChain:
     if chain is None:
         chain = _resolve(obj)
         if remember:
-            obj.mocap_ik.resolved_chain = json.dumps({"key": _settings_key(obj), "chain": list(chain)})
+            _remember(obj, chain)
     return chain
 
 
