@@ -12,7 +12,7 @@ import bpy
 
 from .dependencies import missing
 
-__all__ = ["armature_of", "poll_armature", "reports_errors", "show_chain", "target_is_static", "store_report",
+__all__ = ["armature_of", "poll_armature", "reports_errors", "show_chain", "target_is_static", "set_static_hint",
            "report_bake", "run_bake"]
 
 
@@ -94,8 +94,8 @@ def target_is_static(target: bpy.types.Object) -> bool:
     return not animated and target.parent is None and len(target.constraints) == 0
 
 
-def store_report(settings, report: dict, *, static_target: bool) -> None:
-    """The bake stored its report in ``settings.last_bake`` (``BakeReport.store``); add the operator's own hint."""
+def set_static_hint(settings, static_target: bool) -> None:
+    """Add the operator's static-target hint to the report the bake stored in ``settings.last_bake``."""
     settings.last_bake.static_target = static_target
 
 

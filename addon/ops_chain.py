@@ -13,8 +13,8 @@ from .op_common import (
     report_bake,
     reports_errors,
     run_bake,
+    set_static_hint,
     show_chain,
-    store_report,
     target_is_static,
 )
 
@@ -140,7 +140,7 @@ class MOCAP_IK_OT_bake(bpy.types.Operator):
         hand_moves = obj.mocap_ik.original_action is not None  # the bake started from an animation
         static = (target is not None and hand_moves and report["converged"] < STATIC_HINT_BELOW * report["frames"]
                   and target_is_static(target))
-        store_report(obj.mocap_ik, report, static_target=static)
+        set_static_hint(obj.mocap_ik, static)
         return report_bake(self, report, static, target)
 
     @staticmethod

@@ -6,7 +6,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, IntProperty
 
-from .op_common import armature_of, poll_armature, report_bake, reports_errors, run_bake, show_chain, store_report
+from .op_common import armature_of, poll_armature, report_bake, reports_errors, run_bake, set_static_hint, show_chain
 
 #: Blend length (frames) of a new edit when none is given; shortened to fit the window.
 DEFAULT_BLEND = 10
@@ -258,7 +258,7 @@ class MOCAP_IK_OT_bake_edits(bpy.types.Operator):
         obj = armature_of(context)
         report = run_bake(context, obj, lambda progress: edit_bake.bake_edits(context.scene, obj, progress=progress))
         show_chain(obj)
-        store_report(obj.mocap_ik, report, static_target=False)
+        set_static_hint(obj.mocap_ik, False)
         return report_bake(self, report, what=f"Baked {len(report['edits'])} edits:")
 
 
