@@ -1,8 +1,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Benchmark: parse a generated 10,000-frame, 31-joint (96-channel) CMU-like BVH clip.
 
-Usage: ``python benchmarks/bench_parse.py [frames]`` from any directory. Prints the median of
-three runs of :func:`addon.core.bvh.parse_bvh` on the text (the text is generated once with
+Usage: ``python benchmarks/bench_parse.py [frames]`` from any directory (``python3 build.py bench parse``), or
+``... bench parse -- --big`` for the big and hostile inputs of ``blender_tests/fuzz_strategies.BIG_CASES``: each
+one's tracemalloc peak against ``memory_bound`` (what a parse may take beyond its text), its time, and the peak per
+character of 100,000 nested joints (refused at the 257th block without tokenizing the file). Otherwise prints the
+median of three runs of :func:`addon.core.bvh.parse_bvh` on the text (the text is generated once with
 :func:`tools.make_samples.make_clip`; reading the file from disk is not timed), the same with the
 vectorised number reader switched off (the general per-token path, which every block falls
 back to for exponents, NaN or errors; the two must give identical arrays, which is checked), and
@@ -63,5 +66,59 @@ def main(frames: int = 10000) -> float:
     return parse_s
 
 
+def big() -> None:
+    """The big and hostile inputs: peak memory against the stated bound, and time."""
+    import tracemalloc
+
+    sys.path.insert(0, str(ROOT / "blender_tests"))  # (the fuzz tests' generators)
+    import fuzz_strategies as fs
+
+    from addon.core.bvh import BvhParseError
+
+    def peak(fn) -> tuple[int, float, object]:
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        try:
+            out = fn()
+        except BvhParseError as err:
+            out = err
+        finally:
+            seconds = time.perf_counter() - t0
+            _, top = tracemalloc.get_traced_memory()
+            tracemalloc.stop()
+        return top, seconds, out
+
+    print(f"{'case':42} {'text MB':>8} {'peak MiB':>9} {'bound MiB':>10} {'within':>7} {'s':>6}  outcome")
+    rows = []
+    for name in sorted(fs.BIG_CASES):
+        text = fs.BIG_CASES[name][0]()
+        top, seconds, out = peak(lambda t=text: parse_bvh(t, memory_limit=fs.MEMORY_LIMIT))
+        values = 0 if isinstance(out, Exception) else out.motion.values.size
+        bound = fs.memory_bound(len(text), values)
+        outcome = "refused" if isinstance(out, Exception) else f"{out.motion.frame_count} frames"
+        rows.append((name, len(text) / 1e6, top / 2**20, bound / 2**20, top <= bound, seconds, outcome))
+        print(f"{name:42} {rows[-1][1]:8.2f} {rows[-1][2]:9.1f} {rows[-1][3]:10.1f} "
+              f"{'yes' if top <= bound else 'NO':>7} {seconds:6.2f}  {outcome}")
+    text = fs.deep_text(100_000)
+    top, seconds, out = peak(lambda: parse_bvh(text, memory_limit=fs.MEMORY_LIMIT))
+    deep = (f"100,000 nested joints ({len(text) / 1e6:.1f} MB): refused={isinstance(out, Exception)} in {seconds:.2f} "
+            f"s, peak {top / len(text):.1f} bytes per character (tokenizing the whole file took about 30)")
+    print(deep)
+    if "--doc" in sys.argv[1:]:
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        from common import doc_header, write_doc_section
+
+        lines = ["## bench parse --big", "", doc_header("python3 build.py bench parse -- --big --doc") + ".", "",
+                 f"- {sum(r[4] for r in rows)} of {len(rows)} big inputs within their stated memory bound; {deep}", "",
+                 "| case | text MB | peak MiB | bound MiB | within | seconds | outcome |",
+                 "|---|---|---|---|---|---|---|"]
+        lines += [f"| {r[0]} | {r[1]:.2f} | {r[2]:.1f} | {r[3]:.1f} | {'yes' if r[4] else 'no'} | {r[5]:.2f} | {r[6]} |"
+                  for r in rows]
+        write_doc_section(ROOT / "docs" / "benchmarks.md", "bench parse --big", "\n".join(lines) + "\n")
+
+
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 10000)
+    if "--big" in sys.argv[1:]:
+        big()
+    else:
+        main(int(sys.argv[1]) if len(sys.argv) > 1 else 10000)

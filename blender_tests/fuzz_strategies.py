@@ -780,3 +780,43 @@ PARSER_PROPERTIES: tuple[Property, ...] = (
     Property("wide_hierarchy", lambda: wide_cases, check_wide, 25),
 )
 PROPERTIES_BY_NAME = {p.name: p for p in PARSER_PROPERTIES}
+
+
+# ---------------------------------------------------------------------------------------------
+# Big and hostile inputs (the tests check what a parse of each gives; ``bench parse --big`` its memory and time)
+
+
+def memory_bound(text_chars: int, motion_values: int) -> int:
+    """Peak bytes a parse may take beyond the text itself: 64 per character, 16 per motion value, 4 MiB.
+
+    64 bytes per character covers the worst measured inputs: one line of 200,000 braces (about 56:
+    a token object per brace), a hierarchy (about 43: line strings plus one token per word), a
+    motion row of one-character non-ASCII values (about 42: one str per value while a block of
+    rows is converted); ordinary motion rows take 3-5, the motion array included.
+    """
+    return 64 * text_chars + 16 * motion_values + (4 << 20)
+
+
+def rows_text(frames: int, width: int, declared: int | None = None) -> str:
+    head = ["HIERARCHY", "ROOT r", "{", "OFFSET 0 0 0", f"CHANNELS {min(width, 6)} "
+            + " ".join(("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")[:min(width, 6)])]
+    rest = width - min(width, 6)
+    for i in range(rest // 3):
+        head += [f"JOINT j{i}", "{", "OFFSET 0 1 0", "CHANNELS 3 Zrotation Xrotation Yrotation", "}"]
+    head += ["}", "MOTION", f"Frames: {declared if declared is not None else frames}", "Frame Time: 0.01"]
+    row = " ".join(f"{k * 0.123456789:.6f}" for k in range(width))
+    return "\n".join(head + [row] * frames) + "\n"
+
+
+BIG_CASES = {
+    # name: (text factory, expect an error)
+    "10k frames x 66 channels": (lambda: rows_text(10000, 66), False),
+    "declares 10^9 frames, has 2": (lambda: rows_text(2, 66, declared=10**9), True),
+    "declares 10^6 frames of 6 channels, has 2": (lambda: rows_text(2, 6, declared=10**6), False),
+    "100k nested joints": (lambda: deep_text(100000), True),
+    "2k sibling joints": (lambda: wide_text(2000), False),
+    "one 4 MB row of 1-digit values": (lambda: rows_text(1, 6) + "1 " * 2_000_000, True),
+    "one 1.5 MB row of 2-digit values": (lambda: rows_text(1, 6) + "12 " * 500_000, True),
+    "one 0.4 MB row of Arabic-Indic digits": (lambda: rows_text(1, 6) + "\u0661 " * 200_000, True),
+    "0.4 MB hierarchy line of braces": (lambda: "HIERARCHY\nROOT a\n" + "{ " * 200_000, True),
+}

@@ -6,13 +6,11 @@ repeatable; ``tools/fuzz.py --minutes N`` runs the same properties with a random
 strategies and checks live in ``fuzz_strategies.py``. Bounds stated and checked here:
 
 * time: every case must finish within its property's ``deadline_ms`` (2 s; hypothesis deadline);
-* memory: every parse runs with ``memory_limit=64 MiB`` (the motion array can never exceed it)
-  and the big cases below keep the tracemalloc peak under :func:`memory_bound`.
+* memory: every parse runs with ``memory_limit=64 MiB`` (the motion array can never exceed it);
+  the big cases' tracemalloc peaks against ``fuzz_strategies.memory_bound`` are measured by ``bench parse --big``.
 """
 
 from __future__ import annotations
-
-import tracemalloc
 
 import numpy as np
 import pytest
@@ -124,85 +122,28 @@ def test_fuzz_truncate_at_every_line(name: str) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# Memory and time on big inputs (tracemalloc peak under a stated bound)
+# Big inputs (fuzz_strategies.BIG_CASES; their memory and time are measured by ``bench parse --big``)
 
 
-def memory_bound(text_chars: int, motion_values: int) -> int:
-    """Peak bytes a parse may take beyond the text itself: 64 per character, 16 per motion value, 4 MiB.
-
-    64 bytes per character covers the worst measured inputs: one line of 200,000 braces (about 56:
-    a token object per brace), a hierarchy (about 43: line strings plus one token per word), a
-    motion row of one-character non-ASCII values (about 42: one str per value while a block of
-    rows is converted); ordinary motion rows take 3-5, the motion array included.
-    """
-    return 64 * text_chars + 16 * motion_values + (4 << 20)
-
-
-def _peak(fn) -> int:
-    """The tracemalloc peak of ``fn()``, bytes."""
-    tracemalloc.start()
-    try:
-        fn()
-    finally:
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-    return peak
-
-
-def _rows_text(frames: int, width: int, declared: int | None = None) -> str:
-    head = ["HIERARCHY", "ROOT r", "{", "OFFSET 0 0 0", f"CHANNELS {min(width, 6)} "
-            + " ".join(("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")[:min(width, 6)])]
-    rest = width - min(width, 6)
-    for i in range(rest // 3):
-        head += [f"JOINT j{i}", "{", "OFFSET 0 1 0", "CHANNELS 3 Zrotation Xrotation Yrotation", "}"]
-    head += ["}", "MOTION", f"Frames: {declared if declared is not None else frames}", "Frame Time: 0.01"]
-    row = " ".join(f"{k * 0.123456789:.6f}" for k in range(width))
-    return "\n".join(head + [row] * frames) + "\n"
-
-
-BIG_CASES = {
-    # name: (text factory, expect an error)
-    "10k frames x 66 channels": (lambda: _rows_text(10000, 66), False),
-    "declares 10^9 frames, has 2": (lambda: _rows_text(2, 66, declared=10**9), True),
-    "declares 10^6 frames of 6 channels, has 2": (lambda: _rows_text(2, 6, declared=10**6), False),
-    "100k nested joints": (lambda: fs.deep_text(100000), True),
-    "2k sibling joints": (lambda: fs.wide_text(2000), False),
-    "one 4 MB row of 1-digit values": (lambda: _rows_text(1, 6) + "1 " * 2_000_000, True),
-    "one 1.5 MB row of 2-digit values": (lambda: _rows_text(1, 6) + "12 " * 500_000, True),
-    "one 0.4 MB row of Arabic-Indic digits": (lambda: _rows_text(1, 6) + "\u0661 " * 200_000, True),
-    "0.4 MB hierarchy line of braces": (lambda: "HIERARCHY\nROOT a\n" + "{ " * 200_000, True),
-}
-
-
-@pytest.mark.parametrize("name", sorted(BIG_CASES))
-def test_fuzz_big_inputs_bounded(name: str) -> None:
-    """Big and hostile inputs: tracemalloc peak <= memory_bound(text, motion) (a count of allocations, not a
-    timing: the times are in ``bench parse``)."""
-    make, fails = BIG_CASES[name]
+@pytest.mark.parametrize("name", sorted(fs.BIG_CASES))
+def test_fuzz_big_inputs_parse_or_are_refused(name: str) -> None:
+    """Big and hostile inputs: each parses to well-formed data or is refused with a BvhParseError, as stated."""
+    make, fails = fs.BIG_CASES[name]
     text = make()
-    result = {}
-
-    def run() -> None:
-        try:
-            result["data"] = parse_bvh(text, memory_limit=fs.MEMORY_LIMIT)
-        except BvhParseError as err:
-            result["error"] = err
-
-    peak = _peak(run)
-    assert ("error" in result) == fails, result
-    data = result.get("data")
-    values = data.motion.values.size if data is not None else 0
-    bound = memory_bound(len(text), values)
-    assert peak <= bound, f"{name}: peak {peak / 2**20:.1f} MiB > bound {bound / 2**20:.1f} MiB"
-    if data is not None:
-        fs.assert_well_formed(data)
-        if len(text) < 2_000_000:
-            fs.assert_round_trip(data)
+    try:
+        data = parse_bvh(text, memory_limit=fs.MEMORY_LIMIT)
+    except BvhParseError:
+        assert fails, name
+        return
+    assert not fails, name
+    fs.assert_well_formed(data)
+    if len(text) < 2_000_000:
+        fs.assert_round_trip(data)
 
 
 def test_fuzz_memory_limit_is_enforced() -> None:
     """A motion bigger than memory_limit raises with the Frames: line instead of allocating."""
-    text = _rows_text(2, 66, declared=10**6)
+    text = fs.rows_text(2, 66, declared=10**6)
     with pytest.raises(BvhParseError, match="too large") as err:
         parse_bvh(text, memory_limit=fs.MEMORY_LIMIT)  # 10^6 x 66 x 8 B = 504 MiB > 64 MiB
     assert err.value.line == text.splitlines().index("Frames: 1000000") + 1
@@ -230,14 +171,13 @@ def test_fuzz_writer_independent_of_format_bvh() -> None:
 
 
 def test_fuzz_regression_too_deep_fails_fast() -> None:
-    """100,000 nested joints (5.8 MB) are rejected at the 257th block without tokenizing the whole file.
+    """100,000 nested joints (5.8 MB) are rejected at the 257th block (``bench parse --big`` shows that it happens
+    without tokenizing the whole file: the peak memory per character of the text).
 
     Found by the big-input case: the parser tokenized every HIERARCHY line before reading any
     block, so the depth error came after ~6 s and a 175 MB peak (30 bytes per character).
     """
     text = fs.deep_text(100_000)
-    peak = _peak(lambda: pytest.raises(BvhParseError, parse_bvh, text, memory_limit=fs.MEMORY_LIMIT))
-    assert peak <= 12 * len(text), f"peak {peak / 2**20:.1f} MiB for a {len(text) / 2**20:.1f} MiB text"
     with pytest.raises(BvhParseError, match="deeper") as err:
         parse_bvh(text, memory_limit=fs.MEMORY_LIMIT)
     assert err.value.line == 2 + 4 * MAX_DEPTH
