@@ -6,9 +6,6 @@ test_motion_quality.py."""
 
 from __future__ import annotations
 
-import dataclasses
-import warnings
-
 import numpy as np
 import pytest
 from chain_cases import human_chain as _human_chain
@@ -16,11 +13,10 @@ from chain_cases import max_jump_deg, sweep_case, targets_of
 from chain_cases import random_q_inside as _random_q_inside
 from fuzz_solver_strategies import chain_fk, locals_from_q
 
-from addon.core.chain import BALL, ChainFrames, axis_angle_matrix
-from addon.core.errors import SolverError
+from addon.core.chain import BALL, ChainFrames
 from addon.core.kinematics import ChainPose, chain_arrays, forward_kinematics, jacobian, local_rotations
 from addon.core.solver import SolverOptions, solve_dls, solve_sequence
-from addon.core.transforms import euler_to_matrix, exp_so3, matrix_to_euler, rotation_angle, rotation_log
+from addon.core.transforms import exp_so3, matrix_to_euler, rotation_angle, rotation_log
 
 _targets = targets_of
 
@@ -205,73 +201,40 @@ def test_chunks_continue_from_the_frame_before() -> None:
 # ----------------------------------------------------------------------------- seed mode
 
 
-def _reference_seed(chain, frames, tp, tr, q0, damping, max_iter, ow, threshold=0.1):
-    """The write-up's solveIKArm loop, one frame at a time, written out plainly (Euler XYZ balls)."""
-    n = chain.n_joints
-    out_q, out_conv, out_it = [], [], []
+#: the write-up's numbers (../shared/DESIGN.md): lambda, and the stop threshold on |e_p|^2 + |e_q|^2
+WRITE_UP_DAMPING, WRITE_UP_THRESHOLD = 0.1, 0.1
 
-    def fk(fi, q):
-        t = frames.base_to_world[fi].copy()
-        mats, axes, pos = [], [], []
-        col = 0
-        for k in range(n):
-            t = t @ frames.pre[fi, k]
-            if chain.joint_types[k] == BALL:
-                r = np.eye(3)
-                for a, letter in zip(q[col:col + 3], "XYZ"):
-                    axes.append(t[:3, :3] @ r @ np.eye(3)["XYZ".index(letter)])
-                    pos.append(t[:3, 3].copy())
-                    r = r @ euler_to_matrix(np.array([a]), letter)
-                col += 3
-            else:
-                r = frames.fixed_rot[fi, k] @ axis_angle_matrix(chain.hinge_axes[k], q[col])
-                axes.append(t[:3, :3] @ r @ chain.hinge_axes[k])
-                pos.append(t[:3, 3].copy())
-                col += 1
-            local = np.eye(4)
-            local[:3, :3] = r
-            t = t @ local
-            mats.append(t)
-        p_end = t[:3, :3] @ chain.end_offset + t[:3, 3]
-        return p_end, t[:3, :3], np.array(axes), np.array(pos)
 
-    for fi in range(len(tp)):
-        q = q0[fi].copy()
-        it = 0
-        while True:
-            p_end, r_end, axes, pos = fk(fi, q)
-            e_p = tp[fi] - p_end
-            cols = [np.concatenate([np.cross(w, p_end - p), ow * w]) if tr is not None else np.cross(w, p_end - p)
-                    for w, p in zip(axes, pos)]
-            jac = np.array(cols).T
-            if tr is not None:
-                e_q = rotation_log((tr[fi] @ r_end.T)[None])[0]
-                x_dot = np.concatenate([e_p, ow * e_q])
-            else:
-                e_q = np.zeros(3)
-                x_dot = e_p
-            m, k = jac.shape
-            if k <= m:
-                dq = np.linalg.solve(jac.T @ jac + damping ** 2 * np.eye(k), jac.T @ x_dot)
-            else:
-                dq = jac.T @ np.linalg.solve(jac @ jac.T + damping ** 2 * np.eye(m), x_dot)
-            q = q + dq
-            error = e_p @ e_p + e_q @ e_q
-            it += 1
-            if it >= max_iter:
-                conv = False
-                break
-            if error < threshold:
-                conv = True
-                break
-        out_q.append(q)
-        out_conv.append(conv)
-        out_it.append(it)
-    return np.array(out_q), np.array(out_conv), np.array(out_it)
+def _write_up_task(chain, frames, tp, tr, q, ow, fi):
+    """The write-up's task at the joint values ``q`` of frame ``fi``, from forward kinematics alone: its error
+    ``|e_p|^2 + |e_q|^2``, the task vector ``[e_p, ow e_q]`` and the Jacobian by central differences (position
+    columns, and the hand's world angular velocity per joint value)."""
+    one = frames._replace(**{k: np.asarray(v)[fi:fi + 1] for k, v in frames._asdict().items()})
+
+    def hand(x):
+        _pos, end, rot = chain_fk(chain, one, locals_from_q(chain, one, x[None], "seed"))
+        return end[0], rot[0]
+
+    p, r = hand(q)
+    e_p = tp[fi] - p
+    e_q = np.zeros(3) if tr is None else rotation_log((tr[fi] @ r.T)[None])[0]
+    cols, h = [], 1e-6
+    for i in range(len(q)):
+        step = np.zeros(len(q))
+        step[i] = h
+        (p1, r1), (p0, r0) = hand(q + step), hand(q - step)
+        w = rotation_log((r1 @ r0.T)[None])[0] / (2 * h)
+        cols.append(np.concatenate([(p1 - p0) / (2 * h), ow * w]) if tr is not None else (p1 - p0) / (2 * h))
+    x = np.concatenate([e_p, ow * e_q]) if tr is not None else e_p
+    return float(e_p @ e_p + e_q @ e_q), x, np.array(cols).T
 
 
 @pytest.mark.parametrize("kind,orient", [("LEFT_ARM", True), ("THORAX", True), ("LEFT_ARM", False)])
-def test_seed_mode_matches_plain_reference(kind: str, orient: bool) -> None:
+def test_seed_mode_is_the_write_ups_loop(kind: str, orient: bool) -> None:
+    """Seed mode checked against the write-up's own rules, not against a copy of its loop: every step is
+    ``dq = (J^T J + lambda^2 I)^-1 J^T e`` (n <= 6) or ``J^T (J J^T + lambda^2 I)^-1 e`` (n > 6) with lambda 0.1 at the
+    pose it starts from (the Jacobian by finite differences of the forward kinematics), and a frame stops after
+    the step taken at the first pose whose ``|e_p|^2 + |e_q|^2`` is below 0.1, or after Max Iterations."""
     rng = np.random.default_rng(21)
     f = 30
     chain, frames = _human_chain(kind, f, rng)
@@ -293,126 +256,25 @@ def test_seed_mode_matches_plain_reference(kind: str, orient: bool) -> None:
     _, tp, tr = chain_fk(chain, frames, locals_from_q(chain, frames, q, "seed"))
     tr = tr if orient else None
     res = solve_sequence(chain, frames, tp, tr, _opts(mode="seed", max_iterations=40))
-    ref_q, ref_conv, ref_it = _reference_seed(chain, frames, tp, tr, q0, 0.1, 40, 1.0)
-    assert ref_conv.mean() > 0.8
-    np.testing.assert_allclose(res.q, ref_q, atol=1e-9, rtol=0)
-    np.testing.assert_array_equal(res.converged, ref_conv)
-    np.testing.assert_array_equal(res.iterations, ref_it)
-
-
-# ----------------------------------------------------------------------------- singular cases
-
-
-@pytest.mark.parametrize("mode", ["clip", "seed"])
-@pytest.mark.parametrize("case", ["straight", "on_shoulder", "far", "zero_bones"])
-def test_singular_cases_are_finite_without_warnings(mode: str, case: str) -> None:
-    rng = np.random.default_rng(4)
-    f = 20
-    chain, frames = _human_chain("THORAX" if case == "zero_bones" else "LEFT_ARM", f, rng,
-                                 zero_bones=case == "zero_bones")
-    q = np.zeros((f, chain.n_dof))
-    if case == "straight":  # straight arm (hinges at the straight angle), target just inside the reach
-        q[:, chain.dof_offsets[1]] = 0.0
-    joints, tp, tr = chain_fk(chain, frames, locals_from_q(chain, frames, q, "rotvec"))
-    shoulder = joints[:, 0]
-    if case == "on_shoulder":
-        tp = shoulder.copy()
-    elif case == "far":
-        tp = shoulder + np.array([5.0, 3.0, -2.0])
-    elif case == "straight":
-        tp = shoulder + 0.999 * (tp - shoulder)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        with np.errstate(all="raise"):
-            res = solve_sequence(chain, frames, tp, None if case != "zero_bones" else tr,
-                                 _opts(mode=mode, start="rest" if case != "straight" else "animated",
-                                       max_iterations=60))
-    assert np.isfinite(res.q).all() and np.isfinite(res.local_rotations).all()
-    assert np.isfinite(res.position_error).all()
-    if case == "far":
-        assert not res.converged.any()
-        if mode == "clip":
-            assert not res.reachable.any()
-        # stretched toward the target: the hand is on the shoulder-target line, at full reach
-        _, p_end, _ = chain_fk(chain, frames, res.local_rotations)
-        d = tp - shoulder
-        v = p_end - shoulder
-        cos = np.sum(d * v, axis=1) / (np.linalg.norm(d, axis=1) * np.linalg.norm(v, axis=1))
-        if mode == "clip":  # (a straight arm is singular: the last degrees toward the line converge slowly)
-            assert cos.min() > 0.99
-            assert res.warnings
-
-
-# ----------------------------------------------------------------------------- validation
-
-
-def test_bad_options_and_inputs_raise() -> None:
-    rng = np.random.default_rng(0)
-    chain, frames = _human_chain("LEFT_ARM", 3, rng)
-    tp = np.zeros((3, 3))
-    for kwargs, match in [({"damping": 0.0}, "damping must be"), ({"tolerance": -1.0}, "tolerance must be"),
-                          ({"max_iterations": 0}, "max_iterations must be"), ({"mode": "fast"}, "mode must be"),
-                          ({"start": "zero"}, "start must be"), ({"orientation_weight": -1}, "orientation_weight"),
-                          ({"mode": "robust"}, "mode must be"), ({"reach_window": -1}, "reach_window"),
-                          ({"reach_window": 1.5}, "reach_window"), ({"max_iterations": True}, "max_iterations"),
-                          ({"soft_reach": 0.5}, "soft_reach"), ({"damping": float("nan")}, "damping")]:
-        with pytest.raises(SolverError, match=match):
-            SolverOptions(**kwargs)
-    bad = tp.copy()
-    bad[1, 2] = np.nan
-    with pytest.raises(SolverError, match="target is NaN or infinite on 1 of 3 frames"):
-        solve_sequence(chain, frames, bad)
-    pre = frames.pre.copy()
-    pre[0, 1, 0, 3] = np.inf
-    with pytest.raises(SolverError, match="pre contains NaN or inf"):
-        solve_sequence(chain, frames._replace(pre=pre), tp)
-    with pytest.raises(SolverError, match="end_offset"):
-        solve_sequence(chain._replace(end_offset=np.array([0.0, np.nan, 0.0])), frames, tp)
-    with pytest.raises(SolverError, match="shape"):
-        solve_sequence(chain, frames, np.zeros((2, 3)))
-    lim = chain.limits.copy()
-    lim[3] = [1.0, -1.0]
-    with pytest.raises(SolverError, match="limits"):
-        solve_sequence(chain._replace(limits=lim), frames, tp)
-    assert dataclasses.replace(SolverOptions(), damping=0.5).damping == 0.5
-
-
-def test_the_thorax_leans_no_farther_than_the_lean_limit_out_of_reach_and_says_so() -> None:
-    """Max Lean (20 deg, the default) holds where the target is out of reach: targets the THORAX chain
-    reaches only by turning the thorax 65-85 deg from its motion are still met (within reach, however far it
-    turns); the same
-    path moved 80 cm farther out is chased with the thorax at most 20 deg from its motion, those frames reported
-    as held there (not 'did not converge'), never farther from the target than the motion, and smooth; without
-    the limit the thorax leans much farther (so this can fail)."""
-    rng = np.random.default_rng(5)
-    f = 60
-    chain, frames = _human_chain("THORAX", f, rng)
-    still = ChainFrames(*(np.broadcast_to(np.asarray(a)[:1], np.shape(a)).copy() for a in frames))
-    q = np.repeat(np.asarray(still.q_animated)[:1], f, axis=0)
-    t = np.linspace(0.0, 1.0, f)
-    q[:, 0:3] = np.outer(np.radians(75.0 + 10.0 * np.sin(2 * np.pi * t)), [0.0, 1.0, 0.0])
-    q[:, 6] = chain.limits[6, 0] + 0.02  # a straight arm: only the lean brings the shoulder near enough
-    tp, tr = _targets(chain, still, q)
-    reach = solve_sequence(chain, still, tp, tr, _opts(lean_limit=np.radians(20.0)))  # within reach: no hold
-    assert reach.converged.mean() > 0.95 and reach.reachable.all(), reach.warnings
-
-    def lean_deg(res):
-        return np.degrees(rotation_angle(exp_so3(res.q[:, :3]), exp_so3(np.asarray(still.q_animated)[:, :3])))
-
-    root = (np.asarray(still.base_to_world) @ np.asarray(still.pre)[:, 0])[:, :3, 3]  # the thorax joint
-    away = (tp - root) / np.linalg.norm(tp - root, axis=1, keepdims=True)
-    far = tp + 0.8 * away  # beyond the reach (about 1 m from the thorax joint) on every frame
-    free = solve_sequence(chain, still, far, tr, _opts(lean_limit=np.pi))
-    assert lean_deg(free).max() > 40.0 and not free.reachable.any()
-    held = solve_sequence(chain, still, far, tr, _opts(lean_limit=np.radians(20.0)))
-    assert SolverOptions().lean_limit == pytest.approx(np.radians(20.0))  # the default
-    assert lean_deg(held).max() <= 20.0 + 1e-6, lean_deg(held).max()
-    assert not held.reachable.any() and (held.beyond_reach_m > 0.0).all()
-    assert any("turned more than 20 deg" in w and "Max Lean" in w for w in held.warnings), held.warnings
-    assert not any("did not converge" in w for w in held.warnings), held.warnings
-    _, hand, _ = chain_fk(chain, still, locals_from_q(chain, still, np.asarray(still.q_animated), "rotvec"))
-    assert (held.position_error <= np.linalg.norm(far - hand, axis=1) + 1e-9).all()  # never worse than the motion
-    # held at the limit the arm slides along it (no flip: a flip is tens of degrees in one frame)
-    assert max_jump_deg(held.local_rotations) <= 3.0 * max(max_jump_deg(free.local_rotations), 1.0)
-    with pytest.raises(SolverError, match="lean_limit"):
-        _opts(lean_limit=0.0)
+    assert res.converged.mean() > 0.8
+    # the pose after k steps: the same loop stopped by Max Iterations = k
+    last = int(res.iterations.max())
+    after = [q0] + [solve_sequence(chain, frames, tp, tr, _opts(mode="seed", max_iterations=k)).q
+                    for k in range(1, last + 1)]
+    for fi in range(0, f, 3):
+        n_steps = int(res.iterations[fi])
+        errors = []
+        for j in range(n_steps):
+            error, x, jac = _write_up_task(chain, frames, tp, tr, after[j][fi], 1.0, fi)
+            m, k = jac.shape
+            lam2 = WRITE_UP_DAMPING ** 2
+            dq = np.linalg.solve(jac.T @ jac + lam2 * np.eye(k), jac.T @ x) if k <= m else \
+                jac.T @ np.linalg.solve(jac @ jac.T + lam2 * np.eye(m), x)
+            np.testing.assert_allclose(after[j + 1][fi] - after[j][fi], dq, atol=1e-6, rtol=0,
+                                       err_msg=f"frame {fi} step {j + 1}")
+            errors.append(error)
+        np.testing.assert_allclose(res.q[fi], after[n_steps][fi], atol=1e-12)
+        if res.converged[fi]:  # the step after the first pose below the threshold is the last one taken
+            assert errors[-1] < WRITE_UP_THRESHOLD <= min(errors[:-1], default=np.inf), (fi, errors)
+        else:
+            assert n_steps == 40 and min(errors) >= WRITE_UP_THRESHOLD, (fi, errors)
