@@ -339,7 +339,8 @@ class MOCAP_IK_PG_settings(bpy.types.PropertyGroup):
     edits: CollectionProperty(name="Edits", description="Edit stack: each edit pulls the hand toward its target "
                               "over a window; later edits apply on top of earlier ones", type=MOCAP_IK_PG_edit)
     active_edit: IntProperty(name="Active Edit", description="Edit selected in the list", default=0, min=0)
-    edit_markers: CollectionProperty(name="Edit Markers", description="Timeline markers made for the edits' "
+    # (not ``edit_markers``: files of earlier versions hold a string of that name)
+    markers_made: CollectionProperty(name="Edit Markers", description="Timeline markers made for the edits' "
                                      "windows", type=MOCAP_IK_PG_marker, options={'HIDDEN'})
 
 

@@ -492,6 +492,25 @@ def test_list_operations_keep_keyed_influence_and_markers_in_step() -> None:
     assert sorted((m.name, m.frame) for m in scene.timeline_markers) == [("Pin 2 ]", 360), ("[ Pin 2", 300)]
 
 
+def test_an_armature_saved_by_an_earlier_version_edits_and_bakes() -> None:
+    """Files of earlier versions hold JSON strings under the settings' old names (``edit_markers``,
+    ``report_json``, ``resolved_chain``): they are left alone, and the markers, the chain and the report work."""
+    import bpy
+
+    obj = _import()
+    scene = bpy.context.scene
+    old = {"edit_markers": '[["Scene", "[ gone", 5]]', "report_json": '{"frames": 3}', "resolved_chain": '{"key": []}'}
+    for name, text in old.items():
+        obj.mocap_ik[name] = text
+    scene.frame_set(50)
+    _add_edit(obj, None, frame_start=50, frame_end=100)
+    assert sorted((m.name, m.frame) for m in scene.timeline_markers) == [("Pin 1 ]", 100), ("[ Pin 1", 50)]
+    assert bpy.ops.mocap_ik.bake_edits() == {'FINISHED'}
+    report = last_report(obj)
+    assert report["frames"] > 0 and [e["name"] for e in report["edits"]] == ["Pin 1"]
+    assert {name: obj.mocap_ik[name] for name in old} == old
+
+
 def test_the_panel_draws_with_edits() -> None:
     """The Edits sub-panel and its list are registered and poll with an armature (drawing needs a window)."""
     import bpy

@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Timeline markers that show the edit windows of an armature: ``[ name`` on the first frame, ``name ]`` on the last.
 
-The markers made are recorded in ``obj.mocap_ik.edit_markers`` (scene, name, frame), so a sync removes exactly
+The markers made are recorded in ``obj.mocap_ik.markers_made`` (scene, name, frame), so a sync removes exactly
 those (never a marker the user made) and adds the current ones, in every scene the armature is in.
 """
 
@@ -18,7 +18,7 @@ def marker_names(name: str) -> tuple[str, str]:
 
 
 def _recorded(obj: bpy.types.Object) -> list[tuple[str, str, int]]:
-    return [(m.scene, m.name, m.frame) for m in obj.mocap_ik.edit_markers]
+    return [(m.scene, m.name, m.frame) for m in obj.mocap_ik.markers_made]
 
 
 def sync_edit_markers(obj: bpy.types.Object) -> None:
@@ -40,7 +40,7 @@ def sync_edit_markers(obj: bpy.types.Object) -> None:
                 scene.timeline_markers.new(name, frame=frame)
                 made.append([scene.name, name, frame])
     if _recorded(obj) != [tuple(row) for row in made]:
-        recorded = obj.mocap_ik.edit_markers
+        recorded = obj.mocap_ik.markers_made
         recorded.clear()
         for scene_name, name, frame in made:
             item = recorded.add()
