@@ -333,11 +333,11 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float | np.ndarray, 
                 if stall > 0.0:  # (a frame whose kept step lowers its share of E by less than ``stall`` of it)
                     moved = np.where(share - _shares(own, sm) < stall * share, 0.0, moved)
                 last = np.where(keep, moved, last)
-            met = _converged(p, ev)
-            settled = (last < stop) | (lam >= 1e4) | (met if meet else False)
-            if settled.all() or (keep.any() and history[-2] - new_total < flat * new_total):
+            # (in a limit solve a frame that meets its target, or is damped to the cap, is done)
+            done = (_converged(p, ev) | (lam >= 1e4)) if meet else np.zeros(f, dtype=bool)
+            flat_step = keep.any() and history[-2] - new_total < flat * new_total
+            if ((last < stop) | (lam >= 1e4) | done).all() or flat_step:
                 break
-            done = settled & (met | (lam >= 1e4))
             if meet and count < iterations and (~done).sum() * 2 <= f:
                 # a limit solve whose frames are mostly done (they meet their target, or stalled): the rest go on
                 # alone, their neighbours held as they are
