@@ -22,8 +22,6 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import time
-import traceback
 from pathlib import Path
 from typing import Any, Callable
 
@@ -32,7 +30,6 @@ import bpy
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import windowed  # noqa: E402  (tools/windowed.py)
 
-TICK = 0.2  # seconds between steps
 BAD = "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 3 Zrotation Xrotation Wrotation\n}\n"
 
 
@@ -56,44 +53,27 @@ def _override(area_type: str = 'VIEW_3D') -> dict[str, Any] | None:
     return None
 
 
-class Checker:
-    """Timer-driven steps; a step returns True when it is done (else it is called again next tick)."""
+class Checker(windowed.Steps):
+    """The rounds of a failed import and a good one through the file browser (``windowed.Steps``)."""
+
+    name = "browser_check"
 
     def __init__(self, args: argparse.Namespace, report: dict[str, Any]) -> None:
-        self.args, self.report = args, report
-        self.start = time.monotonic()
+        super().__init__(args, report)
         self.bad = Path(tempfile.mkdtemp(prefix="browser_check_")) / "bad.bvh"
         self.bad.write_text(BAD)
         self.steps: list[Callable[[], bool]] = []
         for _round in range(args.rounds):
             self.steps += [self.failed_import, self.open_browser, self.pick_and_import]
         self.round = 0
-        self.ticks = 0
         self.saved: set[str] = set()
 
-    def check(self, name: str, ok: bool, detail: Any = "") -> None:
-        self.report["checks"].append({"name": name, "ok": bool(ok), "detail": detail if not ok else ""})
-
-    def __call__(self) -> float | None:
-        try:
-            if time.monotonic() - self.start > self.args.timeout:
-                self.report["errors"].append(f"timed out after {self.args.timeout:.0f} s in round {self.round}")
-                return self.finish(2)
-            if not self.steps:
-                ok = all(c["ok"] for c in self.report["checks"]) and not self.report["errors"]
-                self.report["rounds"] = self.round
-                return self.finish(0 if ok else 1)
-            self.ticks += 1
-            if self.steps[0]():
-                self.steps.pop(0)
-                self.ticks = 0
-            return TICK
-        except Exception:
-            self.report["errors"].append(traceback.format_exc())
-            return self.finish(1)
+    def where(self) -> str:
+        return f" in round {self.round}"
 
     def finish(self, code: int) -> None:
-        windowed.exit_with_report(self.args.out, self.report, code, "browser_check")
+        self.report["rounds"] = self.round
+        super().finish(code)
 
     def failed_import(self) -> bool:
         self.round += 1

@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
-import traceback
 from pathlib import Path
 from typing import Any, Callable
 
@@ -35,7 +33,6 @@ import bpy
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import windowed  # noqa: E402  (tools/windowed.py, shared with ui_screenshot.py and undo_check.py)
 
-TICK = 0.25  # seconds between steps
 SETTLE_TICKS = 3  # ticks after a frame change before the hand is measured (Blender redraws in between)
 LIFT = 0.03  # metres the target sits above the hand's path
 TOLERANCE_MM = 0.05  # the hand on the target (the solver's tolerance is 0.01 mm)
@@ -65,12 +62,14 @@ def call(op: Callable, *args: Any, area_type: str = 'VIEW_3D', **kwargs: Any) ->
         return op('EXEC_DEFAULT', True, *args, **kwargs)
 
 
-class Checker:
-    """Timer-driven steps; a step returns True when it is done (else it is called again next tick)."""
+class Checker(windowed.Steps):
+    """Live follow through frame changes, playback, a selected target and undo (``windowed.Steps``)."""
+
+    name = "live_check"
+    tick = 0.25
 
     def __init__(self, args: argparse.Namespace, report: dict[str, Any]) -> None:
-        self.args, self.report = args, report
-        self.start = time.monotonic()
+        super().__init__(args, report)
         self.steps: list[Callable[[], bool]] = [
             self.do_import, self.add_target, self.live_on, self.settle("live on, frame 30"),
             self.frame_offset, self.settle("screen.frame_offset +30"),
@@ -81,34 +80,7 @@ class Checker:
             self.play, self.during_playback, self.stop, self.settle("playback stopped"),
             self.select_target, self.solve_with_target_active, self.bake_with_target_active,
             self.undo_bake, self.after_undo]
-        self.ticks = 0
         self.saved: dict[str, Any] = {}
-
-    def check(self, name: str, ok: bool, detail: Any = "") -> None:
-        self.report["checks"].append({"name": name, "ok": bool(ok), "detail": detail if not ok else ""})
-
-    def __call__(self) -> float | None:
-        """The bpy.app.timers callback: one step per call; never lets an exception escape."""
-        try:
-            if time.monotonic() - self.start > self.args.timeout:
-                self.report["errors"].append(f"timed out after {self.args.timeout:.0f} s")
-                return self.finish(2)
-            if not self.steps:
-                ok = all(c["ok"] for c in self.report["checks"]) and not self.report["errors"]
-                return self.finish(0 if ok else 1)
-            step = self.steps[0]
-            self.ticks += 1
-            if step():
-                self.steps.pop(0)
-                self.report["steps"].append([step.__name__, round(time.monotonic() - self.start, 2)])
-                self.ticks = 0
-            return TICK
-        except Exception:
-            self.report["errors"].append(traceback.format_exc())
-            return self.finish(1)
-
-    def finish(self, code: int) -> None:
-        windowed.exit_with_report(self.args.out, self.report, code, "live_check")
 
     # --- helpers ---
     def armature(self) -> bpy.types.Object:

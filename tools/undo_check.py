@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
-import traceback
 from pathlib import Path
 from typing import Any, Callable
 
@@ -36,7 +34,6 @@ import bpy
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import windowed  # noqa: E402  (tools/windowed.py, shared with ui_screenshot.py)
 
-TICK = 0.2  # seconds between steps: lets the event loop run (and push undo steps) in between
 BAKE_RANGE = (1, 60)
 ERROR_PROPERTY = "mocap_ik_error_mm"
 
@@ -88,38 +85,20 @@ def action_keys(obj: bpy.types.Object, action: bpy.types.Action | None) -> dict[
             for fc in animation.iter_fcurves(obj, action)}
 
 
-class Checker:
-    """Timer-driven steps; each returns the delay to the next one. Records checks in the report."""
+class Checker(windowed.Steps):
+    """Undo and redo of each step of import, bake and the edit stack (``windowed.Steps``; a tick apart, so the event
+    loop runs and pushes undo steps in between)."""
+
+    name = "undo_check"
 
     def __init__(self, args: argparse.Namespace, report: dict[str, Any]) -> None:
-        self.args, self.report = args, report
-        self.start = time.monotonic()
+        super().__init__(args, report)
         self.steps: list[Callable[[], None]] = [
             self.do_import, self.undo, self.after_import_undo, self.redo, self.after_import_redo,
             self.add_target, self.move_target, self.bake, self.undo, self.after_bake_undo,
             self.redo, self.after_bake_redo,
             self.add_edit, self.bake_edits, self.undo, self.after_edits_undo, self.redo, self.after_edits_redo]
         self.saved: dict[str, Any] = {}
-
-    def check(self, name: str, ok: bool, detail: Any = "") -> None:
-        self.report["checks"].append({"name": name, "ok": bool(ok), "detail": detail if not ok else ""})
-
-    def __call__(self) -> float | None:
-        """The bpy.app.timers callback: one step per call; never lets an exception escape."""
-        try:
-            if time.monotonic() - self.start > self.args.timeout:
-                self.report["errors"].append(f"timed out after {self.args.timeout:.0f} s")
-                return finish(self.args.out, self.report, 2)
-            if not self.steps:
-                ok = all(c["ok"] for c in self.report["checks"]) and not self.report["errors"]
-                return finish(self.args.out, self.report, 0 if ok else 1)
-            step = self.steps.pop(0)
-            self.report["steps"].append([step.__name__, round(time.monotonic() - self.start, 2)])
-            step()
-            return TICK
-        except Exception:
-            self.report["errors"].append(traceback.format_exc())
-            return finish(self.args.out, self.report, 1)
 
     # --- import ---
     def do_import(self) -> None:
@@ -287,11 +266,6 @@ class Checker:
         self.check("redo bake_edits: the edits' keys are back",
                    action is not None and action_keys(obj, action) == s["edits_baked_keys"])
         self.check("redo bake_edits: its report is back", last_report(obj) == s["edits_report"])
-
-
-def finish(out: Path, report: dict[str, Any], code: int) -> None:
-    """Write the JSON report and leave Blender with ``code``."""
-    windowed.exit_with_report(out, report, code, "undo_check")
 
 
 def main() -> None:

@@ -55,6 +55,50 @@ def start_watchdog(seconds: float, report: dict[str, Any], finish: Callable[[int
     thread.start()
 
 
+class Steps:
+    """A timer-driven windowed check (``bpy.app.timers``): one step of ``self.steps`` per call, ``tick`` seconds
+    apart; a step that returns False is called again on the next tick, any other result moves on. Records the
+    steps and the checks in the report; every way out (done, ``args.timeout``, an exception) writes it."""
+
+    name = "check"
+    tick = 0.2
+
+    def __init__(self, args: Any, report: dict[str, Any]) -> None:
+        self.args, self.report = args, report
+        self.start = time.monotonic()
+        self.steps: list[Callable[[], Any]] = []
+        self.ticks = 0
+
+    def check(self, name: str, ok: bool, detail: Any = "") -> None:
+        self.report["checks"].append({"name": name, "ok": bool(ok), "detail": detail if not ok else ""})
+
+    def where(self) -> str:
+        """Where a timeout happened, for its message (empty, or e.g. ``" in round 3"``)."""
+        return ""
+
+    def __call__(self) -> float | None:
+        try:
+            if time.monotonic() - self.start > self.args.timeout:
+                self.report["errors"].append(f"timed out after {self.args.timeout:.0f} s{self.where()}")
+                return self.finish(2)
+            if not self.steps:
+                return self.finish(0 if all(c["ok"] for c in self.report["checks"]) and not self.report["errors"]
+                                   else 1)
+            step = self.steps[0]
+            self.ticks += 1
+            if step() is not False:
+                self.steps.pop(0)
+                self.report["steps"].append([step.__name__, round(time.monotonic() - self.start, 2)])
+                self.ticks = 0
+            return self.tick
+        except Exception:
+            self.report["errors"].append(traceback.format_exc())
+            return self.finish(1)
+
+    def finish(self, code: int) -> None:
+        exit_with_report(self.args.out, self.report, code, self.name)
+
+
 def run_checks(name: str, args: Any, make_checker: Callable[[dict[str, Any]], Callable[[], float | None]],
                **fields: Any) -> None:
     """The start of a timer-driven windowed check (``args.out``, ``args.zip``, ``args.timeout``): its report (with
