@@ -12,10 +12,28 @@ from fuzz_solver_strategies import locals_from_q
 from addon.core import whole_clip as wc
 from addon.core.chain import ChainFrames
 from addon.core.errors import SolverError
-from addon.core.kernel import _Kernel, _reference, _state_from_q, _Task, block_tridiagonal_solve
+from addon.core.kernel import SMALL_BATCH, _Kernel, _reference, _state_from_q, _Task, block_tridiagonal_solve, spd_solve
 from addon.core.kinematics import chain_arrays
 from addon.core.solver import SolverOptions, solve_sequence
 from addon.core.transforms import rotation_angle
+
+
+@pytest.mark.parametrize("batch", [3, SMALL_BATCH + 40])
+@pytest.mark.parametrize("rhs", [1, 17])
+def test_spd_solve_matches_lapack_and_gives_nan_only_where_a_system_is_singular(batch: int, rhs: int) -> None:
+    """Both ways ``spd_solve`` solves (LAPACK for few systems or one right-hand side, the written-out Cholesky for
+    many systems with many) agree with ``np.linalg.solve``; a singular system gives NaN, the others their answer."""
+    rng = np.random.default_rng(batch + rhs)
+    a = rng.normal(size=(batch, 8, 8))
+    m = a @ np.swapaxes(a, 1, 2) + 0.5 * np.eye(8)
+    b = rng.normal(size=(batch, 8, rhs))
+    np.testing.assert_allclose(spd_solve(m, b), np.linalg.solve(m, b), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(spd_solve(m, b[..., 0]), np.linalg.solve(m, b)[..., 0], rtol=1e-9, atol=1e-9)
+    m[1] = 0.0
+    x = spd_solve(m, b)
+    assert not np.isfinite(x[1]).any()
+    keep = np.arange(batch) != 1
+    np.testing.assert_allclose(x[keep], np.linalg.solve(m[keep], b[keep]), rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.parametrize("f", [1, 2, 3, 7, 16, 33])

@@ -35,11 +35,11 @@ SMALL_BATCH = 256
 DENSE_BLOCKS = 12
 
 
-def spd_solve(m: np.ndarray, b: np.ndarray, small_batch: int = SMALL_BATCH) -> np.ndarray:
+def spd_solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Solve ``m x = b`` for symmetric positive definite ``(B, k, k)`` systems; ``b`` is ``(B, k)`` or
     ``(B, k, r)`` (r right-hand sides per system, as the whole-clip solver's block cyclic reduction has).
 
-    One right-hand side, or up to ``small_batch`` systems, go to numpy's batched LAPACK ``solve`` in one call
+    One right-hand side, or up to SMALL_BATCH systems, go to numpy's batched LAPACK ``solve`` in one call
     (measured with numpy 1.24-1.26 on 8x8 systems: as fast as the rows below from 900 systems up and up to 20x faster
     on a few, whose ~80 numpy calls are the cost). Many systems with many right-hand sides (block cyclic reduction's
     first levels) are solved by a Cholesky factorisation written out on frames-last rows (each line below runs over
@@ -50,7 +50,7 @@ def spd_solve(m: np.ndarray, b: np.ndarray, small_batch: int = SMALL_BATCH) -> n
     vec = b.ndim == 2
     rhs = b[..., None] if vec else b
     k = m.shape[-1]
-    if len(m) <= small_batch or rhs.shape[-1] == 1:
+    if len(m) <= SMALL_BATCH or rhs.shape[-1] == 1:
         try:
             x = np.linalg.solve(m, rhs)
             return x[..., 0] if vec else x
