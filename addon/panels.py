@@ -242,6 +242,11 @@ def report_is_current(obj: bpy.types.Object) -> bool:
     return baked is not None and adt is not None and adt.action == baked and obj.mocap_ik.last_bake.frames > 0
 
 
+def _run_frames(runs) -> int:
+    """How many frames the report's runs of frames hold."""
+    return sum(run.last - run.first + 1 for run in runs)
+
+
 def _draw_report(layout: bpy.types.UILayout, report) -> None:
     box = layout.box()
     col = box.column(align=True)
@@ -255,16 +260,17 @@ def _draw_report(layout: bpy.types.UILayout, report) -> None:
     if report.keys:
         col.label(text=f"Keys: {report.keys} of {report.every_frame_keys}")
         col.label(text=f"  hand within {report.sparse_max_hand_mm:.3f} mm")
-    if report.unreachable:
+    unreachable = _run_frames(report.unreachable_runs)
+    if unreachable:
         col = box.column(align=True)
-        col.label(text=f"Out of reach: {report.unreachable}", icon='ERROR')
+        col.label(text=f"Out of reach: {unreachable}", icon='ERROR')
         col.label(text=f"up to {report.max_beyond_mm:.1f} mm beyond", icon='BLANK1')
     if report.held:
         col = box.column(align=True)
         col.label(text=f"Held by Max Lean: {report.held}", icon='ERROR')
         col.label(text=f"up to {report.max_held_short_mm:.1f} mm short", icon='BLANK1')
     runs = report.not_converged_runs
-    failed = sum(run.last - run.first + 1 for run in runs)
+    failed = _run_frames(runs)
     if failed:
         first = [f for run in runs[:3] for f in range(run.first, min(run.last, run.first + 2) + 1)][:3]
         col = box.column(align=True)

@@ -222,8 +222,6 @@ class MOCAP_IK_PG_bake_report(bpy.types.PropertyGroup):
     first_held_runs: CollectionProperty(name="First Held Frames", description="The first frames Max Lean held short "
                                         "of the target, as runs", type=MOCAP_IK_PG_frame_run)
     edits: CollectionProperty(name="Edits", description="Bake Edits: the edits baked", type=MOCAP_IK_PG_edit_report)
-    unreachable: IntProperty(name="Out of Reach", description="Frames whose target is beyond the chain's reach "
-                             "or at its edge (the arm stretches toward it)")
     max_beyond_mm: FloatProperty(name="Beyond Reach", description="How far the farthest target lies beyond the "
                                  "chain's reach (mm)")
     static_target: BoolProperty(name="Static Target", description="Most frames failed while the target stood "

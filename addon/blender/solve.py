@@ -115,7 +115,7 @@ class BakeReport:
         _store_runs(out.not_converged_runs, self.not_converged_frames)
         _store_runs(out.unreachable_runs, self.unreachable_frames)
         _store_runs(out.first_held_runs, self.first_held_frames)
-        out.unreachable, out.max_beyond_mm = len(self.unreachable_frames), self.max_beyond_reach_mm
+        out.max_beyond_mm = self.max_beyond_reach_mm
         out.held, out.max_held_short_mm = self.held, self.max_held_short_mm
         out.keys, out.every_frame_keys = self.keys, self.every_frame_keys
         out.sparse_max_hand_mm = self.sparse_max_hand_mm
