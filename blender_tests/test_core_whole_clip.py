@@ -12,17 +12,16 @@ from fuzz_solver_strategies import locals_from_q
 from addon.core import whole_clip as wc
 from addon.core.chain import ChainFrames
 from addon.core.errors import SolverError
-from addon.core.kernel import SMALL_BATCH, _Kernel, _reference, _state_from_q, _Task, block_tridiagonal_solve, spd_solve
+from addon.core.kernel import _Kernel, _reference, _state_from_q, _Task, block_tridiagonal_solve, spd_solve
 from addon.core.kinematics import chain_arrays
 from addon.core.solver import SolverOptions, solve_sequence
 from addon.core.transforms import rotation_angle
 
 
-@pytest.mark.parametrize("batch", [3, SMALL_BATCH + 40])
+@pytest.mark.parametrize("batch", [3, 300])
 @pytest.mark.parametrize("rhs", [1, 17])
 def test_spd_solve_matches_lapack_and_gives_nan_only_where_a_system_is_singular(batch: int, rhs: int) -> None:
-    """Both ways ``spd_solve`` solves (LAPACK for few systems or one right-hand side, the written-out Cholesky for
-    many systems with many) agree with ``np.linalg.solve``; a singular system gives NaN, the others their answer."""
+    """``spd_solve`` agrees with ``np.linalg.solve``; a singular system gives NaN, the others their answer."""
     rng = np.random.default_rng(batch + rhs)
     a = rng.normal(size=(batch, 8, 8))
     m = a @ np.swapaxes(a, 1, 2) + 0.5 * np.eye(8)
@@ -36,7 +35,7 @@ def test_spd_solve_matches_lapack_and_gives_nan_only_where_a_system_is_singular(
     np.testing.assert_allclose(x[keep], np.linalg.solve(m[keep], b[keep]), rtol=1e-9, atol=1e-9)
 
 
-@pytest.mark.parametrize("f", [1, 2, 3, 7, 16, 33])
+@pytest.mark.parametrize("f", [1, 2, 3, 7, 16, 33, 100, 101])
 def test_block_cyclic_reduction_matches_the_dense_solve(f: int) -> None:
     rng = np.random.default_rng(f)
     n = 8
@@ -194,3 +193,32 @@ def test_chunks_continue_from_the_given_first_frame_and_influence_blends_in_join
     assert blended.converged[-1]  # weight 1: the solve
     with pytest.raises(SolverError, match="influence"):  # the seed loop has no joint-space blend
         solve_sequence(chain, frames, tp, None, SolverOptions(mode="seed"), influence=w)
+
+
+def test_a_solve_runs_numpy_blas_on_one_thread_and_gives_its_threads_back(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``core.blas.one_thread`` around the solve: OpenBLAS on one thread inside it, its own count after, also when the
+    solve raises (skipped only where this numpy has no OpenBLAS to set)."""
+    from addon.core import blas
+    from addon.core import solver as solver_module
+
+    controls = blas._thread_controls()
+    if not controls:
+        pytest.skip("this numpy's BLAS is not an OpenBLAS")
+    get, put = controls[0]
+    before = get()
+    put(2)
+    seen = []
+    try:
+        def fake(*_a, **_kw):
+            seen.append(get())
+            raise SolverError("stop")
+
+        monkeypatch.setattr(solver_module, "solve_clip", fake)
+        chain, frames = human_chain("THORAX", 4, np.random.default_rng(1))
+        tp, tr = targets_of(chain, frames, frames.q_animated)
+        with pytest.raises(SolverError):
+            solve_sequence(chain, frames, tp, tr)
+        assert seen == [1]
+        assert get() == 2
+    finally:
+        put(before)

@@ -8,7 +8,7 @@ Model: see :mod:`addon.core.chain`. Per frame the task error is
 lengths in metres. A pose is a displacement ``d`` ``(B, n_dof)`` from the reference motion ``r``: a ball's rotation
 is ``R_r exp([d]x)`` (its local rotation vector; no gimbal lock), a hinge's angle ``theta_r + d`` inside its limits.
 
-- :func:`spd_solve`: batched Cholesky of small symmetric positive definite systems.
+- :func:`spd_solve`: small symmetric positive definite systems, batched.
 - :func:`block_tridiagonal_solve`: the Gauss-Newton system of the whole clip, one ``n x n`` block per frame coupled
   to its neighbours, by block cyclic reduction: ``log2(F)`` batched levels, no Python loop over frames; the last
   DENSE_BLOCKS blocks as one dense system.
@@ -19,6 +19,7 @@ is ``R_r exp([d]x)`` (its local rotation vector; no gimbal lock), a hinge's angl
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from typing import NamedTuple
 
@@ -29,50 +30,23 @@ from .kinematics import ChainArrays, ChainPose, forward_kinematics, jacobian, lo
 from .options import SolverOptions
 from .transforms import exp_so3, rotation_log
 
-#: spd_solve: up to this many systems with several right-hand sides go to LAPACK in one call
-SMALL_BATCH = 256
 #: block cyclic reduction's deepest levels, at most this many blocks, are solved as one dense system
 DENSE_BLOCKS = 12
 
 
 def spd_solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve ``m x = b`` for symmetric positive definite ``(B, k, k)`` systems; ``b`` is ``(B, k)`` or
-    ``(B, k, r)`` (r right-hand sides per system, as the whole-clip solver's block cyclic reduction has).
-
-    One right-hand side, or up to SMALL_BATCH systems, go to numpy's batched LAPACK ``solve`` in one call
-    (measured with numpy 1.24-1.26 on 8x8 systems: as fast as the rows below from 900 systems up and up to 20x faster
-    on a few, whose ~80 numpy calls are the cost). Many systems with many right-hand sides (block cyclic reduction's
-    first levels) are solved by a Cholesky factorisation written out on frames-last rows (each line below runs over
-    all B systems at once; right-looking, so a column's update of the rows below it is one call), which there beats
-    LAPACK's per-matrix overhead with a threaded BLAS. A singular system gives NaN (a system that is not positive
-    definite does in the rows below), which the kernel rejects like any step that does not lower the error.
-    """
-    vec = b.ndim == 2
-    rhs = b[..., None] if vec else b
-    k = m.shape[-1]
-    if len(m) <= SMALL_BATCH or rhs.shape[-1] == 1:
-        try:
-            x = np.linalg.solve(m, rhs)
-            return x[..., 0] if vec else x
-        except np.linalg.LinAlgError:  # singular: below, where only the singular systems give NaN
-            pass
-    # right-looking: each column's update of the trailing block in one call, the right-hand sides alongside
-    a = np.moveaxis(m, 0, -1).copy()  # (k, k, B)
-    x = np.moveaxis(rhs, 0, -1).copy()  # (k, r, B)
-    inv = np.empty((k, a.shape[-1]))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        for j in range(k):
-            inv[j] = 1.0 / np.sqrt(a[j, j])
-            col = a[j + 1:, j] * inv[j]
-            a[j + 1:, j] = col
-            a[j + 1:, j + 1:] -= col[:, None] * col[None, :]
-            x[j] *= inv[j]
-            x[j + 1:] -= col[:, None] * x[j][None]
-        for i in reversed(range(k)):
-            x[i] *= inv[i]
-            x[:i] -= a[i, :i, None] * x[i][None]
-    out = np.moveaxis(x, -1, 0)
-    return out[..., 0] if vec else out
+    """Solve ``m x = b`` for symmetric positive definite ``(B, k, k)`` systems; ``b`` is ``(B, k)`` or ``(B, k, r)``
+    (r right-hand sides per system). One batched LAPACK call; where a system is singular, it gives NaN and the
+    others their answer (the kernel rejects a NaN step like any step that does not lower the error)."""
+    rhs = b[..., None] if b.ndim == 2 else b
+    try:
+        x = np.linalg.solve(m, rhs)
+    except np.linalg.LinAlgError:  # (rare: solved one by one to find the singular ones)
+        x = np.full(rhs.shape, np.nan)
+        for i in range(len(m)):
+            with contextlib.suppress(np.linalg.LinAlgError):
+                x[i] = np.linalg.solve(m[i], rhs[i])
+    return x[..., 0] if b.ndim == 2 else x
 
 
 def block_tridiagonal_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -82,7 +56,8 @@ def block_tridiagonal_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) ->
     (``x_i = D_i^-1 (b_i - S_{i-1} x_{i-1} - S_i^T x_{i+1})``), which leaves a system of the same form over the
     even rows with ``D'_j = D_j - S_{j-1} D_{j-1}^-1 S_{j-1}^T - S_j^T D_{j+1}^-1 S_j`` and
     ``S'_j = -S_{j+1} D_{j+1}^-1 S_j``; the odd rows are recovered on the way back. Schur complements of an
-    SPD matrix stay SPD, so every ``D`` is solved by Cholesky (:func:`spd_solve`).
+    SPD matrix stay SPD. A level inverts its odd blocks once (one batched LAPACK call; the rest are batched
+    matrix products, which cost a tenth of it per block) and takes every other row as a strided view, not a copy.
 
     Args:
         diag: ``(F, n, n)`` the diagonal blocks ``D``.
@@ -90,41 +65,32 @@ def block_tridiagonal_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) ->
         b: ``(F, n)`` right-hand side.
 
     Returns:
-        ``(F, n)`` the solution.
+        ``(F, n)`` the solution (NaN where a block is singular).
     """
     f, n = b.shape
-    if f <= DENSE_BLOCKS:  # the deepest levels: one dense system, one LAPACK call (a level costs ~250 numpy calls)
+    if f <= DENSE_BLOCKS:  # the deepest levels: one dense system, one LAPACK call (a level costs ~20 numpy calls)
         return _dense_solve(diag, sub, b)
-    odd = np.arange(1, f, 2)
-    has_next = odd + 1 < f
-    right = np.zeros((len(odd), n, n))  # S_i^T: row i (odd) to x_{i+1}
-    right[has_next] = np.swapaxes(sub[odd[has_next]], -1, -2)
-    rhs = np.concatenate([sub[odd - 1], right, b[odd, :, None]], axis=2)  # (O, n, 2n + 1)
-    sol = spd_solve(diag[odd], rhs)
-    xa, xb, y = sol[..., :n], sol[..., n:2 * n], sol[..., 2 * n]  # D^-1 S_{i-1}, D^-1 S_i^T, D^-1 b_i
-    even = np.arange(0, f, 2)
-    d2 = diag[even].copy()
-    b2 = b[even].copy()
-    # the odd row before an even row j > 0 is j - 1 (index (j - 1) // 2 in ``odd``); the one after it j + 1
-    before = even[1:]
-    ob = (before - 1) // 2
-    s_before = sub[before - 1]  # S_{j-1}: row j to x_{j-1}
-    d2[1:] -= s_before @ xb[ob]
-    b2[1:] -= np.einsum("bij,bj->bi", s_before, y[ob])
-    after = even[even + 1 < f]
-    oa = after // 2
-    s_after_t = np.swapaxes(sub[after], -1, -2)  # S_j^T: row j to x_{j+1}
-    d2[:len(after)] -= s_after_t @ xa[oa]
-    b2[:len(after)] -= np.einsum("bij,bj->bi", s_after_t, y[oa])
-    # S'_j couples even row j + 2 to x_j: -S_{j+1} D_{j+1}^-1 S_j = -S_{j+1} xa_{j+1}
-    pairs = after[after + 2 < f]
-    sub2 = -(sub[pairs + 1] @ xa[pairs // 2])
-    x_even = block_tridiagonal_solve(d2, sub2, b2)
+    odd, even = f // 2, f - f // 2  # rows 1, 3, ... and 0, 2, ...
+    try:
+        inv = np.linalg.inv(diag[1::2])
+    except np.linalg.LinAlgError:
+        return np.full((f, n), np.nan)
+    to_before = sub[0::2][:odd]  # S_{i-1}: odd row i to x_{i-1} (and S_j^T, transposed: even row j to x_{j+1})
+    to_after = sub[1::2]  # S_i: odd row i to x_{i+1}, for the odd rows that have one (and S_{j-1}: even j to x_{j-1})
+    xa = inv @ to_before  # D_i^-1 S_{i-1}
+    xb = inv[:len(to_after)] @ np.swapaxes(to_after, -1, -2)  # D_i^-1 S_i^T
+    y = (inv @ b[1::2, :, None])[..., 0]  # D_i^-1 b_i
+    d2 = diag[0::2] - np.concatenate([np.zeros((1, n, n)), to_after[:even - 1] @ xb[:even - 1]])
+    d2[:odd] -= np.swapaxes(to_before, -1, -2) @ xa
+    b2 = b[0::2].copy()
+    b2[1:] -= (to_after[:even - 1] @ y[:even - 1, :, None])[..., 0]
+    b2[:odd] -= (np.swapaxes(to_before, -1, -2) @ y[..., None])[..., 0]
+    x_even = block_tridiagonal_solve(d2, -(to_after[:even - 1] @ xa[:even - 1]), b2)  # S'_j = -S_{j+1} xa_{j+1}
     x = np.empty((f, n))
-    x[even] = x_even
-    nxt = np.zeros((len(odd), n))
-    nxt[has_next] = x[odd[has_next] + 1]
-    x[odd] = y - np.einsum("bij,bj->bi", xa, x[odd - 1]) - np.einsum("bij,bj->bi", xb, nxt)
+    x[0::2] = x_even
+    x_odd = y - (xa @ x_even[:odd, :, None])[..., 0]
+    x_odd[:len(to_after)] -= (xb @ x_even[1:len(to_after) + 1, :, None])[..., 0]
+    x[1::2] = x_odd
     return x
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .blas import one_thread
 from .chain import BALL, ArmChain, ChainFrames
 from .errors import SolverError
 from .kernel import spd_solve
@@ -50,12 +51,13 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
         SolverError: a shape mismatch or NaN/inf in the inputs.
     """
     opts = SolverOptions() if options is None else options
-    if opts.mode == "seed":
-        if influence is not None:  # (a first frame it ignores: it solves each frame alone)
-            raise SolverError("influence (a joint-space blend of the solve) needs mode 'clip', got 'seed'")
-        tp, tr = validate_inputs(chain, frames, target_pos, target_rot)
-        return _seed_loop(chain, frames, tp, tr, opts)
-    return solve_clip(chain, frames, target_pos, target_rot, opts, first=first, influence=influence)
+    if opts.mode == "seed" and influence is not None:  # (a first frame it ignores: it solves each frame alone)
+        raise SolverError("influence (a joint-space blend of the solve) needs mode 'clip', got 'seed'")
+    with one_thread():  # (small matrices: OpenBLAS's threads cost more than they bring, see core.blas)
+        if opts.mode == "seed":
+            tp, tr = validate_inputs(chain, frames, target_pos, target_rot)
+            return _seed_loop(chain, frames, tp, tr, opts)
+        return solve_clip(chain, frames, target_pos, target_rot, opts, first=first, influence=influence)
 
 
 def solve_dls(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
