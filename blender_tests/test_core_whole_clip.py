@@ -10,7 +10,7 @@ from chain_cases import human_chain, max_jump_deg, sweep_case, targets_of
 from fuzz_solver_strategies import locals_from_q
 
 from addon.core import whole_clip as wc
-from addon.core.chain import ChainFrames
+from addon.core.chain import BALL, ChainFrames
 from addon.core.errors import SolverError
 from addon.core.kernel import _Kernel, _reference, _state_from_q, _Task, block_tridiagonal_solve, spd_solve
 from addon.core.kinematics import chain_arrays
@@ -222,3 +222,33 @@ def test_a_solve_runs_numpy_blas_on_one_thread_and_gives_its_threads_back(monkey
         assert get() == 2
     finally:
         put(before)
+
+
+@pytest.mark.parametrize("kind", ["THORAX", "LEFT_ARM"])
+@pytest.mark.parametrize("limits", [(-0.1, 2.6), (0.6, 1.2), (-np.pi, np.pi)])
+def test_the_reach_is_the_longest_the_hinges_allow(kind: str, limits: tuple[float, float]) -> None:
+    """``reach._reach_length`` (the last hinge on a grid, the one before it in closed form) against a dense grid over
+    both hinges of the chain's own forward kinematics: never shorter, at most its stated slack longer."""
+    from addon.core.kinematics import forward_kinematics, local_rotations
+    from addon.core.reach import _reach_length
+
+    chain, frames = human_chain(kind, 6, np.random.default_rng(3))
+    lim = np.array(chain.limits, dtype=np.float64)
+    lim[[i for i, t in enumerate(np.repeat(chain.joint_types, [3 if t == BALL else 1 for t in chain.joint_types]))
+         if t != BALL]] = limits
+    chain = chain._replace(limits=lim)
+    k = _Kernel(chain, SolverOptions(), False)
+    arrays = chain_arrays(chain, frames, 1.0)
+    reach = _reach_length(k, arrays)
+    grid = np.linspace(*limits, 181)
+    t1, t2 = (g.ravel() for g in np.meshgrid(grid, grid))
+    best = np.zeros(len(reach))
+    for f in range(len(reach)):
+        arr = arrays.take(np.full(len(t1), f))
+        ball = np.broadcast_to(np.eye(3), (len(t1), len(k.balls), 3, 3))
+        pose = forward_kinematics(arr, local_rotations(chain, arr, ball, np.stack([t1, t2], axis=1)))
+        last_ball = pose.pos[:, k.balls[-1]]
+        balls_before = np.linalg.norm(arrays.pre_p[f, 1:k.balls[-1] + 1], axis=-1).sum()
+        best[f] = balls_before + np.linalg.norm(pose.end - last_ball, axis=1).max()
+    assert (reach >= best * (1.0 - 1e-9)).all()
+    assert (reach <= best * (1.0 + 2e-4)).all()

@@ -14,13 +14,6 @@ from .transforms import axis_angle_matrix
 
 #: targets beyond the reach are eased to at most this share of it inside (the knee's asymptote, see :func:`_reach`)
 REACH_MARGIN = 0.003
-#: a one-frame solve (a live drag) reuses the previous one-frame reach while every input of its grid search
-#: (rotation entries, lengths in metres) is within this of the one it was computed from: writing the solved pose
-#: rounds the hinges' kept swing by ~1e-7 per drag step, and 1e-6 moves the reach by about 1e-6 of the arm's
-#: length, far below the 5e-5 slack the grid already allows (a clip never reuses a reach)
-REUSE_TOLERANCE = 1e-6
-#: ``[(inputs, reach)]``: the last one-frame grid search (see :data:`REUSE_TOLERANCE`)
-_last_single: list[tuple[np.ndarray, np.ndarray]] = []
 
 
 def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
@@ -29,8 +22,9 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     Balls turn freely, so each ball after the first adds its offset's length; the hinges after the last
     ball (elbow, wrist) are searched inside their limits for the longest reach of the end effector from
     that ball (a straight arm when the limits allow one; less when the elbow cannot straighten or the hand
-    is not in line with the forearm): a 24-point grid per hinge, then a 9-point one around each frame's
-    best, with a slack of 5e-5 of the length for what the grid misses. Other chains: the sum of the lengths.
+    is not in line with the forearm): the last hinge on a 24-point grid, then a 9-point one around each frame's
+    best, with a slack of 5e-5 of the length for what the grid misses; the hinge before it, if any, at its best angle
+    for each point (found in closed form). Other chains: the sum of the lengths.
     """
     types = k.chain.joint_types
     balls = [j for j, t in enumerate(types) if t == BALL]
@@ -41,53 +35,49 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     f = len(arrays.base_p)
     lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)[-len(tail):]
     hi = np.where(np.isfinite(k.hi), k.hi, np.pi)[-len(tail):]
-    key = None
-    if f == 1:
-        key = np.concatenate([arrays.pre_p.ravel(), arrays.pre_r[:, tail].ravel(), arrays.fixed[:, tail].ravel(),
-                              arrays.end, k.chain.hinge_axes[tail].ravel(), lo, hi])
-        if _last_single and _last_single[0][0].shape == key.shape \
-                and np.abs(_last_single[0][0] - key).max() <= REUSE_TOLERANCE:
-            return _last_single[0][1].copy()
+    last = tail[-1]
+    r_last = arrays.pre_r[:, last] @ arrays.fixed[:, last]
+    e = np.broadcast_to(arrays.end, (f, 3))[:, None, :, None]  # (F, 1, 3, 1)
+    if len(tail) == 2:  # the first hinge's joint, its axis a and q = R1^T p1 (R1 = pre_r fixed of that joint)
+        j = tail[0]
+        p1 = arrays.pre_p[:, j]
+        q = np.einsum("fba,fb->fa", arrays.pre_r[:, j] @ arrays.fixed[:, j], p1)
+        a = k.chain.hinge_axes[j]
+        q_perp = q - np.outer(q @ a, a)
+        aq = np.cross(a, q)
 
-    def turned(axis: np.ndarray, x: np.ndarray, ang: np.ndarray) -> np.ndarray:
-        """``Rot(axis, ang) x`` ``(F, G, 3)`` for vectors ``x`` ``(F, 3)`` and angles ``(F, G)``."""
-        return np.einsum("fgab,fb->fga", axis_angle_matrix(axis, ang), x)
+    def lengths(t2: np.ndarray) -> np.ndarray:
+        """``(F, G)`` the reach for the last hinge at each angle of ``t2`` ``(F, G)``, the first of two hinges at its
+        best angle for each.
 
-    def lengths(angles: list[np.ndarray]) -> np.ndarray:
-        """``(F, G1[, G2])`` reach for per-frame angle grids ``(F, G)`` of each tail hinge.
-
-        With ``M_j = pre_r_j fixed_j Rot(a_j, theta_j)``: one hinge reaches ``|p_j + M_j e|``; two reach
-        ``|p_1 + M_1 u|`` with ``u = p_2 + M_2 e``, whose square is ``|p_1|^2 + |u|^2 + 2 (M_1^T p_1) . u``.
+        With ``M_j = pre_r_j fixed_j Rot(a_j, theta_j)`` the last hinge reaches ``u = p_2 + M_2 e`` from its joint;
+        two reach ``|p_1 + M_1 u|``, whose square is ``|p_1|^2 + |u|^2 + 2 (Rot(a, -t) q) . u``, and
+        ``(Rot(a, -t) q) . u = (a.q)(a.u) + cos t (q_perp . u) - sin t ((a x q) . u)``: its largest value within the
+        first hinge's limits is at ``atan2(-(a x q).u, q_perp.u)`` when that is inside them, else at a limit.
         """
-        last = tail[-1]
-        r_last = arrays.pre_r[:, last] @ arrays.fixed[:, last]
-        end = np.broadcast_to(arrays.end, (f, 3))
-        u = np.einsum("fab,fgb->fga", r_last, turned(k.chain.hinge_axes[last], end, angles[-1]))
-        u = u + arrays.pre_p[:, last, None, :]  # (F, G_last, 3), from the last hinge's joint
+        rot = axis_angle_matrix(k.chain.hinge_axes[last], t2)  # (F, G, 3, 3)
+        u = (r_last[:, None] @ rot @ e)[..., 0]
+        u = u + arrays.pre_p[:, last, None, :]  # (F, G, 3), from the last hinge's joint
         if len(tail) == 1:
             return np.linalg.norm(u, axis=-1)
-        j = tail[0]
-        r1 = arrays.pre_r[:, j] @ arrays.fixed[:, j]
-        p1 = arrays.pre_p[:, j]
-        # the vector from joint j to the end is p_1 + M_1 u; its length with M_1 = R1 Rot(a, t):
-        # |p1|^2 + |u|^2 + 2 (Rot(a, -t) R1^T p1) . u
-        w = turned(k.chain.hinge_axes[j], np.einsum("fba,fb->fa", r1, p1), -angles[0])  # (F, G1, 3)
-        sq = np.einsum("fa,fa->f", p1, p1)[:, None, None] + np.einsum("fha,fha->fh", u, u)[:, None, :] \
-            + 2.0 * (w @ np.swapaxes(u, 1, 2))
+        cb = np.einsum("fa,fga->fg", q_perp, u)
+        cs = -np.einsum("fa,fga->fg", aq, u)
+        best = np.arctan2(cs, cb)
+        best = np.where(best < lo[0], best + 2.0 * np.pi, np.where(best > hi[0], best - 2.0 * np.pi, best))
+        t1 = np.where((best >= lo[0]) & (best <= hi[0]), best,
+                      np.where(cb * np.cos(lo[0]) + cs * np.sin(lo[0]) >= cb * np.cos(hi[0]) + cs * np.sin(hi[0]),
+                               lo[0], hi[0]))
+        dot = (q @ a)[:, None] * (u @ a) + cb * np.cos(t1) + cs * np.sin(t1)
+        sq = np.einsum("fa,fa->f", p1, p1)[:, None] + np.einsum("fga,fga->fg", u, u) + 2.0 * dot
         return np.sqrt(np.maximum(sq, 0.0))
 
-    coarse = [np.broadcast_to(np.linspace(lo[h], hi[h], 24), (f, 24)) for h in range(len(tail))]
-    d = lengths(coarse)
-    best = np.unravel_index(d.reshape(f, -1).argmax(axis=1), d.shape[1:])
-    fine = []
-    for h in range(len(tail)):
-        step = (hi[h] - lo[h]) / 23.0
-        centre = coarse[h][np.arange(f), best[h]]
-        fine.append(np.clip(centre[:, None] + step * np.linspace(-1.0, 1.0, 9), lo[h], hi[h]))
-    far = lengths(fine).reshape(f, -1).max(axis=1) * (1.0 + 5e-5)
+    h = len(tail) - 1  # the grid runs over the last hinge alone
+    coarse = np.broadcast_to(np.linspace(lo[h], hi[h], 24), (f, 24))
+    best = lengths(coarse).argmax(axis=1)
+    step = (hi[h] - lo[h]) / 23.0
+    fine = np.clip(coarse[np.arange(f), best][:, None] + step * np.linspace(-1.0, 1.0, 9), lo[h], hi[h])
+    far = lengths(fine).max(axis=1) * (1.0 + 5e-5)
     out = np.linalg.norm(arrays.pre_p[:, 1:balls[-1] + 1], axis=-1).sum(axis=1) + far
-    if key is not None:
-        _last_single[:] = [(key, out.copy())]
     return out
 
 
