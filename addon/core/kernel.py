@@ -10,8 +10,7 @@ is ``R_r exp([d]x)`` (its local rotation vector; no gimbal lock), a hinge's angl
 
 - :func:`spd_solve`: small symmetric positive definite systems, batched.
 - :func:`block_tridiagonal_solve`: the Gauss-Newton system of the whole clip, one ``n x n`` block per frame coupled
-  to its neighbours, by block cyclic reduction: ``log2(F)`` batched levels, no Python loop over frames; the last
-  DENSE_BLOCKS blocks as one dense system.
+  to its neighbours, by block cyclic reduction: ``log2(F)`` batched levels, no Python loop over frames.
 - :class:`_Task` (B problems: chain constants, targets, tolerances), :class:`_State` (their poses) and
   :class:`_Kernel` (the chain's bookkeeping: DOF columns, hinge limits, task rows, the task error and its Jacobian
   in ``d``).
@@ -30,8 +29,6 @@ from .kinematics import ChainArrays, ChainPose, forward_kinematics, jacobian, lo
 from .options import SolverOptions
 from .transforms import exp_so3, rotation_log
 
-#: block cyclic reduction's deepest levels, at most this many blocks, are solved as one dense system
-DENSE_BLOCKS = 12
 
 
 def spd_solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -68,8 +65,8 @@ def block_tridiagonal_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) ->
         ``(F, n)`` the solution (NaN where a block is singular).
     """
     f, n = b.shape
-    if f <= DENSE_BLOCKS:  # the deepest levels: one dense system, one LAPACK call (a level costs ~20 numpy calls)
-        return _dense_solve(diag, sub, b)
+    if f == 1:
+        return spd_solve(diag, b)
     odd, even = f // 2, f - f // 2  # rows 1, 3, ... and 0, 2, ...
     try:
         inv = np.linalg.inv(diag[1::2])
@@ -92,21 +89,6 @@ def block_tridiagonal_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) ->
     x_odd[:len(to_after)] -= (xb @ x_even[1:len(to_after) + 1, :, None])[..., 0]
     x[1::2] = x_odd
     return x
-
-
-def _dense_solve(diag: np.ndarray, sub: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The block-tridiagonal system of :func:`block_tridiagonal_solve` as one dense ``(F n, F n)`` system."""
-    f, n = b.shape
-    a = np.zeros((f, n, f, n))
-    i = np.arange(f)
-    a[i, :, i, :] = diag
-    j = np.arange(f - 1)
-    a[j + 1, :, j, :] = sub
-    a[j, :, j + 1, :] = np.swapaxes(sub, -1, -2)
-    try:
-        return np.linalg.solve(a.reshape(f * n, f * n), b.reshape(-1)).reshape(f, n)
-    except np.linalg.LinAlgError:  # singular: NaN, rejected like any step that does not lower the energy
-        return np.full((f, n), np.nan)
 
 
 class _Task(NamedTuple):
