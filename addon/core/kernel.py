@@ -30,7 +30,6 @@ from .options import SolverOptions
 from .transforms import exp_so3, rotation_log
 
 
-
 def spd_solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Solve ``m x = b`` for symmetric positive definite ``(B, k, k)`` systems; ``b`` is ``(B, k)`` or ``(B, k, r)``
     (r right-hand sides per system). One batched LAPACK call; where a system is singular, it gives NaN and the
