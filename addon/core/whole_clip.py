@@ -1,48 +1,22 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Damped-least-squares IK over a whole clip: one stated energy, one Levenberg-Marquardt loop (numpy only).
 
-:func:`solve_sequence` solves a clip (:func:`solve_dls` one frame) with :class:`SolverOptions` and returns an
-:class:`IKResult`. The unknowns are the displacements ``d_f`` ``(n_dof,)`` of the chain from the reference
-motion ``r_f`` (a ball turns as ``R_r exp([d]x)``, a hinge as ``theta_r + d``), and the solve minimises
+:func:`solve_clip` solves a clip with :class:`SolverOptions` and returns an :class:`IKResult`. The unknowns are the
+displacements ``d_f`` ``(n_dof,)`` of the chain from the reference motion ``r_f`` (a ball turns as
+``R_r exp([d]x)``, a hinge as ``theta_r + d``), and the solve minimises
 
     E(d) = sum_f |e_f(d_f)|^2                              the task: hand position (m) and w_o * rotation (rad)
          + mu^2  sum_f |d_f|^2                             stay near the motion (NEAR_WEIGHT, m per rad)
          + rho^2 sum_f |d_{f+1} - d_f|^2                   smooth in time relative to the motion (SMOOTH_WEIGHT)
          + kappa^2 sum_f sum_j max(0, |v_fj| - v_max)^2    the speed limit (SPEED_WEIGHT, SPEED_LIMIT)
 
-with ``v_fj = (r_{f+1} - r_f) + (d_{f+1} - d_f)`` joint j's turn from frame f to f + 1 to first order (a ball's
-local rotation vector, a hinge's angle) and ``v_max_j`` SPEED_LIMIT times the larger of the motion's fastest turn of
-a chain joint and the fastest turn joint j alone would make to follow the target's departure from the motion's hand
-path (``|delta (target - hand_r)|`` over the joint's lever, the distance from it to the hand); none when the chain's
-motion is still (a rest start), nor between frames an edit window holds at full strength,
-subject to the hinges' limits and, where Max Lean holds, ``|d_thorax| <= L_f`` (both kept by projection, with
-the bound's direction frozen in the step while the step pushes against it). Each Gauss-Newton step solves the
-block-tridiagonal system
-
-    (G_f^T G_f + mu^2 I + lambda_f^2 M_f + C_f) h_f + S_{f-1} h_{f-1} + S_f^T h_{f+1} = G_f^T e_f - 1/2 dE_rest/dd_f
-
-(``G_f`` the task Jacobian in ``d``; ``C_f`` and ``S_f`` the smoothness's ``rho^2`` and the speed limit's
-Gauss-Newton curvature between frames) by block cyclic reduction, or frame by frame
-when no term couples the frames. ``lambda_f`` is each frame's Levenberg-Marquardt damping: a frame whose share of
-``E`` rises is damped 4x more; the step is kept on the frames whose share falls when that lowers ``E``, else
-whole when that does, else not at all, so ``E`` never rises. ``M_f`` is ``I``, or where the motion anchors the
-null space (it moves) ``G^T (G G^T)^-1 G + (mu / lambda_0)^2 I``: a step measured fully in the task's row space and
-at mu / lambda_0 of it in its null space, where E's own curvature is only mu^2 (+ rho^2), so the redundant joints
-settle near the motion each iteration instead of drifting with the first steps. A rejected step leaves ``d``
-and so the model as they were: only the damping changes. In the limit solves (the polish, the restarts) a frame
-that meets its target is done, and once half of the frames are done (met, or damped to the cap) the others go on
-alone with their neighbours held as they are, which leaves every term of ``E`` between done frames as it is (a
-regularised solve goes on with every frame: its redundant joints settle together).
-
-Around that one loop: targets beyond the chain's reach are eased inside it (:mod:`addon.core.reach`); every clip
-starts with a homotopy in rho, down by RHO_STEP a level (a level done once a step lowers its energy by less than
-LEVEL_FLAT of it), so the whole path settles on one branch (from the motion with the weak rho, frames step on their
-own at first and the path splits between branches). A start far from its targets (farther than FAR_REACH of the
-reach) or a still motion (a rest start) is carried from RHO_START, the damping alone keeping its null space; an
-anchored start near its targets begins one level lower, its levels' mu LEVEL_NEAR times the regularised solve's.
-Each round ends in the energy's limit as mu and rho go to 0 (the polish, the speed limit kept, no step longer than
-max_step); and with a rotation target, outer rounds re-weight the same energy where its answer breaks a promise: a
-frame farther from its target than the motion's own pose counts the hand's rotation half as much.
+with ``v_fj = (r_{f+1} - r_f) + (d_{f+1} - d_f)`` joint j's turn from frame f to f + 1 to first order, subject to the
+hinges' limits and, where Max Lean holds, ``|d_thorax| <= L_f`` (kept by projection). Each Gauss-Newton step solves
+one block-tridiagonal system (one block per frame) by block cyclic reduction; ``lambda_f`` is each frame's damping,
+and a step is kept only where and when it lowers E, so E never rises. Around that one loop: the soft reach
+(:mod:`addon.core.reach`), a homotopy in rho down to SMOOTH_WEIGHT, the energy's limit as mu and rho go to 0 (the
+polish), an outer re-weighting of the rotation rows and restarts of the frames left unconverged. Each term, weight
+and stage is stated, with the reasons and the measurements behind them, in ``docs/solver.md``.
 """
 
 from __future__ import annotations
@@ -466,11 +440,12 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         mid = np.where(bounded, 0.5 * (np.where(bounded, k.lo, 0.0) + np.where(bounded, k.hi, 0.0)), theta)
         near = bounded & (np.minimum(theta - k.lo, k.hi - theta) < 0.25 * span)
         d[:, k.hinge_cols] = np.where(near & ~fixed[:, None], mid, theta) - ref.theta
-    # the motion anchors the null space unless it is still (a rest start: its reference is the rest pose); a start
+    # the motion anchors the null space unless it is still (a rest start: its reference is the rest pose), and one
+X
     # far from its targets is carried there all together from RHO_START, the damping alone keeping its null space; a
     # start near them begins one level lower, at 1 m per rad (a branch flip of 0.1 rad between frames weighs like
     # 10 cm), its motion anchoring the null space already
-    anchored = motion_speed > opts.angle_tolerance
+    anchored = motion_speed > opts.angle_tolerance or f == 1
     carried = far or not anchored
     level = (RHO_START if carried else RHO_START / RHO_STEP) if f > 1 else 0.0
     while level > SMOOTH_WEIGHT * 1.01:
