@@ -441,8 +441,8 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         near = bounded & (np.minimum(theta - k.lo, k.hi - theta) < 0.25 * span)
         d[:, k.hinge_cols] = np.where(near & ~fixed[:, None], mid, theta) - ref.theta
     # the motion anchors the null space unless it is still (a rest start: its reference is the rest pose), and one
-X
-    # far from its targets is carried there all together from RHO_START, the damping alone keeping its null space; a
+    # frame's pose (a drag) anchors its own (measured: a drag step in 5 iterations instead of 8, no farther from its
+    # pose); a start far from its targets is carried there all together from RHO_START, the damping alone keeping its null space; a
     # start near them begins one level lower, at 1 m per rad (a branch flip of 0.1 rad between frames weighs like
     # 10 cm), its motion anchoring the null space already
     anchored = motion_speed > opts.angle_tolerance or f == 1
