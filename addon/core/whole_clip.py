@@ -442,9 +442,9 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         d[:, k.hinge_cols] = np.where(near & ~fixed[:, None], mid, theta) - ref.theta
     # the motion anchors the null space unless it is still (a rest start: its reference is the rest pose), and one
     # frame's pose (a drag) anchors its own (measured: a drag step in 5 iterations instead of 8, no farther from its
-    # pose); a start far from its targets is carried there all together from RHO_START, the damping alone keeping its null space; a
-    # start near them begins one level lower, at 1 m per rad (a branch flip of 0.1 rad between frames weighs like
-    # 10 cm), its motion anchoring the null space already
+    # pose); a start far from its targets is carried there all together from RHO_START, the damping alone keeping its
+    # null space; a start near them begins one level lower, at 1 m per rad (a branch flip of 0.1 rad between frames
+    # weighs like 10 cm), its motion anchoring the null space already
     anchored = motion_speed > opts.angle_tolerance or f == 1
     carried = far or not anchored
     level = (RHO_START if carried else RHO_START / RHO_STEP) if f > 1 else 0.0
