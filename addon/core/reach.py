@@ -10,7 +10,6 @@ from .chain import BALL
 from .kernel import _Kernel
 from .kinematics import ChainArrays
 from .options import SolverOptions
-from .transforms import axis_angle_matrix
 
 #: targets beyond the reach are eased to at most this share of it inside (the knee's asymptote, see :func:`_reach`)
 REACH_MARGIN = 0.003
@@ -35,40 +34,47 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     f = len(arrays.base_p)
     lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)[-len(tail):]
     hi = np.where(np.isfinite(k.hi), k.hi, np.pi)[-len(tail):]
+    # the last hinge reaches u(t) = p_2 + R_2 Rot(a_2, t) e = c0 + cos t c1 + sin t c2 from its joint (Rodrigues)
     last = tail[-1]
     r_last = arrays.pre_r[:, last] @ arrays.fixed[:, last]
-    e = np.broadcast_to(arrays.end, (f, 3))[:, None, :, None]  # (F, 1, 3, 1)
-    if len(tail) == 2:  # the first hinge's joint, its axis a and q = R1^T p1 (R1 = pre_r fixed of that joint)
+    a2 = k.chain.hinge_axes[last]
+    e = np.broadcast_to(arrays.end, (f, 3))
+    along = np.outer(e @ a2, a2)
+    c = np.stack([np.einsum("fab,fb->fa", r_last, v) for v in (along, e - along, np.cross(a2, e))])
+    c[0] += arrays.pre_p[:, last]
+    if len(tail) == 2:  # the hinge before it: its axis a_1 and q = R_1^T p_1 (R_1 = pre_r fixed of its joint)
         j = tail[0]
         p1 = arrays.pre_p[:, j]
         q = np.einsum("fba,fb->fa", arrays.pre_r[:, j] @ arrays.fixed[:, j], p1)
-        a = k.chain.hinge_axes[j]
-        q_perp = q - np.outer(q @ a, a)
-        aq = np.cross(a, q)
+        a1 = k.chain.hinge_axes[j]
+        q_perp = q - np.outer(q @ a1, a1)
+        dots = {name: c @ w if w.ndim == 1 else np.einsum("kfa,fa->kf", c, w)
+                for name, w in (("perp", q_perp), ("cross", np.cross(a1, q)), ("axis", a1))}
+    gram = np.einsum("ifa,jfa->ijf", c, c)
 
-    def lengths(t2: np.ndarray) -> np.ndarray:
-        """``(F, G)`` the reach for the last hinge at each angle of ``t2`` ``(F, G)``, the first of two hinges at its
-        best angle for each.
+    def lengths(t: np.ndarray) -> np.ndarray:
+        """``(F, G)`` the reach with the last hinge at the angles ``t`` ``(F, G)`` and the one before it, if any, at
+        its best angle for each.
 
-        With ``M_j = pre_r_j fixed_j Rot(a_j, theta_j)`` the last hinge reaches ``u = p_2 + M_2 e`` from its joint;
-        two reach ``|p_1 + M_1 u|``, whose square is ``|p_1|^2 + |u|^2 + 2 (Rot(a, -t) q) . u``, and
-        ``(Rot(a, -t) q) . u = (a.q)(a.u) + cos t (q_perp . u) - sin t ((a x q) . u)``: its largest value within the
-        first hinge's limits is at ``atan2(-(a x q).u, q_perp.u)`` when that is inside them, else at a limit.
+        Two hinges reach ``|p_1 + M_1 u|`` (``M_1 = R_1 Rot(a_1, s)``), whose square is
+        ``|p_1|^2 + |u|^2 + 2 (Rot(a_1, -s) q) . u`` with
+        ``(Rot(a_1, -s) q) . u = (a_1.q)(a_1.u) + cos s (q_perp . u) - sin s ((a_1 x q) . u)``: its largest value
+        within the first hinge's limits is at ``atan2(-(a_1 x q).u, q_perp.u)`` when that is inside them, else at a
+        limit. Every dot product is linear in ``(1, cos t, sin t)``.
         """
-        rot = axis_angle_matrix(k.chain.hinge_axes[last], t2)  # (F, G, 3, 3)
-        u = (r_last[:, None] @ rot @ e)[..., 0]
-        u = u + arrays.pre_p[:, last, None, :]  # (F, G, 3), from the last hinge's joint
+        basis = np.stack([np.ones_like(t), np.cos(t), np.sin(t)])  # (3, F, G)
+        uu = np.einsum("ijf,ifg,jfg->fg", gram, basis, basis)
         if len(tail) == 1:
-            return np.linalg.norm(u, axis=-1)
-        cb = np.einsum("fa,fga->fg", q_perp, u)
-        cs = -np.einsum("fa,fga->fg", aq, u)
+            return np.sqrt(np.maximum(uu, 0.0))
+        cb = np.einsum("if,ifg->fg", dots["perp"], basis)
+        cs = -np.einsum("if,ifg->fg", dots["cross"], basis)
         best = np.arctan2(cs, cb)
         best = np.where(best < lo[0], best + 2.0 * np.pi, np.where(best > hi[0], best - 2.0 * np.pi, best))
-        t1 = np.where((best >= lo[0]) & (best <= hi[0]), best,
+        s1 = np.where((best >= lo[0]) & (best <= hi[0]), best,
                       np.where(cb * np.cos(lo[0]) + cs * np.sin(lo[0]) >= cb * np.cos(hi[0]) + cs * np.sin(hi[0]),
                                lo[0], hi[0]))
-        dot = (q @ a)[:, None] * (u @ a) + cb * np.cos(t1) + cs * np.sin(t1)
-        sq = np.einsum("fa,fa->f", p1, p1)[:, None] + np.einsum("fga,fga->fg", u, u) + 2.0 * dot
+        dot = (q @ a1)[:, None] * np.einsum("if,ifg->fg", dots["axis"], basis) + cb * np.cos(s1) + cs * np.sin(s1)
+        sq = np.einsum("fa,fa->f", p1, p1)[:, None] + uu + 2.0 * dot
         return np.sqrt(np.maximum(sq, 0.0))
 
     h = len(tail) - 1  # the grid runs over the last hinge alone
