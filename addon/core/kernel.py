@@ -193,8 +193,8 @@ class _Kernel:
             x[..., 0, 1], x[..., 0, 2], x[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
             x[..., 1, 0], x[..., 2, 0], x[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
             jr = np.eye(3) - a[..., None, None] * x + c[..., None, None] * (x @ x)
-            cols = jac[:, :, self.ball_cols].reshape(len(d), jac.shape[1], len(self.balls), 3)
-            jac[:, :, self.ball_cols] = np.einsum("brki,bkij->brkj", cols, jr).reshape(len(d), jac.shape[1], -1)
+            cols = jac[:, :, self.ball_cols].reshape(len(d), jac.shape[1], len(self.balls), 3).swapaxes(1, 2)
+            jac[:, :, self.ball_cols] = (cols @ jr).swapaxes(1, 2).reshape(len(d), jac.shape[1], -1)
         return jac
 
     def clip(self, ref: _State, d: np.ndarray) -> np.ndarray:
