@@ -34,23 +34,21 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     f = len(arrays.base_p)
     lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)[-len(tail):]
     hi = np.where(np.isfinite(k.hi), k.hi, np.pi)[-len(tail):]
-    # the last hinge reaches u(t) = p_2 + R_2 Rot(a_2, t) e = c0 + cos t c1 + sin t c2 from its joint (Rodrigues)
+    # the last hinge reaches u(t) = p_2 + R_2 Rot(a_2, t) e = c_0 + cos t c_1 + sin t c_2 from its joint (Rodrigues):
+    # the columns of C = R_2 [(a_2.e) a_2, e - (a_2.e) a_2, a_2 x e], p_2 added to c_0
     last = tail[-1]
-    r_last = arrays.pre_r[:, last] @ arrays.fixed[:, last]
-    a2 = k.chain.hinge_axes[last]
-    e = np.broadcast_to(arrays.end, (f, 3))
-    along = np.outer(e @ a2, a2)
-    c = np.stack([np.einsum("fab,fb->fa", r_last, v) for v in (along, e - along, np.cross(a2, e))])
-    c[0] += arrays.pre_p[:, last]
+    a2, e = k.chain.hinge_axes[last], np.asarray(arrays.end, dtype=np.float64)
+    along = (e @ a2) * a2
+    c = arrays.pre_r[:, last] @ arrays.fixed[:, last] @ np.stack([along, e - along, _skew(a2) @ e], axis=1)
+    c[:, :, 0] += arrays.pre_p[:, last]
+    gram = np.swapaxes(c, 1, 2) @ c  # (F, 3, 3): c_i . c_j
     if len(tail) == 2:  # the hinge before it: its axis a_1 and q = R_1^T p_1 (R_1 = pre_r fixed of its joint)
         j = tail[0]
-        p1 = arrays.pre_p[:, j]
-        q = np.einsum("fba,fb->fa", arrays.pre_r[:, j] @ arrays.fixed[:, j], p1)
-        a1 = k.chain.hinge_axes[j]
-        q_perp = q - np.outer(q @ a1, a1)
-        dots = {name: c @ w if w.ndim == 1 else np.einsum("kfa,fa->kf", c, w)
-                for name, w in (("perp", q_perp), ("cross", np.cross(a1, q)), ("axis", a1))}
-    gram = np.einsum("ifa,jfa->ijf", c, c)
+        p1, a1 = arrays.pre_p[:, j], k.chain.hinge_axes[j]
+        q = (np.swapaxes(arrays.pre_r[:, j] @ arrays.fixed[:, j], 1, 2) @ p1[:, :, None])[..., 0]
+        qa = q @ a1
+        w = np.stack([q - qa[:, None] * a1, q @ _skew(a1), np.broadcast_to(a1, q.shape)], axis=1)
+        dots = w @ c  # (F, 3, 3): q_perp . c_i, -(a_1 x q) . c_i, a_1 . c_i
 
     def lengths(t: np.ndarray) -> np.ndarray:
         """``(F, G)`` the reach with the last hinge at the angles ``t`` ``(F, G)`` and the one before it, if any, at
@@ -62,19 +60,18 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
         within the first hinge's limits is at ``atan2(-(a_1 x q).u, q_perp.u)`` when that is inside them, else at a
         limit. Every dot product is linear in ``(1, cos t, sin t)``.
         """
-        basis = np.stack([np.ones_like(t), np.cos(t), np.sin(t)])  # (3, F, G)
-        uu = np.einsum("ijf,ifg,jfg->fg", gram, basis, basis)
+        basis = np.stack([np.ones_like(t), np.cos(t), np.sin(t)], axis=2)  # (F, G, 3)
+        uu = np.sum((basis @ gram) * basis, axis=2)
         if len(tail) == 1:
             return np.sqrt(np.maximum(uu, 0.0))
-        cb = np.einsum("if,ifg->fg", dots["perp"], basis)
-        cs = -np.einsum("if,ifg->fg", dots["cross"], basis)
+        proj = basis @ np.swapaxes(dots, 1, 2)
+        cb, cs, ua = proj[..., 0], proj[..., 1], proj[..., 2]
         best = np.arctan2(cs, cb)
         best = np.where(best < lo[0], best + 2.0 * np.pi, np.where(best > hi[0], best - 2.0 * np.pi, best))
         s1 = np.where((best >= lo[0]) & (best <= hi[0]), best,
                       np.where(cb * np.cos(lo[0]) + cs * np.sin(lo[0]) >= cb * np.cos(hi[0]) + cs * np.sin(hi[0]),
                                lo[0], hi[0]))
-        dot = (q @ a1)[:, None] * np.einsum("if,ifg->fg", dots["axis"], basis) + cb * np.cos(s1) + cs * np.sin(s1)
-        sq = np.einsum("fa,fa->f", p1, p1)[:, None] + uu + 2.0 * dot
+        sq = np.sum(p1 * p1, axis=1)[:, None] + uu + 2.0 * (qa[:, None] * ua + cb * np.cos(s1) + cs * np.sin(s1))
         return np.sqrt(np.maximum(sq, 0.0))
 
     h = len(tail) - 1  # the grid runs over the last hinge alone
@@ -85,6 +82,11 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     far = lengths(fine).max(axis=1) * (1.0 + 5e-5)
     out = np.linalg.norm(arrays.pre_p[:, 1:balls[-1] + 1], axis=-1).sum(axis=1) + far
     return out
+
+
+def _skew(a: np.ndarray) -> np.ndarray:
+    """``[a]x``: ``_skew(a) @ v = a x v``, and ``v @ _skew(a) = -(a x v)``."""
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
 def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions
