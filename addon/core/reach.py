@@ -13,6 +13,13 @@ from .options import SolverOptions
 
 #: targets beyond the reach are eased to at most this share of it inside (the knee's asymptote, see :func:`_reach`)
 REACH_MARGIN = 0.003
+#: a one-frame solve (a live drag) reuses the previous one-frame reach while every input of its search (rotation
+#: entries, lengths in metres) is within this of the one it was computed from: writing the solved pose rounds the
+#: hinges' kept swing by ~1e-7 per drag step, and 1e-6 moves the reach by about 1e-6 of the arm's length, far below
+#: the 5e-5 slack the grid already allows; measured: 275 us of a 3.5 ms drag step without it (a clip never reuses)
+REUSE_TOLERANCE = 1e-6
+#: ``[(inputs, reach)]``: the last one-frame search (see :data:`REUSE_TOLERANCE`)
+_last_single: list[tuple[np.ndarray, np.ndarray]] = []
 
 
 def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
@@ -34,6 +41,13 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     f = len(arrays.base_p)
     lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)[-len(tail):]
     hi = np.where(np.isfinite(k.hi), k.hi, np.pi)[-len(tail):]
+    key = None
+    if f == 1:
+        key = np.concatenate([arrays.pre_p.ravel(), arrays.pre_r[:, tail].ravel(), arrays.fixed[:, tail].ravel(),
+                              arrays.end, k.chain.hinge_axes[tail].ravel(), lo, hi])
+        if _last_single and _last_single[0][0].shape == key.shape \
+                and np.abs(_last_single[0][0] - key).max() <= REUSE_TOLERANCE:
+            return _last_single[0][1].copy()
     # the last hinge reaches u(t) = p_2 + R_2 Rot(a_2, t) e = c_0 + cos t c_1 + sin t c_2 from its joint (Rodrigues):
     # the columns of C = R_2 [(a_2.e) a_2, e - (a_2.e) a_2, a_2 x e], p_2 added to c_0
     last = tail[-1]
@@ -81,6 +95,8 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     fine = np.clip(coarse[np.arange(f), best][:, None] + step * np.linspace(-1.0, 1.0, 9), lo[h], hi[h])
     far = lengths(fine).max(axis=1) * (1.0 + 5e-5)
     out = np.linalg.norm(arrays.pre_p[:, 1:balls[-1] + 1], axis=-1).sum(axis=1) + far
+    if key is not None:
+        _last_single[:] = [(key, out.copy())]
     return out
 
 
