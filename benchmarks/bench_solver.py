@@ -142,6 +142,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=10000)
     ap.add_argument("--ikpy-frames", type=int, default=200, help="frames for ikpy (0 skips it)")
     ap.add_argument("--repeats", type=int, default=3, help="timed solves per case (best is reported)")
+    ap.add_argument("--doc", action="store_true", help="write the table into docs/benchmarks.md")
     args = ap.parse_args()
     f = args.frames
     rows = []
@@ -181,6 +182,22 @@ def main() -> None:
     for r in rows:
         print(f"{r[0]:36} {r[1]:9} {r[2]:6d} {r[3]:10.1f} {r[4]:9.1f} {r[5]:7.1f} {r[6]:7.1f} {r[7]:9.2g} {r[8]:9.2g} "
               f"{r[9]:9.2f}")
+    if args.doc:
+        import os
+
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from common import doc_header, write_doc_section
+
+        command = "python3 build.py bench solver -- " + " ".join(sys.argv[1:])
+        load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+        body = ["## bench solver", "", doc_header(command) + f"; load average {load} at the end.", "",
+                "| case | start | frames | us a frame | CPU us a frame | median iterations | converged | max mm | "
+                "max deg | largest jump deg |", "|---|---|---|---|---|---|---|---|---|---|"]
+        body += [f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.1f}% | {r[7]:.2g} | "
+                 f"{r[8]:.2g} | {r[9]:.2f} |".replace("nan", "-") for r in rows]
+        doc = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
+        write_doc_section(doc, "bench solver", "\n".join(body))
+        print("wrote docs/benchmarks.md (bench solver)")
 
 
 if __name__ == "__main__":
