@@ -194,7 +194,7 @@ def main() -> None:
                 "| case | start | frames | us a frame | CPU us a frame | median iterations | converged | max mm | "
                 "max deg | largest jump deg |", "|---|---|---|---|---|---|---|---|---|---|"]
         body += [f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.1f}% | {r[7]:.2g} | "
-                 f"{r[8]:.2g} | {r[9]:.2f} |".replace("nan", "-") for r in rows]
+                 f"{r[8]:.2g} | {r[9]:.2f} |".replace("nan%", "-").replace("nan", "-") for r in rows]
         doc = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
         write_doc_section(doc, "bench solver", "\n".join(body))
         print("wrote docs/benchmarks.md (bench solver)")
