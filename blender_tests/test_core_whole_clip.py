@@ -252,3 +252,21 @@ def test_the_reach_is_the_longest_the_hinges_allow(kind: str, limits: tuple[floa
         best[f] = balls_before + np.linalg.norm(pose.end - last_ball, axis=1).max()
     assert (reach >= best * (1.0 - 1e-9)).all()
     assert (reach <= best * (1.0 + 2e-4)).all()
+
+
+@pytest.mark.parametrize("kind", ["THORAX", "LEFT_ARM"])
+def test_forward_kinematics_is_the_same_on_rows_of_frames(kind: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Forward kinematics multiplies 3x3 matrices with ``matmul`` for few problems and entry by entry over the
+    problems for many (``ROW_PRODUCTS``): both give the same poses."""
+    from addon.core import kinematics
+    from addon.core.transforms import exp_so3
+
+    chain, frames = human_chain(kind, 30, np.random.default_rng(4))
+    arrays = chain_arrays(chain, frames, 1.0)
+    local = exp_so3(np.random.default_rng(5).normal(size=(30, chain.n_joints, 3)))
+    poses = []
+    for threshold in (10 ** 9, 1):
+        monkeypatch.setattr(kinematics, "ROW_PRODUCTS", threshold)
+        poses.append(kinematics.forward_kinematics(arrays, local))
+    for a, b in zip(*poses):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)

@@ -78,9 +78,20 @@ def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, thet
     return out
 
 
+#: from this many problems on, forward kinematics multiplies its 3x3 matrices entry by entry over the problems
+#: (frames last): numpy's stacked 3x3 ``matmul`` costs ~90 ns a matrix; measured for a 4-joint chain, the entries
+#: are as fast at 300 frames, 1.8x faster at 900, 3.6x at 3,228 and 4.7x at 10,000, slower for fewer (a drag)
+ROW_PRODUCTS = 320
+#: ``[(base_r, base_p, pre_r, pre_p), their rows]``: the chain constants of the last solve, frames last (they are the
+#: same arrays on every iteration of a solve; compared by identity, never mutated in place)
+_rows_of: list = []
+
+
 def forward_kinematics(arrays: ChainArrays, local: np.ndarray) -> ChainPose:
     """``joint_to_world_k = base @ pre_0 @ L_0 @ ... @ pre_k @ L_k`` for local rotations ``(B, n, 3, 3)``."""
-    n = local.shape[1]
+    b, n = local.shape[:2]
+    if b >= ROW_PRODUCTS:
+        return _forward_rows(arrays, local)
     rot = np.empty(local.shape)
     pos = np.empty(local.shape[:2] + (3,))
     r, p = arrays.base_r, arrays.base_p
@@ -89,6 +100,37 @@ def forward_kinematics(arrays: ChainArrays, local: np.ndarray) -> ChainPose:
         r = r @ arrays.pre_r[:, k] @ local[:, k]
         rot[:, k], pos[:, k] = r, p
     return ChainPose(rot, pos, p + r @ arrays.end)
+
+
+def _forward_rows(arrays: ChainArrays, local: np.ndarray) -> ChainPose:
+    """:func:`forward_kinematics` with every matrix as 9 rows over the problems (``(3, 3, B)``, frames last)."""
+    b, n = local.shape[:2]
+
+    def last(m: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(np.moveaxis(m, 0, -1))
+
+    key = (arrays.base_r, arrays.base_p, arrays.pre_r, arrays.pre_p)
+    if not (_rows_of and all(a is b for a, b in zip(_rows_of[0], key))):  # (a solve's chain constants: once)
+        _rows_of[:] = [key, [last(m) for m in key]]
+    base_r, base_p, pre_r, pre_p = _rows_of[1]
+
+    def mul(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        out = np.empty((3, 3, b))
+        for i in range(3):
+            for j in range(3):
+                out[i, j] = x[i, 0] * y[0, j] + x[i, 1] * y[1, j] + x[i, 2] * y[2, j]
+        return out
+
+    loc = last(local)  # (n, 3, 3, B); pre_r likewise, pre_p (n, 3, B)
+    rot = np.empty((n, 3, 3, b))
+    pos = np.empty((n, 3, b))
+    r, p = base_r, base_p
+    for k in range(n):
+        p = p + (r * pre_p[k][None]).sum(axis=1)
+        r = mul(mul(r, pre_r[k]), loc[k])
+        rot[k], pos[k] = r, p
+    end = p + (r * np.asarray(arrays.end, dtype=np.float64)[None, :, None]).sum(axis=1)
+    return ChainPose(np.moveaxis(rot, -1, 0), np.moveaxis(pos, -1, 0), np.moveaxis(end, -1, 0))
 
 
 def world_axes(chain: ArmChain, pose: ChainPose) -> np.ndarray:
