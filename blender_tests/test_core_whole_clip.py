@@ -270,3 +270,25 @@ def test_forward_kinematics_is_the_same_on_rows_of_frames(kind: str, monkeypatch
         poses.append(kinematics.forward_kinematics(arrays, local))
     for a, b in zip(*poses):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_hinge_rotations_from_their_precomputed_terms_and_no_cache_after_a_solve() -> None:
+    """``local_rotations`` builds a hinge's ``fixed @ Rot(a, t)`` from ``fixed [a]x`` and ``fixed [a]x^2`` computed
+    once a solve; it equals the product, and a solve releases what it cached."""
+    from addon.core import kinematics
+    from addon.core.transforms import axis_angle_matrix, exp_so3
+
+    chain, frames = human_chain("THORAX", 12, np.random.default_rng(6))
+    arrays = chain_arrays(chain, frames, 1.0)
+    rng = np.random.default_rng(7)
+    ball = exp_so3(rng.normal(size=(12, 2, 3)))
+    theta = rng.uniform(-1.0, 2.0, (12, 2))
+    local = kinematics.local_rotations(chain, arrays, ball, theta)
+    for h, k in enumerate((2, 3)):
+        product = arrays.fixed[:, k] @ axis_angle_matrix(chain.hinge_axes[k], theta[:, h])
+        np.testing.assert_allclose(local[:, k], product, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(local[:, :2], ball)
+    assert kinematics._hinge_terms
+    tp, tr = targets_of(chain, frames, frames.q_animated)
+    solve_sequence(chain, frames, tp, tr)
+    assert not kinematics._hinge_terms and not kinematics._rows_of

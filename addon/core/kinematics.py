@@ -12,7 +12,6 @@ from typing import NamedTuple
 import numpy as np
 
 from .chain import BALL, ArmChain, ChainFrames
-from .transforms import axis_angle_matrix
 
 __all__ = ["ChainArrays", "chain_arrays", "ChainPose", "local_rotations", "forward_kinematics", "world_axes",
            "jacobian"]
@@ -59,6 +58,18 @@ class ChainPose(NamedTuple):
     end: np.ndarray
 
 
+#: ``[(fixed, hinge_axes), {k: (fixed [a]x, fixed [a]x^2)}]``: the hinge terms of the last solve's chain (the same
+#: arrays on every iteration of a solve; compared by identity, never mutated in place)
+_hinge_terms: list = []
+
+
+def release_caches() -> None:
+    """Drop the arrays the last solve's caches hold (:data:`_hinge_terms`, :data:`_rows_of`): a solve calls it at
+    its end, so no clip's constants stay in memory after it."""
+    _hinge_terms.clear()
+    _rows_of.clear()
+
+
 def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """Local rotations ``(B, n, 3, 3)``: a ball's own matrix ``ball[:, i]``, a hinge's ``fixed @ Rot(a, theta)``.
 
@@ -67,13 +78,25 @@ def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, thet
         theta: ``(B, n_hinge)`` hinge angles, radians.
     """
     out = np.empty(arrays.fixed.shape)
+    if not (_hinge_terms and _hinge_terms[0][0] is arrays.fixed and _hinge_terms[0][1] is chain.hinge_axes):
+        # fixed @ Rot(a, t) = fixed + sin t (fixed [a]x) + (1 - cos t) (fixed [a]x^2): the products once a solve
+        terms = {}
+        for k, t in enumerate(chain.joint_types):
+            if t != BALL:
+                a = np.asarray(chain.hinge_axes[k], dtype=np.float64)
+                skew = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+                terms[k] = (arrays.fixed[:, k] @ skew, arrays.fixed[:, k] @ (skew @ skew))
+        _hinge_terms[:] = [(arrays.fixed, chain.hinge_axes), terms]
+    terms = _hinge_terms[1]
     b = h = 0
     for k, t in enumerate(chain.joint_types):
         if t == BALL:
             out[:, k] = ball[:, b]
             b += 1
         else:
-            out[:, k] = arrays.fixed[:, k] @ axis_angle_matrix(chain.hinge_axes[k], theta[:, h])
+            one, two = terms[k]
+            angle = theta[:, h, None, None]
+            out[:, k] = arrays.fixed[:, k] + np.sin(angle) * one + (1.0 - np.cos(angle)) * two
             h += 1
     return out
 

@@ -15,7 +15,7 @@ from .blas import one_thread
 from .chain import BALL, ArmChain, ChainFrames
 from .errors import SolverError
 from .kernel import spd_solve
-from .kinematics import ChainArrays, chain_arrays, forward_kinematics
+from .kinematics import ChainArrays, chain_arrays, forward_kinematics, release_caches
 from .options import MODES, STARTS, SolverOptions
 from .result import IKResult, validate_inputs
 from .transforms import axis_angle_matrix, euler_to_matrix, matrix_to_euler, rotation_log
@@ -53,11 +53,14 @@ def solve_sequence(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray,
     opts = SolverOptions() if options is None else options
     if opts.mode == "seed" and influence is not None:  # (a first frame it ignores: it solves each frame alone)
         raise SolverError("influence (a joint-space blend of the solve) needs mode 'clip', got 'seed'")
-    with one_thread():  # (small matrices: OpenBLAS's threads cost more than they bring, see core.blas)
-        if opts.mode == "seed":
-            tp, tr = validate_inputs(chain, frames, target_pos, target_rot)
-            return _seed_loop(chain, frames, tp, tr, opts)
-        return solve_clip(chain, frames, target_pos, target_rot, opts, first=first, influence=influence)
+    try:
+        with one_thread():  # (small matrices: OpenBLAS's threads cost more than they bring, see core.blas)
+            if opts.mode == "seed":
+                tp, tr = validate_inputs(chain, frames, target_pos, target_rot)
+                return _seed_loop(chain, frames, tp, tr, opts)
+            return solve_clip(chain, frames, target_pos, target_rot, opts, first=first, influence=influence)
+    finally:
+        release_caches()
 
 
 def solve_dls(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, target_rot: np.ndarray | None = None,
