@@ -1,0 +1,126 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Benchmark: a bake whose target is far out of reach (the whole-clip solver issue's "+43 cm" case).
+
+    python3 build.py bench far [--beyond 0.43] [--chain THORAX] [--repeat 3] [--doc]
+    blender --background --factory-startup --python benchmarks/bench_far.py -- [--beyond 0.43]
+
+Imports ``sample_bvh/trial001_like_reach.bvh`` (480 frames), keys a target on the original hand path moved
+``--beyond`` metres farther along the line from the shoulder (the upper arm's head) to the hand on every frame,
+and bakes the whole range through ``bpy.ops.mocap_ik.bake`` (median of ``--repeat``; ``restore_original`` between
+runs). Prints the seconds, what the bake report says (frames out of reach, held by Max Lean, converged) and the
+largest frame-to-frame turn of a chain bone against the motion's. The issue asks for this bake in under 1.5 s.
+Not a test: it exits 0 once it ran.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/common.py, also under blender --python
+from common import doc_header, quiet, write_doc_section  # noqa: E402
+
+SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
+
+
+def _args() -> argparse.Namespace:
+    argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--beyond", type=float, default=0.43, help="metres beyond the hand path (default 0.43)")
+    parser.add_argument("--chain", choices=("LEFT_ARM", "THORAX"), default="THORAX")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--doc", action="store_true", help="write the result into docs/benchmarks.md")
+    return parser.parse_args(argv)
+
+
+def _chain_turns(obj: bpy.types.Object, bones: list[str], frames: np.ndarray) -> np.ndarray:
+    """``(F, bones, 3, 3)`` each chain bone's pose matrix rotation per frame, as Blender evaluates it."""
+    scene = bpy.context.scene
+    out = []
+    for f in frames:
+        scene.frame_set(int(f))
+        out.append([np.array(obj.pose.bones[b].matrix.to_3x3().normalized()) for b in bones])
+    return np.array(out)
+
+
+def _turns_deg(rot: np.ndarray) -> np.ndarray:
+    """``(F - 1, bones)`` each bone's turn from one frame to the next, degrees."""
+    rel = np.swapaxes(rot[:-1], -1, -2) @ rot[1:]
+    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    return np.degrees(np.arccos(cos))
+
+
+def main() -> None:
+    args = _args()
+    import addon
+    from addon.blender import animation
+    from addon.blender.rig import resolve_chain
+    from addon.blender.solve import last_report
+
+    if not hasattr(bpy.types.Object, "mocap_ik"):
+        addon.register()
+    bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
+    with quiet():
+        assert bpy.ops.mocap_ik.import_bvh(filepath=str(SAMPLE)) == {'FINISHED'}
+        obj = bpy.context.object
+        obj.mocap_ik.chain = args.chain
+        assert bpy.ops.mocap_ik.add_target() == {'FINISHED'}
+    rig = resolve_chain(obj)
+    scene = bpy.context.scene
+    frames = np.arange(scene.frame_start, scene.frame_end + 1)
+    hand, shoulder = obj.pose.bones[rig.hand], obj.pose.bones[rig.ik_bones[-3]]
+    bones = list(rig.ik_bones)
+    pos, rot = [], []
+    for f in frames:
+        scene.frame_set(int(f))
+        tail = np.array(obj.matrix_world @ hand.tail)
+        head = np.array(obj.matrix_world @ shoulder.head)
+        pos.append(tail + args.beyond * (tail - head) / np.linalg.norm(tail - head))
+        m = np.array((obj.matrix_world @ hand.matrix).to_3x3())
+        rot.append(m / np.linalg.norm(m, axis=0))
+    animation.key_transform_path(obj.mocap_ik.target, frames, np.array(pos), np.array(rot), name="FarPath")
+    motion_turns = _turns_deg(_chain_turns(obj, bones, frames))
+    motion_turn = float(motion_turns.max())
+    seconds = []
+    for _ in range(max(1, args.repeat)):
+        t0 = time.perf_counter()
+        with quiet():
+            assert bpy.ops.mocap_ik.bake(frame_start=int(frames[0]), frame_end=int(frames[-1])) == {'FINISHED'}
+        seconds.append(time.perf_counter() - t0)
+        report = last_report(obj)
+        turns = _turns_deg(_chain_turns(obj, bones, frames))
+        baked_turn = float(turns.max())
+        with quiet():
+            assert bpy.ops.mocap_ik.restore_original() == {'FINISHED'}
+    median = statistics.median(seconds)
+    out_of_reach = len(report["unreachable_frames"])
+    line = (f"{args.chain}, {len(frames)} frames, target {args.beyond * 100:.0f} cm beyond the hand path: bake "
+            f"{median:.3f} s (median of {len(seconds)}: {', '.join(f'{s:.3f}' for s in seconds)}), "
+            f"{report['converged']} converged, {out_of_reach} out of reach, {report['held']} held by Max Lean; largest frame-to-frame turn of a chain "
+            f"bone {baked_turn:.2f} deg (the motion's {motion_turn:.2f}), "
+            + ", ".join(f"{b} {turns[:, i].max():.2f} at frame {int(frames[turns[:, i].argmax()])} (motion "
+                        f"{motion_turns[:, i].max():.2f})" for i, b in enumerate(bones)))
+    print(line)
+    if args.doc:
+        load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+        command = "python3 build.py bench far -- " + " ".join(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv
+                                                               else sys.argv[1:])
+        body = "\n".join(["## bench far", "", doc_header(command) + f"; load average {load} at the end.", "",
+                          line + ". The issue asks for this bake in under 1.5 s."])
+        write_doc_section(ROOT / "docs" / "benchmarks.md", "bench far", body)
+        print("wrote docs/benchmarks.md (bench far)")
+
+
+if __name__ == "__main__":
+    main()
