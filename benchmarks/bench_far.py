@@ -107,8 +107,8 @@ def main() -> None:
     out_of_reach = len(report["unreachable_frames"])
     line = (f"{args.chain}, {len(frames)} frames, target {args.beyond * 100:.0f} cm beyond the hand path: bake "
             f"{median:.3f} s (median of {len(seconds)}: {', '.join(f'{s:.3f}' for s in seconds)}), "
-            f"{report['converged']} converged, {out_of_reach} out of reach, {report['held']} held by Max Lean; largest frame-to-frame turn of a chain "
-            f"bone {baked_turn:.2f} deg (the motion's {motion_turn:.2f}), "
+            f"{report['converged']} converged, {out_of_reach} out of reach, {report['held']} held by Max Lean; "
+            f"largest frame-to-frame turn of a chain bone {baked_turn:.2f} deg (the motion's {motion_turn:.2f}), "
             + ", ".join(f"{b} {turns[:, i].max():.2f} at frame {int(frames[turns[:, i].argmax()])} (motion "
                         f"{motion_turns[:, i].max():.2f})" for i, b in enumerate(bones)))
     print(line)
