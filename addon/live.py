@@ -7,7 +7,9 @@ for ``scene.frame_set``) and, in a window, once more from a zero-delay timer: wh
 scrubbed, played or stepped (``screen.frame_offset``, ``anim.change_frame``, playback), Blender
 evaluates the animation again after ``frame_change_post`` and the keys overwrite a pose written
 there; the timer runs after that evaluation, so the solved pose is what is drawn and what stays
-when playback stops. Blender drops non-persistent
+when playback stops. Where the keys are evaluated again after that timer too (a frame change made from a
+script's own timer), the next update of the scene finds the hand farther from the target than the solve
+left it (:data:`DRIFT`) and solves again, once for that frame and target. Blender drops non-persistent
 handlers when another file is loaded, and :func:`unregister` removes them, so nothing is
 left behind. A bake suspends them (see :class:`suspended`), and re-entrant calls (posing
 the chain triggers another depsgraph update) are ignored.
@@ -26,11 +28,15 @@ class _State:
     def __init__(self) -> None:
         self.busy = False
         self.suspended = 0
+        #: armature name -> (frame, target and armature matrices), the hand's distance the solve left, solved again
         self.last: dict[str, tuple] = {}
         self.changed_scenes: set[str] = set()  # frame changes the timer still has to re-solve
 
 
 _state: _State | None = None
+#: Blender units: a hand this much farther from its target than the last solve of the same frame and target left it
+#: was moved by something else (the keys evaluated again, a script), and is solved again
+DRIFT = 1e-4
 
 
 class suspended:
@@ -62,15 +68,36 @@ def _on_update(scene: bpy.types.Scene, _depsgraph=None) -> None:
             target = obj.mocap_ik.target
             key = (scene.frame_current, tuple(round(v, 7) for row in target.matrix_world for v in row),
                    tuple(round(v, 7) for row in obj.matrix_world for v in row))
-            if state.last.get(obj.name) == key:
-                continue
-            state.last[obj.name] = key
+            last = state.last.get(obj.name)
+            again = False
+            if last is not None and last[0] == key:
+                # the same frame and target: solve again only if something else put the hand elsewhere since (the
+                # keys evaluated again after a frame change made from a script's timer), once for this key
+                if last[2] or _hand_off(obj, target) <= last[1] + DRIFT:
+                    continue
+                again = True
             try:
-                solve.solve_frame(scene, obj)
+                result = solve.solve_frame(scene, obj)
+                metres = scene.unit_settings.scale_length or 1.0
+                state.last[obj.name] = (key, result.position_error_mm / 1000.0 / metres, again)
             except MocapIKError as err:  # a live drag must never raise; the panel shows the chain error
+                state.last[obj.name] = (key, float("inf"), True)
                 print(f"Mocap IK live follow on {obj.name!r}: {err}")
     finally:
         state.busy = False
+
+
+def _hand_off(obj: bpy.types.Object, target: bpy.types.Object) -> float:
+    """How far the chain's hand is from its target now (Blender units; inf when the chain does not resolve)."""
+    from .blender.rig import resolve_chain
+    from .core.errors import MocapIKError
+
+    try:
+        hand = obj.pose.bones[resolve_chain(obj).hand]
+    except (MocapIKError, KeyError):
+        return float("inf")
+    tail = obj.matrix_world @ hand.tail
+    return (tail - target.matrix_world.translation).length
 
 
 def _after_frame_change() -> None:

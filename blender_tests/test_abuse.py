@@ -607,6 +607,52 @@ def test_two_armatures_live_follow_moves_only_the_owner():
     assert not live.handlers_installed()
 
 
+
+def test_live_follow_holds_the_hand_when_the_pose_is_replaced_on_the_same_frame():
+    """Whatever puts the chain's keyed pose back after live follow solved it (Blender evaluating the animation again
+    after a frame change made from a script's timer; a script resetting the bones), the next update of the scene
+    solves again: the hand goes back on the target without the target moving, once (no solve loop)."""
+    import bpy
+
+    from addon import live
+    from addon.blender import solve
+
+    obj, target, _frames, hand = _setup("LEFT_ARM", False)
+    scene = bpy.context.scene
+    scene.frame_set(60)
+    keyed = _pose(obj)
+    obj.mocap_ik.use_live = True
+    target.location.x += 0.02
+    bpy.context.view_layer.update()
+
+    def off() -> float:
+        return float(np.linalg.norm(np.array(obj.matrix_world @ obj.pose.bones[hand].tail)
+                                    - np.array(target.matrix_world.translation)))
+
+    assert off() < 1e-4
+    for pb, basis in zip(obj.pose.bones, keyed):  # the keys' pose back, as an evaluation of the animation puts it
+        pb.matrix_basis = basis.tolist()
+    bpy.context.view_layer.update()
+    assert off() < 1e-4, f"the hand stayed {off() * 1000:.1f} mm off its target"
+    calls = []
+    real = solve.solve_frame
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    solve.solve_frame = counting
+    try:
+        for _ in range(3):
+            bpy.context.view_layer.update()
+            scene.update_tag()
+        assert not calls, "an update with the hand on its target solved again"
+    finally:
+        solve.solve_frame = real
+        obj.mocap_ik.use_live = False
+    assert not live.handlers_installed()
+
+
 # --- 6. extension manifest ----------------------------------------------------------------------------------------
 
 def test_manifest_declares_only_file_access_with_a_reason():
