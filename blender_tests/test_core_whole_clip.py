@@ -256,8 +256,8 @@ def test_the_reach_is_the_longest_the_hinges_allow(kind: str, limits: tuple[floa
 
 @pytest.mark.parametrize("kind", ["THORAX", "LEFT_ARM"])
 def test_forward_kinematics_is_the_same_on_rows_of_frames(kind: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Forward kinematics multiplies 3x3 matrices with ``matmul`` for few problems and entry by entry over the
-    problems for many (``ROW_PRODUCTS``): both give the same poses."""
+    """Forward kinematics (and ``times_constant``) multiply 3x3 matrices with ``matmul`` for few problems and entry
+    by entry over the problems for many (``ROW_PRODUCTS``): both give the same poses."""
     from addon.core import kinematics
     from addon.core.transforms import exp_so3
 
@@ -270,6 +270,10 @@ def test_forward_kinematics_is_the_same_on_rows_of_frames(kind: str, monkeypatch
         poses.append(kinematics.forward_kinematics(arrays, local))
     for a, b in zip(*poses):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    monkeypatch.setattr(kinematics, "ROW_PRODUCTS", 1)
+    other = exp_so3(np.random.default_rng(6).normal(size=(30, chain.n_joints, 3)))
+    for _ in range(2):  # (the second time from the cached rows of ``local``)
+        np.testing.assert_allclose(kinematics.times_constant(local, other), local @ other, rtol=0, atol=1e-12)
 
 
 def test_hinge_rotations_from_their_precomputed_terms_and_no_cache_after_a_solve() -> None:
@@ -291,4 +295,4 @@ def test_hinge_rotations_from_their_precomputed_terms_and_no_cache_after_a_solve
     assert kinematics._hinge_terms
     tp, tr = targets_of(chain, frames, frames.q_animated)
     solve_sequence(chain, frames, tp, tr)
-    assert not kinematics._hinge_terms and not kinematics._rows_of
+    assert not kinematics._hinge_terms and not kinematics._rows_of and not kinematics._constant_rows

@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .chain import BALL, ArmChain, ChainFrames
-from .kinematics import ChainArrays, ChainPose, forward_kinematics, jacobian, local_rotations
+from .kinematics import ChainArrays, ChainPose, forward_kinematics, jacobian, local_rotations, times_constant
 from .options import SolverOptions
 from .transforms import exp_so3, rotation_log
 
@@ -165,7 +165,7 @@ class _Kernel:
         """The pose of displacements ``d`` ``(B, n_dof)`` from ``ref`` (the inverse of :meth:`difference`)."""
         ball = ref.ball
         if self.balls:
-            ball = ref.ball @ exp_so3(d[:, self.ball_cols].reshape(len(d), len(self.balls), 3))
+            ball = times_constant(ref.ball, exp_so3(d[:, self.ball_cols].reshape(len(d), len(self.balls), 3)))
         return _State(ball, np.clip(ref.theta + d[:, self.hinge_cols], self.lo, self.hi))
 
     def pose(self, arrays: ChainArrays, st: _State) -> ChainPose:
@@ -192,7 +192,8 @@ class _Kernel:
             x = np.zeros(v.shape[:2] + (3, 3))
             x[..., 0, 1], x[..., 0, 2], x[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
             x[..., 1, 0], x[..., 2, 0], x[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-            jr = np.eye(3) - a[..., None, None] * x + c[..., None, None] * (x @ x)
+            xx = v[..., :, None] * v[..., None, :] - t2[..., None, None] * np.eye(3)  # [d]x^2 = d d^T - |d|^2 I
+            jr = np.eye(3) - a[..., None, None] * x + c[..., None, None] * xx
             cols = jac[:, :, self.ball_cols].reshape(len(d), jac.shape[1], len(self.balls), 3).swapaxes(1, 2)
             jac[:, :, self.ball_cols] = (cols @ jr).swapaxes(1, 2).reshape(len(d), jac.shape[1], -1)
         return jac

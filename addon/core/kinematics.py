@@ -64,10 +64,11 @@ _hinge_terms: list = []
 
 
 def release_caches() -> None:
-    """Drop the arrays the last solve's caches hold (:data:`_hinge_terms`, :data:`_rows_of`): a solve calls it at
-    its end, so no clip's constants stay in memory after it."""
+    """Drop the arrays the last solve's caches hold (:data:`_hinge_terms`, :data:`_rows_of`, :data:`_constant_rows`):
+    a solve calls it at its end, so no clip's constants stay in memory after it."""
     _hinge_terms.clear()
     _rows_of.clear()
+    _constant_rows.clear()
 
 
 def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -108,6 +109,8 @@ ROW_PRODUCTS = 320
 #: ``[(base_r, base_p, pre_r, pre_p), their rows]``: the chain constants of the last solve, frames last (they are the
 #: same arrays on every iteration of a solve; compared by identity, never mutated in place)
 _rows_of: list = []
+#: ``[a, its rows]``: the constant of the last :func:`times_constant` (the same kind of cache)
+_constant_rows: list = []
 
 
 def forward_kinematics(arrays: ChainArrays, local: np.ndarray) -> ChainPose:
@@ -137,13 +140,7 @@ def _forward_rows(arrays: ChainArrays, local: np.ndarray) -> ChainPose:
         _rows_of[:] = [key, [last(m) for m in key]]
     base_r, base_p, pre_r, pre_p = _rows_of[1]
 
-    def mul(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        out = np.empty((3, 3, b))
-        for i in range(3):
-            for j in range(3):
-                out[i, j] = x[i, 0] * y[0, j] + x[i, 1] * y[1, j] + x[i, 2] * y[2, j]
-        return out
-
+    mul = _rows_product
     loc = last(local)  # (n, 3, 3, B); pre_r likewise, pre_p (n, 3, B)
     rot = np.empty((n, 3, 3, b))
     pos = np.empty((n, 3, b))
@@ -154,6 +151,28 @@ def _forward_rows(arrays: ChainArrays, local: np.ndarray) -> ChainPose:
         rot[k], pos[k] = r, p
     end = p + (r * np.asarray(arrays.end, dtype=np.float64)[None, :, None]).sum(axis=1)
     return ChainPose(np.moveaxis(rot, -1, 0), np.moveaxis(pos, -1, 0), np.moveaxis(end, -1, 0))
+
+
+def _rows_product(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``x @ y`` for 3x3 matrices stored as rows over the problems, ``(3, 3, ...)``: nine entries, each three
+    products over all problems at once."""
+    out = np.empty(np.broadcast_shapes(x.shape, y.shape))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = x[i, 0] * y[0, j] + x[i, 1] * y[1, j] + x[i, 2] * y[2, j]
+    return out
+
+
+def times_constant(a: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``a @ m`` for stacks of 3x3 matrices ``(B, k, 3, 3)`` where ``a`` is the same array on every iteration of a
+    solve (the reference motion's rotations): from ROW_PRODUCTS matrices on, as rows over the problems, ``a``
+    converted once (compared by identity, never mutated in place)."""
+    if a.shape[0] * max(a.shape[1], 1) < ROW_PRODUCTS or a.ndim != 4:
+        return a @ m
+    if not (_constant_rows and _constant_rows[0] is a):
+        _constant_rows[:] = [a, np.ascontiguousarray(np.moveaxis(a, (-2, -1), (0, 1)))]
+    rows = _rows_product(_constant_rows[1], np.ascontiguousarray(np.moveaxis(m, (-2, -1), (0, 1))))
+    return np.moveaxis(rows, (0, 1), (-2, -1))
 
 
 def world_axes(chain: ArmChain, pose: ChainPose) -> np.ndarray:
