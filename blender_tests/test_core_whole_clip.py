@@ -292,7 +292,7 @@ def test_hinge_rotations_from_their_precomputed_terms_and_no_cache_after_a_solve
         product = arrays.fixed[:, k] @ axis_angle_matrix(chain.hinge_axes[k], theta[:, h])
         np.testing.assert_allclose(local[:, k], product, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(local[:, :2], ball)
-    assert kinematics._hinge_terms
+    assert "hinge terms" in kinematics._derived
     tp, tr = targets_of(chain, frames, frames.q_animated)
     solve_sequence(chain, frames, tp, tr)
-    assert not kinematics._hinge_terms and not kinematics._rows_of and not kinematics._constant_rows
+    assert not kinematics._derived

@@ -7,11 +7,13 @@ units (:class:`ChainArrays`), local rotations from ball matrices and hinge angle
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 
 from .chain import BALL, ArmChain, ChainFrames
+from .transforms import skew
 
 __all__ = ["ChainArrays", "chain_arrays", "ChainPose", "local_rotations", "forward_kinematics", "world_axes",
            "jacobian"]
@@ -58,17 +60,23 @@ class ChainPose(NamedTuple):
     end: np.ndarray
 
 
-#: ``[(fixed, hinge_axes), {k: (fixed [a]x, fixed [a]x^2)}]``: the hinge terms of the last solve's chain (the same
-#: arrays on every iteration of a solve; compared by identity, never mutated in place)
-_hinge_terms: list = []
+#: what a solve derives once from its constant arrays (the same objects on every iteration; never mutated in
+#: place): name -> (the arrays it came from, what was derived). A solve empties it at its end (:func:`release_caches`)
+_derived: dict[str, tuple[tuple, object]] = {}
+
+
+def _once(name: str, sources: tuple, make: Callable[[], object]) -> object:
+    """``make()``, computed again only when ``sources`` are not the very arrays of the last call with ``name``."""
+    last = _derived.get(name)
+    if last is None or len(last[0]) != len(sources) or any(a is not b for a, b in zip(last[0], sources)):
+        last = _derived[name] = (sources, make())
+    return last[1]
 
 
 def release_caches() -> None:
-    """Drop the arrays the last solve's caches hold (:data:`_hinge_terms`, :data:`_rows_of`, :data:`_constant_rows`):
-    a solve calls it at its end, so no clip's constants stay in memory after it."""
-    _hinge_terms.clear()
-    _rows_of.clear()
-    _constant_rows.clear()
+    """Drop what the kinematics derived for the last solve: a solve calls it at its end, so no clip's constants
+    stay in memory after it."""
+    _derived.clear()
 
 
 def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -79,16 +87,17 @@ def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, thet
         theta: ``(B, n_hinge)`` hinge angles, radians.
     """
     out = np.empty(arrays.fixed.shape)
-    if not (_hinge_terms and _hinge_terms[0][0] is arrays.fixed and _hinge_terms[0][1] is chain.hinge_axes):
+
+    def hinge_terms() -> dict[int, tuple[np.ndarray, np.ndarray]]:
         # fixed @ Rot(a, t) = fixed + sin t (fixed [a]x) + (1 - cos t) (fixed [a]x^2): the products once a solve
-        terms = {}
+        out = {}
         for k, t in enumerate(chain.joint_types):
             if t != BALL:
-                a = np.asarray(chain.hinge_axes[k], dtype=np.float64)
-                skew = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-                terms[k] = (arrays.fixed[:, k] @ skew, arrays.fixed[:, k] @ (skew @ skew))
-        _hinge_terms[:] = [(arrays.fixed, chain.hinge_axes), terms]
-    terms = _hinge_terms[1]
+                k_a = skew(np.asarray(chain.hinge_axes[k], dtype=np.float64))
+                out[k] = (arrays.fixed[:, k] @ k_a, arrays.fixed[:, k] @ (k_a @ k_a))
+        return out
+
+    terms = _once("hinge terms", (arrays.fixed, chain.hinge_axes), hinge_terms)
     b = h = 0
     for k, t in enumerate(chain.joint_types):
         if t == BALL:
@@ -106,11 +115,6 @@ def local_rotations(chain: ArmChain, arrays: ChainArrays, ball: np.ndarray, thet
 #: (frames last): numpy's stacked 3x3 ``matmul`` costs ~90 ns a matrix; measured for a 4-joint chain, the entries
 #: are as fast at 300 frames, 1.8x faster at 900, 3.6x at 3,228 and 4.7x at 10,000, slower for fewer (a drag)
 ROW_PRODUCTS = 320
-#: ``[(base_r, base_p, pre_r, pre_p), their rows]``: the chain constants of the last solve, frames last (they are the
-#: same arrays on every iteration of a solve; compared by identity, never mutated in place)
-_rows_of: list = []
-#: ``[a, its rows]``: the constant of the last :func:`times_constant` (the same kind of cache)
-_constant_rows: list = []
 
 
 def forward_kinematics(arrays: ChainArrays, local: np.ndarray) -> ChainPose:
@@ -136,9 +140,7 @@ def _forward_rows(arrays: ChainArrays, local: np.ndarray) -> ChainPose:
         return np.ascontiguousarray(np.moveaxis(m, 0, -1))
 
     key = (arrays.base_r, arrays.base_p, arrays.pre_r, arrays.pre_p)
-    if not (_rows_of and all(a is b for a, b in zip(_rows_of[0], key))):  # (a solve's chain constants: once)
-        _rows_of[:] = [key, [last(m) for m in key]]
-    base_r, base_p, pre_r, pre_p = _rows_of[1]
+    base_r, base_p, pre_r, pre_p = _once("chain rows", key, lambda: [last(m) for m in key])
 
     mul = _rows_product
     loc = last(local)  # (n, 3, 3, B); pre_r likewise, pre_p (n, 3, B)
@@ -169,9 +171,8 @@ def times_constant(a: np.ndarray, m: np.ndarray) -> np.ndarray:
     converted once (compared by identity, never mutated in place)."""
     if a.shape[0] * max(a.shape[1], 1) < ROW_PRODUCTS or a.ndim != 4:
         return a @ m
-    if not (_constant_rows and _constant_rows[0] is a):
-        _constant_rows[:] = [a, np.ascontiguousarray(np.moveaxis(a, (-2, -1), (0, 1)))]
-    rows = _rows_product(_constant_rows[1], np.ascontiguousarray(np.moveaxis(m, (-2, -1), (0, 1))))
+    rows_a = _once("constant rows", (a,), lambda: np.ascontiguousarray(np.moveaxis(a, (-2, -1), (0, 1))))
+    rows = _rows_product(rows_a, np.ascontiguousarray(np.moveaxis(m, (-2, -1), (0, 1))))
     return np.moveaxis(rows, (0, 1), (-2, -1))
 
 

@@ -10,6 +10,7 @@ from .chain import BALL
 from .kernel import _Kernel
 from .kinematics import ChainArrays
 from .options import SolverOptions
+from .transforms import skew
 
 #: targets beyond the reach are eased to at most this share of it inside (the knee's asymptote, see :func:`_reach`)
 REACH_MARGIN = 0.003
@@ -53,7 +54,7 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     last = tail[-1]
     a2, e = k.chain.hinge_axes[last], np.asarray(arrays.end, dtype=np.float64)
     along = (e @ a2) * a2
-    c = arrays.pre_r[:, last] @ arrays.fixed[:, last] @ np.stack([along, e - along, _skew(a2) @ e], axis=1)
+    c = arrays.pre_r[:, last] @ arrays.fixed[:, last] @ np.stack([along, e - along, skew(a2) @ e], axis=1)
     c[:, :, 0] += arrays.pre_p[:, last]
     gram = np.swapaxes(c, 1, 2) @ c  # (F, 3, 3): c_i . c_j
     if len(tail) == 2:  # the hinge before it: its axis a_1 and q = R_1^T p_1 (R_1 = pre_r fixed of its joint)
@@ -61,7 +62,7 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
         p1, a1 = arrays.pre_p[:, j], k.chain.hinge_axes[j]
         q = (np.swapaxes(arrays.pre_r[:, j] @ arrays.fixed[:, j], 1, 2) @ p1[:, :, None])[..., 0]
         qa = q @ a1
-        w = np.stack([q - qa[:, None] * a1, q @ _skew(a1), np.broadcast_to(a1, q.shape)], axis=1)
+        w = np.stack([q - qa[:, None] * a1, q @ skew(a1), np.broadcast_to(a1, q.shape)], axis=1)
         dots = w @ c  # (F, 3, 3): q_perp . c_i, -(a_1 x q) . c_i, a_1 . c_i
 
     def lengths(t: np.ndarray) -> np.ndarray:
@@ -98,11 +99,6 @@ def _reach_length(k: _Kernel, arrays: ChainArrays) -> np.ndarray:
     if key is not None:
         _last_single[:] = [(key, out.copy())]
     return out
-
-
-def _skew(a: np.ndarray) -> np.ndarray:
-    """``[a]x``: ``_skew(a) @ v = a x v``, and ``v @ _skew(a) = -(a x v)``."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
 def _reach(k: _Kernel, arrays: ChainArrays, tp: np.ndarray, opts: SolverOptions

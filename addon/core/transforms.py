@@ -14,6 +14,7 @@ import numpy as np
 __all__ = [
     "AXES",
     "axis_rotation",
+    "skew",
     "euler_to_matrix",
     "matrix_to_euler",
     "blender_euler_order",
@@ -230,6 +231,11 @@ _MINUS_R, _MINUS_C = np.array([0, 2, 1]), np.array([1, 0, 2])
 _PLUS_R, _PLUS_C = np.array([1, 0, 2]), np.array([0, 2, 1])
 
 
+def skew(a: np.ndarray) -> np.ndarray:
+    """``[a]x`` ``(3, 3)`` of one vector ``(3,)``: ``skew(a) @ v = a x v`` (and ``v @ skew(a) = v x a``)."""
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]], dtype=np.float64)
+
+
 def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """``Rot(a, theta)`` ``(..., 3, 3)`` for unit axes ``(..., 3)`` (or one ``(3,)`` axis) and angles ``(...)``.
 
@@ -240,7 +246,7 @@ def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     t = np.asarray(angle, dtype=np.float64)
     if a.shape != (3,):
         return exp_so3(a * t[..., None])
-    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    k = skew(a)
     return np.eye(3) + np.sin(t)[..., None, None] * k + (1.0 - np.cos(t))[..., None, None] * (k @ k)
 
 
