@@ -22,28 +22,11 @@ __all__ = ["bake_clip", "addon_identity"]
 
 
 def _hand_path(obj: bpy.types.Object, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World tail positions ``(F, 3)`` and rotations ``(F, 3, 3)`` of the chain's hand, on the original motion.
+    """World tail positions ``(F, 3)`` and rotations ``(F, 3, 3)`` of the chain's hand, on the original motion
+    (``blender.rig.hand_path``: from the keys, which alone pose a fresh import's hand)."""
+    from .blender import rig
 
-    Evaluated from the keys (a fresh import has no constraints or drivers), with Blender's pose relation
-    ``pose(b) = pose(parent) @ rest(parent)^-1 @ rest(b) @ basis(b)`` down the bones from the root to
-    the hand: ~100x faster than a ``frame_set`` loop, and the same values.
-    """
-    from .blender import rig, sampling
-    from .core.chain import pose_matrices
-
-    hand = rig.resolve_chain(obj).hand
-    bones = obj.data.bones
-    path = [hand]
-    while bones[path[-1]].parent is not None:
-        path.append(bones[path[-1]].parent.name)
-    path.reverse()
-    basis = sampling.pose_basis_matrices(obj, path, frames)  # (F, B, 4, 4)
-    rests = np.array([bones[n].matrix_local for n in path], dtype=np.float64)
-    pose = np.array(obj.matrix_world) @ pose_matrices(rests, basis)[:, -1]
-    tail = pose @ np.array([0.0, bones[hand].length, 0.0, 1.0])
-    rot = pose[:, :3, :3]
-    rot = rot / np.linalg.norm(rot, axis=1, keepdims=True)  # drop object / bone scale
-    return tail[:, :3], rot
+    return rig.hand_path(bpy.context.scene, obj, rig.resolve_chain(obj), np.asarray(frames, dtype=np.float64))
 
 
 def _clip_path(template: str, clip: Path) -> Path:
