@@ -44,28 +44,27 @@ def _args() -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def _chain_turns(obj: bpy.types.Object, bones: list[str], frames: np.ndarray) -> np.ndarray:
-    """``(F, bones, 3, 3)`` each chain bone's pose matrix rotation per frame, as Blender evaluates it."""
-    scene = bpy.context.scene
-    out = []
-    for f in frames:
-        scene.frame_set(int(f))
-        out.append([np.array(obj.pose.bones[b].matrix.to_3x3().normalized()) for b in bones])
-    return np.array(out)
+def _chain_pose(obj: bpy.types.Object, bones: list[str], frames: np.ndarray) -> np.ndarray:
+    """``(F, bones, 4, 4)`` each bone's world matrix per frame, as Blender evaluates it (one ``frame_set`` loop)."""
+    from addon.blender import sampling
+
+    worlds, pose, _basis = sampling.sample_scene(bpy.context.scene, frames, [obj], obj, bones)
+    return worlds[:, :1] @ pose
 
 
-def _turns_deg(rot: np.ndarray) -> np.ndarray:
+def _turns_deg(world: np.ndarray) -> np.ndarray:
     """``(F - 1, bones)`` each bone's turn from one frame to the next, degrees."""
-    rel = np.swapaxes(rot[:-1], -1, -2) @ rot[1:]
-    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    return np.degrees(np.arccos(cos))
+    from addon.core.transforms import rotation_angle
+
+    rot = world[..., :3, :3] / np.linalg.norm(world[..., :3, :3], axis=-2, keepdims=True)
+    return np.degrees(rotation_angle(rot[:-1], rot[1:]))
 
 
 def main() -> None:
     args = _args()
     import addon
     from addon.blender import animation
-    from addon.blender.rig import resolve_chain
+    from addon.blender.rig import hand_path, resolve_chain
     from addon.blender.solve import last_report
 
     if not hasattr(bpy.types.Object, "mocap_ik"):
@@ -79,18 +78,13 @@ def main() -> None:
     rig = resolve_chain(obj)
     scene = bpy.context.scene
     frames = np.arange(scene.frame_start, scene.frame_end + 1)
-    hand, shoulder = obj.pose.bones[rig.hand], obj.pose.bones[rig.ik_bones[-3]]
     bones = list(rig.ik_bones)
-    pos, rot = [], []
-    for f in frames:
-        scene.frame_set(int(f))
-        tail = np.array(obj.matrix_world @ hand.tail)
-        head = np.array(obj.matrix_world @ shoulder.head)
-        pos.append(tail + args.beyond * (tail - head) / np.linalg.norm(tail - head))
-        m = np.array((obj.matrix_world @ hand.matrix).to_3x3())
-        rot.append(m / np.linalg.norm(m, axis=0))
-    animation.key_transform_path(obj.mocap_ik.target, frames, np.array(pos), np.array(rot), name="FarPath")
-    motion_turns = _turns_deg(_chain_turns(obj, bones, frames))
+    tail, rot = hand_path(scene, obj, rig, frames.astype(np.float64))
+    head = _chain_pose(obj, [rig.ik_bones[-3]], frames)[:, 0, :3, 3]  # the shoulder
+    out = tail - head
+    pos = tail + args.beyond * out / np.linalg.norm(out, axis=1, keepdims=True)
+    animation.key_transform_path(obj.mocap_ik.target, frames, pos, rot, name="FarPath")
+    motion_turns = _turns_deg(_chain_pose(obj, bones, frames))
     motion_turn = float(motion_turns.max())
     seconds = []
     for _ in range(max(1, args.repeat)):
@@ -98,11 +92,12 @@ def main() -> None:
         with quiet():
             assert bpy.ops.mocap_ik.bake(frame_start=int(frames[0]), frame_end=int(frames[-1])) == {'FINISHED'}
         seconds.append(time.perf_counter() - t0)
-        report = last_report(obj)
-        turns = _turns_deg(_chain_turns(obj, bones, frames))
-        baked_turn = float(turns.max())
-        with quiet():
-            assert bpy.ops.mocap_ik.restore_original() == {'FINISHED'}
+        if len(seconds) < max(1, args.repeat):
+            with quiet():
+                assert bpy.ops.mocap_ik.restore_original() == {'FINISHED'}
+    report = last_report(obj)  # (the last bake, still on the armature)
+    turns = _turns_deg(_chain_pose(obj, bones, frames))
+    baked_turn = float(turns.max())
     median = statistics.median(seconds)
     out_of_reach = len(report["unreachable_frames"])
     line = (f"{args.chain}, {len(frames)} frames, target {args.beyond * 100:.0f} cm beyond the hand path: bake "
