@@ -15,7 +15,6 @@ Not a test: it exits 0 once it ran.
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import sys
 import time
@@ -29,7 +28,7 @@ import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/common.py, also under blender --python
-from common import doc_header, quiet, write_doc_section  # noqa: E402
+from common import quiet, write_bench_doc  # noqa: E402
 
 SAMPLE = ROOT / "sample_bvh" / "trial001_like_reach.bvh"
 
@@ -108,13 +107,7 @@ def main() -> None:
                         f"{motion_turns[:, i].max():.2f})" for i, b in enumerate(bones)))
     print(line)
     if args.doc:
-        load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-        command = "python3 build.py bench far -- " + " ".join(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv
-                                                               else sys.argv[1:])
-        body = "\n".join(["## bench far", "", doc_header(command) + f"; load average {load} at the end.", "",
-                          line + ". The issue asks for this bake in under 1.5 s."])
-        write_doc_section(ROOT / "docs" / "benchmarks.md", "bench far", body)
-        print("wrote docs/benchmarks.md (bench far)")
+        write_bench_doc("far", [line + ". The issue asks for this bake in under 1.5 s."])
 
 
 if __name__ == "__main__":

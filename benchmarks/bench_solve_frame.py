@@ -145,18 +145,11 @@ def main() -> None:
             print(f"{chain:9s} orient={int(CASES.get(chain, False))} mode={_mode():7s} {k:38s} {v:9.1f}{unit}")
             rows.append((chain, int(CASES.get(chain, False)), k, f"{v:.1f}{unit}"))
     if "--doc" in sys.argv[1:]:
-        import os
-
         sys.path.insert(0, str(Path(__file__).resolve().parent))
-        from common import doc_header, write_doc_section
+        from common import write_bench_doc
 
-        command = "python3 build.py bench solve_frame -- " + " ".join(sys.argv[1:])
-        load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-        body = ["## bench solve_frame", "", doc_header(command) + f"; load average {load} at the end.", "",
-                "| chain | orientation | measure | median |", "|---|---|---|---|"]
-        body += [f"| {c} | {o} | {k} | {v} |" for c, o, k, v in rows]
-        write_doc_section(ROOT / "docs" / "benchmarks.md", "bench solve_frame", "\n".join(body))
-        print("wrote docs/benchmarks.md (bench solve_frame)")
+        write_bench_doc("solve_frame", ["| chain | orientation | measure | median |", "|---|---|---|---|",
+                                        *(f"| {c} | {o} | {k} | {v} |" for c, o, k, v in rows)])
 
 
 if __name__ == "__main__":

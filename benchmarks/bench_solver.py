@@ -183,21 +183,14 @@ def main() -> None:
         print(f"{r[0]:36} {r[1]:9} {r[2]:6d} {r[3]:10.1f} {r[4]:9.1f} {r[5]:7.1f} {r[6]:7.1f} {r[7]:9.2g} {r[8]:9.2g} "
               f"{r[9]:9.2f}")
     if args.doc:
-        import os
-
         sys.path.insert(0, str(Path(__file__).resolve().parent))
-        from common import doc_header, write_doc_section
+        from common import write_bench_doc
 
-        command = "python3 build.py bench solver -- " + " ".join(sys.argv[1:])
-        load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-        body = ["## bench solver", "", doc_header(command) + f"; load average {load} at the end.", "",
-                "| case | start | frames | us a frame | CPU us a frame | median iterations | converged | max mm | "
-                "max deg | largest jump deg |", "|---|---|---|---|---|---|---|---|---|---|"]
-        body += [f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.1f}% | {r[7]:.2g} | "
-                 f"{r[8]:.2g} | {r[9]:.2f} |".replace("nan%", "-").replace("nan", "-") for r in rows]
-        doc = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
-        write_doc_section(doc, "bench solver", "\n".join(body))
-        print("wrote docs/benchmarks.md (bench solver)")
+        write_bench_doc("solver", [
+            "| case | start | frames | us a frame | CPU us a frame | median iterations | converged | max mm | "
+            "max deg | largest jump deg |", "|---|---|---|---|---|---|---|---|---|---|",
+            *(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.1f}% | {r[7]:.2g} | "
+              f"{r[8]:.2g} | {r[9]:.2f} |".replace("nan%", "-").replace("nan", "-") for r in rows)])
 
 
 if __name__ == "__main__":

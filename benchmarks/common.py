@@ -74,3 +74,18 @@ def write_doc_section(path: os.PathLike[str] | str, key: str, body: str) -> None
         text = text.rstrip() + "\n\n" + block + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
+
+
+def write_bench_doc(name: str, lines: list[str]) -> None:
+    """Write the section ``bench NAME`` of docs/benchmarks.md: its heading, the command as run (``sys.argv``), the
+    provenance (:func:`doc_header`), the load average at the end, then ``lines``."""
+    import sys
+    from pathlib import Path
+
+    argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    command = f"python3 build.py bench {name} -- " + " ".join(argv)
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    body = [f"## bench {name}", "", doc_header(command) + f"; load average {load} at the end.", "", *lines]
+    write_doc_section(Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md", f"bench {name}",
+                      "\n".join(body))
+    print(f"wrote docs/benchmarks.md (bench {name})")
