@@ -280,9 +280,11 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float | np.ndarray, 
             total = own.sum() + sm.sum()
             sm_t = np.where(np.isfinite(sm_t), sm_t, np.inf)
             better = _shares(own_t, sm_t) < _shares(own, sm)
-            mixed = np.where(better[:, None], trial, d)
-            sm_m = _smoothness(k, p, mixed)
-            own_m = np.where(better, own_t, own)
+            if better.all():  # (the mixed step is the whole step)
+                own_m, sm_m = own_t, sm_t
+            else:
+                sm_m = _smoothness(k, p, np.where(better[:, None], trial, d))
+                own_m = np.where(better, own_t, own)
             if better.any() and own_m.sum() + sm_m.sum() < total:
                 keep = better
                 lam = np.where(better, np.maximum(lam * 0.3, floor), np.minimum(lam * 4.0, 1e4))
@@ -298,7 +300,7 @@ def _minimise(k: _Kernel, p: _Problem, d: np.ndarray, lam0: float | np.ndarray, 
                 model = None
                 d = np.where(keep[:, None], trial, d)
                 own, sm = own_m, sm_m
-                ev = _select(keep, ev_t, ev)
+                ev = ev_t if keep.all() else _select(keep, ev_t, ev)
             new_total = float(own.sum() + sm.sum())
             history.append(new_total)
             # done: every frame settled (its last step below ``stop``) or stalled (damped to the cap)
