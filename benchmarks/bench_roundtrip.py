@@ -13,20 +13,22 @@ The scenarios and the pass rules are those of ../shared/DESIGN.md:
 * edit, rest, overreach: by default run in this process through ``blender_tests/roundtrip_cases.py`` (the
   tests' version of the round trips, on the anatomical chain's bones), ``--frames`` frames from each clip's start;
 * window (the edit window: the hand pinned for 1 s with 0.1 s blends a third into the clip, ``add_edit`` +
-  ``bake_edits``): the judge's own script, ``../shared/tools/roundtrip/edit_window.py``, run on one clip at a
-  time (benchmarks/judge.py), so it is judged exactly as ``run.sh window`` judges it: whole clips of at least
-  120 frames (``--frames`` does not apply), both chains. Skipped with a message when ../shared/tools is absent.
+  ``bake_edits``): the judge's own script, ``../shared/tools/roundtrip/edit_window.py``, run on the whole folder
+  in one process (benchmarks/judge.py), so it is judged exactly as ``run.sh window`` judges it: whole clips of at
+  least 120 frames (``--frames`` does not apply), both chains. Skipped with a message when ../shared/tools is
+  absent.
 
 ``--judge`` runs our side of every scenario through the judge's scripts instead (cd_edit.py, cd_roundtrip.py,
-edit_window.py), one clip at a time, as ``../shared/tools/roundtrip/run.sh`` does.
+edit_window.py), each on the whole folder in one process, as ``../shared/tools/roundtrip/run.sh`` does.
 
 ``--native`` (implies ``--judge``) bakes each clip's case a second time with Blender's own tools: the judge's
 stand-in ``../shared/tools/roundtrip/native/addon`` (loaded at run time, never copied) puts Blender's BVH
 importer, its IK constraint (Legacy solver, the clavicle locked on THORAX) and ``nla.bake`` with visual keying
 of only the chain's bones behind the same operator names, as ``NATIVE=1 run.sh`` runs it. Both sides run the same
-judge script on the same clip and frames, in fresh processes started the same way, one after the other per clip
-(which side goes first alternates), and are scored by the same code; each row prints both sides' pass and bake
-seconds, each scenario its totals and the speed ratio. Settings given here (``--mode``) are set on our side only.
+judge script on the same folder and frames, each in one fresh process started the same way, one after the other
+per scenario (which side goes first alternates), and are scored by the same code; each row prints both sides'
+pass and bake seconds, each scenario its totals and the speed ratio. Settings given here (``--mode``) are set on
+our side only.
 
 ``--doc`` writes the totals and the rows into docs/benchmarks.md (its section for this kind of run).
 """
@@ -206,7 +208,8 @@ def main() -> int:
     if not scenarios:
         return 2
     if use_judge:
-        notes.append("our side run through the judge's scripts (../shared/tools/roundtrip), one clip at a time")
+        notes.append("our side run through the judge's scripts (../shared/tools/roundtrip) as run.sh runs them: a "
+                     "scenario's whole folder in one process")
     else:
         notes.append("edit, rest, overreach: our side through blender_tests/roundtrip_cases.py, in one process")
     if "window" in scenarios:
@@ -214,8 +217,8 @@ def main() -> int:
                      "apply); its frames are the window's, its seconds those of mocap_ik.bake_edits")
     if native:
         notes.append("Blender: the judge's stand-in (../shared/tools/roundtrip/native: Blender's BVH importer, IK "
-                     "constraint, nla.bake of the chain's bones), the same judge script and clip, run beside ours "
-                     "per clip; speed = Blender's bake seconds / ours on the rows both baked")
+                     "constraint, nla.bake of the chain's bones), the same judge script and folder in one process, run "
+                     "after or before ours per scenario; speed = Blender's bake seconds / ours on the rows both baked")
         notes.append("the stand-in leaves the scene at 24 fps where ours sets the clip's frame rate, so on clips not "
                      "at 24 fps the judge's edit waves (2 s) and its 1 s window span other frames on Blender's side "
                      "(as with NATIVE=1 run.sh); where the two sides bake different frames the speed is per frame")
@@ -236,20 +239,20 @@ def main() -> int:
         header += f" | {'Blender':4} {'within':>7} {'ratio':>6} {'max mm':>9} {'bake s':>7} | speed"
     print(header, flush=True)
     totals = Totals()
-    turn = 0
+    # the judge's scripts run each scenario on the whole folder in one process per side, as run.sh does (which side
+    # goes first alternates from scenario to scenario, so neither always gets the fresher machine)
+    judged: dict[tuple[str, str], dict[str, dict[str, Row]]] = {}
+    for turn, scenario in enumerate(s for s in scenarios if use_judge or s == "window"):
+        sides = ["ours", "blender"] if native else ["ours"]
+        for side in (reversed(sides) if turn % 2 else sides):
+            for r in judge.run_corpus(scenario, files, side, args.frames, settings if side == "ours" else None):
+                judged.setdefault((r.clip, scenario), {}).setdefault(side, {})[r.chain] = r
     for path in files:
         for scenario in scenarios:
-            by_side: dict[str, dict[str, Row]] = {}
             if use_judge or scenario == "window":
-                sides = ["ours", "blender"] if native else ["ours"]
-                if turn % 2:
-                    sides.reverse()  # alternate which side runs first, so neither always gets the fresher machine
-                turn += 1
-                for side in sides:
-                    rows = judge.run_clip(scenario, path, side, args.frames, settings if side == "ours" else None)
-                    by_side[side] = {r.chain: r for r in rows}
+                by_side = judged.get((path.name, scenario), {})
             else:
-                by_side["ours"] = {c: _in_process(path, c, scenario, args.frames, settings) for c, _r in CHAINS}
+                by_side = {"ours": {c: _in_process(path, c, scenario, args.frames, settings) for c, _r in CHAINS}}
             chains = [c for c, _r in CHAINS if any(c in rows for rows in by_side.values())]
             if not chains and scenario == "window":
                 print(f"{path.stem[:34]:34} {'':8} {scenario:9} (not judged: fewer than 120 frames)", flush=True)

@@ -1,20 +1,23 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The judge's round-trip scripts (``../shared/tools/roundtrip``) run on one clip at a time, for ``bench roundtrip``.
+"""The judge's round-trip scripts (``../shared/tools/roundtrip``) run on a folder of clips, for ``bench roundtrip``.
 
 The scripts are third-party reference, not part of the project: they are loaded at run time from ``../shared``
-when it is there, never copied. Each call of :func:`run_clip` runs one of them (``cd_edit.py`` for edit and
-overreach, ``cd_roundtrip.py`` for rest, ``edit_window.py`` for window) in a fresh Python with bpy, on a folder
-holding only that clip, from the directory whose ``./addon`` it loads (as ``run.sh`` does): this checkout for our
-add-on, ``native/`` for the judge's stand-in that puts Blender's own IK constraint + ``nla.bake`` (visual keying)
-behind the same operator names (what ``run.sh`` does with ``NATIVE=1``). Both sides therefore get the same
-scenario code, the same random perturbation (the scripts seed their generator at start, and every run starts
-with this clip), the same frames and the same scoring, in processes started the same way.
+when it is there, never copied. Each call of :func:`run_corpus` runs one of them (``cd_edit.py`` for edit and
+overreach, ``cd_roundtrip.py`` for rest, ``edit_window.py`` for window) in a fresh Python with bpy on a folder of
+clips, from the directory whose ``./addon`` it loads, as ``run.sh`` does: every clip of the folder in that one
+process, in the folder's order. ``./addon`` is this checkout for our add-on, ``native/`` for the judge's stand-in
+that puts Blender's own IK constraint + ``nla.bake`` (visual keying) behind the same operator names (what
+``run.sh`` does with ``NATIVE=1``). Both sides therefore get the same scenario code, the same random perturbation
+(the scripts seed their generator at start and draw from it in the same order on both sides), the same frames and
+the same scoring, in processes started the same way. :func:`run_clip` runs one clip alone (a fresh process for it:
+its first bake pays what a process pays once, which the judge pays once per folder).
 
 The scripts time ``mocap_ik.bake`` themselves (``bake_s``) but not ``mocap_ik.bake_edits``; so the subprocess runs
 this file as a shim (``python judge.py SCRIPT ARGS``) that puts a thin proxy in front of ``bpy.ops`` before running
 the script: it times every ``bake`` and ``bake_edits`` call (wall clock around the operator call alone, as the
-scripts do), logs it to a file, and, for our side, sets the bench's solver settings (``--mode``) on the active
-armature's ``mocap_ik`` right before the bake, as a user sets them in the Solver panel. Nothing else is changed.
+scripts do), logs it to a file with the armature's name (the clip's: both importers name it after the file), and,
+for our side, sets the bench's solver settings (``--mode``) on the active armature's ``mocap_ik`` right before the
+bake, as a user sets them in the Solver panel. Nothing else is changed.
 The scripts' folder can be given as ``$MOCAP_IK_ROUNDTRIP_DIR`` (for a checkout that is not beside ../shared).
 """
 
@@ -84,7 +87,14 @@ def missing(side: str = "ours") -> str | None:
 
 def run_clip(scenario: str, clip: Path, side: str, max_frames: int, settings: dict | None = None,
              timeout: float = 7200.0) -> list[Row]:
-    """Run the judge's script of ``scenario`` on ``clip`` alone, for ``side``; one :class:`Row` per chain judged.
+    """:func:`run_corpus` on ``clip`` alone (in a process of its own)."""
+    return run_corpus(scenario, [clip], side, max_frames, settings, timeout)
+
+
+def run_corpus(scenario: str, clips: list[Path], side: str, max_frames: int, settings: dict | None = None,
+               timeout: float = 7200.0) -> list[Row]:
+    """Run the judge's script of ``scenario`` on the folder of ``clips`` in one process, for ``side``, as ``run.sh``
+    does; one :class:`Row` per clip and chain judged, in the script's order.
 
     The window round trip judges whole clips of at least 120 frames (``max_frames`` is not used there, as in
     ``run.sh``) and returns no row for a shorter clip.
@@ -95,7 +105,8 @@ def run_clip(scenario: str, clip: Path, side: str, max_frames: int, settings: di
     try:
         corpus = tmp / "corpus"
         corpus.mkdir()
-        (corpus / clip.name).symlink_to(clip.resolve())
+        for clip in clips:
+            (corpus / clip.name).symlink_to(clip.resolve())
         log = tmp / "ops.jsonl"
         env = dict(os.environ, CORPORA=str(corpus), TMPDIR=str(tmp), **{OPS_LOG_ENV: str(log)})
         env.pop("MODE", None)
@@ -114,21 +125,34 @@ def run_clip(scenario: str, clip: Path, side: str, max_frames: int, settings: di
         ops = [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.exists() else []
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    rows = _parse_window(out, side, clip.name) if scenario == "window" else _parse_json(out, side, scenario)
+    if scenario == "window":
+        rows = [r for clip in clips for r in _parse_window(out, side, clip.name)]
+    else:
+        rows = _parse_json(out, side, scenario)
     timed = {}
-    for op in ops:  # the last timed call per chain (each script bakes each chain once)
-        timed[op["chain"]] = op
+    for op in ops:  # the last timed call per clip and chain (each script bakes each chain of a clip once)
+        timed[(op.get("clip", ""), op["chain"])] = op
     for row in rows:
-        op = timed.get(row.chain)
+        op = timed.get((_armature_name(row.clip), row.chain))
         if op is not None:
             row.seconds, row.frames = float(op["seconds"]), int(op["frames"])
             if op.get("error") and not row.note:
                 row.note = op["error"]
-    if not rows and (code not in (0, 1) or scenario != "window"):
-        tail = " ".join((err or out or "").strip().splitlines()[-3:])[-300:]
-        rows = [Row(side, clip.name, chain, scenario, False, note=f"judge script failed (exit {code}): {tail}")
-                for chain in CHAINS]
+    judged = {r.clip for r in rows}
+    for clip in clips:
+        if clip.name not in judged and (code not in (0, 1) or scenario != "window"):
+            tail = " ".join((err or out or "").strip().splitlines()[-3:])[-300:]
+            rows += [Row(side, clip.name, chain, scenario, False, note=f"judge script failed (exit {code}): {tail}")
+                     for chain in CHAINS]
     return rows
+
+
+def _armature_name(clip: str) -> str:
+    """The name both importers give the armature of ``clip``: ``bpy.path.display_name_from_filepath`` (the file's
+    name without its extension), cut to Blender's 63 bytes."""
+    import bpy
+
+    return bpy.path.display_name_from_filepath(clip).encode()[:63].decode(errors="ignore")
 
 
 def _text(data: bytes | str | None) -> str:
@@ -204,6 +228,7 @@ def _shim(argv: list[str]) -> int:
             for key, value in settings.items():
                 setattr(props, key, value)
             chain = getattr(props, "chain", "?")
+            clip = re.sub(r"\.\d{3}$", "", obj.name) if obj is not None else ""  # (a name taken gets a .001)
             if name == "bake_edits":
                 frames = sum(int(e.frame_end) - int(e.frame_start) + 1 for e in props.edits) if props else 0
             else:
@@ -222,8 +247,8 @@ def _shim(argv: list[str]) -> int:
                 seconds = time.perf_counter() - t0
                 if log_path:
                     with open(log_path, "a") as fh:
-                        fh.write(json.dumps(dict(op=name, chain=chain, frames=frames, seconds=seconds, error=error,
-                                                 mode=getattr(props, "mode", None))) + "\n")
+                        fh.write(json.dumps(dict(op=name, chain=chain, clip=clip, frames=frames, seconds=seconds,
+                                                 error=error, mode=getattr(props, "mode", None))) + "\n")
         return call
 
     class _Submodule:
