@@ -229,3 +229,23 @@ def test_what_the_add_on_keeps_on_an_armature_is_typed_not_json(capsys):
     assert "last_bake.findings" in found and "source.hierarchy" in found, sorted(found)
     looks_like_json = {k: v[:40] for k, v in found.items() if v.lstrip()[:1] in ("{", "[")}
     assert not looks_like_json, looks_like_json
+
+
+@requires_bpy
+@pytest.mark.parametrize("mode", MODES)
+def test_frames_whose_rotation_the_chain_cannot_meet_with_the_position_name_the_orientation(mode, capsys):
+    # the hand's own rotation kept while its position moves 20 cm along each axis, within the THORAX chain's reach:
+    # the position alone is met there, not with the rotation
+    obj = _armature(mode, "THORAX", np.array([0.2, -0.2, 0.2]), use_orientation=True)
+    report, lines = _bake(obj, Reports(capsys))
+    (line,) = [w for w in report["warnings"] if "rotation with its position" in w]
+    failed = report["not_converged_frames"]
+    assert failed and not report["unreachable_frames"] and not report["held"], report
+    assert line.startswith(f"{len(failed)} of {LAST - FIRST + 1} frames") and _names(line, failed[0]), line
+    assert "lower the Rotation Weight, turn Orientation off, or raise Max Lean" in line, line
+    assert not [w for w in report["warnings"] if "did not converge" in w], report["warnings"]
+    assert _shown(_panel(obj), line)
+    # without the rotation the same targets are met on every frame
+    obj.mocap_ik.use_orientation = False
+    report, _lines = _bake(obj, Reports(capsys))
+    assert not report["not_converged_frames"] and not report["warnings"], report

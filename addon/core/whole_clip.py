@@ -488,13 +488,19 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
     ang = np.zeros(f) if tr is None else np.linalg.norm(rotation_log(tr @ np.swapaxes(pose.rot[:, -1], -1, -2)),
                                                         axis=1)
     conv = (perr <= opts.tolerance) & (ang <= opts.angle_tolerance)
+    # frames left short within reach of an oriented solve whose hand's position alone is met from where the solve
+    # left them: there the rotation target is what keeps the hand off (reported as the orientation's)
+    turn = ~conv & ~eased & (perr <= opts.tolerance) if tr is not None else np.zeros(f, dtype=bool)
+    short = ~conv & ~eased & ~turn & ~_at_lean(k, d, lean)
+    if tr is not None and k.ow is not None and short.any():
+        turn[short] = _position_alone(k, p._replace(task=task), d, np.flatnonzero(short))
     if influence is not None:  # (a frame given as solved, ``first``, is already blended)
         d = d * np.where(fixed, 1.0, np.clip(np.asarray(influence, dtype=np.float64), 0.0, 1.0))[:, None]
         st = k.state(ref, d)
         pose = k.pose(arrays, st)
     held = _at_lean(k, d, lean) & ~conv
     local = local_rotations(chain, arrays, st.ball, st.theta)
-    warnings = _report(chain, opts, perr, ang, conv, eased, beyond, held, tr is not None)
+    warnings = _report(chain, opts, perr, ang, conv, eased, beyond, held, turn & ~held)
     return IKResult(_q_from_state(k, st), local, conv, np.full(f, total, dtype=np.int64), perr / scale, perr, ang,
                     pose.end / scale, pose.rot[:, -1], ~eased, beyond, tuple(warnings), held,
                     np.asarray(history))
@@ -553,6 +559,21 @@ def _restart(k: _Kernel, p: _Problem, d: np.ndarray, bad: np.ndarray, opts: Solv
     return d, total
 
 
+def _position_alone(k: _Kernel, p: _Problem, d: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``(len(idx),)`` whether the hand's position alone (no rotation target) is met on the frames ``idx`` from
+    their poses ``d[idx]`` (the polish's energy without the rotation rows, each frame on its own) only with the
+    hand's rotation farther off than the angle tolerance: there the rotation target is what keeps the hand off."""
+    n = len(idx)
+    task = p.task.take(idx)
+    one = _Problem(task._replace(tr=None, wo=None), p.ref.take(idx), 0.0, np.zeros(n - 1), p.lean[idx],
+                   np.zeros(n, dtype=bool), p.atol)
+    opts = k.opts
+    alone, _it, met, _h = _minimise(_Kernel(k.chain, opts, False), one, d[idx], opts.damping,
+                                    min(LEVEL_ITERATIONS, opts.max_iterations), opts.null_space_tolerance,
+                                    POLISH_DAMPING, trust=opts.max_step, stall=LEVEL_FLAT, meet=True)
+    return met & (k.evaluate(task, k.state(one.ref, alone))[3] > p.atol)
+
+
 def _at_lean(k: _Kernel, d: np.ndarray, lean: np.ndarray) -> np.ndarray:
     """``(F,)`` the frames whose thorax is at Max Lean's bound."""
     if len(k.balls) < 2:
@@ -567,8 +588,9 @@ def _lean_bounds(fade: np.ndarray, opts: SolverOptions) -> np.ndarray:
 
 
 def _report(chain: ArmChain, opts: SolverOptions, perr: np.ndarray, ang: np.ndarray, conv: np.ndarray,
-            eased: np.ndarray, beyond: np.ndarray, held: np.ndarray, oriented: bool) -> list[str]:
-    """What the solve found, from its own residuals: one line each, with the frames and sizes."""
+            eased: np.ndarray, beyond: np.ndarray, held: np.ndarray, turn: np.ndarray) -> list[str]:
+    """What the solve found, from its own residuals: one line each, with the frames and sizes (``turn``: the frames
+    within reach whose hand's position is met without its rotation target and not with it)."""
     f = len(perr)
     out = []
 
@@ -586,15 +608,19 @@ def _report(chain: ArmChain, opts: SolverOptions, perr: np.ndarray, ang: np.ndar
         out.append(f"{int(eased.sum())} of {f} frames have the target out of reach or at its edge ({frames_of(eased)}, "
                    f"up to {float(beyond.max()) * 1000.0:.3g} mm beyond): the chain stretches toward it")
     rest = ~conv & ~eased & ~held
-    turn = rest & (perr <= opts.tolerance) if oriented else np.zeros(f, dtype=bool)
+    turn = rest & turn
     if turn.any():
-        out.append(f"{int(turn.sum())} of {f} frames meet the hand's position but not its rotation ({frames_of(turn)}, "
-                   f"up to {float(np.degrees(ang[turn].max())):.3g} deg off): the chain cannot turn the hand that way "
-                   "within its joints and limits; lower the Rotation Weight, turn Orientation off, or raise Max Lean")
+        off = float(perr[turn].max()) * 1000.0
+        out.append(f"{int(turn.sum())} of {f} frames cannot meet the hand's rotation with its position "
+                   f"({frames_of(turn)}, " + (f"the hand up to {off:.3g} mm and " if off > opts.tolerance * 1000.0
+                                               else "the position met, the rotation up to ")
+                   + f"{float(np.degrees(ang[turn].max())):.3g} deg off; its position alone is met): the chain cannot "
+                   "turn the hand that way there within its joints and limits; lower the Rotation Weight, turn "
+                   "Orientation off, or raise Max Lean")
     stuck = rest & ~turn
     if stuck.any():
         out.append(f"{int(stuck.sum())} of {f} frames did not converge ({frames_of(stuck)}, max position error "
                    f"{float(perr[stuck].max()) * 1000.0:.3g} mm" + (f", up to {float(np.degrees(ang[stuck].max())):.3g}"
-                                                                    " deg" if oriented else "") + ")")
+                                                                    " deg" if ang.any() else "") + ")")
     return out
 
