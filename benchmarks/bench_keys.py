@@ -11,7 +11,9 @@ turn (deg), the keys on the chain's rotation curves against every frame's, and t
 also saved and played back in a fresh Blender process that never loaded the add-on (``--no-fresh`` skips it): the
 hand and bones as that Blender plays the saved file, against the every-frame bake's. The figures the
 issue asks for: every clip within 0.5 mm and 1 deg, at least 8x fewer keys over all clips, the fit adding at most
-50% to the bake's time. Not a test: nothing is asserted.
+50% to the bake's time. Beside them, the floor (:func:`floor_mm`): how far the every-frame hand path itself is from
+the nearest cubic curve keyed every 8 frames, the spacing 8x fewer keys leaves on average. Not a test: nothing is
+asserted.
 """
 
 from __future__ import annotations
@@ -172,6 +174,30 @@ def decimate(path: Path, chain: str, frames: int, tolerance: float, keep: float)
     return np.array(hand), left
 
 
+#: the floor's key spacing: 8x fewer keys than every frame leaves a key every 8 frames on average
+FLOOR_SPACING = 8
+
+
+def floor_mm(hand: np.ndarray, spacing: int = FLOOR_SPACING) -> np.ndarray:
+    """``(F,)`` how far (the hand's units) the every-frame hand path ``hand`` ``(F, 3)`` lies from the nearest cubic
+    Hermite curve keyed every ``spacing`` frames (values and slopes at the keys fitted by least squares): what a hand
+    path keyed that sparsely misses at best, with every key placed evenly (the floor below which no fit with that
+    many keys along the path gets, where the motion is as busy everywhere)."""
+    f = len(hand)
+    knots = np.unique(np.append(np.arange(0, f, spacing), f - 1)).astype(np.float64)
+    t = np.arange(f, dtype=np.float64)
+    seg = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
+    a, dt = knots[seg], np.diff(knots)[seg]
+    u = (t - a) / dt
+    basis = np.zeros((f, 2 * len(knots)))
+    rows = np.arange(f)
+    for col, w in ((2 * seg, 2 * u ** 3 - 3 * u ** 2 + 1), (2 * seg + 1, (u ** 3 - 2 * u ** 2 + u) * dt),
+                   (2 * seg + 2, -2 * u ** 3 + 3 * u ** 2), (2 * seg + 3, (u ** 3 - u ** 2) * dt)):
+        basis[rows, col] = w
+    fit, *_ = np.linalg.lstsq(basis, hand, rcond=None)
+    return np.linalg.norm(basis @ fit - hand, axis=1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=900)
@@ -208,12 +234,16 @@ def main() -> None:
                                       sparse["keys"] / max(1, every["keys"]))
                 dec = (float(np.linalg.norm(hand - every["hand"], axis=1).max()) * 1000.0 * 1.7 / every["height"],
                        left)
+            floor = floor_mm(every["hand"]) * 1000.0 * 1.7 / every["height"]
             rows.append((path.stem, chain, every["frames"], every["keys"], sparse["keys"], mm, deg,
-                         every["seconds"], sparse["seconds"], sparse["report"]["sparse_max_hand_mm"], *dec))
+                         every["seconds"], sparse["seconds"], sparse["report"]["sparse_max_hand_mm"], *dec,
+                         float(floor.max(initial=0.0)), float(np.mean(floor > args.tolerance)) if len(floor) else 0.0))
             print(f"{path.stem:36} {chain:8} {rows[-1][2]:5d} frames: keys {sparse['keys']:6d} of {every['keys']:6d} "
                   f"({every['keys'] / max(1, sparse['keys']):.1f}x), hand {mm:.3f} mm/1.7 m, bones {deg:.3f} deg, "
                   f"bake {sparse['seconds']:.2f} s against {every['seconds']:.2f} s"
-                  + (f"; Decimate to {dec[1]} keys: hand {dec[0]:.3f} mm/1.7 m" if args.decimate else ""), flush=True)
+                  + (f"; Decimate to {dec[1]} keys: hand {dec[0]:.3f} mm/1.7 m" if args.decimate else "")
+                  + f"; the hand path keyed every {FLOOR_SPACING} frames at best: {rows[-1][12]:.3f} mm/1.7 m off, "
+                  f"{100.0 * rows[-1][13]:.0f}% of frames over {args.tolerance}", flush=True)
     fresh = []
     if not args.no_fresh:
         for (hand, basis), every in zip(play_fresh(saved), everys):
@@ -232,6 +262,13 @@ def main() -> None:
         summary += (f"; Blender's Decimate (by ratio) to {sum(r[11] for r in rows)} keys: the hand up to "
                     f"{max(r[10] for r in rows):.1f} mm per 1.7 m from the every-frame bake, over 0.5 mm on "
                     f"{sum(r[10] > args.tolerance for r in rows)} of {len(rows)} clip-chains")
+    over = [r for r in rows if r[12] > args.tolerance]
+    worst = max((r[12] for r in rows), default=0.0)
+    busiest = 100.0 * max((r[13] for r in rows), default=0.0)
+    summary += (f"; the floor: the every-frame hand path itself, as the nearest cubic curve keyed every "
+                f"{FLOOR_SPACING} frames (least squares, 8x fewer keys than every frame), is more than "
+                f"{args.tolerance} mm per 1.7 m off it on {len(over)} of {len(rows)} clip-chains (up to {worst:.2f} "
+                f"mm, on up to {busiest:.0f}% of a clip's frames)")
     if fresh:
         within_fresh = sum(mm <= args.tolerance * 1.0001 and deg <= 1.0 + 1e-6 for mm, deg in fresh)
         summary += (f"; played in a fresh Blender without the add-on from the saved files: {within_fresh} of "
@@ -248,13 +285,15 @@ def main() -> None:
                  f"- {summary}", "",
                  "| clip | chain | frames | keys every frame | sparse keys | fewer | hand mm (per 1.7 m) | bones deg "
                  "| bake s every frame | bake s sparse | report's hand mm | fresh Blender hand mm "
-                 "| fresh Blender bones deg | Decimate keys | Decimate hand mm |",
-                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                 "| fresh Blender bones deg | Decimate keys | Decimate hand mm | floor: hand path keyed every "
+                 f"{FLOOR_SPACING} frames, mm | floor: frames over {args.tolerance} mm |",
+                 "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for k, r in enumerate(rows):
             lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]} | {r[3] / max(1, r[4]):.1f}x | {r[5]:.3f} | "
                          f"{r[6]:.3f} | {r[7]:.2f} | {r[8]:.2f} | {r[9]:.3f} | "
                          + (f"{fresh[k][0]:.3f} | {fresh[k][1]:.3f} | " if fresh else "- | - | ")
-                         + (f"{r[11]} | {r[10]:.3f} |" if args.decimate else "- | - |"))
+                         + (f"{r[11]} | {r[10]:.3f} |" if args.decimate else "- | - |")
+                         + f" {r[12]:.3f} | {100.0 * r[13]:.0f}% |")
         write_doc_section(ROOT / "docs" / "benchmarks.md", "bench keys", "\n".join(lines) + "\n")
     _fresh()
     if args.decimate:
