@@ -75,7 +75,7 @@ FREEZE = 1e6
 #: of the motion and of the regularised solve ...
 SPEED_LIMIT = 1.25
 #: ... beyond which its turn weighs SPEED_WEIGHT metres per radian (0.1 rad over it weighs like 100 mm of hand error)
-SPEED_WEIGHT = 1.0
+SPEED_WEIGHT = 3.0
 
 
 class _Problem(NamedTuple):
