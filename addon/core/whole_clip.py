@@ -582,9 +582,11 @@ def _at_lean(k: _Kernel, d: np.ndarray, lean: np.ndarray) -> np.ndarray:
 
 
 def _lean_bounds(fade: np.ndarray, opts: SolverOptions) -> np.ndarray:
-    """``(F,)`` Max Lean's bound on the thorax's turn from its motion: the limit where the soft reach fully holds
-    (fade 1), rising as its fade falls in time around those frames, none where it is 0."""
-    return np.where(fade > 0.0, opts.lean_limit / np.where(fade > 0.0, fade, 1.0), np.inf)
+    """``(F,)`` Max Lean's bound on the thorax's turn from its motion: the limit ``L`` where the soft reach fully
+    holds (fade 1), rising linearly with the fade's fall to pi (no bound) where it reaches 0: the bound sweeps at most
+    ``(pi - L)`` times the fade's change a frame (``L / fade`` swept at ``L dfade / fade^2``, up to 7 deg a frame
+    near the fade's low end, and let the thorax go at once there)."""
+    return np.where(fade > 0.0, opts.lean_limit + (np.pi - opts.lean_limit) * (1.0 - fade), np.inf)
 
 
 def _report(chain: ArmChain, opts: SolverOptions, perr: np.ndarray, ang: np.ndarray, conv: np.ndarray,
