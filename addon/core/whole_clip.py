@@ -457,6 +457,14 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
                                   opts.null_space_tolerance, flat=LEVEL_FLAT)
         total += it
         level /= RHO_STEP
+    if far and not anchored and influence is None and not np.isfinite(lean).any():
+        # a still motion far from its targets (a rest start) anchors nothing: from here on mu holds the redundant
+        # joints near the path the homotopy carried to the targets, not near that pose, whose nearest solution jumps
+        # between frames where the hand moves fast (a held pose near its targets stays the reference; so does the
+        # motion where a bound is relative to it, Max Lean, or a blend goes toward it, an edit window)
+        ref = k.state(ref, d)
+        d = np.zeros_like(d)
+        p = p._replace(ref=ref)
     motion_far = np.linalg.norm(goal - motion.end, axis=1)
     for _round in range(OUTER_ROUNDS + 1):
         it = 0
@@ -518,6 +526,14 @@ def _restart(k: _Kernel, p: _Problem, d: np.ndarray, bad: np.ndarray, opts: Solv
     if not len(bad):
         return d, 0
     f = len(d)
+    # the turns a restart may make to or from its neighbours: the speed limit, and where there is none (a still
+    # motion) SPEED_LIMIT times the fastest turn of each joint on the path it repairs (a start on another branch
+    # must not flip the path where the solve kept it smooth)
+    path = k.state(p.ref, d)
+    speed = np.broadcast_to(p.speed, (f - 1, len(k.joint_cols)))
+    if not np.isfinite(speed).all():
+        fastest = _speeds(k, k.difference(path.take(np.arange(f - 1)), path.take(np.arange(1, f)))).max(axis=0)
+        speed = np.where(np.isfinite(speed), speed, SPEED_LIMIT * fastest)
     lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)
     span = np.where(np.isfinite(k.hi - k.lo), k.hi - k.lo, 2.0 * np.pi)
     starts = ((0.5, None), (0.01, None), (0.25, None), (0.5, (0.0, 0.0, 1.5)))
@@ -552,7 +568,7 @@ def _restart(k: _Kernel, p: _Problem, d: np.ndarray, bad: np.ndarray, opts: Solv
             nb = cand[has] + side
             old = k.state(p.ref.take(nb), d[nb])
             one_way = (old, new.take(np.flatnonzero(has))) if side < 0 else (new.take(np.flatnonzero(has)), old)
-            keep[has] &= ~(_speeds(k, k.difference(*one_way)) > p.speed[pair[has]]).any(axis=1)
+            keep[has] &= ~(_speeds(k, k.difference(*one_way)) > speed[pair[has]]).any(axis=1)
         d = d.copy()
         d[cand[keep]] = trial[cand[keep]]
         left[np.flatnonzero(ok)[keep]] = False
