@@ -555,8 +555,10 @@ def test_stopping_the_batch_stops_its_workers_and_removes_its_temporary_files(si
         assert all(len(os.listdir(tmp / n)) <= 1 for n in logs), [(n, os.listdir(tmp / n)) for n in logs]
         left = [n for n in left if n not in logs]
     # No mocap_ik_batch_* log folder, no Blender session folder of a worker; the batch's own Blender session folder
-    # may stay (a batch killed outright cannot remove it, and the 3.4 binary does not when a signal ends it)
-    assert len(left) <= 1 and all(n.startswith("blender_") for n in left), left
+    # may stay (a batch killed outright cannot remove it, and the 3.4 binary does not when a signal ends it). With
+    # SIGKILL, as with its log above, a worker's may stay too (seen once under load on bpy 4.5: two folders left)
+    sessions = 1 + (len(workers) if sig == "SIGKILL" else 0)
+    assert len(left) <= sessions and all(n.startswith("blender_") for n in left), left
     names = sorted(p.name for p in out.iterdir())
     assert not [n for n in names if n.startswith(".")], names  # no temporary file of an interrupted write
     assert len(names) < 32, "the batch finished before it was stopped: give it more clips"
