@@ -71,10 +71,11 @@ POLISH_DAMPING = 1e-4
 EASED_TOLERANCE = 1e-4
 #: the curvature (m^2 per rad^2) that freezes a direction held by a bound in a step
 FREEZE = 1e6
-#: the polish's speed limit: no joint turns faster from one frame to the next than this share of the fastest turn
-#: of the motion and of the regularised solve ...
+#: the speed limit: no joint turns faster from one frame to the next than this share of the fastest turn of the
+#: motion (joint by joint, of what following the target's departure from the motion's hand path takes, if more) ...
 SPEED_LIMIT = 1.25
-#: ... beyond which its turn weighs SPEED_WEIGHT metres per radian (0.1 rad over it weighs like 100 mm of hand error)
+#: ... beyond which its turn weighs SPEED_WEIGHT metres per radian (0.1 rad over it weighs like 300 mm of hand error; a
+#: frame left r short of its target pulls a joint about lever r / SPEED_WEIGHT^2 past the limit: ~0.6 deg out of reach)
 SPEED_WEIGHT = 3.0
 
 
