@@ -238,10 +238,11 @@ def test_frames_whose_rotation_the_chain_cannot_meet_with_the_position_name_the_
     # the position alone is met there, not with the rotation
     obj = _armature(mode, "THORAX", np.array([0.2, -0.2, 0.2]), use_orientation=True)
     report, lines = _bake(obj, Reports(capsys))
-    (line,) = [w for w in report["warnings"] if "rotation with its position" in w]
+    (line,) = [w for w in report["warnings"] if "do not meet the hand's rotation with its position" in w]
     failed = report["not_converged_frames"]
     assert failed and not report["unreachable_frames"] and not report["held"], report
     assert line.startswith(f"{len(failed)} of {LAST - FIRST + 1} frames") and _names(line, failed[0]), line
+    assert "the rotation target is what holds the hand off" in line, line
     assert "lower the Rotation Weight, turn Orientation off, or raise Max Lean" in line, line
     assert not [w for w in report["warnings"] if "did not converge" in w], report["warnings"]
     assert _shown(_panel(obj), line)

@@ -630,12 +630,12 @@ def _report(chain: ArmChain, opts: SolverOptions, perr: np.ndarray, ang: np.ndar
     turn = rest & turn
     if turn.any():
         off = float(perr[turn].max()) * 1000.0
-        out.append(f"{int(turn.sum())} of {f} frames cannot meet the hand's rotation with its position "
+        out.append(f"{int(turn.sum())} of {f} frames do not meet the hand's rotation with its position "
                    f"({frames_of(turn)}, " + (f"the hand up to {off:.3g} mm and " if off > opts.tolerance * 1000.0
                                                else "the position met, the rotation up to ")
-                   + f"{float(np.degrees(ang[turn].max())):.3g} deg off; its position alone is met): the chain cannot "
-                   "turn the hand that way there within its joints and limits; lower the Rotation Weight, turn "
-                   "Orientation off, or raise Max Lean")
+                   + f"{float(np.degrees(ang[turn].max())):.3g} deg off; from there its position alone is met, with "
+                   "the rotation past its tolerance): the rotation target is what holds the hand off; lower the "
+                   "Rotation Weight, turn Orientation off, or raise Max Lean")
     stuck = rest & ~turn
     if stuck.any():
         out.append(f"{int(stuck.sum())} of {f} frames did not converge ({frames_of(stuck)}, max position error "
