@@ -285,3 +285,13 @@ def test_side_twist_round_trip(chain: str, scenario: str) -> None:
           f"(ref {out.ref_jump_deg:.2f}, ratio {out.ratio:.2f}), max {out.max_error_mm:.4f} mm, "
           f"bake {out.bake_seconds:.2f} s")
     assert_passes(out, scenario)
+
+
+def test_out_of_reach_the_thorax_chain_keeps_to_the_speed_limit() -> None:
+    """THORAX overreach (the hand path 25 cm away, held by Max Lean where out of reach): the largest frame-to-frame
+    turn of a chain bone stays near the speed limit, 1.25x the motion's fastest (measured 1.96x the motion's with the
+    limit weighing 1 m per rad, which a frame ~0.2 m short outpulls by ~5 deg a frame, and Max Lean's bound L / fade;
+    1.59x now)."""
+    out = run(SAMPLE, "THORAX", "overreach", max_frames=FRAMES)
+    assert_passes(out, "overreach")
+    assert out.ratio <= 1.75, out
