@@ -123,6 +123,13 @@ def _speeds(k: _Kernel, v: np.ndarray) -> np.ndarray:
     return np.concatenate([balls, np.abs(v[:, k.hinge_cols])], axis=1)
 
 
+def _turns(k: _Kernel, st: _State) -> np.ndarray:
+    """``(F - 1, n_dof)`` the turns of a path of poses from each frame to the next (a ball's local rotation vector,
+    a hinge's angle)."""
+    f = len(st.theta)
+    return k.difference(st.take(np.arange(f - 1)), st.take(np.arange(1, f)))
+
+
 def _shares(own: np.ndarray, sm: np.ndarray) -> np.ndarray:
     """Each frame's share of E: its own terms and half of each smoothness term it is part of."""
     out = own.copy()
@@ -414,7 +421,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
                  wo=np.ones(f))
     # the speed limit: no joint turns faster than SPEED_LIMIT times the motion's fastest turn (none: a still motion;
     # nor inside an edit window at full strength, where the hand is pinned however fast the body moves under it)
-    turn = k.difference(ref.take(np.arange(f - 1)), ref.take(np.arange(1, f)))
+    turn = _turns(k, ref)
     motion_speed = float(_speeds(k, turn).max(initial=0.0))
     # ... nor, joint by joint, than the fastest turn that joint alone would make to follow the target where it departs
     # from the motion's hand path (a target that jumps, a pin the body moves under): that departure over its lever
@@ -465,7 +472,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         # motion where a bound is relative to it, Max Lean, or a blend goes toward it, an edit window)
         ref = k.state(ref, d)
         d = np.zeros_like(d)
-        p = p._replace(ref=ref)
+        p = p._replace(ref=ref, turn=_turns(k, ref))
     motion_far = np.linalg.norm(goal - motion.end, axis=1)
     for _round in range(OUTER_ROUNDS + 1):
         it = 0
@@ -509,7 +516,7 @@ def solve_clip(chain: ArmChain, frames: ChainFrames, target_pos: np.ndarray, tar
         pose = k.pose(arrays, st)
     held = _at_lean(k, d, lean) & ~conv
     local = local_rotations(chain, arrays, st.ball, st.theta)
-    warnings = _report(chain, opts, perr, ang, conv, eased, beyond, held, turn & ~held)
+    warnings = _report(chain, opts, perr, ang, conv, eased, beyond, held, turn)
     return IKResult(_q_from_state(k, st), local, conv, np.full(f, total, dtype=np.int64), perr / scale, perr, ang,
                     pose.end / scale, pose.rot[:, -1], ~eased, beyond, tuple(warnings), held,
                     np.asarray(history))
@@ -527,13 +534,12 @@ def _restart(k: _Kernel, p: _Problem, d: np.ndarray, bad: np.ndarray, opts: Solv
     if not len(bad):
         return d, 0
     f = len(d)
-    # the turns a restart may make to or from its neighbours: the speed limit, and where there is none (a still
-    # motion) SPEED_LIMIT times the fastest turn of each joint on the path it repairs (a start on another branch
-    # must not flip the path where the solve kept it smooth)
-    path = k.state(p.ref, d)
+    # the turns a restart may make to or from its neighbours: the speed limit, and between frames where the energy
+    # sets none (a still motion; an edit window at full strength) SPEED_LIMIT times the fastest turn of each joint on
+    # the path it repairs (a start on another branch must not flip the path where the solve kept it smooth)
     speed = np.broadcast_to(p.speed, (f - 1, len(k.joint_cols)))
     if not np.isfinite(speed).all():
-        fastest = _speeds(k, k.difference(path.take(np.arange(f - 1)), path.take(np.arange(1, f)))).max(axis=0)
+        fastest = _speeds(k, _turns(k, k.state(p.ref, d))).max(axis=0)
         speed = np.where(np.isfinite(speed), speed, SPEED_LIMIT * fastest)
     lo = np.where(np.isfinite(k.lo), k.lo, -np.pi)
     span = np.where(np.isfinite(k.hi - k.lo), k.hi - k.lo, 2.0 * np.pi)
