@@ -182,18 +182,17 @@ def floor_mm(hand: np.ndarray, spacing: int = FLOOR_SPACING) -> np.ndarray:
     """``(F,)`` how far (the hand's units) the every-frame hand path ``hand`` ``(F, 3)`` lies from the nearest cubic
     Hermite curve keyed every ``spacing`` frames (values and slopes at the keys fitted by least squares): what a hand
     path keyed that sparsely misses at best, with every key placed evenly (the floor below which no fit with that
-    many keys along the path gets, where the motion is as busy everywhere)."""
+    many keys along the path gets, where the motion is as busy everywhere). The curves are ``core.sparse.hermite``'s
+    (as Blender plays the sparse bake's keys), which is linear in the keys' values and slopes: its columns for one
+    unit value or slope at each key are the least-squares basis."""
+    from addon.core.sparse import hermite
+
     f = len(hand)
-    knots = np.unique(np.append(np.arange(0, f, spacing), f - 1)).astype(np.float64)
-    t = np.arange(f, dtype=np.float64)
-    seg = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
-    a, dt = knots[seg], np.diff(knots)[seg]
-    u = (t - a) / dt
-    basis = np.zeros((f, 2 * len(knots)))
-    rows = np.arange(f)
-    for col, w in ((2 * seg, 2 * u ** 3 - 3 * u ** 2 + 1), (2 * seg + 1, (u ** 3 - 2 * u ** 2 + u) * dt),
-                   (2 * seg + 2, -2 * u ** 3 + 3 * u ** 2), (2 * seg + 3, (u ** 3 - u ** 2) * dt)):
-        basis[rows, col] = w
+    keys = np.unique(np.append(np.arange(0, f, spacing), f - 1))
+    unit = np.zeros((f, len(keys)))
+    unit[keys, np.arange(len(keys))] = 1.0
+    basis = np.concatenate([hermite(keys, unit, np.zeros_like(unit)), hermite(keys, np.zeros_like(unit), unit)],
+                           axis=1)
     fit, *_ = np.linalg.lstsq(basis, hand, rcond=None)
     return np.linalg.norm(basis @ fit - hand, axis=1)
 
