@@ -9,8 +9,8 @@ process, in the folder's order. ``./addon`` is this checkout for our add-on, ``n
 that puts Blender's own IK constraint + ``nla.bake`` (visual keying) behind the same operator names (what
 ``run.sh`` does with ``NATIVE=1``). Both sides therefore get the same scenario code, the same random perturbation
 (the scripts seed their generator at start and draw from it in the same order on both sides), the same frames and
-the same scoring, in processes started the same way. :func:`run_clip` runs one clip alone (a fresh process for it:
-its first bake pays what a process pays once, which the judge pays once per folder).
+the same scoring, in processes started the same way. (A process per clip, as this bench ran before, makes every
+clip's first bake pay what a process pays once, which the judge pays once per folder.)
 
 The scripts time ``mocap_ik.bake`` themselves (``bake_s``) but not ``mocap_ik.bake_edits``; so the subprocess runs
 this file as a shim (``python judge.py SCRIPT ARGS``) that puts a thin proxy in front of ``bpy.ops`` before running
@@ -83,12 +83,6 @@ def missing(side: str = "ours") -> str | None:
     if side == "blender" and not (NATIVE_DIR / "addon" / "__init__.py").is_file():
         return f"{NATIVE_DIR / 'addon'} (Blender's IK constraint + nla.bake behind the mocap_ik names) not found"
     return None
-
-
-def run_clip(scenario: str, clip: Path, side: str, max_frames: int, settings: dict | None = None,
-             timeout: float = 7200.0) -> list[Row]:
-    """:func:`run_corpus` on ``clip`` alone (in a process of its own)."""
-    return run_corpus(scenario, [clip], side, max_frames, settings, timeout)
 
 
 def run_corpus(scenario: str, clips: list[Path], side: str, max_frames: int, settings: dict | None = None,
